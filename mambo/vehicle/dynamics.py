@@ -31,8 +31,10 @@ eta_dot)) because it runs 1000 times per simulated second per drone.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Sequence
 
 import numpy as np
+from numpy.typing import NDArray
 
 from mambo.vehicle.params import NOMINAL, VehicleParams
 
@@ -43,29 +45,36 @@ STATE_NAMES = ("x", "y", "z", "phi", "theta", "psi",
 INPUT_NAMES = ("U_coll", "U_phi", "U_theta", "U_psi")
 
 
-def w_eta(phi: float, theta: float) -> np.ndarray:
+def _as_state(v: Iterable[float]) -> State:
+    """The 12 floats of ``v`` as a :data:`State` (ValueError unless exactly 12)."""
+    x, y, z, phi, theta, psi, xd, yd, zd, phid, thetad, psid = v
+    return (x, y, z, phi, theta, psi, xd, yd, zd, phid, thetad, psid)
+
+
+def w_eta(phi: float, theta: float) -> NDArray[np.float64]:
     """W_eta: Euler rates to body rates, nu = W_eta eta_dot (Z-Y-X Euler)."""
     sf, cf, st, ct = math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta)
-    return np.array([[1.0, 0.0, -st], [0.0, cf, sf * ct], [0.0, -sf, cf * ct]])
+    return np.array([[1.0, 0.0, -st], [0.0, cf, sf * ct], [0.0, -sf, cf * ct]], dtype=np.float64)
 
 
-def w_eta_dot(phi: float, theta: float, phid: float, thetad: float) -> np.ndarray:
+def w_eta_dot(phi: float, theta: float, phid: float, thetad: float) -> NDArray[np.float64]:
     """Time derivative of W_eta."""
     sf, cf, st, ct = math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta)
     return np.array([
         [0.0, 0.0, -ct * thetad],
         [0.0, -sf * phid, cf * ct * phid - sf * st * thetad],
         [0.0, -cf * phid, -sf * ct * phid - cf * st * thetad],
-    ])
+    ], dtype=np.float64)
 
 
-def jacobian(eta, p: VehicleParams = NOMINAL) -> np.ndarray:
+def jacobian(eta: Sequence[float], p: VehicleParams = NOMINAL) -> NDArray[np.float64]:
     """J(eta) = W_eta^T I W_eta of eq. (1) (kg m^2)."""
     W = w_eta(eta[0], eta[1])
     return W.T @ np.diag([p.I_x, p.I_y, p.I_z]) @ W
 
 
-def coriolis(eta, eta_dot, p: VehicleParams = NOMINAL) -> np.ndarray:
+def coriolis(eta: Sequence[float], eta_dot: Sequence[float], p: VehicleParams = NOMINAL
+             ) -> NDArray[np.float64]:
     """C(eta, eta_dot) of eq. (1): C = W^T (I W_dot + [nu]x I W), nu = W eta_dot."""
     W = w_eta(eta[0], eta[1])
     Wd = w_eta_dot(eta[0], eta[1], eta_dot[0], eta_dot[1])
@@ -75,7 +84,8 @@ def coriolis(eta, eta_dot, p: VehicleParams = NOMINAL) -> np.ndarray:
     return W.T @ (I @ Wd + nux @ I @ W)
 
 
-def eta_ddot_lagrange(eta, eta_dot, tau_body, p: VehicleParams = NOMINAL) -> np.ndarray:
+def eta_ddot_lagrange(eta: Sequence[float], eta_dot: Sequence[float], tau_body: Sequence[float],
+                      p: VehicleParams = NOMINAL) -> NDArray[np.float64]:
     """eta_ddot = J^-1 (W^T tau_B - C eta_dot): the literal Euler-Lagrange form (numpy)."""
     W = w_eta(eta[0], eta[1])
     rhs = W.T @ np.asarray(tau_body, float) - coriolis(eta, eta_dot, p) @ np.asarray(eta_dot, float)
@@ -124,19 +134,19 @@ def derivatives(s: State, u: tuple[float, float, float, float], p: VehicleParams
     return (xd, yd, zd, phid, thetad, psid, xdd, ydd, zdd, phidd, thetadd, psidd)
 
 
-def rk4_step(s: State, u, dt: float, p: VehicleParams = NOMINAL,
+def rk4_step(s: State, u: tuple[float, float, float, float], dt: float, p: VehicleParams = NOMINAL,
              f_ext: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> State:
     """One classical Runge-Kutta 4 step of :func:`derivatives` with u, f_ext held."""
     k1 = derivatives(s, u, p, f_ext)
-    s2 = tuple(a + 0.5 * dt * b for a, b in zip(s, k1, strict=False))
+    s2 = _as_state(a + 0.5 * dt * b for a, b in zip(s, k1, strict=False))
     k2 = derivatives(s2, u, p, f_ext)
-    s3 = tuple(a + 0.5 * dt * b for a, b in zip(s, k2, strict=False))
+    s3 = _as_state(a + 0.5 * dt * b for a, b in zip(s, k2, strict=False))
     k3 = derivatives(s3, u, p, f_ext)
-    s4 = tuple(a + dt * b for a, b in zip(s, k3, strict=False))
+    s4 = _as_state(a + dt * b for a, b in zip(s, k3, strict=False))
     k4 = derivatives(s4, u, p, f_ext)
     h = dt / 6.0
-    return tuple(a + h * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
-                 for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4, strict=False))  # type: ignore[return-value]
+    return _as_state(a + h * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+                     for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4, strict=False))
 
 
 def hover_state(x: float = 0.0, y: float = 0.0, z: float = 0.0) -> State:

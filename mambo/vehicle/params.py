@@ -21,6 +21,7 @@ overridden from configuration (model uncertainty studies scale m, I and thrust).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, fields, replace
 
 from mambo import paper
@@ -87,7 +88,7 @@ class VehicleParams:
         )
 
     @classmethod
-    def from_dict(cls, data: dict, prefix: str = "vehicle") -> VehicleParams:
+    def from_dict(cls, data: Mapping[str, float], prefix: str = "vehicle") -> VehicleParams:
         """Build from a config mapping; unknown keys are an error naming the key."""
         known = {f.name for f in fields(cls)}
         for k in data:

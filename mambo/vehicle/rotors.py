@@ -61,7 +61,12 @@ def mix(u_coll: float, u_phi: float, u_theta: float, u_psi: float,
     b = u_phi / (4.0 * l)
     c = u_theta / (4.0 * l)
     d = u_psi / (4.0 * p.k_tau)
-    return tuple(a + SY[i] * b - SX[i] * c + SPIN[i] * d for i in range(4))  # type: ignore[return-value]
+    return (
+        a + SY[0] * b - SX[0] * c + SPIN[0] * d,
+        a + SY[1] * b - SX[1] * c + SPIN[1] * d,
+        a + SY[2] * b - SX[2] * c + SPIN[2] * d,
+        a + SY[3] * b - SX[3] * c + SPIN[3] * d,
+    )
 
 
 def saturate(thrusts: tuple[float, float, float, float], p: VehicleParams = NOMINAL
@@ -80,5 +85,11 @@ def saturate(thrusts: tuple[float, float, float, float], p: VehicleParams = NOMI
     shift = 0.0
     if tmax - tmin <= hi - lo:
         shift = (hi - tmax) if tmax > hi else (lo - tmin)
-    out = tuple(min(hi, max(lo, t + shift)) for t in thrusts)
-    return out, True  # type: ignore[return-value]
+    t0, t1, t2, t3 = thrusts
+    out = (
+        min(hi, max(lo, t0 + shift)),
+        min(hi, max(lo, t1 + shift)),
+        min(hi, max(lo, t2 + shift)),
+        min(hi, max(lo, t3 + shift)),
+    )
+    return out, True
