@@ -8,10 +8,16 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import TypeAlias
 
 import numpy as np
+from numpy.typing import NDArray
 
 from mambo.errors import ConfigError, DesignError
+
+Eigenvalues: TypeAlias = NDArray[np.inexact]
+"""What :func:`numpy.linalg.eigvals` returns: float64 when every eigenvalue is real, else
+complex128."""
 
 _SYM_TOL = 1e-9
 
@@ -36,7 +42,7 @@ def positive_float(v: object, name: str) -> float:
     return v
 
 
-def weight(W: object, n: int, name: str, *, definite: bool) -> np.ndarray:
+def weight(W: object, n: int, name: str, *, definite: bool) -> NDArray[np.float64]:
     """Validate an LQR/Kalman weight and return it as an ``n x n`` float matrix.
 
     Parameters
@@ -53,7 +59,7 @@ def weight(W: object, n: int, name: str, *, definite: bool) -> np.ndarray:
         positive semidefinite (Q matrices).
     """
     try:
-        arr = np.array(W, dtype=float)
+        arr: NDArray[np.float64] = np.array(W, dtype=np.float64)
     except (TypeError, ValueError) as exc:
         raise ConfigError(name, f"must be numeric, got {W!r}") from exc
     if arr.ndim == 1:
@@ -93,7 +99,9 @@ def vector(v: object, n: int, name: str, *, positive: bool = True) -> tuple[floa
     return out
 
 
-def stabilizable(A: np.ndarray, B: np.ndarray, *, discrete: bool, what: str) -> None:
+def stabilizable(
+    A: NDArray[np.float64], B: NDArray[np.float64], *, discrete: bool, what: str
+) -> None:
     """PBH test: raise DesignError if an unstable mode of ``A`` is not controllable by ``B``."""
     n = A.shape[0]
     for lam in np.linalg.eigvals(A):
@@ -101,11 +109,13 @@ def stabilizable(A: np.ndarray, B: np.ndarray, *, discrete: bool, what: str) -> 
         if not unstable:
             continue
         M = np.hstack([lam * np.eye(n) - A, B.astype(complex)])
-        if np.linalg.matrix_rank(M, tol=1e-9 * max(1.0, np.linalg.norm(M))) < n:
+        if np.linalg.matrix_rank(M, tol=1e-9 * max(1.0, float(np.linalg.norm(M)))) < n:
             raise DesignError(f"{what}: pair (A, B) is not stabilizable (mode {lam:.6g} uncontrollable)")
 
 
-def detectable(A: np.ndarray, C: np.ndarray, *, discrete: bool = True) -> list[complex]:
+def detectable(
+    A: NDArray[np.float64], C: NDArray[np.float64], *, discrete: bool = True
+) -> list[complex]:
     """PBH test; return the list of unstable modes of ``A`` not observable through ``C``."""
     n = A.shape[0]
     bad: list[complex] = []
@@ -114,6 +124,6 @@ def detectable(A: np.ndarray, C: np.ndarray, *, discrete: bool = True) -> list[c
         if not unstable:
             continue
         M = np.vstack([lam * np.eye(n) - A, C.astype(complex)])
-        if np.linalg.matrix_rank(M, tol=1e-9 * max(1.0, np.linalg.norm(M))) < n:
+        if np.linalg.matrix_rank(M, tol=1e-9 * max(1.0, float(np.linalg.norm(M)))) < n:
             bad.append(complex(lam))
     return bad

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import control
 import numpy as np
+from numpy.typing import NDArray
 
 from mambo import paper
 from mambo.design import _validate as v
@@ -51,16 +52,16 @@ class InnerDesign:
     params : VehicleParams
     """
 
-    K: np.ndarray
-    K_continuous: np.ndarray
-    poles_z: np.ndarray
-    poles_s: np.ndarray
-    poles_continuous: np.ndarray
+    K: NDArray[np.float64]
+    K_continuous: NDArray[np.float64]
+    poles_z: v.Eigenvalues
+    poles_s: NDArray[np.complex128]
+    poles_continuous: v.Eigenvalues
     Ts: float
-    Q: np.ndarray
-    R: np.ndarray
-    A_d: np.ndarray
-    B_d: np.ndarray
+    Q: NDArray[np.float64]
+    R: NDArray[np.float64]
+    A_d: NDArray[np.float64]
+    B_d: NDArray[np.float64]
     params: VehicleParams
 
     def __post_init__(self) -> None:
@@ -73,8 +74,9 @@ class InnerDesign:
         return float(np.max(np.abs(self.poles_z)))
 
 
-def _z_to_s(pz: np.ndarray, Ts: float) -> np.ndarray:
-    return np.log(pz.astype(complex)) / Ts
+def _z_to_s(pz: v.Eigenvalues, Ts: float) -> NDArray[np.complex128]:
+    ps: NDArray[np.complex128] = np.log(pz.astype(complex)) / Ts
+    return ps
 
 
 def design_inner(
@@ -144,7 +146,9 @@ def _ratio(Ts_out: float, Ts_in: float) -> int:
     return int(k)
 
 
-def _lift(Acl: np.ndarray, Bcl: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+def _lift(
+    Acl: NDArray[np.float64], Bcl: NDArray[np.float64], n: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Reference held for n inner ticks: x[k+n] = Acl^n x + sum_j Acl^j Bcl r."""
     An = np.eye(Acl.shape[0])
     Bn = np.zeros_like(Bcl)
@@ -214,7 +218,9 @@ def attitude_tf(design: InnerDesign, Ts: float | None = None) -> dict[str, contr
     return out
 
 
-def lifted_channel(design: InnerDesign, axis: str, Ts: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def lifted_channel(
+    design: InnerDesign, axis: str, Ts: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Reference -> position channel, inner loop closed, lifted to ``Ts``.
 
     States ``[angle, rate, position, velocity]`` (theta, thetadot, x, xdot for ``axis='x'``;
@@ -252,7 +258,7 @@ def lifted_channel(design: InnerDesign, axis: str, Ts: float) -> tuple[np.ndarra
     return An, Bn, C
 
 
-def decoupling_residual(K: np.ndarray) -> float:
+def decoupling_residual(K: NDArray[np.float64]) -> float:
     """Largest |K_i entry| coupling one channel (z, phi, theta, psi) into another, relative to max|K|."""
     K = np.asarray(K, dtype=float)
     if K.shape != (4, 8):
@@ -268,7 +274,7 @@ CHANNELS: dict[str, tuple[int, int]] = {"z": (0, 4), "phi": (1, 5), "theta": (2,
 """Inner-loop channels: (position/angle index, rate index) in x_i."""
 
 
-def channel_poles(design: InnerDesign) -> dict[str, np.ndarray]:
+def channel_poles(design: InnerDesign) -> dict[str, NDArray[np.complex128]]:
     """Closed-loop poles (rad/s, continuous equivalents) per decoupled channel z, phi, theta, psi.
 
     Computed on the 2x2 diagonal blocks of ``A_d - B_d K`` (valid because K_i is decoupled,

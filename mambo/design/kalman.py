@@ -58,6 +58,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
+from numpy.typing import NDArray
 
 from mambo import paper
 from mambo.design import _validate as v
@@ -102,18 +103,18 @@ class KalmanDesign:
     Ts : float
     """
 
-    K: np.ndarray
-    A_d: np.ndarray
-    B_d: np.ndarray
-    C_d: np.ndarray
-    Q: np.ndarray
-    R: np.ndarray
-    P_prior: np.ndarray
-    P_post: np.ndarray
+    K: NDArray[np.float64]
+    A_d: NDArray[np.float64]
+    B_d: NDArray[np.float64]
+    C_d: NDArray[np.float64]
+    Q: NDArray[np.float64]
+    R: NDArray[np.float64]
+    P_prior: NDArray[np.float64]
+    P_post: NDArray[np.float64]
     states: tuple[str, ...]
     measurements: tuple[str, ...]
     inputs: tuple[str, ...]
-    error_poles: np.ndarray
+    error_poles: v.Eigenvalues
     undetectable: tuple[str, ...]
     use_ultrasound: bool
     Ts: float
@@ -140,7 +141,9 @@ class KalmanDesign:
         return float(np.sqrt(self.P_post[i, i]))
 
 
-def model(Ts: float = paper.T_s_i, params: VehicleParams = NOMINAL) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def model(
+    Ts: float = paper.T_s_i, params: VehicleParams = NOMINAL
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Discrete filter model (5): ``(A_d, B_d, C_d)`` for :data:`STATES`, :data:`INPUTS`, :data:`MEASUREMENTS`.
 
     Parameters
@@ -190,7 +193,7 @@ def process_weights(w_Q: object = paper.w_Q) -> tuple[float, ...]:
     """Map w_Q to the 13 states: 12 printed values (module docstring) or 13 explicit ones."""
     if isinstance(w_Q, (str, bytes)) or not hasattr(w_Q, "__len__"):
         raise ConfigError("w_Q", f"must be a sequence of 12 (paper) or 13 numbers, got {w_Q!r}")
-    n = len(w_Q)  # type: ignore[arg-type]
+    n = len(w_Q)
     if n not in (12, 13):
         raise ConfigError("w_Q", f"must have 12 (as printed) or 13 entries, got {n}")
     w = v.vector(w_Q, n, "w_Q")

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 
 import control
 import numpy as np
+from numpy.typing import NDArray
 
 from mambo import paper
 from mambo.design import _validate as v
@@ -88,22 +89,22 @@ class OuterDesign:
         Discrete augmented model: ``x_eo[k+1] = A_d x_eo + B_d u + B_r_d r``.
     """
 
-    K: np.ndarray
-    K_continuous: np.ndarray
-    poles_z: np.ndarray
-    poles_s: np.ndarray
-    poles_continuous: np.ndarray
+    K: NDArray[np.float64]
+    K_continuous: NDArray[np.float64]
+    poles_z: v.Eigenvalues
+    poles_s: NDArray[np.complex128]
+    poles_continuous: v.Eigenvalues
     delta: float
-    N: np.ndarray
+    N: NDArray[np.float64]
     pid_x: AxisPID
     pid_y: AxisPID
     decoupling_residual: float
     Ts: float
-    Q: np.ndarray
-    R: np.ndarray
-    A_d: np.ndarray
-    B_d: np.ndarray
-    B_r_d: np.ndarray
+    Q: NDArray[np.float64]
+    R: NDArray[np.float64]
+    A_d: NDArray[np.float64]
+    B_d: NDArray[np.float64]
+    B_r_d: NDArray[np.float64]
 
     def __post_init__(self) -> None:
         for f in ("K", "K_continuous", "poles_z", "poles_s", "poles_continuous", "N", "Q", "R", "A_d", "B_d", "B_r_d"):
@@ -119,12 +120,17 @@ class OuterDesign:
         """True if the cross-axis entries of K vanish to rounding (< 1e-9 relative)."""
         return self.decoupling_residual < 1e-9
 
-    def control(self, x_eo: object, r: object) -> np.ndarray:
+    def control(self, x_eo: object, r: object) -> NDArray[np.float64]:
         """u_oc = -K x_eo + delta N r (Remark 2), as [phi_r, theta_r]."""
-        return -self.K @ np.asarray(x_eo, dtype=float) + self.delta * self.N @ np.asarray(r, dtype=float)
+        u: NDArray[np.float64] = (
+            -self.K @ np.asarray(x_eo, dtype=float) + self.delta * self.N @ np.asarray(r, dtype=float)
+        )
+        return u
 
 
-def discrete_augmented(Ts: float, params: VehicleParams = NOMINAL) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def discrete_augmented(
+    Ts: float, params: VehicleParams = NOMINAL
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Discrete (9) at ``Ts``: ZOH of (8) + forward-Euler integrators (module docstring)."""
     Ts = v.sample_time(Ts, "Ts")
     A_o, B_o = outer_model(params)

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from mambo import paper
 from mambo.design import inner_lqr, kalman, outer_lqr, smith_predictor
@@ -52,11 +53,11 @@ def _c(z: complex) -> list[float]:
     return [float(np.real(z)), float(np.imag(z))]
 
 
-def _poles(p: np.ndarray) -> list[list[float]]:
+def _poles(p: NDArray[np.inexact]) -> list[list[float]]:
     return [_c(z) for z in np.sort_complex(np.asarray(p, dtype=complex))]
 
 
-def _mat(M: np.ndarray) -> list[list[float]]:
+def _mat(M: NDArray[np.float64]) -> list[list[float]]:
     return [[float(x) for x in row] for row in np.asarray(M)]
 
 
@@ -302,8 +303,8 @@ def design_table_rows(s: Mapping[str, Any] | None = None) -> list[tuple[str, flo
     rows.append(("outer spectral radius", o["spectral_radius"]))
     rows.append(("cascade spectral radius x", o["cascade_spectral_radius"]["x"]))
     rows.append(("separation ratio", s["separation"]["ratio"]))
-    for n in ("kp", "ki", "kd", "kff"):
-        rows.append((f"pid_x {n}", o["pid_x"][n]))
+    for gain in ("kp", "ki", "kd", "kff"):
+        rows.append((f"pid_x {gain}", o["pid_x"][gain]))
     rows.append(("kalman 1 - spectral radius", 1.0 - k["error_spectral_radius"]))
     for st in ("z", "zdot", "phi", "theta", "b"):
         rows.append((f"kalman std {st}", k["std"][st]))

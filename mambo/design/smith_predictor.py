@@ -217,7 +217,7 @@ class FSPDesign:
         """Filter order ``integrators + 1`` (3 for the paper)."""
         return len(self.Fr_den) - 1
 
-    def S_poles(self) -> np.ndarray:
+    def S_poles(self) -> v.Eigenvalues:
         """Poles of S(z) (numerically, for checking only)."""
         return np.roots(self.S_den) if len(self.S_den) > 1 else np.zeros(0)
 

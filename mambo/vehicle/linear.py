@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import control
 import numpy as np
+from numpy.typing import NDArray
 
 from mambo.design import _validate as v
 from mambo.errors import ConfigError
@@ -49,7 +50,7 @@ def _params(params: object) -> VehicleParams:
     return params
 
 
-def hover_model(params: VehicleParams = NOMINAL) -> tuple[np.ndarray, np.ndarray]:
+def hover_model(params: VehicleParams = NOMINAL) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Linearization (3)-(4) of model (1) at the hover equilibrium.
 
     Parameters
@@ -79,7 +80,7 @@ def hover_model(params: VehicleParams = NOMINAL) -> tuple[np.ndarray, np.ndarray
     return A, B
 
 
-def inner_model(params: VehicleParams = NOMINAL) -> tuple[np.ndarray, np.ndarray]:
+def inner_model(params: VehicleParams = NOMINAL) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Attitude/altitude subsystem (6) of (3): ``xdot_i = A_i x_i + B_i u_i``.
 
     Returns
@@ -93,7 +94,7 @@ def inner_model(params: VehicleParams = NOMINAL) -> tuple[np.ndarray, np.ndarray
     return A[np.ix_(idx, idx)].copy(), B[idx, :].copy()
 
 
-def outer_model(params: VehicleParams = NOMINAL) -> tuple[np.ndarray, np.ndarray]:
+def outer_model(params: VehicleParams = NOMINAL) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Horizontal subsystem (8): ``xdot_o = A_o x_o + B_o u_oc``, inner loop assumed ideal.
 
     Returns
@@ -112,7 +113,9 @@ def outer_model(params: VehicleParams = NOMINAL) -> tuple[np.ndarray, np.ndarray
     return A, B
 
 
-def outer_augmented(params: VehicleParams = NOMINAL) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def outer_augmented(
+    params: VehicleParams = NOMINAL
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Integral-augmented outer model (9), exactly as printed in the paper.
 
     ``xdot_eo = A_eo x_eo + B_eo u_oc + B_r r`` with ``x_eo = [x, y, xdot, ydot, e_ix, e_iy]``,
@@ -137,7 +140,7 @@ def outer_augmented(params: VehicleParams = NOMINAL) -> tuple[np.ndarray, np.nda
     return A, B, Br
 
 
-def zoh(A: object, B: object, Ts: float) -> tuple[np.ndarray, np.ndarray]:
+def zoh(A: object, B: object, Ts: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Zero-order-hold discretization ``(A, B) -> (A_d, B_d)`` at sample time ``Ts``.
 
     Uses :func:`control.c2d` (method ``'zoh'``, i.e. the matrix exponential of the augmented
