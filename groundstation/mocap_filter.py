@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from typing import NamedTuple
+from typing import NamedTuple, Protocol
 
 from protocol.messages import MOCAP_POS_MAX
 
@@ -45,6 +45,24 @@ class Good(NamedTuple):
     x: float
     y: float
     z: float
+
+
+class GateConfig(Protocol):
+    """What :meth:`MocapFilter.from_config` reads (:class:`groundstation.config.DroneConfig`
+    has it)."""
+
+    @property
+    def fresh_max(self) -> float: ...
+    @property
+    def stale_hold(self) -> float: ...
+    @property
+    def stale_land(self) -> float: ...
+    @property
+    def gate_speed(self) -> float: ...
+    @property
+    def gate_margin(self) -> float: ...
+    @property
+    def relock_frames(self) -> int: ...
 
 
 class MocapFilter:
@@ -90,15 +108,15 @@ class MocapFilter:
         self._arrivals: deque[float] = deque()
 
     @classmethod
-    def from_config(cls, d: object) -> MocapFilter:
+    def from_config(cls, d: GateConfig) -> MocapFilter:
         """From a :class:`groundstation.config.DroneConfig`."""
         return cls(
-            fresh_max=d.fresh_max,  # type: ignore[attr-defined]
-            stale_hold=d.stale_hold,  # type: ignore[attr-defined]
-            stale_land=d.stale_land,  # type: ignore[attr-defined]
-            gate_speed=d.gate_speed,  # type: ignore[attr-defined]
-            gate_margin=d.gate_margin,  # type: ignore[attr-defined]
-            relock_frames=d.relock_frames,  # type: ignore[attr-defined]
+            fresh_max=d.fresh_max,
+            stale_hold=d.stale_hold,
+            stale_land=d.stale_land,
+            gate_speed=d.gate_speed,
+            gate_margin=d.gate_margin,
+            relock_frames=d.relock_frames,
         )
 
     def _check(self, a: Good, b: Good) -> str:

@@ -25,9 +25,13 @@ increment is skipped (the integrator is frozen on that axis for that tick).
 from __future__ import annotations
 
 import math
-from typing import Any, NamedTuple
+from collections.abc import Iterable
+from typing import TYPE_CHECKING, NamedTuple, Protocol
 
 from mambo import paper
+
+if TYPE_CHECKING:
+    from mambo.design.smith_predictor import FSPDesign
 
 
 class OuterOutput(NamedTuple):
@@ -43,7 +47,17 @@ class OuterOutput(NamedTuple):
     """Position fed to the controller on y (m)."""
 
 
-def _gain_rows(K: Any) -> tuple[tuple[float, ...], tuple[float, ...]]:
+class OuterGains(Protocol):
+    """What :class:`OuterLoop` needs of a design (:class:`mambo.design.outer_lqr.OuterDesign`
+    is one); ``delta`` and ``Ts`` are read when present (defaults: the paper's)."""
+
+    @property
+    def K(self) -> Iterable[Iterable[float]]:
+        """The 2x6 discrete gain on [x, y, xdot, ydot, e_ix, e_iy], rows (phi_r, theta_r)."""
+        ...
+
+
+def _gain_rows(K: Iterable[Iterable[float]]) -> tuple[tuple[float, ...], tuple[float, ...]]:
     rows = [tuple(float(v) for v in row) for row in K]
     if len(rows) != 2 or any(len(r) != 6 for r in rows):
         raise ValueError(f"outer design K must be 2x6, got {len(rows)}x{len(rows[0]) if rows else 0}")
@@ -61,7 +75,7 @@ class _Predictor:
 
     __slots__ = ("_ch", "_u")
 
-    def __init__(self, fsp: Any) -> None:
+    def __init__(self, fsp: FSPDesign) -> None:
         from mambo.design.smith_predictor import FSPChannel
 
         self._ch = FSPChannel(fsp)
@@ -97,7 +111,12 @@ class OuterLoop:
     )
 
     def __init__(
-        self, design: Any, fsp: Any | None = None, *, tilt_max: float, fsp_y: Any | None = None
+        self,
+        design: OuterGains,
+        fsp: FSPDesign | None = None,
+        *,
+        tilt_max: float,
+        fsp_y: FSPDesign | None = None,
     ) -> None:
         if not (isinstance(tilt_max, (int, float)) and math.isfinite(tilt_max) and tilt_max > 0):
             raise ValueError(f"tilt_max must be a positive number of rad, got {tilt_max!r}")
@@ -159,14 +178,14 @@ class OuterLoop:
         self._eix = self._eiy = 0.0
         self._first = True
         self._px = self._py = 0.0
-        if self._fx is not None:
+        if self._fx is not None and self._fy is not None:
             self._fx.reset(0.0 if x is None else x)
-            self._fy.reset(0.0 if y is None else y)  # type: ignore[union-attr]
-        if None not in (x, y, x_ref, y_ref):
+            self._fy.reset(0.0 if y is None else y)
+        if x is not None and y is not None and x_ref is not None and y_ref is not None:
             k0, k1 = self._k0, self._k1
             d = self.delta
-            s0 = x - d * x_ref  # type: ignore[operator]
-            s1 = y - d * y_ref  # type: ignore[operator]
+            s0 = x - d * x_ref
+            s1 = y - d * y_ref
             # solve K[:, 4:6] e = -K[:, 0:2] s
             b0 = -(k0[0] * s0 + k0[1] * s1)
             b1 = -(k1[0] * s0 + k1[1] * s1)
@@ -186,9 +205,9 @@ class OuterLoop:
         :meth:`sent` once it really went out (e.g. after a successful encode). If it never
         does, the predictor assumes the drone kept the previous command (what the drone's
         jitter buffer does on a missing command)."""
-        if self._fx is not None:
+        if self._fx is not None and self._fy is not None:
             px = self._fx.predict(x_meas)
-            py = self._fy.predict(y_meas)  # type: ignore[union-attr]
+            py = self._fy.predict(y_meas)
         else:
             px, py = x_meas, y_meas
         if self._first:
@@ -244,9 +263,9 @@ class OuterLoop:
 
     def sent(self, phi_r: float, theta_r: float) -> None:
         """Record (phi_r, theta_r) as the command really sent this tick (predictor input)."""
-        if self._fx is not None:
+        if self._fx is not None and self._fy is not None:
             self._fx.sent(theta_r)
-            self._fy.sent(phi_r)  # type: ignore[union-attr]
+            self._fy.sent(phi_r)
 
     def override(
         self, x_meas: float, y_meas: float, phi_r: float, theta_r: float, *, commit: bool = True
@@ -254,9 +273,9 @@ class OuterLoop:
         """A tick where the station sends (phi_r, theta_r) itself (level hover, landing):
         the predictor and derivative memory advance with the command really sent, the
         integrators are frozen. ``commit``: as in :meth:`step`."""
-        if self._fx is not None:
+        if self._fx is not None and self._fy is not None:
             px = self._fx.predict(x_meas)
-            py = self._fy.predict(y_meas)  # type: ignore[union-attr]
+            py = self._fy.predict(y_meas)
             if commit:
                 self.sent(phi_r, theta_r)
         else:

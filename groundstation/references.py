@@ -31,7 +31,7 @@ import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Protocol
 
 from mambo import paper as _paper
 from mambo.errors import ConfigError
@@ -40,7 +40,15 @@ MAX_FILE_BYTES = 1_000_000
 """Scenario files larger than this (1 MB) are refused."""
 
 
-def _finite(v: Any, key: str) -> float:
+class Volume(Protocol):
+    """What :meth:`Scenario.check_volume` needs (:class:`groundstation.config.Volume` has it)."""
+
+    def why_outside(self, x: float, y: float, z: float) -> str | None:
+        """Why (x, y, z) is outside the volume, or None/'' when inside."""
+        ...
+
+
+def _finite(v: object, key: str) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise ConfigError(key, f"must be a number, got {v!r}")
     f = float(v)
@@ -91,7 +99,7 @@ class Scenario:
         a = (t - p[0]) / (q[0] - p[0])
         return (p[1] + a * (q[1] - p[1]), p[2] + a * (q[2] - p[2]), p[3] + a * (q[3] - p[3]))
 
-    def check_volume(self, volume: Any) -> None:
+    def check_volume(self, volume: Volume) -> None:
         """Raise ConfigError naming the first point outside ``volume`` (a config.Volume)."""
         for i, (_t, x, y, z) in enumerate(self.points):
             why = volume.why_outside(x, y, z)
@@ -158,7 +166,7 @@ class Scenario:
         raw = data.get("point")
         if not isinstance(raw, list) or not raw:
             raise ConfigError("scenario.point", "needs a list of [[point]] tables")
-        pts = []
+        pts: list[tuple[float, float, float, float]] = []
         for i, item in enumerate(raw):
             if not isinstance(item, dict):
                 raise ConfigError(f"scenario.point[{i}]", "must be a table")
@@ -168,17 +176,16 @@ class Scenario:
             for k in ("t", "x", "y"):
                 if k not in item:
                     raise ConfigError(f"scenario.point[{i}].{k}", "missing")
-            pts.append(
-                tuple(
-                    _finite(item.get(k, z0), f"scenario.point[{i}].{k}") for k in ("t", "x", "y", "z")
-                )
+            t, x, y, z = (
+                _finite(item.get(k, z0), f"scenario.point[{i}].{k}") for k in ("t", "x", "y", "z")
             )
+            pts.append((t, x, y, z))
         kind = data.get("kind", "step")
-        return cls(tuple(pts), kind, str(data.get("name", p.stem)))  # type: ignore[arg-type]
+        return cls(tuple(pts), kind, str(data.get("name", p.stem)))
 
     @classmethod
     def _from_csv(cls, p: Path, text: str, z_default: float) -> Scenario:
-        pts = []
+        pts: list[tuple[float, float, float, float]] = []
         rows = [r for r in csv.reader(text.splitlines()) if r and not r[0].lstrip().startswith("#")]
         if rows and rows[0] and rows[0][0].strip().lower() == "t":
             rows = rows[1:]
@@ -192,10 +199,11 @@ class Scenario:
                 raise ConfigError(f"{p.name}:row {i + 1}", f"not a number: {exc}") from exc
             if len(vals) == 3:
                 vals.append(z_default)
-            pts.append(tuple(_finite(v, f"{p.name}:row {i + 1}") for v in vals))
+            t, x, y, z = (_finite(v, f"{p.name}:row {i + 1}") for v in vals)
+            pts.append((t, x, y, z))
         if not pts:
             raise ConfigError(p.name, "no points")
-        return cls(tuple(pts), "step", p.stem)  # type: ignore[arg-type]
+        return cls(tuple(pts), "step", p.stem)
 
 
 class References:
