@@ -22,7 +22,7 @@ on-time command is applied at the first tick at or after its ``t_apply`` (error 
 * missing: when the slot of seq k passes without it, k is recovered from the ``history`` of a
   later packet that arrived in time (RFC 2198 style redundancy), else the previous setpoint
   is held (``on_missing="hold"``) or the attitude is levelled (``on_missing="level"``), and
-  the returned setpoint is flagged ``"held"``;
+  the returned setpoint is flagged ``SetpointStatus.HELD``;
 * duplicates and reordering are handled by sequence number.
 """
 
@@ -35,9 +35,14 @@ from dataclasses import dataclass, field
 from mambo.errors import ConfigError
 from mambo.paper import T_s_i, T_s_o
 
-from .messages import MAX_HISTORY, Command
+from .auth import MAX_HISTORY
+from .messages import Command
+from .vocab import CommandFlags, SetpointStatus
 
-STATUSES = ("fresh", "recovered", "held", "none")
+STATUSES = tuple(SetpointStatus)
+"""Every Setpoint.status (kept for callers of the tuple; use SetpointStatus)."""
+_FRESH, _RECOVERED = SetpointStatus.FRESH, SetpointStatus.RECOVERED
+_HELD, _NONE = SetpointStatus.HELD, SetpointStatus.NONE
 
 
 @dataclass(frozen=True, slots=True)
@@ -52,13 +57,13 @@ class Setpoint:
     """Altitude reference (m) or None if never given."""
     seq: int
     """Sequence number of the command this setpoint comes from (-1: none yet)."""
-    status: str
-    """"fresh" (received in time) | "recovered" (from redundancy) | "held" (the slot of the
-    next command passed without it: previous setpoint kept) | "none" (nothing received)."""
+    status: SetpointStatus
+    """FRESH (received in time) | RECOVERED (from redundancy) | HELD (the slot of the
+    next command passed without it: previous setpoint kept) | NONE (nothing received)."""
     t_apply: float
     """Drone-clock instant (s) at which this setpoint was scheduled to take effect."""
-    flags: int = 0
-    """FLAG_* bits of the command in force (for "recovered": those of the packet carrying it)."""
+    flags: CommandFlags = CommandFlags(0)
+    """Mode bits of the command in force (for RECOVERED: those of the packet carrying it)."""
     age: float = 0.0
     """now - t_apply (s): how long this setpoint has been in force."""
 
@@ -311,7 +316,7 @@ class JitterBuffer:
         self.stats = JitterStats()
         self._pending: dict[int, tuple[Command, float]] = {}
         self._next: int | None = None
-        self._sp = Setpoint(0.0, 0.0, None, -1, "none", -math.inf)
+        self._sp = Setpoint(0.0, 0.0, None, -1, _NONE, -math.inf)
         self._ref: tuple[int, float] | None = None  # (seq, t_send) of the last command taken
         self._done: deque[int] = deque(maxlen=512)
         self._done_set: set[int] = set()
@@ -423,7 +428,7 @@ class JitterBuffer:
                     now,
                     k,
                     cmd.t_send,
-                    Setpoint(cmd.phi_r, cmd.theta_r, cmd.z_r, k, "fresh", ta, cmd.flags),
+                    Setpoint(cmd.phi_r, cmd.theta_r, cmd.z_r, k, _FRESH, ta, cmd.flags),
                 )
                 continue
             later = sorted(j for j in pend if j > k)
@@ -457,7 +462,7 @@ class JitterBuffer:
                 phi, theta = rec.history[rec.seq - k - 1]
                 st.recovered += 1
                 self._take(
-                    now, k, s_k, Setpoint(phi, theta, rec.z_r, k, "recovered", ta, rec.flags)
+                    now, k, s_k, Setpoint(phi, theta, rec.z_r, k, _RECOVERED, ta, rec.flags)
                 )
                 continue
             if ta > now:  # k itself may still arrive in time: declared missing only at ta
@@ -469,15 +474,15 @@ class JitterBuffer:
             holding = True
             break
         sp = self._sp
-        if sp.status == "none":
-            return Setpoint(sp.phi_r, sp.theta_r, sp.z_r, sp.seq, "none", sp.t_apply, sp.flags, 0.0)
+        if sp.status == _NONE:
+            return Setpoint(sp.phi_r, sp.theta_r, sp.z_r, sp.seq, _NONE, sp.t_apply, sp.flags, 0.0)
         if holding or (
             self._next is not None and self._next not in pend and self._slot_passed(now)
         ):
             st.held += 1
             phi, theta = (sp.phi_r, sp.theta_r) if self.on_missing == "hold" else (0.0, 0.0)
             return Setpoint(
-                phi, theta, sp.z_r, sp.seq, "held", sp.t_apply, sp.flags, now - sp.t_apply
+                phi, theta, sp.z_r, sp.seq, _HELD, sp.t_apply, sp.flags, now - sp.t_apply
             )
         return Setpoint(
             sp.phi_r, sp.theta_r, sp.z_r, sp.seq, sp.status, sp.t_apply, sp.flags, now - sp.t_apply

@@ -7,9 +7,10 @@ import math
 import numpy as np
 
 from mambo.paper import T_s_i, T_s_o
+from protocol.auth import CommandCodec
 from protocol.jitter_buffer import JitterBuffer
 from protocol.link import LinkConfig, LinkModel
-from protocol.messages import Command, CommandCodec
+from protocol.messages import Command
 
 
 def phi_of(k: int) -> float:

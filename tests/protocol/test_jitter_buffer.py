@@ -12,9 +12,10 @@ from protocol_sim import phi_of, simulate, theta_of
 
 from mambo.errors import ConfigError
 from mambo.paper import T_s_i, T_s_o
+from protocol.auth import quantize
 from protocol.jitter_buffer import STATUSES, ClockEstimator, JitterBuffer
 from protocol.link import LinkConfig
-from protocol.messages import Command, quantize
+from protocol.messages import Command
 
 WARMUP = 5.0  # s of ground time excluded: the floor of the delay must first be sampled
 
@@ -198,7 +199,7 @@ def test_clock_estimator_skew_under_heavy_jitter():
 
 
 def test_ground_restart_resyncs_after_consistent_new_stream():
-    from protocol.messages import initial_seq
+    from protocol.auth import initial_seq
 
     jb = JitterBuffer(0.06)
     ev = _stream(100)

@@ -11,8 +11,9 @@ from scipy import stats as sps
 
 from mambo.errors import ConfigError
 from mambo.paper import T_s_i, T_s_o
+from protocol.auth import CommandCodec
 from protocol.link import PARETO_SHAPE, LinkConfig, LinkModel, overload_experiment
-from protocol.messages import Command, CommandCodec
+from protocol.messages import Command
 
 N = 120_000
 PERIOD = 0.001

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import random
+import typing
 
 import msgpack
 import pytest
@@ -12,23 +13,27 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from mambo.errors import AuthError, ConfigError, ProtocolError
+from protocol import auth as A
 from protocol import messages as M
-from protocol.messages import (
-    Command,
+from protocol import wire as W
+from protocol.auth import (
     CommandCodec,
-    DroneTelemetry,
-    MessageDecoder,
-    MocapFrame,
     OperatorCodec,
-    OperatorReply,
-    OperatorRequest,
     ReplayWindow,
-    StationTelemetry,
-    decode_message,
-    encode_message,
     generate_key,
     quantize,
 )
+from protocol.messages import (
+    Command,
+    DroneTelemetry,
+    MocapFrame,
+    OperatorReply,
+    OperatorRequest,
+    StationTelemetry,
+)
+from protocol.schema import Real
+from protocol.vocab import FLAGS_ALL, CommandFlags, Op
+from protocol.wire import MessageDecoder, decode_message, encode_message
 
 KEY = bytes(range(32))
 FAST = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -50,8 +55,8 @@ commands = st.builds(
     phi_r=angle,
     theta_r=angle,
     z_r=st.one_of(st.none(), st.floats(-5.0, 30.0, allow_nan=False)),
-    flags=st.integers(0, M.FLAGS_ALL),
-    history=st.lists(st.tuples(angle, angle), max_size=M.MAX_HISTORY).map(tuple),
+    flags=st.integers(0, FLAGS_ALL),
+    history=st.lists(st.tuples(angle, angle), max_size=A.MAX_HISTORY).map(tuple),
 )
 
 
@@ -78,15 +83,21 @@ mocaps = st.one_of(
     st.builds(MocapFrame, seq=u32, t=anyfloat, x=anyfloat, y=anyfloat, z=anyfloat,
               qw=anyfloat, qx=anyfloat, qy=anyfloat, qz=anyfloat, valid=st.just(False)),
 )  # fmt: skip
+def _floats(cls: type) -> list[str]:
+    """The telemetry float fields (NaN/inf allowed) of a message class."""
+    hints = typing.get_type_hints(cls, include_extras=True)
+    return [n for n, h in hints.items() if Real(finite=False) in getattr(h, "__metadata__", ())]
+
+
 drone_tel = st.builds(
-    DroneTelemetry, *([anyfloat] * 1), mode=short_text, **{n: anyfloat for n in M._DT_FLOATS[1:]},
+    DroneTelemetry, mode=short_text, **{n: anyfloat for n in _floats(DroneTelemetry)},
     link=st.dictionaries(keys, numbers, max_size=8), extra=st.dictionaries(keys, scalar, max_size=8),
 )  # fmt: skip
 station_tel = st.builds(
-    StationTelemetry, **{n: anyfloat for n in M._ST_FLOATS}, seq=u32, late_ms=anyfloat,
+    StationTelemetry, **{n: anyfloat for n in _floats(StationTelemetry)}, seq=u32,
     mode=short_text, extra=st.dictionaries(keys, scalar, max_size=8),
 )  # fmt: skip
-requests = st.builds(OperatorRequest, seq=u32, t=finite, op=st.sampled_from(sorted(M.OPS)),
+requests = st.builds(OperatorRequest, seq=u32, t=finite, op=st.sampled_from(list(Op)),
                      args=st.dictionaries(keys, arg_value, max_size=6))  # fmt: skip
 replies = st.builds(
     OperatorReply,
@@ -103,21 +114,21 @@ replies = st.builds(
 
 def test_command_sizes_printed():
     c0 = CommandCodec("d1", KEY)
-    worst = Command(2**32 - 1, 429_000.0, -0.5, 0.5, None, M.FLAGS_ALL)
-    worst_z = Command(2**32 - 1, 429_000.0, -0.5, 0.5, 29.5, M.FLAGS_ALL)
-    typical = Command(1234, 12.34, 0.05, -0.02, 1.0, M.FLAG_ARM)
+    worst = Command(2**32 - 1, 429_000.0, -0.5, 0.5, None, FLAGS_ALL)
+    worst_z = Command(2**32 - 1, 429_000.0, -0.5, 0.5, 29.5, FLAGS_ALL)
+    typical = Command(1234, 12.34, 0.05, -0.02, 1.0, CommandFlags.ARM)
     body, body_z, body_t = len(c0.body(worst)), len(c0.body(worst_z)), len(c0.body(typical))
     assert body <= 24 and body_z <= 24
-    assert len(c0.encode(worst_z)) == body_z + M.MAC_LEN
+    assert len(c0.encode(worst_z)) == body_z + A.MAC_LEN
     rows = [("worst, no z_r", body), ("worst, with z_r", body_z), ("typical", body_t)]
     for r in (1, 2, 3):
         c = CommandCodec("d1", KEY, history=r)
         for k in range(r + 1):
-            pkt = c.encode(Command(2**32 - 1 - r + k, 429_000.0, -0.5, 0.5, 29.5, M.FLAGS_ALL))
-        rows.append((f"worst, with z_r, history={r}", len(pkt) - M.MAC_LEN))
+            pkt = c.encode(Command(2**32 - 1 - r + k, 429_000.0, -0.5, 0.5, 29.5, FLAGS_ALL))
+        rows.append((f"worst, with z_r, history={r}", len(pkt) - A.MAC_LEN))
     print("\ncommand packet sizes (bytes): payload / with 8-byte MAC")
     for name, n in rows:
-        print(f"  {name:32s} {n:3d} / {n + M.MAC_LEN:3d}")
+        print(f"  {name:32s} {n:3d} / {n + A.MAC_LEN:3d}")
 
 
 @FAST
@@ -128,8 +139,8 @@ def test_command_round_trip(cmd):
     data = enc.encode(cmd)
     out = dec.decode(data)
     assert out == quantize(cmd)
-    assert abs(out.phi_r - cmd.phi_r) <= M.ANGLE_LSB / 2 + 1e-12
-    assert abs(out.t_send - cmd.t_send) <= max(M.TIME_LSB / 2 + 1e-9, 1e-9 * cmd.t_send)
+    assert abs(out.phi_r - cmd.phi_r) <= A.ANGLE_LSB / 2 + 1e-12
+    assert abs(out.t_send - cmd.t_send) <= max(A.TIME_LSB / 2 + 1e-9, 1e-9 * cmd.t_send)
     assert enc.encode(out) == data  # quantisation is idempotent
     assert dec.stats.accepted == 1
 
@@ -321,7 +332,7 @@ def _mutations(valid: list) -> st.SearchStrategy:
 
 
 def _sign(body: bytes) -> bytes:
-    return body + M._mac(KEY, CommandCodec.DOMAIN, b"d1", body)
+    return body + A.mac(KEY, CommandCodec.DOMAIN, b"d1", body)
 
 
 VALID_CMD = msgpack.unpackb(
@@ -441,9 +452,9 @@ def test_unexpected_exceptions_become_counted_protocol_errors(monkeypatch):
     op = OperatorCodec("d1", KEY)
     good_req = op.encode(SAMPLES[OperatorRequest])
     good_cmd = CommandCodec("d1", KEY).encode(Command(1, 0.5, 0.1, 0.0))
-    monkeypatch.setitem(M._VALIDATORS, MocapFrame, (M.TYPE_MOCAP, 10, _boom))
-    monkeypatch.setitem(M._VALIDATORS, OperatorRequest, (M.TYPE_OPERATOR_REQUEST, 4, _boom))
-    monkeypatch.setattr(M, "_dq_angle", _boom)
+    for cls in (MocapFrame, OperatorRequest):
+        monkeypatch.setitem(W._SCHEMAS, cls, dataclasses.replace(W._SCHEMAS[cls], decode=_boom))
+    monkeypatch.setattr(A, "_dq_angle", _boom)
     with pytest.raises(ProtocolError, match="ZeroDivisionError"):
         decode_message(MocapFrame, good_frame)
     dec = MessageDecoder(MocapFrame)
@@ -466,7 +477,7 @@ def test_unexpected_exceptions_become_counted_protocol_errors(monkeypatch):
 
 def test_oversized_and_non_bytes():
     dec = MessageDecoder(DroneTelemetry)
-    for bad in (b"\x00" * (M.MAX_MESSAGE_BYTES + 1), "text", None, 12):
+    for bad in (b"\x00" * (W.MAX_MESSAGE_BYTES + 1), "text", None, 12):
         with pytest.raises(ProtocolError):
             dec.decode(bad)
     cdec = CommandCodec("d1", KEY)
@@ -499,9 +510,9 @@ def test_initial_seq_period_is_the_papers_outer_period():
 
     from mambo import paper
 
-    assert inspect.signature(M.initial_seq).parameters["period"].default is paper.T_s_o
-    assert M.initial_seq(1.8e9) == int(1.8e9 // 0.030) & M.SEQ_MAX  # value unchanged
-    assert M.initial_seq(1.8e9 + paper.T_s_o) == M.initial_seq(1.8e9) + 1
+    assert inspect.signature(A.initial_seq).parameters["period"].default is paper.T_s_o
+    assert A.initial_seq(1.8e9) == int(1.8e9 // 0.030) & M.SEQ_MAX  # value unchanged
+    assert A.initial_seq(1.8e9 + paper.T_s_o) == A.initial_seq(1.8e9) + 1
 
 
 def test_session_clock_keeps_t_send_compact_on_a_long_uptime_host():
@@ -510,15 +521,15 @@ def test_session_clock_keeps_t_send_compact_on_a_long_uptime_host():
     t0 = boot + 3.25  # station started then
     now = t0 + 12.34
     raw = codec.encode(Command(1234, now, 0.1, -0.1, 1.0))  # raw monotonic: float64 fallback
-    rel = M.session_clock(now, t0)
+    rel = A.session_clock(now, t0)
     assert rel == pytest.approx(12.34)
     compact = codec.encode(Command(1235, rel, 0.1, -0.1, 1.0))
     assert len(raw) == len(compact) + 4 and len(compact) == 28
     dec = CommandCodec("d1", KEY)
     assert dec.decode(raw).t_send == now  # the fallback is exact (float64)
-    assert abs(dec.decode(compact).t_send - rel) <= M.TIME_LSB / 2
-    assert M.session_clock(t0 - 1e-6, t0) == 0.0  # never negative
-    limit = M.TIME_INT_MAX * M.TIME_LSB
+    assert abs(dec.decode(compact).t_send - rel) <= A.TIME_LSB / 2
+    assert A.session_clock(t0 - 1e-6, t0) == 0.0  # never negative
+    limit = A.TIME_INT_MAX * A.TIME_LSB
     assert len(codec.body(Command(1, limit, 0.0, 0.0))) + 4 == len(
         codec.body(Command(1, limit + 1e-3, 0.0, 0.0))
     )

@@ -13,18 +13,16 @@ from collections.abc import Iterator
 
 import pytest
 
+from protocol.auth import CommandCodec, OperatorCodec
 from protocol.messages import (
     Command,
-    CommandCodec,
     DroneTelemetry,
     MocapFrame,
-    OperatorCodec,
     OperatorReply,
     OperatorRequest,
     StationTelemetry,
-    decode_message,
-    encode_message,
 )
+from protocol.wire import decode_message, encode_message
 
 KEY = bytes(range(32))
 NAN, INF = math.nan, math.inf

@@ -20,8 +20,9 @@ import pytest
 import zenoh
 
 from mambo.errors import AuthError, ProtocolError
+from protocol.auth import CommandCodec, generate_key
 from protocol.keys import KeySpace
-from protocol.messages import Command, CommandCodec, generate_key
+from protocol.messages import Command
 from protocol.zenoh_transport import (
     AsyncQueryable,
     AsyncSubscriber,

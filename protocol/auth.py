@@ -1,0 +1,431 @@
+"""Authentication and the authenticated codecs: MAC, replay window, the command's compact
+fixed-point layout (:class:`CommandCodec`) and operator requests (:class:`OperatorCodec`).
+
+Pure: no clock, no I/O, no global mutable state. Decoding raises only
+:class:`mambo.errors.ProtocolError` or its subclass :class:`mambo.errors.AuthError` (MAC or
+replay), counts every rejection, and never logs or shows a key.
+
+Command wire form (``docs/protocol.md`` section 2): ``body || tag`` with ``body`` the msgpack
+array ``[VERSION, seq, t, phi, theta, z_or_nil, flags, h1_phi, h1_theta, h2_phi, ...]`` and
+``tag`` = BLAKE2b-64 keyed with the drone key over ``len(id) || id || body``. Fixed point:
+
+======== ================================================ =================================
+field    wire                                             range
+======== ================================================ =================================
+seq      uint                                             0 .. SEQ_MAX
+t_send   uint in TIME_LSB (0.1 ms), or float64 (s)        >= 0, finite; int while
+                                                          round(t / TIME_LSB) <= TIME_INT_MAX
+phi_r    int in ANGLE_LSB (1e-4 rad)                      abs <= ANGLE_MAX (0.5 rad)
+theta_r  int in ANGLE_LSB                                 abs <= ANGLE_MAX
+z_r      nil, or int in ALT_LSB (1 mm)                    Z_MIN .. Z_MAX (-5 .. 30 m)
+flags    uint (CommandFlags bits)                         0 .. FLAGS_ALL
+history  pairs of int in ANGLE_LSB (phi, theta)           at most MAX_HISTORY pairs
+======== ================================================ =================================
+"""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+import math
+import secrets
+
+import msgpack
+
+from mambo import paper
+from mambo.errors import AuthError, ConfigError, ProtocolError
+
+from .messages import SEQ_MAX, Command, OperatorRequest
+from .vocab import FLAGS_ALL, CommandFlags
+from .wire import (
+    MAX_MESSAGE_BYTES,
+    VERSION,
+    CodecStats,
+    decode_message,
+    encode_message,
+    unexpected,
+    unpack,
+)
+
+MAC_LEN = 8
+"""Bytes of the truncated keyed BLAKE2b tag appended to commands and operator requests."""
+
+MAX_COMMAND_BYTES = 256
+"""Commands longer than this are rejected before any parsing."""
+MAX_HISTORY = 8
+"""Maximum number of redundant past commands carried in one command packet."""
+
+# --- command fixed-point layout (docs/protocol.md) ------------------------------------------
+ANGLE_LSB = 1e-4
+"""Resolution of phi_r, theta_r on the wire (rad per count); int16 range."""
+ALT_LSB = 1e-3
+"""Resolution of z_r on the wire (m per count)."""
+TIME_LSB = 1e-4
+"""Resolution of t_send on the wire when sent as an integer (s per count)."""
+TIME_INT_MAX = 2**32 - 1
+"""t_send values with round(t_send / TIME_LSB) > this (t_send > 429 496.7295 s) are sent as
+float64 instead (+4 bytes): use a session-relative clock, see :func:`session_clock`."""
+ANGLE_MAX = 0.5
+"""|phi_r|, |theta_r| limit (rad)."""
+Z_MIN, Z_MAX = -5.0, 30.0
+"""Accepted altitude reference range (m)."""
+
+_ANGLE_Q = round(ANGLE_MAX / ANGLE_LSB)
+_Z_Q_MIN, _Z_Q_MAX = round(Z_MIN / ALT_LSB), round(Z_MAX / ALT_LSB)
+_FLAGS = tuple(CommandFlags(v) for v in range(FLAGS_ALL + 1))
+"""CommandFlags of every valid wire value (decoding indexes this instead of calling the
+enum, which is ~20 times slower)."""
+
+
+# ============================================================================================
+# keys, MAC, clocks
+# ============================================================================================
+
+
+def _check_key(key: bytes) -> bytes:
+    if not isinstance(key, bytes | bytearray) or not 16 <= len(key) <= 64:
+        raise ConfigError("key", "must be 16..64 bytes (BLAKE2b key)")
+    return bytes(key)
+
+
+def _drone_id_bytes(drone_id: str) -> bytes:
+    if not isinstance(drone_id, str) or not 1 <= len(drone_id.encode()) <= 64:
+        raise ConfigError("drone_id", "must be a non-empty str of <= 64 bytes")
+    return drone_id.encode()
+
+
+def mac(key: bytes, domain: bytes, drone_id: bytes, body: bytes) -> bytes:
+    """The MAC_LEN-byte keyed BLAKE2b tag (personalisation ``domain``) over
+    ``len(drone_id) || drone_id || body``."""
+    h = hashlib.blake2b(key=key, digest_size=MAC_LEN, person=domain)
+    h.update(len(drone_id).to_bytes(1, "big"))
+    h.update(drone_id)
+    h.update(body)
+    return h.digest()
+
+
+def session_clock(t: float, t0: float) -> float:
+    """The ``Command.t_send`` to use for a command sent at local clock ``t`` (s) by a sender
+    whose session started at ``t0`` (same clock, e.g. both ``time.monotonic()``):
+    ``max(0, t - t0)``. Keeps t_send in the compact integer wire form (< 429 496.7295 s)
+    for ~4.97 days of session, however long the host has been up."""
+    return max(0.0, t - t0)
+
+
+def initial_seq(wall_time: float, period: float = paper.T_s_o) -> int:
+    """First command seq for a ground station started at Unix time ``wall_time`` (s):
+    ``floor(wall_time / period) mod 2^32``. A restarted station then continues above every
+    seq it used before (as long as the wall clock does not go back), so the drone's replay
+    window never has to be reset (wraps after ~4 years at 30 ms)."""
+    return int(wall_time // period) & SEQ_MAX
+
+
+def generate_key() -> bytes:
+    """A fresh random 32-byte per-drone key (for tests and demos; never commit keys)."""
+    return secrets.token_bytes(32)
+
+
+class ReplayWindow:
+    """RFC 4303 (IPsec ESP) style anti-replay sliding window over uint32 sequence numbers.
+
+    ``accept(seq)`` returns True exactly once per sequence number that is newer than
+    ``highest - size``; it updates the window only on acceptance, so call it only after the
+    MAC has been verified. Pure state, no clock.
+    """
+
+    __slots__ = ("size", "highest", "_mask")
+
+    def __init__(self, size: int = 64) -> None:
+        if size < 1:
+            raise ConfigError("size", "replay window size must be >= 1")
+        self.size = size
+        self.highest: int | None = None
+        self._mask = 0  # bit i set <=> seq (highest - i) already seen
+
+    def check(self, seq: int) -> bool:
+        """Would ``seq`` be accepted? (does not update)"""
+        if self.highest is None or seq > self.highest:
+            return True
+        diff = self.highest - seq
+        return diff < self.size and not (self._mask >> diff) & 1
+
+    def accept(self, seq: int) -> bool:
+        """Accept ``seq`` (True) or reject it as a replay/too old (False)."""
+        if self.highest is None:
+            self.highest, self._mask = seq, 1
+            return True
+        if seq > self.highest:
+            shift = seq - self.highest
+            self._mask = (
+                ((self._mask << shift) | 1) & ((1 << self.size) - 1) if shift < self.size else 1
+            )
+            self.highest = seq
+            return True
+        diff = self.highest - seq
+        if diff >= self.size or (self._mask >> diff) & 1:
+            return False
+        self._mask |= 1 << diff
+        return True
+
+    def reset(self) -> None:
+        """Forget everything (e.g. when the peer's liveliness token reappears)."""
+        self.highest, self._mask = None, 0
+
+
+# ============================================================================================
+# command fixed point
+# ============================================================================================
+
+
+def _int(v: object, name: str, lo: int, hi: int) -> int:
+    if type(v) is not int:
+        raise ProtocolError(f"{name}: expected int, got {type(v).__name__}")
+    if not lo <= v <= hi:
+        raise ProtocolError(f"{name}: {v} out of range [{lo}, {hi}]")
+    return v
+
+
+def _float(v: object, name: str) -> float:
+    """A finite float (an int is accepted)."""
+    if type(v) is int:
+        x = float(v)
+    elif type(v) is float:
+        x = v
+    else:
+        raise ProtocolError(f"{name}: expected float, got {type(v).__name__}")
+    if not math.isfinite(x):
+        raise ProtocolError(f"{name}: not finite")
+    return x
+
+
+def _q_angle(v: object, name: str) -> int:
+    x = _float(v, name)
+    if abs(x) > ANGLE_MAX:
+        raise ProtocolError(f"{name}: |{x}| > {ANGLE_MAX} rad")
+    return round(x / ANGLE_LSB)
+
+
+def _dq_angle(v: object, name: str) -> float:
+    if type(v) is not int:
+        raise ProtocolError(f"{name}: expected int, got {type(v).__name__}")
+    if not -_ANGLE_Q <= v <= _ANGLE_Q:
+        raise ProtocolError(f"{name}: {v} out of range [{-_ANGLE_Q}, {_ANGLE_Q}]")
+    return v * ANGLE_LSB
+
+
+def _q_flags(v: object) -> int:
+    if type(v) is not CommandFlags and type(v) is not int:  # not bool
+        raise ProtocolError(f"flags: expected int, got {type(v).__name__}")
+    if not 0 <= v <= FLAGS_ALL:
+        raise ProtocolError(f"flags: {int(v)} out of range [0, {int(FLAGS_ALL)}]")
+    return int(v)
+
+
+def quantize(cmd: Command) -> Command:
+    """The command as the receiver will see it (fixed-point rounding applied)."""
+    tq = round(cmd.t_send / TIME_LSB)
+    return Command(
+        cmd.seq,
+        tq * TIME_LSB if tq <= TIME_INT_MAX else cmd.t_send,
+        round(cmd.phi_r / ANGLE_LSB) * ANGLE_LSB,
+        round(cmd.theta_r / ANGLE_LSB) * ANGLE_LSB,
+        None if cmd.z_r is None else round(cmd.z_r / ALT_LSB) * ALT_LSB,
+        CommandFlags(cmd.flags),
+        tuple(
+            (round(p / ANGLE_LSB) * ANGLE_LSB, round(t / ANGLE_LSB) * ANGLE_LSB)
+            for p, t in cmd.history
+        ),
+    )
+
+
+class CommandCodec:
+    """Encoder/decoder of authenticated commands for one drone (layout: module docstring),
+    MAC personalisation ``b"mambo-cmd-v1"``.
+
+    ``history`` is the number of past (phi_r, theta_r) pairs the encoder appends (kept from
+    previous ``encode`` calls of consecutive seqs unless ``cmd.history`` is given).
+    ``decode`` verifies the MAC, parses, validates and (``check_replay=True``) passes the seq
+    through a :class:`ReplayWindow`; it raises only ProtocolError / AuthError and counts every
+    rejection in ``stats``. The key is never logged or included in any repr or error.
+    """
+
+    DOMAIN = b"mambo-cmd-v1"
+
+    def __init__(
+        self, drone_id: str, key: bytes, history: int = 0, replay_window: int = 64
+    ) -> None:
+        self.drone_id = drone_id
+        self._id = _drone_id_bytes(drone_id)
+        self._key = _check_key(key)
+        if not 0 <= history <= MAX_HISTORY:
+            raise ConfigError("history", f"must be in 0..{MAX_HISTORY}")
+        self.history = history
+        self._past: list[tuple[int, float, float]] = []  # (seq, phi, theta) of recent encodes
+        self.replay = ReplayWindow(replay_window)
+        self.stats = CodecStats()
+
+    def __repr__(self) -> str:
+        return f"CommandCodec(drone_id={self.drone_id!r}, history={self.history})"
+
+    # -- encode ------------------------------------------------------------------------------
+    def body(self, cmd: Command) -> bytes:
+        """The msgpack body (without MAC) of ``cmd``; raises ProtocolError if invalid."""
+        seq = _int(cmd.seq, "seq", 0, SEQ_MAX)
+        t = _float(cmd.t_send, "t_send")
+        if t < 0:
+            raise ProtocolError("t_send: negative")
+        tq = round(t / TIME_LSB)
+        t_wire: int | float = tq if tq <= TIME_INT_MAX else t
+        arr: list[int | float | None] = [
+            VERSION,
+            seq,
+            t_wire,
+            _q_angle(cmd.phi_r, "phi_r"),
+            _q_angle(cmd.theta_r, "theta_r"),
+        ]
+        if cmd.z_r is None:
+            arr.append(None)
+        else:
+            z = _float(cmd.z_r, "z_r")
+            if not Z_MIN <= z <= Z_MAX:
+                raise ProtocolError(f"z_r: {z} out of [{Z_MIN}, {Z_MAX}]")
+            arr.append(round(z / ALT_LSB))
+        arr.append(_q_flags(cmd.flags))
+        hist: tuple[object, ...] = cmd.history
+        if len(hist) > MAX_HISTORY:
+            raise ProtocolError(f"history: more than {MAX_HISTORY} entries")
+        for i, h in enumerate(hist):
+            if not isinstance(h, tuple | list) or len(h) != 2:
+                raise ProtocolError(f"history[{i}]: expected (phi_r, theta_r)")
+            arr.append(_q_angle(h[0], f"history[{i}].phi_r"))
+            arr.append(_q_angle(h[1], f"history[{i}].theta_r"))
+        packed: bytes = msgpack.packb(arr, use_bin_type=True)
+        return packed
+
+    def encode(self, cmd: Command) -> bytes:
+        """Authenticated bytes of ``cmd``. If ``cmd.history`` is empty and ``history > 0``,
+        the codec fills it from the previously encoded consecutive commands."""
+        if self.history and not cmd.history:
+            past = {s: (p, th) for s, p, th in self._past}
+            hist = []
+            for i in range(1, self.history + 1):
+                if cmd.seq - i not in past:
+                    break
+                hist.append(past[cmd.seq - i])
+            if hist:
+                cmd = Command(
+                    cmd.seq, cmd.t_send, cmd.phi_r, cmd.theta_r, cmd.z_r, cmd.flags, tuple(hist)
+                )
+        body = self.body(cmd)
+        if self.history:
+            self._past.append((cmd.seq, cmd.phi_r, cmd.theta_r))
+            del self._past[: -self.history]
+        return body + mac(self._key, self.DOMAIN, self._id, body)
+
+    # -- decode ------------------------------------------------------------------------------
+    def decode(self, data: bytes, *, check_replay: bool = True) -> Command:
+        """Verify, parse and validate; raises ProtocolError/AuthError, counted in stats."""
+        try:
+            cmd = self._decode(data)
+        except AuthError:
+            self.stats.bad_mac += 1
+            raise
+        except ProtocolError:
+            self.stats.malformed += 1
+            raise
+        except Exception as e:  # noqa: BLE001 - remote input: nothing but ProtocolError escapes
+            self.stats.malformed += 1
+            raise unexpected("decode Command", e) from None
+        if check_replay and not self.replay.accept(cmd.seq):
+            self.stats.replayed += 1
+            raise AuthError(f"replayed or too old seq {cmd.seq}")
+        self.stats.accepted += 1
+        return cmd
+
+    def _decode(self, data: bytes) -> Command:
+        if not isinstance(data, bytes | bytearray | memoryview):
+            raise ProtocolError(f"expected bytes, got {type(data).__name__}")
+        data = bytes(data)
+        if len(data) > MAX_COMMAND_BYTES:
+            raise ProtocolError(f"command of {len(data)} bytes exceeds {MAX_COMMAND_BYTES}")
+        if len(data) <= MAC_LEN:
+            raise ProtocolError(f"command of {len(data)} bytes is too short")
+        body, tag = data[:-MAC_LEN], data[-MAC_LEN:]
+        if not hmac.compare_digest(tag, mac(self._key, self.DOMAIN, self._id, body)):
+            raise AuthError("bad MAC (forged, tampered or for another drone)")
+        obj = unpack(body, MAX_COMMAND_BYTES)
+        if type(obj) is not list or not 7 <= len(obj) <= 7 + 2 * MAX_HISTORY or len(obj) % 2 == 0:
+            raise ProtocolError("command: bad array length")
+        if obj[0] != VERSION or type(obj[0]) is not int:
+            raise ProtocolError(f"command: unsupported version {obj[0]!r}")
+        seq = _int(obj[1], "seq", 0, SEQ_MAX)
+        tw = obj[2]
+        if type(tw) is int:
+            t = _int(tw, "t_send", 0, TIME_INT_MAX) * TIME_LSB
+        else:
+            t = _float(tw, "t_send")
+            if t < 0:
+                raise ProtocolError("t_send: negative")
+        phi = _dq_angle(obj[3], "phi_r")
+        theta = _dq_angle(obj[4], "theta_r")
+        zw = obj[5]
+        z = None if zw is None else _int(zw, "z_r", _Z_Q_MIN, _Z_Q_MAX) * ALT_LSB
+        flags = _FLAGS[_int(obj[6], "flags", 0, FLAGS_ALL)]
+        hist = tuple(
+            (_dq_angle(obj[i], "history.phi_r"), _dq_angle(obj[i + 1], "history.theta_r"))
+            for i in range(7, len(obj), 2)
+        )
+        return Command(seq, t, phi, theta, z, flags, hist)
+
+
+# ============================================================================================
+# operator requests
+# ============================================================================================
+
+
+class OperatorCodec:
+    """Authenticated operator requests for one drone: ``encode_message(req) || tag`` with
+    personalisation ``b"mambo-op-v1"`` and a replay window on ``req.seq``. Replies are not
+    authenticated (they move nothing) and use plain :func:`protocol.wire.encode_message`."""
+
+    DOMAIN = b"mambo-op-v1"
+
+    def __init__(self, drone_id: str, key: bytes, replay_window: int = 64) -> None:
+        self.drone_id = drone_id
+        self._id = _drone_id_bytes(drone_id)
+        self._key = _check_key(key)
+        self.replay = ReplayWindow(replay_window)
+        self.stats = CodecStats()
+
+    def __repr__(self) -> str:
+        return f"OperatorCodec(drone_id={self.drone_id!r})"
+
+    def encode(self, req: OperatorRequest) -> bytes:
+        body = encode_message(req)
+        return body + mac(self._key, self.DOMAIN, self._id, body)
+
+    def decode(self, data: bytes, *, check_replay: bool = True) -> OperatorRequest:
+        try:
+            if not isinstance(data, bytes | bytearray | memoryview):
+                raise ProtocolError(f"expected bytes, got {type(data).__name__}")
+            data = bytes(data)
+            if len(data) <= MAC_LEN or len(data) > MAX_MESSAGE_BYTES:
+                raise ProtocolError(f"request of {len(data)} bytes has a bad length")
+            body, tag = data[:-MAC_LEN], data[-MAC_LEN:]
+            if not hmac.compare_digest(tag, mac(self._key, self.DOMAIN, self._id, body)):
+                raise AuthError("bad MAC on operator request")
+            req = decode_message(OperatorRequest, body)
+        except AuthError:
+            self.stats.bad_mac += 1
+            raise
+        except ProtocolError:
+            self.stats.malformed += 1
+            raise
+        except Exception as e:  # noqa: BLE001 - remote input: nothing but ProtocolError escapes
+            self.stats.malformed += 1
+            raise unexpected("decode OperatorRequest", e) from None
+        if check_replay and not self.replay.accept(req.seq):
+            self.stats.replayed += 1
+            raise AuthError(f"replayed or too old operator request seq {req.seq}")
+        self.stats.accepted += 1
+        return req

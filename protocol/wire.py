@@ -1,0 +1,488 @@
+"""The envelope of every message but the command: msgpack ``[VERSION, type_id, *fields]``.
+
+Field order, field count and validation of each message type are derived once, at import,
+from the ``Annotated[...]`` declarations of its dataclass (:mod:`protocol.messages`,
+:mod:`protocol.schema`); nothing here is written per message. The same checks run in
+:func:`encode_message` (a sender never emits what peers reject) and :func:`decode_message`.
+
+Every decode path raises only :class:`mambo.errors.ProtocolError`: any other exception met
+while parsing or validating remote bytes (which would be a bug) is converted into one.
+Pure: no clock, no I/O, no global mutable state.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import operator
+import typing
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Generic, TypeVar, cast
+
+import msgpack
+
+from mambo.errors import ConfigError, ProtocolError
+
+from .messages import (
+    DroneTelemetry,
+    FrozenDict,
+    Message,
+    MocapFrame,
+    OperatorReply,
+    OperatorRequest,
+    StationTelemetry,
+)
+from .schema import (
+    INT_END,
+    INT_MIN,
+    MAX_KEY,
+    MAX_LIST,
+    MAX_MAP,
+    MAX_STR,
+    After,
+    Bool,
+    FieldSpec,
+    Map,
+    MapValues,
+    NormSquared,
+    Real,
+    Text,
+    UInt,
+)
+
+VERSION = 1
+"""Wire version of every message (first array element), the command included."""
+
+TYPE_COMMAND = 1
+"""Reserved for the command (which has its own layout, see protocol.auth)."""
+TYPE_MOCAP = 2
+TYPE_DRONE_TELEMETRY = 3
+TYPE_STATION_TELEMETRY = 4
+TYPE_OPERATOR_REQUEST = 5
+TYPE_OPERATOR_REPLY = 6
+
+TYPE_IDS: dict[type[Message], int] = {
+    MocapFrame: TYPE_MOCAP,
+    DroneTelemetry: TYPE_DRONE_TELEMETRY,
+    StationTelemetry: TYPE_STATION_TELEMETRY,
+    OperatorRequest: TYPE_OPERATOR_REQUEST,
+    OperatorReply: TYPE_OPERATOR_REPLY,
+}
+"""The second array element of each message class."""
+
+MAX_MESSAGE_BYTES = 65536
+"""Messages longer than this are rejected before any parsing."""
+MAX_ARRAY = 1024
+"""msgpack limit on array and map lengths while unpacking (before any field check)."""
+
+_M = TypeVar("_M", bound=Message)
+Check = Callable[[object], object]
+"""Validates one wire value; returns the decoded Python value or raises ProtocolError."""
+
+
+# ============================================================================================
+# msgpack, header, unexpected errors
+# ============================================================================================
+
+
+def unpack(data: object, limit: int) -> object:
+    """msgpack-decode at most ``limit`` bytes with every msgpack length limit set; raises
+    only ProtocolError."""
+    if not isinstance(data, bytes | bytearray | memoryview):
+        raise ProtocolError(f"expected bytes, got {type(data).__name__}")
+    if len(data) > limit:
+        raise ProtocolError(f"message of {len(data)} bytes exceeds {limit}")
+    if len(data) == 0:
+        raise ProtocolError("empty message")
+    try:
+        return msgpack.unpackb(
+            bytes(data),
+            raw=False,
+            strict_map_key=True,
+            use_list=True,
+            max_str_len=limit,
+            max_bin_len=limit,
+            max_array_len=MAX_ARRAY,
+            max_map_len=MAX_ARRAY,
+            max_ext_len=0,
+        )
+    except Exception as e:  # msgpack raises many types (ExtraData, ValueError, StackError...)
+        raise ProtocolError(f"undecodable msgpack: {type(e).__name__}") from None
+
+
+def _check_header(obj: object, type_id: int, n_fields: int) -> list[object]:
+    if type(obj) is not list or len(obj) != n_fields + 2:
+        raise ProtocolError(f"expected array of {n_fields + 2} elements")
+    if obj[0] != VERSION or type(obj[0]) is not int:
+        raise ProtocolError(f"unsupported version {obj[0]!r}")
+    if obj[1] != type_id or type(obj[1]) is not int:
+        raise ProtocolError(f"wrong message type {obj[1]!r}, expected {type_id}")
+    return obj[2:]
+
+
+def unexpected(where: str, e: Exception) -> ProtocolError:
+    """The ProtocolError that replaces an unexpected exception raised while decoding remote
+    input (a validator bug, an arithmetic error...): only the protocol's own error escapes."""
+    return ProtocolError(f"{where}: rejected input ({type(e).__name__})")
+
+
+# ============================================================================================
+# one check per field constraint (protocol.schema)
+# ============================================================================================
+
+
+def _uint(spec: UInt, name: str) -> Check:
+    hi = spec.max
+
+    def check(v: object) -> object:
+        if type(v) is not int:
+            raise ProtocolError(f"{name}: expected int, got {type(v).__name__}")
+        if not 0 <= v <= hi:
+            raise ProtocolError(f"{name}: {v} out of range [0, {hi}]")
+        return v
+
+    return check
+
+
+def _real(spec: Real, name: str, strict: bool) -> Check:
+    """``strict``: apply ``finite`` and ``abs_max`` (False: the ``when`` field is false)."""
+    finite = strict and spec.finite
+    abs_max = spec.abs_max if strict else None
+
+    def to_float(v: object) -> float:
+        if type(v) is int:
+            return float(v)
+        raise ProtocolError(f"{name}: expected float, got {type(v).__name__}")
+
+    if not finite and abs_max is None:
+
+        def check(v: object) -> object:
+            return v if type(v) is float else to_float(v)
+
+        return check
+
+    isfinite = math.isfinite
+
+    def check_finite(v: object) -> object:
+        x = v if type(v) is float else to_float(v)
+        if finite and not isfinite(x):
+            raise ProtocolError(f"{name}: not finite")
+        if abs_max is not None and abs(x) > abs_max:
+            raise ProtocolError(f"{name}: |{x}| > {abs_max}")
+        return x
+
+    return check_finite
+
+
+def _bool(spec: Bool, name: str) -> Check:
+    def check(v: object) -> object:
+        if type(v) is not bool:
+            raise ProtocolError(f"{name}: expected bool, got {type(v).__name__}")
+        return v
+
+    return check
+
+
+def _text(spec: Text, name: str) -> Check:
+    max_len = spec.max_len
+    members = None if spec.choices is None else {m.value: m for m in spec.choices}
+
+    def check(v: object) -> object:
+        if not isinstance(v, str):  # str subclasses (StrEnum members) on the sending side
+            raise ProtocolError(f"{name}: expected str, got {type(v).__name__}")
+        if len(v) > max_len:
+            raise ProtocolError(f"{name}: longer than {max_len}")
+        if members is None:
+            return v
+        m = members.get(v)
+        if m is None:
+            raise ProtocolError(f"{name}: unknown value {v!r}")
+        return m
+
+    return check
+
+
+def _finite_float(v: object, name: str) -> float:
+    t = type(v)
+    if t is float:
+        x = cast(float, v)
+    elif t is int:
+        x = float(cast(int, v))
+    else:
+        raise ProtocolError(f"{name}: expected float, got {t.__name__}")
+    if not math.isfinite(x):
+        raise ProtocolError(f"{name}: not finite")
+    return x
+
+
+def _scalar(x: object, name: str, lists: bool) -> object:
+    """None, bool, str, int (msgpack range), finite float; with ``lists`` also a list/tuple
+    of finite floats (returned as a tuple)."""
+    t = type(x)
+    if x is None or t is bool:
+        return x
+    if t is float:
+        if not math.isfinite(cast(float, x)):
+            raise ProtocolError(f"{name}: not finite")
+        return x
+    if isinstance(x, str):  # str subclasses (StrEnum members) on the sending side
+        if len(x) > MAX_STR:
+            raise ProtocolError(f"{name}: longer than {MAX_STR}")
+        return x
+    if isinstance(x, int):  # bool handled above; int subclasses on the sending side
+        if not INT_MIN <= x < INT_END:
+            raise ProtocolError(f"{name}: int out of range")
+        return x
+    if lists and (t is list or t is tuple):
+        seq = cast(Sequence[object], x)
+        if len(seq) > MAX_LIST:
+            raise ProtocolError(f"{name}: list longer than {MAX_LIST}")
+        return tuple(_finite_float(e, f"{name}[]") for e in seq)
+    raise ProtocolError(f"{name}: unsupported value type {t.__name__}")
+
+
+def _map(spec: Map, name: str) -> Check:
+    numbers = spec.values is MapValues.NUMBERS
+    lists = spec.values is MapValues.SCALARS_OR_LISTS
+
+    def check(v: object) -> object:
+        tv = type(v)
+        if tv is not dict and tv is not FrozenDict and not isinstance(v, Mapping):
+            raise ProtocolError(f"{name}: expected map, got {tv.__name__}")
+        m = cast(Mapping[object, object], v)
+        if len(m) > MAX_MAP:
+            raise ProtocolError(f"{name}: more than {MAX_MAP} entries")
+        out: dict[str, object] = {}
+        for k, x in m.items():
+            if type(k) is not str or len(k) > MAX_KEY:
+                raise ProtocolError(f"{name}: keys must be str of <= {MAX_KEY} chars")
+            tx = type(x)
+            if numbers:
+                if tx is float or tx is int and INT_MIN <= cast(int, x) < INT_END:
+                    out[k] = x
+                elif tx is int:
+                    out[k] = float(cast(int, x))
+                else:
+                    raise ProtocolError(f"{name}.{k}: expected float, got {tx.__name__}")
+            else:
+                out[k] = _scalar(x, f"{name}.{k}", lists)
+        return FrozenDict(out)
+
+    return check
+
+
+def _check(spec: FieldSpec, name: str, strict: bool = True) -> Check:
+    if isinstance(spec, UInt):
+        return _uint(spec, name)
+    if isinstance(spec, Real):
+        return _real(spec, name, strict)
+    if isinstance(spec, Bool):
+        return _bool(spec, name)
+    if isinstance(spec, Text):
+        return _text(spec, name)
+    return _map(spec, name)
+
+
+def _norm_squared(rule: NormSquared, index: Mapping[str, int]) -> Callable[[list[object]], None]:
+    idx = tuple(index[f] for f in rule.fields)
+    when = None if rule.when is None else index[rule.when]
+    lo, hi, label = rule.lo, rule.hi, rule.label
+
+    def check(vals: list[object]) -> None:
+        if when is not None and not vals[when]:
+            return
+        n2 = 0.0
+        for i in idx:
+            n2 += cast(float, vals[i]) ** 2
+        if not lo <= n2 <= hi:
+            raise ProtocolError(f"{label} norm {math.sqrt(n2):.3f} is not ~1")
+
+    return check
+
+
+# ============================================================================================
+# schemas derived from the dataclass declarations
+# ============================================================================================
+
+
+@dataclass(frozen=True, slots=True)
+class Schema:
+    """Wire form of one message class, derived from its declaration by :func:`schema_of`."""
+
+    cls: type[Message]
+    type_id: int
+    wire_names: tuple[str, ...]
+    """Field names in wire order."""
+    convert: Callable[[Sequence[object]], list[object]]
+    """Wire-ordered values -> validated Python values in declaration order."""
+    decode: Callable[[Sequence[object]], Message]
+    """Wire-ordered values -> message (ProtocolError on invalid values)."""
+    values: Callable[[Message], tuple[object, ...]]
+    """Message -> its field values in wire order (unvalidated)."""
+
+
+def _wire_order(names: list[str], after: dict[str, str]) -> list[str]:
+    order = [n for n in names if n not in after]
+    for n in names:
+        if n in after:
+            if after[n] not in order:
+                raise TypeError(f"{n}: After({after[n]!r}) names no earlier wire field")
+            order.insert(order.index(after[n]) + 1, n)
+    return order
+
+
+def schema_of(cls: type[Message], type_id: int) -> Schema:
+    """Read the ``Annotated`` field declarations (and ``WIRE_RULES``) of ``cls``."""
+    hints = typing.get_type_hints(cls, include_extras=True)
+    names = [f.name for f in dataclasses.fields(cls)]
+    specs: dict[str, FieldSpec] = {}
+    after: dict[str, str] = {}
+    for n in names:
+        meta = getattr(hints[n], "__metadata__", ())
+        found = [m for m in meta if isinstance(m, UInt | Real | Bool | Text | Map)]
+        if len(found) != 1:
+            raise TypeError(f"{cls.__name__}.{n}: needs exactly one wire constraint")
+        specs[n] = found[0]
+        after.update((n, m.field) for m in meta if isinstance(m, After))
+    wire = _wire_order(names, after)
+    decl = {n: i for i, n in enumerate(names)}
+    rules = [_norm_squared(r, decl) for r in getattr(cls, "WIRE_RULES", ())]
+    # fields whose constraint depends on a bool field are checked once that field is known
+    plain: list[tuple[int, int, Check]] = []
+    cond: list[tuple[int, int, int, Check, Check]] = []
+    for wi, n in enumerate(wire):
+        spec = specs[n]
+        if isinstance(spec, Real) and spec.when is not None:
+            if not isinstance(specs.get(spec.when), Bool):
+                raise TypeError(f"{cls.__name__}.{n}: when={spec.when!r} is not a Bool field")
+            cond.append((wi, decl[n], decl[spec.when], _check(spec, n), _check(spec, n, False)))
+        else:
+            plain.append((wi, decl[n], _check(spec, n)))
+    count = len(names)
+    convert: Callable[[Sequence[object]], list[object]]
+    if not cond and not rules:
+        checks = tuple(c for _, _, c in plain)
+        perm = tuple(wire.index(n) for n in names)
+        if perm == tuple(range(count)):
+
+            def convert(f: Sequence[object]) -> list[object]:
+                return [c(v) for c, v in zip(checks, f, strict=True)]
+        else:
+
+            def convert(f: Sequence[object]) -> list[object]:
+                w = [c(v) for c, v in zip(checks, f, strict=True)]
+                return [w[i] for i in perm]
+    else:
+
+        def convert(f: Sequence[object]) -> list[object]:
+            if len(f) != count:
+                raise ProtocolError(f"expected {count} fields")
+            out: list[object] = [None] * count
+            for wi, di, c in plain:
+                out[di] = c(f[wi])
+            for wi, di, when, strict, lax in cond:
+                out[di] = (strict if out[when] else lax)(f[wi])
+            for rule in rules:
+                rule(out)
+            return out
+
+    def decode(f: Sequence[object]) -> Message:
+        return cls(*convert(f))
+
+    getter = operator.attrgetter(*wire)
+    return Schema(cls, type_id, tuple(wire), convert, decode, getter)
+
+
+_SCHEMAS: dict[type[Message], Schema] = {cls: schema_of(cls, t) for cls, t in TYPE_IDS.items()}
+
+
+def schema(cls: type[Message]) -> Schema:
+    """The wire schema of a message class (ConfigError if it has none)."""
+    try:
+        return _SCHEMAS[cls]
+    except (KeyError, TypeError):
+        raise ConfigError("cls", f"unsupported message class {cls!r}") from None
+
+
+# ============================================================================================
+# encode / decode
+# ============================================================================================
+
+
+def encode_message(msg: Message) -> bytes:
+    """Encode a non-command message to bytes. Raises ProtocolError if the message is invalid
+    (the same checks as the receiver applies), so a sender never emits what peers reject."""
+    sch = _SCHEMAS.get(type(msg))
+    if sch is None:
+        raise ProtocolError(f"cannot encode {type(msg).__name__} with encode_message")
+    try:
+        values = sch.values(msg)
+        sch.convert(values)
+        return cast(bytes, msgpack.packb([VERSION, sch.type_id, *values], use_bin_type=True))
+    except ProtocolError:
+        raise
+    except Exception as e:
+        raise ProtocolError(f"cannot encode {type(msg).__name__}: {e}") from None
+
+
+def decode_message(cls: type[_M], data: bytes) -> _M:
+    """Decode bytes into a message of class ``cls``; ProtocolError on any bad input.
+
+    Any other exception raised while parsing or validating is converted into a
+    ProtocolError, so callers only ever need to catch ProtocolError."""
+    try:
+        sch = _SCHEMAS[cls]
+    except (KeyError, TypeError):
+        raise ProtocolError(f"decode_message: unsupported class {cls!r}") from None
+    try:
+        obj = unpack(data, MAX_MESSAGE_BYTES)
+        return cast(_M, sch.decode(_check_header(obj, sch.type_id, len(sch.wire_names))))
+    except ProtocolError:
+        raise
+    except Exception as e:  # noqa: BLE001 - remote input: nothing but ProtocolError escapes
+        raise unexpected(f"decode {cls.__name__}", e) from None
+
+
+@dataclass(slots=True)
+class CodecStats:
+    """Receive-side counters of a decoder (mutable, owned by the decoder)."""
+
+    accepted: int = 0
+    malformed: int = 0
+    """ProtocolError other than auth (bad length, msgpack, fields, ranges)."""
+    bad_mac: int = 0
+    """MAC mismatch: forged, tampered, or addressed to another drone."""
+    replayed: int = 0
+    """Valid MAC but rejected by the replay window (replay or duplicate)."""
+
+    def as_dict(self) -> dict[str, int]:
+        return {
+            "accepted": self.accepted,
+            "malformed": self.malformed,
+            "bad_mac": self.bad_mac,
+            "replayed": self.replayed,
+        }
+
+
+class MessageDecoder(Generic[_M]):
+    """Counting receiver for one non-command message class: ``decode(data)`` returns the
+    message or raises ProtocolError; every call is counted in ``stats`` (never anything else
+    escapes)."""
+
+    def __init__(self, cls: type[_M]) -> None:
+        schema(cls)
+        self.cls = cls
+        self.stats = CodecStats()
+
+    def decode(self, data: bytes) -> _M:
+        try:
+            msg = decode_message(self.cls, data)
+        except ProtocolError:
+            self.stats.malformed += 1
+            raise
+        except Exception as e:  # noqa: BLE001 - remote input: nothing but ProtocolError escapes
+            self.stats.malformed += 1
+            raise unexpected(f"decode {self.cls.__name__}", e) from None
+        self.stats.accepted += 1
+        return msg
