@@ -18,11 +18,17 @@ class MamboError(Exception):
 
 
 class ConfigError(MamboError, ValueError):
-    """Invalid configuration value or argument; the message names the key/argument."""
+    """Invalid configuration value or argument; the message names the key/argument.
 
-    def __init__(self, key: str, message: str) -> None:
+    ``str(e)`` is one line ``<key>: <message>``. A configuration file with several errors
+    reports the first; ``errors`` holds every one, one line each (``(str(e),)`` otherwise).
+    """
+
+    def __init__(self, key: str, message: str, *, errors: tuple[str, ...] = ()) -> None:
         self.key = key
+        self.message = message
         super().__init__(f"{key}: {message}")
+        self.errors: tuple[str, ...] = errors or (f"{key}: {message}",)
 
 
 class DesignError(MamboError):

@@ -22,10 +22,13 @@ import secrets
 from pathlib import Path
 
 from mambo.errors import ConfigError
+from protocol.ids import check_drone_id
 
 
 def default_key_file(drone_id: str, env: dict[str, str] | None = None) -> Path:
-    """``$MAMBO_KEY_DIR/drone-<id>.key`` (default ``~/.config/mambo-gs/keys``)."""
+    """``$MAMBO_KEY_DIR/drone-<id>.key`` (default ``~/.config/mambo-gs/keys``); the id
+    follows the one drone-id rule of :mod:`protocol.ids` (no ``/``, no ``..``)."""
+    check_drone_id(drone_id, "drone_id")
     env = dict(os.environ) if env is None else env
     base = env.get("MAMBO_KEY_DIR") or str(Path.home() / ".config" / "mambo-gs" / "keys")
     return Path(base) / f"drone-{drone_id}.key"
@@ -38,6 +41,7 @@ def resolve_drone_key(drone_id: str, *, key: str = "", key_file: str = "", prefi
     ``prefix`` names the configuration section in errors (``drone`` for the emulator,
     ``drones.<id>`` for the station).
     """
+    check_drone_id(drone_id, "drone_id")
     env = dict(os.environ) if env is None else env
     src, text = f"{prefix}.key", key
     if not text and key_file:

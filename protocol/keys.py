@@ -18,14 +18,16 @@ import re
 from dataclasses import dataclass
 
 from mambo.errors import ConfigError
+from protocol.ids import KEY_CHUNK, check_drone_id
 
-_ID = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
-_PREFIX = re.compile(r"^[A-Za-z0-9_-]{1,32}(/[A-Za-z0-9_-]{1,32}){0,3}$")
+_ROLE = re.compile(rf"^{KEY_CHUNK}$")
+_PREFIX = re.compile(rf"^{KEY_CHUNK}(/{KEY_CHUNK}){{0,3}}$")
 
 
 @dataclass(frozen=True, slots=True)
 class KeySpace:
-    """All key expressions of one drone. ``drone_id`` and ``role`` match [A-Za-z0-9_-]{1,32}."""
+    """All key expressions of one drone. ``drone_id`` follows the one drone-id rule of
+    :mod:`protocol.ids`; ``role`` is one key chunk, [A-Za-z0-9_-]{1,32}."""
 
     drone_id: str
     """Drone identifier (also authenticated inside every command MAC)."""
@@ -33,8 +35,7 @@ class KeySpace:
     """Key-expression prefix (one to four chunks)."""
 
     def __post_init__(self) -> None:
-        if not isinstance(self.drone_id, str) or not _ID.match(self.drone_id):
-            raise ConfigError("drone_id", f"{self.drone_id!r} must match [A-Za-z0-9_-]{{1,32}}")
+        check_drone_id(self.drone_id, "drone_id")
         if not isinstance(self.prefix, str) or not _PREFIX.match(self.prefix):
             raise ConfigError("prefix", f"{self.prefix!r} is not a valid key prefix")
 
@@ -72,7 +73,7 @@ class KeySpace:
         return f"{self.root}/alive/*"
 
     def liveliness(self, role: str) -> str:
-        if not isinstance(role, str) or not _ID.match(role):
+        if not isinstance(role, str) or not _ROLE.match(role):
             raise ConfigError("role", f"{role!r} must match [A-Za-z0-9_-]{{1,32}}")
         return f"{self.root}/alive/{role}"
 
