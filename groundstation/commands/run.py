@@ -11,8 +11,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--config",
         metavar="FILE",
-        help="TOML configuration (default: one drone with id 1, emulated mocap over zenoh; "
-        "see deploy/groundstation.toml)",
+        help="TOML configuration (default: the packaged defaults, one drone with id 1, emulated "
+        "mocap over zenoh; see deploy/groundstation.toml)",
     )
     parser.add_argument(
         "--listen",
@@ -28,13 +28,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dataclasses import replace
-
     from groundstation.daemon import run_daemon
 
     cfg = load(args.config).with_endpoints(args.listen, args.connect)
     if args.record:
-        cfg = replace(cfg, record=True, record_path=args.record)
+        cfg = cfg.replace(record=True, record_path=args.record)
     if args.json_logs:
-        cfg = replace(cfg, log_format="json")
+        cfg = cfg.replace(log_format="json")
     return run_daemon(cfg)

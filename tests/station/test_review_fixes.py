@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import asyncio
 import math
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -342,7 +341,7 @@ def _run(loop: OuterLoop, inner, d: int, n: int):
 @pytest.mark.parametrize("scale", [1.0, 100.0])
 def test_inner_loop_fsp_smith_principle_on_both_channels(design, scale):
     d, n = 4, 500
-    cfg = replace(DroneConfig(), n_tau=d, fsp_model="inner_loop", inner_attitude_weight_scale=scale)
+    cfg = DroneConfig().replace(n_tau=d, fsp_model="inner_loop", inner_attitude_weight_scale=scale)
     fx, fy = fsp_designs(cfg, T)
     assert fx.nominal.gain_sign == 1 and fy.nominal.gain_sign == -1
     inner = inner_design(scale)
@@ -372,7 +371,7 @@ def test_outer_loop_fsp_y_and_station_fsp_forms(design):
     pair = DroneStation(c, CommandCodec("1", KEY), design, fsp=(fx, for_y_channel(fx)))
     auto = DroneStation(c, CommandCodec("1", KEY), design)
     none = DroneStation(c, CommandCodec("1", KEY), design, fsp=None)
-    assert not none.loop.has_fsp and fsp_designs(replace(c, n_tau=0), T) is None
+    assert not none.loop.has_fsp and fsp_designs(c.replace(n_tau=0), T) is None
     outs = [s.loop.step(0.1, 0.2, 0.5, -0.5) for s in (one, pair, auto)]
     outs += [s.loop.step(0.12, 0.18, 0.5, -0.5) for s in (one, pair, auto)]
     assert outs[0] == outs[1] == outs[2] and outs[3] == outs[4] == outs[5]

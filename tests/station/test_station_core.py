@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 
 import pytest
 from hypothesis import given, settings
@@ -40,7 +39,7 @@ def design():
 
 
 def make(design, **kw) -> tuple[DroneStation, CommandCodec]:
-    cfg = replace(DroneConfig(), **kw)
+    cfg = DroneConfig().replace(**kw)
     st_ = DroneStation(cfg, CommandCodec("1", KEY), design)
     return st_, CommandCodec("1", KEY)
 
