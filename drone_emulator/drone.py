@@ -24,26 +24,22 @@ import math
 from drone_emulator.config import EmulatorConfig
 from drone_emulator.estimator import Estimator, kalman_weights
 from drone_emulator.inner_loop import InnerLoop
-from drone_emulator.modes import FlightModes
+from drone_emulator.modes import Failsafe, FlightModes
 from drone_emulator.plant import Plant
 from drone_emulator.sensors import Sensors
 from mambo import paper
 from mambo.design.inner_lqr import design_inner
 from mambo.design.kalman import design_kalman
 from mambo.errors import MamboError, ProtocolError, SafetyError
+from protocol.auth import CommandCodec
 from protocol.jitter_buffer import JitterBuffer
 from protocol.link import LinkConfig, LinkModel
-from protocol.messages import (
-    FLAG_ESTOP,
-    FLAG_HOLD,
-    FLAG_LAND,
-    FLAG_TAKEOFF,
-    CommandCodec,
-    DroneTelemetry,
-    OperatorReply,
-)
+from protocol.messages import DroneTelemetry, OperatorReply
+from protocol.vocab import CommandFlags, DroneMode, Op, SetpointStatus
 
 TICK = paper.T_s_i
+_ON_GROUND = (DroneMode.IDLE, DroneMode.LANDED, DroneMode.CRASHED)
+_APPLIED = (SetpointStatus.FRESH, SetpointStatus.RECOVERED)
 
 
 @functools.lru_cache(maxsize=16)
@@ -117,10 +113,7 @@ class Drone:
         self._last_seq = -1
         z0 = config.plant.z0
         if z0 > 0.0:  # airborne start (plant.z0): hovering in flight mode
-            m = self.modes
-            m.mode, m.armed, m.motors_on = "flight", True, True
-            m.z_r = m.z_target = z0
-            m.t_takeoff = 0.0
+            self.modes.start_airborne(0.0, z0)
             s = list(self.estimator.s)
             s[0] = z0
             self.estimator.s = tuple(s)
@@ -142,21 +135,23 @@ class Drone:
         pl = self.plant
         m = self.modes
         pl.advance(now, self.thrust_cmd if m.motors_on else (0.0, 0.0, 0.0, 0.0))
-        if pl.crashed and m.mode != "crashed":
+        if pl.crashed and m.mode != DroneMode.CRASHED:
             m.crash(now, pl.crash_reason)
         r = self.sensors.sample(now, pl, m.motors_on)
         self.readings = r
-        ground = m.mode in ("idle", "landed", "crashed") or not m.motors_on
+        mode = m.mode
+        ground = mode in _ON_GROUND or not m.motors_on
         self.estimator.step(r, self.u_prev, on_ground=ground,
-                            calibrate=m.mode == "idle" and m.t_takeoff is None and not m.motors_on,
-                            taking_off=m.mode == "takeoff")
+                            calibrate=mode == DroneMode.IDLE and m.t_takeoff is None
+                            and not m.motors_on,
+                            taking_off=mode == DroneMode.TAKEOFF)
         if self.link is not None:
             for data in self.link.poll(now):
                 self._deliver(now, data)
         dnow = self.drone_time(now)
         sp = self.jitter.current(dnow)
         self.setpoint = sp
-        if sp.status in ("fresh", "recovered") and sp.seq != self._last_seq:
+        if sp.status in _APPLIED and sp.seq != self._last_seq:
             self._last_seq = sp.seq
             self._last_valid = now
             if sp.flags:
@@ -169,10 +164,10 @@ class Drone:
         else:
             cmd_age = now - lv
         use_cmd = m.update(now, s[0], s[5], cmd_age)
-        if use_cmd and sp.status != "none" and not sp.flags & FLAG_HOLD:
+        if use_cmd and sp.status != SetpointStatus.NONE and not sp.flags & CommandFlags.HOLD:
             self.phi_r, self.theta_r = sp.phi_r, sp.theta_r
-            if sp.z_r is not None and m.mode == "flight":
-                m.z_target = min(self.config.plant.z_max - 0.5, max(0.2, sp.z_r))
+            if sp.z_r is not None:
+                m.follow_altitude(min(self.config.plant.z_max - 0.5, max(0.2, sp.z_r)))
         else:
             self.phi_r = self.theta_r = 0.0
         if m.motors_on:
@@ -182,19 +177,18 @@ class Drone:
             self.thrust_cmd = (0.0, 0.0, 0.0, 0.0)
             self.u_prev = (0.0, 0.0, 0.0, 0.0)
 
-    def _flags(self, now: float, flags: int, z_r: float | None) -> None:
+    def _flags(self, now: float, flags: CommandFlags, z_r: float | None) -> None:
         """Mode flags of a command taking effect (docs/protocol.md): ESTOP, LAND, TAKEOFF
         (arms and takes off to z_r if given); HOLD is applied per tick (level attitude)."""
         z = self.estimator.s[0]
         try:
-            if flags & FLAG_ESTOP:
-                self.modes.request(now, "estop", z)
-            elif flags & FLAG_LAND:
-                self.modes.request(now, "land", z)
-            elif flags & FLAG_TAKEOFF and self.modes.mode in ("idle", "landed"):
-                self.modes.armed = True
+            if flags & CommandFlags.ESTOP:
+                self.modes.estop(now)
+            elif flags & CommandFlags.LAND:
+                self.modes.land(now, z)
+            elif flags & CommandFlags.TAKEOFF:
                 alt = z_r if z_r is not None and 0.1 <= z_r <= 3.0 else None
-                self.modes.request(now, "takeoff", z, alt)
+                self.modes.takeoff_on_command(now, z, alt)
         except SafetyError:
             self.operator_rejected += 1
 
@@ -215,9 +209,9 @@ class Drone:
     def _deliver(self, now: float, data) -> bool:
         try:
             cmd = self.codec.decode(data)
-            if cmd.flags & FLAG_ESTOP and self.modes.mode != "crashed":
+            if cmd.flags & CommandFlags.ESTOP and self.modes.mode != DroneMode.CRASHED:
                 # acted upon at arrival, not at playout (docs/protocol.md)
-                self.modes.request(now, "estop", self.estimator.s[0])
+                self.modes.estop(now)
             self.jitter.push(self.drone_time(now), cmd)
         except (ProtocolError, SafetyError):
             self.rejected += 1
@@ -231,7 +225,7 @@ class Drone:
     def operator(self, now: float, op: str, **args) -> OperatorReply:
         """Operator request: arm, disarm, takeoff (``z``/``altitude`` m), land, estop, status."""
         try:
-            if op == "status":
+            if op == Op.STATUS:
                 return OperatorReply(True, self.modes.mode, self._status())
             alt = args.get("z", args.get("altitude"))
             if alt is not None and (isinstance(alt, bool) or not isinstance(alt, (int, float))
@@ -262,7 +256,7 @@ class Drone:
         return self.estimator.state12
 
     @property
-    def mode(self) -> str:
+    def mode(self) -> DroneMode:
         return self.modes.mode
 
     @property
@@ -279,7 +273,7 @@ class Drone:
         return self._last_valid
 
     @property
-    def failsafe(self) -> str:
+    def failsafe(self) -> Failsafe:
         return self.modes.failsafe
 
     def telemetry(self, now: float) -> DroneTelemetry:
@@ -299,7 +293,7 @@ class Drone:
             "baro": self.readings.baro if self.readings else None,
             "z_us": self.readings.z_us if self.readings and self.readings.us_valid else None,
             "filter": e.variant, "spikes_rejected": e.spikes_rejected,
-            "setpoint": self.setpoint.status if self.setpoint else "none",
+            "setpoint": self.setpoint.status if self.setpoint else SetpointStatus.NONE,
             "zdot_est": e.s[5], "u_coll": self.u_prev[0] + self.nominal.m * self.nominal.g,
             "saturated": self.inner.n_saturated,
         }

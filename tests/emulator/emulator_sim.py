@@ -9,7 +9,8 @@ import numpy as np
 
 from drone_emulator.config import EmulatorConfig
 from drone_emulator.drone import TICK, Drone
-from protocol.messages import Command, CommandCodec
+from protocol.auth import CommandCodec
+from protocol.messages import Command
 
 FIGURES: list[str] = []
 """Figures reported by the tests, printed in the pytest terminal summary (conftest.py)."""

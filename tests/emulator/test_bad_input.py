@@ -10,7 +10,8 @@ from hypothesis import strategies as st
 
 from drone_emulator.config import EmulatorConfig
 from drone_emulator.drone import Drone
-from protocol.messages import Command, CommandCodec
+from protocol.auth import CommandCodec
+from protocol.messages import Command
 
 _DRONE = Drone(EmulatorConfig(), np.random.default_rng(0))
 

@@ -140,7 +140,11 @@ def test_battery_limit_lands():
 
 
 def test_command_flags_drive_the_modes():
-    from protocol.messages import FLAG_ARM, FLAG_ESTOP, FLAG_HOLD, FLAG_LAND, FLAG_TAKEOFF, Command
+    from protocol.messages import Command
+    from protocol.vocab import CommandFlags
+
+    ARM, TAKEOFF, LAND = CommandFlags.ARM, CommandFlags.TAKEOFF, CommandFlags.LAND
+    HOLD, ESTOP = CommandFlags.HOLD, CommandFlags.ESTOP
 
     sim = make_sim(seed=12, hold=False)
     d = sim.drone
@@ -153,22 +157,22 @@ def test_command_flags_drive_the_modes():
             d.receive_command(sim.t, sim.codec.encode(Command(seq[0], sim.t, phi, 0.0, z, flags)))
             sim.run_for(0.03)
 
-    send(FLAG_ARM | FLAG_TAKEOFF, z=0.8, n=10)
+    send(ARM | TAKEOFF, z=0.8, n=10)
     assert d.mode == "takeoff" and d.modes.z_target == 0.8
-    assert sim.run_until(lambda: (send(FLAG_ARM, z=0.8) or d.mode == "flight"), 15.0)
-    send(FLAG_ARM | FLAG_HOLD, phi=0.2, z=0.8, n=10)
+    assert sim.run_until(lambda: (send(ARM, z=0.8) or d.mode == "flight"), 15.0)
+    send(ARM | HOLD, phi=0.2, z=0.8, n=10)
     assert d.phi_r == 0.0  # HOLD: attitude references ignored, level
-    send(FLAG_ARM, phi=0.05, z=0.8, n=10)
+    send(ARM, phi=0.05, z=0.8, n=10)
     assert abs(d.phi_r - 0.05) < 1e-9
-    send(FLAG_ARM | FLAG_LAND, n=10)
+    send(ARM | LAND, n=10)
     assert d.mode == "landing"
-    assert sim.run_until(lambda: (send(FLAG_ARM | FLAG_LAND) or d.mode == "landed"), 15.0)
+    assert sim.run_until(lambda: (send(ARM | LAND) or d.mode == "landed"), 15.0)
     assert not d.crashed
     # ESTOP acts at arrival, before the jitter buffer's playout (tau later)
-    send(FLAG_ARM | FLAG_TAKEOFF, z=0.8, n=3)
-    assert sim.run_until(lambda: (send(FLAG_ARM) or d.mode == "flight"), 15.0)
+    send(ARM | TAKEOFF, z=0.8, n=3)
+    assert sim.run_until(lambda: (send(ARM) or d.mode == "flight"), 15.0)
     seq[0] += 1
-    d.receive_command(sim.t, sim.codec.encode(Command(seq[0], sim.t, 0.0, 0.0, None, FLAG_ESTOP)))
+    d.receive_command(sim.t, sim.codec.encode(Command(seq[0], sim.t, 0.0, 0.0, None, ESTOP)))
     assert not d.modes.motors_on and d.failsafe == "estop"
 
 

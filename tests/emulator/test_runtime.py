@@ -22,19 +22,16 @@ import pytest
 from emulator_sim import report
 
 from drone_emulator.runtime import Scheduler, drone_ctl_key
+from protocol.auth import CommandCodec, OperatorCodec, generate_key
 from protocol.keys import KeySpace
 from protocol.messages import (
     Command,
-    CommandCodec,
     DroneTelemetry,
     MocapFrame,
-    OperatorCodec,
     OperatorReply,
     OperatorRequest,
-    decode_message,
-    encode_message,
-    generate_key,
 )
+from protocol.wire import decode_message, encode_message
 from protocol.zenoh_transport import free_tcp_port, open_session
 
 ROOT = Path(__file__).resolve().parents[2]

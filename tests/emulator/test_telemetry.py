@@ -8,7 +8,8 @@ from emulator_sim import make_sim
 from drone_emulator.config import EmulatorConfig
 from drone_emulator.drone import Drone
 from drone_emulator.mocap import MocapEmulator
-from protocol.messages import DroneTelemetry, MocapFrame, decode_message, encode_message
+from protocol.messages import DroneTelemetry, MocapFrame
+from protocol.wire import decode_message, encode_message
 
 
 def _roundtrip(d, t):
