@@ -14,13 +14,13 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import dataclasses
 import json
 import logging
 import sys
 from pathlib import Path
+from typing import Any
 
-from drone_emulator.config import EmulatorConfig, default_toml_path
+from drone_emulator.config import EmulatorConfig, defaults
 from mambo.errors import ConfigError, MamboError
 from protocol.auth_keys import resolve_drone_key
 
@@ -33,21 +33,30 @@ def resolve_key(cfg: EmulatorConfig, env: dict | None = None) -> bytes:
                              create=True)
 
 
-def load_config(args) -> EmulatorConfig:
-    path = args.config
-    if path is None and default_toml_path().exists():
-        path = default_toml_path()
-    cfg = EmulatorConfig.from_toml(path) if path is not None else EmulatorConfig()
+def _override(option: str, build: Any) -> Any:
+    """``build()``, a ConfigError re-keyed to the command-line option that caused it."""
+    try:
+        return build()
+    except ConfigError as e:
+        raise ConfigError(option, e.message) from None
+
+
+def load_config(args: argparse.Namespace) -> EmulatorConfig:
+    """``--config`` (default: the packaged defaults, drone_emulator/defaults.toml) with the
+    command-line overrides, validated."""
+    cfg = EmulatorConfig.from_toml(args.config) if args.config is not None else defaults()
     rt = cfg.runtime
     if getattr(args, "listen", None):
-        rt = dataclasses.replace(rt, listen=tuple(args.listen))
+        rt = _override("--listen", lambda: rt.replace(listen=tuple(args.listen)))
     if getattr(args, "connect", None):
-        rt = dataclasses.replace(rt, connect=tuple(args.connect))
+        rt = _override("--connect", lambda: rt.replace(connect=tuple(args.connect)))
     drone = cfg.drone
     if getattr(args, "id", None):
-        drone = dataclasses.replace(drone, id=args.id)
-    seed = cfg.seed if getattr(args, "seed", None) is None else args.seed
-    return dataclasses.replace(cfg, runtime=rt, drone=drone, seed=seed)
+        drone = _override("--id", lambda: drone.replace(id=args.id))
+    seed = cfg.seed
+    if getattr(args, "seed", None) is not None:
+        seed = _override("--seed", lambda: cfg.replace(seed=args.seed)).seed
+    return cfg.replace(runtime=rt, drone=drone, seed=seed)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -58,7 +67,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log-level", default="INFO")
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="run one emulated drone in real time")
-    r.add_argument("--config", type=Path, help="TOML file (default deploy/emulator.toml)")
+    r.add_argument("--config", type=Path,
+                   help="TOML file (default: the packaged defaults, like deploy/emulator.toml)")
     r.add_argument("--id", help="drone id (overrides drone.id)")
     r.add_argument("--listen", action="append", metavar="ENDPOINT",
                    help="zenoh endpoint to listen on, e.g. udp/127.0.0.1:7447 (repeatable)")
@@ -81,12 +91,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg = load_config(args)
         if args.cmd == "check":
-            d = dataclasses.asdict(cfg)
+            d = cfg.model_dump(mode="json")
             d["drone"]["key"] = "***" if d["drone"]["key"] else ""
             print(json.dumps(d, indent=1, default=str))
             return 0
-        if args.seed is not None and args.seed < 0:
-            raise ConfigError("--seed", "must be >= 0")
         key = resolve_key(cfg)
         from drone_emulator.runtime import EmulatorRuntime
         rt = EmulatorRuntime(cfg, key, natnet=args.natnet)

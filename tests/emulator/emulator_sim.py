@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -92,7 +92,7 @@ def make_sim(cfg: EmulatorConfig | None = None, seed: int = 1, **kw) -> Sim:
 
 
 def with_estimator(cfg: EmulatorConfig, **kw) -> EmulatorConfig:
-    return replace(cfg, estimator=replace(cfg.estimator, **kw))
+    return cfg.replace(estimator=cfg.estimator.replace(**kw))
 
 
 def deg(x: float) -> float:
@@ -125,7 +125,7 @@ def hover_run(design: str, seed: int = 1, duration: float = 60.0, hold: bool = F
     hold of :class:`Sim` on the true x/y, default flight volume."""
     cfg = with_estimator(EmulatorConfig(), design=design)
     if not hold:
-        cfg = replace(cfg, plant=replace(cfg.plant, x_range=(-500.0, 500.0), y_range=(-500.0, 500.0)))
+        cfg = cfg.replace(plant=cfg.plant.replace(x_range=(-500.0, 500.0), y_range=(-500.0, 500.0)))
     sim = make_sim(cfg, seed=seed, hold=hold)
     d = sim.drone
     t_fl = sim.takeoff()

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -39,7 +37,7 @@ def test_receive_odd_objects_and_valid_command():
 
 def test_link_stage_in_front_of_the_jitter_buffer():
     cfg = EmulatorConfig()
-    cfg = replace(cfg, link=replace(cfg.link, profile="bluetooth"))
+    cfg = cfg.replace(link=cfg.link.replace(profile="bluetooth"))
     d = Drone(cfg, np.random.default_rng(0))
     c = CommandCodec(d.id, d.key)
     for k in range(1, 201):

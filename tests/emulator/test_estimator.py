@@ -106,7 +106,6 @@ def test_estimator_never_reads_true_state():
 
 def test_yaw_temperature_correction():
     """Sec. IV: the yaw-rate bias follows the temperature; the correction term removes it."""
-    from dataclasses import replace
 
     from emulator_sim import with_estimator
 
@@ -117,7 +116,7 @@ def test_yaw_temperature_correction():
         cfg = EmulatorConfig()
         if coeff is not None:
             cfg = with_estimator(cfg, yaw_temp_coeff=coeff)
-        cfg = replace(cfg, plant=replace(cfg.plant, x_range=(-500.0, 500.0), y_range=(-500.0, 500.0)))
+        cfg = cfg.replace(plant=cfg.plant.replace(x_range=(-500.0, 500.0), y_range=(-500.0, 500.0)))
         sim = make_sim(cfg, seed=7, hold=False)
         t_fl = sim.takeoff()
         sim.run_for(40.0)

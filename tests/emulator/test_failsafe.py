@@ -130,7 +130,7 @@ def test_refusals(op, mode):
 
 def test_battery_limit_lands():
     cfg = EmulatorConfig()
-    cfg = replace(cfg, modes=replace(cfg.modes, flight_time_limit=8.0))
+    cfg = cfg.replace(modes=cfg.modes.replace(flight_time_limit=8.0))
     sim = make_sim(cfg, seed=9, hold=False)
     d = sim.drone
     sim.takeoff()

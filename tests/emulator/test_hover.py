@@ -82,12 +82,11 @@ def test_paper_weights_do_not_learn_the_roll_bias(hover_paper):
 def test_hover_without_bias_paper_weights_hold_altitude():
     """With an ideal gyro (no in-flight bias, no temperature drift) the paper's filter holds
     altitude and attitude: the failure above is the bias, not the altitude channel."""
-    from dataclasses import replace
 
     cfg = EmulatorConfig()
-    gy = replace(cfg.sensors.gyro, roll_bias=0.0, temp_coeff=(0.0, 0.0, 0.0), bias_walk=0.0)
-    cfg = replace(cfg, sensors=replace(cfg.sensors, gyro=gy),
-                  estimator=replace(cfg.estimator, design="paper"))
+    gy = cfg.sensors.gyro.replace(roll_bias=0.0, temp_coeff=(0.0, 0.0, 0.0), bias_walk=0.0)
+    cfg = cfg.replace(sensors=cfg.sensors.replace(gyro=gy),
+                      estimator=cfg.estimator.replace(design="paper"))
     sim = make_sim(cfg, seed=3)
     t_fl = sim.takeoff()
     zmax = att = 0.0

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 from emulator_sim import report
 
@@ -40,7 +38,7 @@ def test_rate_noise_latency_loss():
 
 def test_marker_dropout_bursts():
     cfg = EmulatorConfig()
-    cfg = replace(cfg, mocap=replace(cfg.mocap, dropout_prob=0.01, dropout_mean=0.2, loss_prob=0.0))
+    cfg = cfg.replace(mocap=cfg.mocap.replace(dropout_prob=0.01, dropout_mean=0.2, loss_prob=0.0))
     m = MocapEmulator(cfg, np.random.default_rng(1))
     seqs = [f.seq for k in range(1, 20000) if (f := m.sample(k * 0.005, (0.0,) * 12)) is not None]
     gaps = [b - a for a, b in zip(seqs, seqs[1:], strict=False) if b - a > 1]

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -17,9 +16,7 @@ MG = 0.063 * 9.81
 
 
 def _plant(**sections):
-    cfg = EmulatorConfig()
-    for name, kw in sections.items():
-        cfg = replace(cfg, **{name: replace(getattr(cfg, name), **kw)})
+    cfg = EmulatorConfig.from_dict(sections)  # validated, like a TOML file
     return Plant(cfg, np.random.default_rng(0)), cfg
 
 

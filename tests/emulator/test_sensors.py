@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 
 import numpy as np
 from emulator_sim import report
@@ -16,7 +15,7 @@ from drone_emulator.sensors import Sensors
 def _setup(z=1.0, sensors=None, seed=0):
     cfg = EmulatorConfig()
     if sensors:
-        cfg = replace(cfg, sensors=sensors(cfg.sensors))
+        cfg = cfg.replace(sensors=sensors(cfg.sensors))
     pl = Plant(cfg, np.random.default_rng(seed))
     if z > 0:
         pl.landed = False
@@ -89,8 +88,8 @@ def test_optical_flow_scale_and_invalid_regimes():
 
 
 def test_sample_delays():
-    cfg, pl, s = _setup(z=1.0, sensors=lambda sc: replace(
-        sc, ultrasound=replace(sc.ultrasound, dropout_prob=0.0, spike_prob=0.0)))
+    cfg, pl, s = _setup(z=1.0, sensors=lambda sc: sc.replace(
+        ultrasound=sc.ultrasound.replace(dropout_prob=0.0, spike_prob=0.0)))
     _collect(s, pl, 50)
     pl.state = (0.0, 0.0, 1.5) + (0.0,) * 9
     r = _collect(s, pl, 40, t0=50 * 0.005)
@@ -100,7 +99,7 @@ def test_sample_delays():
 
 
 def test_ideal_sensors():
-    cfg, pl, s = _setup(z=1.0, sensors=lambda sc: replace(sc, enabled=False))
+    cfg, pl, s = _setup(z=1.0, sensors=lambda sc: sc.replace(enabled=False))
     r = _collect(s, pl, 400)
     assert all(x.gyro == (0.0, 0.0, 0.0) and x.accel == (0.0, 0.0, 9.81) for x in r)
     assert all(x.z_us == 1.0 for x in r if x.us_valid)
