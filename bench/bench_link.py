@@ -11,8 +11,9 @@ import time
 import numpy as np
 
 from mambo.paper import T_s_i, T_s_o
+from protocol.auth import CommandCodec
 from protocol.link import LinkConfig, LinkModel, overload_experiment
-from protocol.messages import Command, CommandCodec
+from protocol.messages import Command
 
 
 def main() -> None:

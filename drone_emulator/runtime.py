@@ -36,8 +36,10 @@ from drone_emulator.drone import Drone
 from drone_emulator.mocap import MocapEmulator
 from mambo import paper
 from mambo.errors import MamboError
+from protocol.auth import OperatorCodec
 from protocol.keys import KeySpace
-from protocol.messages import OperatorCodec, OperatorReply, encode_message
+from protocol.messages import OperatorReply
+from protocol.wire import encode_message
 from protocol.zenoh_transport import (
     AsyncQueryable,
     AsyncSubscriber,

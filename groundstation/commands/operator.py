@@ -131,8 +131,10 @@ def request(
     """Send one request; (exit code, OperatorReply or error text)."""
     import zenoh
 
+    from protocol.auth import OperatorCodec
     from protocol.keys import KeySpace
-    from protocol.messages import OperatorCodec, OperatorReply, OperatorRequest, decode_message
+    from protocol.messages import OperatorReply, OperatorRequest
+    from protocol.wire import decode_message
     from protocol.zenoh_transport import open_session
 
     dcfg = cfg.drones.get(drone)

@@ -38,7 +38,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def parse_sample(key: str, payload: bytes) -> dict[str, Any] | None:
     """A JSON-contract dict from one telemetry sample, or None if it is not one."""
     from groundstation.station import drone_line, station_line
-    from protocol.messages import DroneTelemetry, StationTelemetry, decode_message
+    from protocol.messages import DroneTelemetry, StationTelemetry
+    from protocol.wire import decode_message
 
     parts = key.split("/")
     if "telemetry" not in parts[1:]:
