@@ -1,8 +1,9 @@
 """Real-time shell of the emulator: the pure :class:`Drone` on a drift-free 5 ms schedule, over
 zenoh (imperative shell around the functional core).
 
-- **Schedule**: tick k runs at the absolute deadline ``t_0 + k T`` (T = T_s^i) of
-  ``time.monotonic()``; the drone is ticked with the *scheduled* time, so the emulated time
+- **Schedule**: tick k runs at the absolute deadline ``t_0 + k T`` (T = T_s^i) of the
+  runtime's clock (:class:`mambo.clock.WallClock` by default), on the same
+  :class:`mambo.schedule.DeadlineSchedule` as the ground station's pacer; the drone is ticked with the *scheduled* time, so the emulated time
   never drifts. A tick that starts more than one period late is an *overrun*: it is counted
   and the missed deadlines are skipped (the plant then integrates the longer interval in
   <= 1 ms sub-steps, so physics stays exact).
@@ -26,7 +27,6 @@ import asyncio
 import contextlib
 import logging
 import signal
-import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -35,7 +35,9 @@ from drone_emulator.config import EmulatorConfig
 from drone_emulator.drone import Drone
 from drone_emulator.mocap import MocapEmulator
 from mambo import paper
+from mambo.clock import Clock, WallClock
 from mambo.errors import MamboError
+from mambo.schedule import DeadlineSchedule, Wake
 from protocol.auth import OperatorCodec
 from protocol.keys import KeySpace
 from protocol.messages import OperatorReply
@@ -73,51 +75,41 @@ class RuntimeStats:
     extra: dict = field(default_factory=dict)
 
 
-class Scheduler:
-    """Absolute-deadline pacing: ``t_k = t0 + k period``; late ticks are skipped, counted."""
+class LateStats:
+    """Lateness of the 5 ms ticks (max, mean) and overruns, on :class:`mambo.schedule.Wake`s."""
 
-    def __init__(self, period: float, t0: float) -> None:
-        self.period = period
-        self.t0 = t0
-        self.k = 0
+    __slots__ = ("overruns", "skipped", "max_late", "sum_late", "n")
+
+    def __init__(self) -> None:
         self.overruns = 0
         self.skipped = 0
         self.max_late = 0.0
         self.sum_late = 0.0
         self.n = 0
 
-    @property
-    def mean_late(self) -> float:
-        return self.sum_late / self.n if self.n else 0.0
-
-    def deadline(self) -> float:
-        return self.t0 + self.k * self.period
-
-    def start_tick(self, now: float) -> float:
-        """Called when the tick starts at ``now``; returns its scheduled time (from t0)."""
-        late = now - self.deadline()
+    def add(self, w: Wake, period: float) -> None:
+        late = w.late + w.missed * period  # the whole delay of a stall
         self.sum_late += late
         self.n += 1
         if late > self.max_late:
             self.max_late = late
-        if late > self.period:
+        if w.missed:
             self.overruns += 1
-            miss = int(late // self.period)
-            self.skipped += miss
-            self.k += miss
-        return self.k * self.period
+            self.skipped += w.missed
 
-    def next(self) -> None:
-        self.k += 1
+    @property
+    def mean_late(self) -> float:
+        return self.sum_late / self.n if self.n else 0.0
 
 
 class EmulatorRuntime:
     """One emulated drone in real time over zenoh."""
 
     def __init__(self, config: EmulatorConfig, key: bytes, *, seed: int | None = None,
-                 natnet: int | None = None) -> None:
+                 natnet: int | None = None, clock: Clock | None = None) -> None:
         self.cfg = config
         self.key = key
+        self.clock: Clock = clock if clock is not None else WallClock(spin=0.0)
         seed = config.seed if seed is None else seed
         root = np.random.default_rng(seed)
         r_drone, r_mocap = root.spawn(2)
@@ -162,20 +154,22 @@ class EmulatorRuntime:
                  cmd_key, ks.telemetry_drone, ks.mocap, drone_ctl_key(ks))
         T = paper.T_s_i
         tel_every = max(1, round(1.0 / (rc.telemetry_rate * T)))
-        t0 = time.monotonic()
-        sch = Scheduler(T, t0)
+        clock = self.clock
+        t0 = clock.now()
+        sch = DeadlineSchedule(T, t0)
+        lat = LateStats()
         st = self.stats
         d = self.drone
         try:
             while not self._stop.is_set():
-                delay = sch.deadline() - time.monotonic()
-                if delay > 0:
-                    # a plain sleep (no task per tick, unlike wait_for on the event); delay is
-                    # at most one period, so a stop is still honoured within one tick
-                    await asyncio.sleep(delay)
-                    if self._stop.is_set():
-                        break
-                t = sch.start_tick(time.monotonic())
+                # a plain sleep (no task per tick, unlike wait_for on the event); at most one
+                # period, so a stop is still honoured within one tick
+                await clock.sleep_until(sch.next_deadline())
+                if self._stop.is_set():
+                    break
+                w = sch.wake(clock.now())
+                lat.add(w, T)
+                t = w.k * T
                 if duration is not None and t >= duration:
                     break
                 for r in sub.drain():
@@ -194,16 +188,15 @@ class EmulatorRuntime:
                     if natnet is not None:
                         with contextlib.suppress(OSError):
                             natnet.publish_mocap(frame)
-                if sch.k % tel_every == 0:
+                if w.k % tel_every == 0:
                     self._put(pub_tel, lambda t=t: encode_message(d.telemetry(t)), "telemetry_out")
                 for q in qbl.drain():
                     self._answer(q, t)
                 st.ticks += 1
-                sch.next()
         finally:
-            st.overruns, st.skipped_ticks = sch.overruns, sch.skipped
-            st.max_late_ms = sch.max_late * 1e3
-            st.mean_late_ms = sch.mean_late * 1e3
+            st.overruns, st.skipped_ticks = lat.overruns, lat.skipped
+            st.max_late_ms = lat.max_late * 1e3
+            st.mean_late_ms = lat.mean_late * 1e3
             for closer in (sub.close, qbl.close, token.undeclare, pub_tel.undeclare,
                            pub_moc.undeclare, session.close):
                 with contextlib.suppress(Exception):

@@ -1,7 +1,7 @@
 """The whole stack in virtual time: ground station -> codec -> lossy link -> jitter buffer ->
 onboard estimator + inner loop -> nonlinear plant -> emulated mocap -> ground station.
 
-The same objects the daemons run (:class:`groundstation.station.DroneStation`,
+The same objects the daemons run (:class:`groundstation.node.StationNode`,
 :class:`drone_emulator.drone.Drone`, :class:`drone_emulator.mocap.MocapEmulator`,
 :class:`protocol.link.LinkModel`) are stepped by :class:`experiments.vtime.VirtualClock`:
 
@@ -28,12 +28,12 @@ from drone_emulator.mocap import MocapEmulator
 from experiments.metrics import AxisMetrics, axis_metrics
 from experiments.variants import ATTITUDE_WEIGHT_SCALE, designs, get_variant
 from experiments.vtime import VirtualClock
-from groundstation.config import DroneConfig
+from groundstation.config import DroneConfig, HealthConfig
+from groundstation.node import StationNode
 from groundstation.references import Scenario
-from groundstation.station import DroneStation
 from mambo import paper
 from protocol.link import LinkConfig, LinkModel
-from protocol.messages import CommandCodec
+from protocol.messages import OperatorRequest
 
 ESCAPE_RADIUS = 3.0
 """|x| or |y| beyond this (m) counts as escaping the OptiTrack volume (Sec. VI, Fig. 6)."""
@@ -186,8 +186,8 @@ def run_case(case: Case) -> Result:
     link = LinkModel(_link_config(case), r_link)
     scfg = DroneConfig(id=drone.id, n_tau=case.delay, fsp=case.compensation == "fsp",
                        tilt_max=case.tilt_max)
-    codec = CommandCodec(drone.id, drone.key, case.redundancy)
-    station = DroneStation(scfg, codec, design=outer, fsp=fsp)
+    node = StationNode(scfg, drone.key, outer, HealthConfig(), period=paper.T_s_o, fsp=fsp,
+                       redundancy=case.redundancy, telemetry_every=0)
 
     clock = VirtualClock()
     tr = Trace()
@@ -210,21 +210,22 @@ def run_case(case: Case) -> Result:
         arm()
 
     def downlink(t: float) -> None:  # drone telemetry, 50 Hz as the runtime publishes it
-        station.on_drone_telemetry(t, drone.telemetry(t))
+        node.on_telemetry(t, drone.telemetry(t))
 
     def drone_tick(t: float) -> None:
         drone.tick(t)
         f = mocap.sample(t, drone.true_state)
         if f is not None:
-            station.on_mocap(t, f)
+            node.on_mocap(t, f)
             state["frame"] = f
 
     def station_tick(t: float) -> None:
         if not state["started"] and t >= t_takeoff and state["frame"] is not None:
-            station.operator(t, "takeoff", {})
-            station.operator(t, "scenario", {"name": "paper"})
+            node.apply_request(t, OperatorRequest(1, t, "takeoff", {}))
+            node.apply_request(t, OperatorRequest(2, t, "scenario", {"name": "paper"}))
             state["started"] = True
-        data, tel = station.tick(t)
+        out = node.tick(t)
+        data, tel = out.command, out.telemetry
         if data is not None:
             link.send(t, data)
             arm()

@@ -13,6 +13,8 @@ import heapq
 from collections.abc import Callable
 from itertools import count
 
+from mambo.schedule import DeadlineSchedule
+
 
 class VirtualClock:
     """Event scheduler in virtual seconds."""
@@ -30,18 +32,18 @@ class VirtualClock:
 
     def every(self, period: float, fn: Callable[[float], None], *, t0: float = 0.0,
               priority: int = 50, until: float | None = None) -> None:
-        """Run ``fn(t)`` at ``t0 + k*period`` for k = 0, 1, ... (until ``until``)."""
-        k = 0
+        """Run ``fn(t)`` at ``t0 + k*period`` for k = 0, 1, ... (until ``until``), on the
+        same :class:`mambo.schedule.DeadlineSchedule` as the wall-time loops."""
+        sched = DeadlineSchedule(period, t0)
 
         def tick(t: float) -> None:
-            nonlocal k
+            sched.wake(t)
             fn(t)
-            k += 1
-            nxt = t0 + k * period
+            nxt = sched.next_deadline()
             if until is None or nxt <= until + 1e-12:
                 self.at(nxt, tick, priority)
 
-        self.at(t0, tick, priority)
+        self.at(sched.next_deadline(), tick, priority)
 
     def run_until(self, t_end: float, stop: Callable[[], bool] | None = None) -> float:
         """Process events with time <= t_end (or until ``stop()`` is true); return now."""

@@ -15,7 +15,6 @@ from mambo.errors import MamboError
 
 #: subcommand -> (module, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
-    "design": ("groundstation.commands.design", "print every designed quantity (gains, poles, FSP)"),
     "run": ("groundstation.commands.run", "run the ground-station daemon (outer loop, 30 ms)"),
     "takeoff": ("groundstation.commands.operator", "ask the running daemon to take off a drone"),
     "land": ("groundstation.commands.operator", "ask the running daemon to land a drone"),
@@ -24,23 +23,42 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "estop": ("groundstation.commands.operator", "emergency stop: cut the motors of a drone"),
     "status": ("groundstation.commands.operator", "query the daemon's status"),
     "telemetry": ("groundstation.commands.telemetry", "subscribe to live telemetry"),
-    "experiment": ("groundstation.commands.experiment", "reproduce the paper's experiment in virtual time"),
-    "demo": ("groundstation.commands.demo", "fly the paper scenario in real time across processes"),
+    "design": ("groundstation.commands.design", "print every designed quantity (gains, poles, FSP)"),
 }
+LAB = "the lab (paper experiment, sweeps, demo) is `mambo-lab`: see `mambo-lab --help`"
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _chosen(argv: list[str]) -> str | None:
+    """The subcommand named on the command line (the first word that is one), if any."""
+    it = iter(argv)
+    for a in it:
+        if a in SUBCOMMANDS:
+            return a
+        if a == "--log-level":
+            next(it, None)
+        elif not a.startswith("-"):
+            return None
+    return None
+
+
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The parser; only the chosen subcommand's module is imported (the others are listed
+    with their one-line help), so ``groundstation estop`` pays for nothing else."""
     parser = argparse.ArgumentParser(
         prog="groundstation",
         description=(
             "mambo-gs ground station: outer-loop LQR with integral action and feed-forward, "
             "filtered Smith predictor, over zenoh to Parrot Mambo-class drones."
         ),
+        epilog=LAB,
     )
     parser.add_argument("--log-level", default="INFO", help="logging level (default INFO)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    chosen = _chosen(list(sys.argv[1:] if argv is None else argv))
     for name, (modname, help_) in SUBCOMMANDS.items():
         p = sub.add_parser(name, help=help_, description=help_)
+        if name != chosen:
+            continue
         mod = importlib.import_module(modname)
         conf = mod.configure
         conf(p) if conf.__code__.co_argcount == 1 else conf(p, name)
@@ -51,7 +69,12 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     import logging
 
-    parser = build_parser()
+    if argv is None:
+        argv = sys.argv[1:]
+    if argv and argv[0] in ("experiment", "demo", "sweep"):
+        print(f"groundstation: '{argv[0]}' moved: {LAB}", file=sys.stderr)
+        return 2
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     logging.basicConfig(
         level=getattr(logging, str(args.log_level).upper(), logging.INFO),

@@ -1,33 +1,34 @@
-"""The ground-station daemon (imperative shell around :class:`groundstation.station.DroneStation`).
+"""The ground-station daemon: the imperative shell around :class:`groundstation.node.StationCore`.
 
-One asyncio loop serves every configured drone:
+One asyncio loop serves every configured drone. The daemon holds no control logic: per tick
+it drains what its transport received into the station nodes, calls
+:meth:`StationCore.tick`, puts out the command and telemetry bytes, writes the recording
+items and logs the typed events (level by event type, :func:`level_of`). It takes its
+:class:`mambo.clock.Clock` and its :class:`groundstation.transport.StationTransport` as
+parameters: ``groundstation run`` passes the wall clock and zenoh, the lab
+(:mod:`experiments.vdaemon`) a virtual clock and memory queues, so the same class runs in
+both.
 
-* **tick** every T_s^o = 30 ms on absolute deadlines ``t_k = t_0 + k T`` (:class:`Pacer`):
-  sleep with asyncio until ``spin`` (1.5 ms) before the deadline, then spin on
-  ``time.sleep(0)``; lateness = wake-up - deadline is measured every tick; when a deadline
-  was missed by more than a period, the missed ticks are skipped and counted as overruns
-  (never accumulated). Per tick and per drone: drain the mocap and drone-telemetry queues,
-  ``DroneStation.tick``, publish the command (protocol's command publisher: best effort,
-  DROP, REAL_TIME, express) and the station telemetry, feed the recorder and the health
-  monitor.
-* **operator requests** on one zenoh queryable ``<prefix>/*/ctl`` (authenticated with the
-  drone's key by :class:`protocol.messages.OperatorCodec`), answered with an
-  :class:`OperatorReply` (``data.code``: ok | refused | bad_request | auth | unknown_drone).
-* **mocap**: emulated frames on ``KeySpace.mocap`` (``mocap = "zenoh"``) or an OptiTrack
-  NatNet stream through :class:`groundstation.mocap_natnet.NatNetSource` (``"natnet"``).
-* zenoh callbacks never block and never call zenoh: the protocol's bridges hand samples over
-  with ``loop.call_soon_threadsafe``; all decoding happens on the loop thread.
-* commands start at ``protocol.messages.initial_seq(time.time())`` (a restarted daemon
-  continues above the seqs the drone has seen) and carry a session-relative ``t_send``
-  (``now - t0``, t0 = the daemon's start).
-* isolation: every sample is handled on its own; an exception in one drone's drain or tick
-  is counted (``errors``), logged once and sends that drone's station to landing; the
-  other drones go on.
+* **tick** every T_s^o = 30 ms on absolute deadlines (:class:`groundstation.pacing.Pacer`
+  on :class:`mambo.schedule.DeadlineSchedule`); a wake-up a whole period late skips the
+  missed deadlines (counted as overruns, never run in a burst).
+* **operator requests** on the transport's queries (zenoh: one queryable ``<prefix>/*/ctl``),
+  authenticated with the drone's key; scenario names are resolved here, in the shell
+  (:class:`groundstation.scenarios.ScenarioLibrary`), never by the core; a refusal carries a
+  reason code (ok | refused | bad_request | auth | unknown_drone) and a fixed message.
+* **mocap**: emulated frames through the transport (``mocap = "zenoh"``) or an OptiTrack
+  NatNet stream (:class:`groundstation.mocap_natnet.NatNetSource`, ``"natnet"``).
+* zenoh callbacks never block and never call zenoh (the protocol's bridges hand samples over
+  with ``loop.call_soon_threadsafe``); all decoding happens on the loop thread, in the node.
+* commands start at ``initial_seq(wall_time())`` (a restarted daemon continues above the
+  seqs the drone has seen) and carry a session-relative ``t_send``.
+* isolation: every sample is handled on its own; an exception in one drone's ingest or tick
+  is counted, reported once and lands that drone; the other drones go on.
 * drone telemetry is re-published unchanged on ``<prefix>/<id>/telemetry/forwarded/drone``
-  (:func:`forwarded_key`) for clients connected to the station only.
+  for clients connected to the station only.
 * SIGINT/SIGTERM: every flying drone is told to land, ticks go on until all are down or
-  ``station.shutdown_timeout`` (8 s) passed, then everything is closed. A second signal exits at once (the
-  drone's own watchdog then levels and lands it).
+  ``station.shutdown_timeout`` (8 s) passed, then everything is closed. A second signal exits
+  at once (the drone's own watchdog then levels and lands it).
 """
 
 from __future__ import annotations
@@ -35,37 +36,42 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
-import math
 import signal
 import time
-from collections import deque
-from dataclasses import dataclass, field
+from collections.abc import Callable
 from typing import Any
 
 from groundstation.config import StationConfig, resolve_key
-from groundstation.health import Health
-from groundstation.station import DroneStation, drone_line, station_line
-from mambo.errors import AuthError, ConfigError, MamboError, ProtocolError, SafetyError
-from protocol.keys import KeySpace
+from groundstation.events import (
+    BadInput,
+    CommandEncodeFailed,
+    Event,
+    HealthWarning,
+    InternalError,
+    MocapIngestFailed,
+    MocapTierChanged,
+    ModeChanged,
+    OperatorHandled,
+    event_fields,
+    event_name,
+)
+from groundstation.node import StationCore, StationNode, TickOutput, scalars
+from groundstation.pacing import Pacer
+from groundstation.scenarios import ScenarioError, ScenarioLibrary
+from groundstation.transport import Query, StationTransport, ZenohStationTransport, forwarded_key
+from mambo.clock import Clock, WallClock
 from protocol.messages import (
-    CommandCodec,
-    DroneTelemetry,
     MocapFrame,
-    OperatorCodec,
     OperatorReply,
-    decode_message,
+    OperatorRequest,
     encode_message,
     initial_seq,
 )
+from protocol.vocab import Op
 
 log = logging.getLogger("groundstation")
 
-def forwarded_key(ks: KeySpace) -> str:
-    """Where the station re-publishes the drone telemetry it receives, unchanged:
-    ``<prefix>/<id>/telemetry/forwarded/drone``. In peer mode zenoh peers do not route
-    between other peers, so a client connected to the station (the CLI, a script) would not
-    see the drone's own ``telemetry/drone`` samples otherwise."""
-    return f"{ks.root}/telemetry/forwarded/drone"
+__all__ = ["Daemon", "forwarded_key", "level_of", "log_event", "run_daemon"]
 
 
 SHUTDOWN_TIMEOUT = 8.0
@@ -116,455 +122,271 @@ def use_json_logs() -> None:
 
 
 # ------------------------------------------------------------------------------------------
-# pacing
-# ------------------------------------------------------------------------------------------
-
-
-class Pacer:
-    """Absolute-deadline periodic wake-ups for asyncio: ``now, late = await pacer.wait()``.
-
-    Deadlines ``t_k = t_0 + k period``. Sleep with asyncio until ``spin`` s before the
-    deadline, then spin with ``time.sleep(0)`` (yields the GIL to zenoh threads). If the
-    wake-up is later than the *next* deadline, the missed deadlines are skipped and counted in
-    ``overruns``: the schedule never drifts and never bursts.
-    """
-
-    def __init__(
-        self, period: float, spin: float = 0.0015, clock=time.monotonic, keep: int = 200_000, spin_yield: bool = True
-    ) -> None:
-        self.period = period
-        self.spin = spin
-        self.spin_yield = spin_yield
-        self.clock = clock
-        self.t0: float | None = None
-        self.k = 0
-        self.ticks = 0
-        self.overruns = 0
-        self.late_max = 0.0
-        self._late: deque[float] = deque(maxlen=keep)  # the newest `keep` ticks (100 min)
-
-    async def wait(self) -> tuple[float, float]:
-        clock = self.clock
-        if self.t0 is None:
-            self.t0 = clock()
-            self.k = 0
-        deadline = self.t0 + self.k * self.period
-        dt = deadline - clock() - self.spin
-        if dt > 0:
-            await asyncio.sleep(dt)
-        else:
-            await asyncio.sleep(0)  # let the loop breathe even when late
-        now = clock()
-        if self.spin_yield:
-            while now < deadline:
-                time.sleep(0)
-                now = clock()
-        else:
-            while now < deadline:
-                now = clock()
-        late = now - deadline
-        if late >= self.period:
-            missed = int(late // self.period)
-            self.overruns += missed
-            self.k += missed
-            late = now - (self.t0 + self.k * self.period)
-        self.k += 1
-        self.ticks += 1
-        if late > self.late_max:
-            self.late_max = late
-        self._late.append(late)
-        return now, late
-
-    def stats(self) -> dict[str, float]:
-        """ticks, overruns, lateness p50/p99 (newest ``keep`` ticks) and max (all) in ms."""
-        xs = sorted(self._late)
-        n = len(xs)
-
-        def q(p: float) -> float:
-            return round(1e3 * xs[min(n - 1, int(p * n))], 4) if n else 0.0
-
-        return {
-            "ticks": self.ticks,
-            "overruns": self.overruns,
-            "late_p50_ms": q(0.50),
-            "late_p99_ms": q(0.99),
-            "late_max_ms": round(1e3 * self.late_max, 4),
-        }
-
-
-# ------------------------------------------------------------------------------------------
 # the daemon
 # ------------------------------------------------------------------------------------------
 
 
-@dataclass
-class DroneRuntime:
-    id: str
-    ks: KeySpace
-    station: DroneStation
-    ops: OperatorCodec
-    health: Health
-    cmd_pub: Any = None
-    tel_pub: Any = None
-    fwd_pub: Any = None
-    mocap_sub: Any = None
-    tel_sub: Any = None
-    natnet: Any = None
-    token: Any = None
-    bad_mocap: int = 0
-    bad_telemetry: int = 0
-    bad_requests: int = 0
-    publish_errors: int = 0
-    errors: int = 0
-    """Unexpected exceptions in this drone's drain/ingest/tick (counted, first one logged)."""
-    last_bad_log: float = -math.inf
-    events: deque = field(default_factory=lambda: deque(maxlen=32))
+def level_of(ev: Event) -> int:
+    """The log level of an event, by type (and, for mode and tier changes, by what they mean)."""
+    if isinstance(ev, InternalError):
+        return logging.ERROR
+    if isinstance(ev, (CommandEncodeFailed, MocapIngestFailed, BadInput, HealthWarning)):
+        return logging.WARNING
+    if isinstance(ev, ModeChanged):
+        return logging.WARNING if ev.alarming else logging.INFO
+    if isinstance(ev, MocapTierChanged):
+        return logging.WARNING if ev.new in ("level", "land") else logging.INFO
+    if isinstance(ev, OperatorHandled):
+        return logging.INFO if ev.ok else logging.WARNING
+    return logging.INFO
 
 
 class Daemon:
-    """``groundstation run``: see the module docstring. ``run()`` returns the exit code."""
+    """``groundstation run``: see the module docstring. ``run()`` returns the exit code.
 
-    def __init__(self, cfg: StationConfig, *, prefix: str = "mambo", design: Any = None) -> None:
+    Parameters
+    ----------
+    cfg : StationConfig
+    clock : Clock
+        Wall clock by default (``WallClock(cfg.spin, cfg.spin_yield)``).
+    transport : StationTransport
+        Zenoh by default (``cfg.listen`` / ``cfg.connect``).
+    wall_time : callable
+        Unix time (s), for the first command seq only (``time.time``).
+    design : OuterDesign
+        Outer LQR design shared by the nodes (default: designed for ``cfg.period``).
+    handle_signals : bool
+        Install SIGINT/SIGTERM handlers (wall-time daemon).
+    """
+
+    def __init__(
+        self,
+        cfg: StationConfig,
+        *,
+        prefix: str = "mambo",
+        design: Any = None,
+        clock: Clock | None = None,
+        transport: StationTransport | None = None,
+        wall_time: Callable[[], float] = time.time,
+        handle_signals: bool = True,
+    ) -> None:
         self.cfg = cfg
         self.prefix = prefix
-        self.pacer = Pacer(cfg.period, cfg.spin, spin_yield=cfg.spin_yield)
+        self.clock: Clock = clock if clock is not None else WallClock(cfg.spin, cfg.spin_yield)
+        self.transport: StationTransport = (
+            transport if transport is not None
+            else ZenohStationTransport(listen=cfg.listen, connect=cfg.connect, prefix=prefix)
+        )
+        self.handle_signals = handle_signals
+        self.pacer = Pacer(cfg.period, self.clock)
         self.stopping = False
         self.stop_time: float | None = None
-        self._stop_evt: asyncio.Event | None = None
         self._signals = 0
-        self.session: Any = None
-        self.queryable: Any = None
         self.recorder: Any = None
-        self.drones: dict[str, DroneRuntime] = {}
-        from mambo.design.outer_lqr import design_outer
+        self.natnet: dict[str, Any] = {}
+        self.publish_errors: dict[str, int] = {}
+        if design is None:
+            from mambo.design.outer_lqr import design_outer
 
-        self.design = design if design is not None else design_outer(Ts=cfg.period)
-        self.started = time.monotonic()
+            design = design_outer(Ts=cfg.period)
+        self.design = design
+        self.started = self.clock.now()
         """Session origin: commands carry t_send = now - started (protocol session_clock)."""
-        seq0 = initial_seq(time.time(), cfg.period)  # a restart continues above the old seqs
+        seq0 = initial_seq(wall_time(), cfg.period)  # a restart continues above the old seqs
+        nodes = []
         for did, dcfg in cfg.drones.items():
-            key = resolve_key(dcfg, create=True)
-            ks = KeySpace(did, prefix)
-            st = DroneStation(dcfg, CommandCodec(did, key), self.design, initial_seq=seq0, t0=self.started)
-            self.drones[did] = DroneRuntime(
-                did, ks, st, OperatorCodec(did, key), Health(cfg.health, 1e3 * dcfg.n_tau * cfg.period)
-            )
-        self.loop_health = Health(cfg.health)
+            nodes.append(StationNode(
+                dcfg, resolve_key(dcfg, create=True), self.design, cfg.health, period=cfg.period,
+                initial_seq=seq0, t0=self.started, telemetry_every=cfg.telemetry_every,
+                record=bool(cfg.record),
+            ))
+            self.publish_errors[did] = 0
+        self.core = StationCore(nodes, cfg.health)
+        self.scenarios = ScenarioLibrary(getattr(cfg, "scenario_dir", "") or None)
+
+    @property
+    def nodes(self) -> dict[str, StationNode]:
+        return self.core.nodes
 
     # -- lifecycle --------------------------------------------------------------------------
 
     def request_stop(self, reason: str = "signal") -> None:
+        """First call: land every flying drone, stop once all are down (or after
+        ``station.shutdown_timeout``). A second call stops at once."""
         self._signals += 1
-        if self._signals > 1 or not any(rt.station.flying() for rt in self.drones.values()):
+        if self._signals > 1 or not self.core.flying():
             log_event(logging.INFO, "shutdown", reason=reason, landing=False)
             self.stopping = True
-            if self._stop_evt is not None:
-                self._stop_evt.set()
             return
-        now = time.monotonic()
+        now = self.clock.now()
         self.stopping = True
         self.stop_time = now
-        for rt in self.drones.values():
-            if rt.station.flying() and rt.station.mode != "landing":
-                rt.station.operator(now, "land")
+        self.core.land_all(now)
         log_event(logging.INFO, "shutdown", reason=reason, landing=True, timeout_s=self.cfg.shutdown_timeout)
 
     def _open(self) -> None:
-        from protocol.zenoh_transport import (
-            AsyncQueryable,
-            AsyncSubscriber,
-            command_publisher,
-            declare_token,
-            open_session,
-            telemetry_publisher,
-        )
-
-        cfg = self.cfg
-        self.session = open_session(listen=cfg.listen, connect=cfg.connect)
-        loop = asyncio.get_running_loop()
-        for rt in self.drones.values():
-            ks = rt.ks
-            rt.cmd_pub = command_publisher(self.session, ks.cmd)
-            rt.tel_pub = telemetry_publisher(self.session, ks.telemetry_station)
-            rt.fwd_pub = telemetry_publisher(self.session, forwarded_key(ks))
-            rt.tel_sub = AsyncSubscriber(self.session, ks.telemetry_drone, maxsize=64, loop=loop)
-            if rt.station.config.mocap == "zenoh":
-                rt.mocap_sub = AsyncSubscriber(self.session, ks.mocap, maxsize=256, loop=loop)
-            rt.token = declare_token(self.session, ks.liveliness("ground"))
-        self.queryable = AsyncQueryable(self.session, f"{self.prefix}/*/ctl", loop=loop)
-        if cfg.record:
+        zenoh_mocap = [did for did, n in self.nodes.items() if n.config.mocap == "zenoh"]
+        self.transport.open(list(self.nodes), zenoh_mocap)
+        if self.cfg.record:
             self._open_recorder()
 
     def _open_recorder(self) -> None:
-        try:
-            from groundstation.recording import Recorder
-        except ImportError:
-            log_event(logging.WARNING, "recording_unavailable", reason="groundstation.recording missing")
-            return
         from pathlib import Path
+
+        from groundstation.recording import Recorder
 
         path = Path(time.strftime(self.cfg.record_path))
         path.parent.mkdir(parents=True, exist_ok=True)
         self.recorder = Recorder(path)
         log_event(logging.INFO, "recording", path=str(path))
 
-    async def _start_natnet(self, rt: DroneRuntime) -> None:
+    async def _start_natnet(self, node: StationNode) -> None:
         """Connect the NatNet source (blocking probe in a thread), retrying every 5 s."""
         from groundstation.mocap_natnet import NatNetError, NatNetSource
 
-        d = rt.station.config
+        d = node.config
         loop = asyncio.get_running_loop()
         body: str | int = d.rigid_body or d.id
         if isinstance(body, str) and body.isdigit():
             body = int(body)
 
-        def on_frame(f: Any) -> None:  # on the loop thread
-            self._safe_ingest(rt, getattr(f, "t", time.monotonic()), f)
+        def on_frame(f: MocapFrame) -> None:  # on the loop thread
+            node.on_mocap(f.t, f)
 
         while not self.stopping:
             src = NatNetSource(
-                d.natnet_host,
-                body,
-                command_port=d.natnet_port,
-                up_axis=d.natnet_up,
-                on_frame=on_frame,
-                loop=loop,
+                d.natnet_host, body, command_port=d.natnet_port, up_axis=d.natnet_up,
+                on_frame=on_frame, loop=loop,
             )
             try:
                 await loop.run_in_executor(None, src.start)
-                rt.natnet = src
-                log_event(logging.INFO, "natnet_connected", drone=rt.id, host=d.natnet_host, body=src.body_name)
+                self.natnet[node.id] = src
+                log_event(logging.INFO, "natnet_connected", drone=node.id, host=d.natnet_host, body=src.body_name)
                 return
             except (NatNetError, OSError, RuntimeError, ImportError, ValueError) as exc:
-                log_event(logging.WARNING, "natnet_unavailable", drone=rt.id, host=d.natnet_host, error=str(exc))
+                log_event(logging.WARNING, "natnet_unavailable", drone=node.id, host=d.natnet_host, error=str(exc))
                 await asyncio.sleep(5.0)
 
     def _close(self) -> None:
-        for rt in self.drones.values():
-            for obj in (rt.mocap_sub, rt.tel_sub):
-                if obj is not None:
-                    obj.close()
-            if rt.natnet is not None:
-                rt.natnet.close()
-            for obj in (rt.cmd_pub, rt.tel_pub, rt.fwd_pub, rt.token):
-                if obj is not None:
-                    try:
-                        obj.undeclare()
-                    except Exception:  # noqa: BLE001 - closing anyway
-                        pass
-        if self.queryable is not None:
-            self.queryable.close()
+        for src in self.natnet.values():
+            src.close()
+        self.transport.close()
         if self.recorder is not None:
             self.recorder.close()
-            log_event(logging.INFO, "recording_closed", **_scalars(self.recorder.stats()))
-        if self.session is not None:
-            self.session.close()
+            log_event(logging.INFO, "recording_closed", **scalars(self.recorder.stats()))
 
     async def run(self) -> int:
         loop = asyncio.get_running_loop()
-        self._stop_evt = asyncio.Event()
         self._open()
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            try:
-                loop.add_signal_handler(sig, self.request_stop, sig.name)
-            except (NotImplementedError, RuntimeError):
-                pass
+        if self.handle_signals:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                try:
+                    loop.add_signal_handler(sig, self.request_stop, sig.name)
+                except (NotImplementedError, RuntimeError):
+                    pass
         log_event(
-            logging.INFO,
-            "started",
-            drones=",".join(self.drones),
-            listen=",".join(self.cfg.listen),
-            connect=",".join(self.cfg.connect) or "-",
-            period_ms=1e3 * self.cfg.period,
+            logging.INFO, "started", drones=",".join(self.nodes), listen=",".join(self.cfg.listen),
+            connect=",".join(self.cfg.connect) or "-", period_ms=1e3 * self.cfg.period,
         )
         tasks = [asyncio.create_task(self._serve_queries(), name="queries")]
-        for rt in self.drones.values():
-            if rt.station.config.mocap == "natnet":
-                tasks.append(asyncio.create_task(self._start_natnet(rt), name=f"natnet-{rt.id}"))
+        for node in self.nodes.values():
+            if node.config.mocap == "natnet":
+                tasks.append(asyncio.create_task(self._start_natnet(node), name=f"natnet-{node.id}"))
         try:
             await self._tick_loop()
         finally:
             for t in tasks:
                 t.cancel()
             await asyncio.gather(*tasks, return_exceptions=True)
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                try:
-                    loop.remove_signal_handler(sig)
-                except (NotImplementedError, RuntimeError):
-                    pass
-            st = self.pacer.stats()
-            log_event(logging.INFO, "stopped", **st)
+            if self.handle_signals:
+                for sig in (signal.SIGINT, signal.SIGTERM):
+                    try:
+                        loop.remove_signal_handler(sig)
+                    except (NotImplementedError, RuntimeError):
+                        pass
+            log_event(logging.INFO, "stopped", **self.pacer.stats())
             self._close()
         return 0
 
     # -- the tick ---------------------------------------------------------------------------
 
+    def _done(self) -> bool:
+        """While stopping: True once every drone is down, the timeout passed or a second
+        signal came."""
+        if self.stop_time is None or self._signals > 1:
+            return True
+        if not self.core.flying():
+            log_event(logging.INFO, "all_landed")
+            return True
+        if self.clock.now() - self.stop_time > self.cfg.shutdown_timeout:
+            log_event(logging.WARNING, "shutdown_timeout", still_flying=",".join(self.core.flying()))
+            return True
+        return False
+
     async def _tick_loop(self) -> None:
-        next_status = time.monotonic() + (self.cfg.status_every or math.inf)
-        every = self.cfg.telemetry_every
-        while True:
-            if self.stopping:
-                if self.stop_time is None:
-                    return
-                now = time.monotonic()
-                if not any(rt.station.flying() for rt in self.drones.values()):
-                    log_event(logging.INFO, "all_landed")
-                    return
-                if now - self.stop_time > self.cfg.shutdown_timeout:
-                    log_event(logging.WARNING, "shutdown_timeout", still_flying=",".join(
-                        rt.id for rt in self.drones.values() if rt.station.flying()))
-                    return
-                if self._signals > 1:
-                    return
+        status_every = self.cfg.status_every
+        next_status = self.clock.now() + (status_every or float("inf"))
+        while not (self.stopping and self._done()):
             now, late = await self.pacer.wait()
-            for rt in self.drones.values():
-                try:
-                    self._tick_drone(rt, now, late, every)
-                except Exception as exc:  # noqa: BLE001 - one drone's failure never stops the others
-                    self._drone_error(rt, now, "tick", exc)
-            lw = self.loop_health.check(now, late_ms=1e3 * late)
-            due, _ = self.loop_health.due(now, lw)
-            for k, msg in due.items():
-                log_event(logging.WARNING, "health", scope="loop", warning=k, detail=msg)
+            self.tick(now, late)
             if now >= next_status:
-                next_status = now + self.cfg.status_every
+                next_status = now + status_every
                 log_event(logging.INFO, "status", **self.pacer.stats(),
-                          **{f"d{rt.id}_mode": rt.station.mode for rt in self.drones.values()})
+                          **{f"d{did}_mode": str(n.station.mode) for did, n in self.nodes.items()})
 
-    def _tick_drone(self, rt: DroneRuntime, now: float, late: float, every: int) -> None:
-        """One drone's part of a tick (drain, DroneStation.tick, publish, record, health)."""
-        self._drain(rt)
-        st = rt.station
-        data, tel = st.tick(now, late=late)
-        if data is not None:
-            try:
-                rt.cmd_pub.put(data)
-            except Exception as exc:  # noqa: BLE001 - zenoh errors: counted, never fatal
-                rt.publish_errors += 1
-                if rt.publish_errors == 1:
-                    log_event(logging.WARNING, "publish_error", drone=rt.id, error=str(exc))
-        if st.ticks % every == 0:
-            try:
-                rt.tel_pub.put(encode_message(tel))
-            except Exception as exc:  # noqa: BLE001
-                rt.publish_errors += 1
-                if rt.publish_errors == 1:
-                    log_event(logging.WARNING, "publish_error", drone=rt.id, error=str(exc))
-        if self.recorder is not None:
-            self.recorder.write(f"/mambo/{rt.id}/station", now, station_line(rt.id, tel))
-        while st.events:
-            t_ev, ev, detail = st.events.popleft()
-            level = (logging.WARNING if ("lost" in detail or ev in ("encode_error", "mocap_error"))
-                     else logging.INFO)
-            log_event(level, ev, drone=rt.id, detail=detail)
-            if self.recorder is not None:
-                self.recorder.write("/mambo/events", t_ev, {"drone": rt.id, "event": ev, "detail": detail})
-        self._health(rt, now)
+    def tick(self, now: float, late: float) -> list[TickOutput]:
+        """One tick: drain the transport into the nodes, tick the core, send, record, log."""
+        tr = self.transport
+        for did, node in self.nodes.items():
+            for s in tr.drain_mocap(did):
+                node.on_mocap_payload(s.t_rx, s.payload)
+            for s in tr.drain_telemetry(did):
+                if node.on_telemetry_payload(s.t_rx, s.payload):
+                    self._put(did, tr.forward_telemetry, s.payload)
+        outs, loop_events = self.core.tick(now, late)
+        rec = self.recorder
+        for out in outs:
+            if out.command is not None:
+                self._put(out.drone, tr.put_command, out.command)
+            if out.telemetry_payload is not None:
+                self._put(out.drone, tr.put_telemetry, out.telemetry_payload)
+            if rec is not None:
+                for r in out.records:
+                    rec.write(r.topic, r.t, r.data)
+            self._log_events(out.events)
+        self._log_events(loop_events)
+        return outs
 
-    def _drone_error(
-        self, rt: DroneRuntime, now: float, where: str, exc: BaseException, *, land: bool = True
-    ) -> None:
-        """An unexpected exception in one drone's drain/ingest/tick: counted, the first one
-        logged (with the traceback); ``land``: the drone's station goes to landing (a bad
-        input sample only is counted and skipped). The loop goes on for every drone."""
-        rt.errors += 1
-        if rt.errors == 1:
-            log.error("drone_error drone=%s where=%s", rt.id, where, exc_info=exc,
-                      extra={"event": "drone_error", "fields": {"drone": rt.id, "where": where,
-                                                                "error": repr(exc)[:200]}})
-        if not land:
-            return
+    def _put(self, did: str, put: Callable[[str, bytes], None], data: bytes) -> None:
         try:
-            rt.station.fail(now, f"internal error in {where}")
-        except Exception:  # noqa: BLE001 - nothing more to do
-            pass
+            put(did, data)
+        except Exception as exc:  # noqa: BLE001 - transport errors: counted, never fatal
+            self.publish_errors[did] += 1
+            if self.publish_errors[did] == 1:
+                log_event(logging.WARNING, "publish_error", drone=did, error=str(exc))
 
-    def _ingest_mocap(self, rt: DroneRuntime, t_rx: float, frame: Any) -> None:
-        rt.station.on_mocap(t_rx, frame)
-        if self.recorder is not None:
-            self.recorder.write(
-                f"/mambo/{rt.id}/mocap",
-                t_rx,
-                {"seq": frame.seq, "t": frame.t, "x": frame.x, "y": frame.y, "z": frame.z,
-                 "qw": frame.qw, "qx": frame.qx, "qy": frame.qy, "qz": frame.qz},
-            )
-
-    def _drain(self, rt: DroneRuntime) -> None:
-        """Hand every queued sample to the station; any exception is per sample: undecodable
-        samples count as bad_*, anything else as ``errors`` (first one logged)."""
-        if rt.mocap_sub is not None:
-            for r in rt.mocap_sub.drain():
-                try:
-                    frame = decode_message(MocapFrame, r.payload)
-                except ProtocolError as exc:
-                    rt.bad_mocap += 1
-                    self._bad(rt, "bad_mocap", exc, r.t_rx)
-                    continue
-                except Exception as exc:  # noqa: BLE001 - bad remote input is never fatal
-                    rt.bad_mocap += 1
-                    self._drone_error(rt, r.t_rx, "mocap", exc, land=False)
-                    continue
-                self._safe_ingest(rt, r.t_rx, frame)
-        if rt.tel_sub is not None:
-            for r in rt.tel_sub.drain():
-                try:
-                    tel = decode_message(DroneTelemetry, r.payload)
-                except ProtocolError as exc:
-                    rt.bad_telemetry += 1
-                    self._bad(rt, "bad_telemetry", exc, r.t_rx)
-                    continue
-                try:
-                    rt.station.on_drone_telemetry(r.t_rx, tel)
-                    try:  # forward: zenoh peers do not route between other peers
-                        rt.fwd_pub.put(r.payload)
-                    except Exception:  # noqa: BLE001 - counted, never fatal
-                        rt.publish_errors += 1
-                    if self.recorder is not None:
-                        self.recorder.write(f"/mambo/{rt.id}/drone", r.t_rx, drone_line(rt.id, tel))
-                except Exception as exc:  # noqa: BLE001 - bad remote input is never fatal
-                    rt.bad_telemetry += 1
-                    self._drone_error(rt, r.t_rx, "telemetry", exc, land=False)
-
-    def _safe_ingest(self, rt: DroneRuntime, t_rx: float, frame: Any) -> None:
-        try:
-            self._ingest_mocap(rt, t_rx, frame)
-        except Exception as exc:  # noqa: BLE001 - one bad frame never stops the loop
-            rt.bad_mocap += 1
-            self._drone_error(rt, t_rx, "mocap", exc, land=False)
-
-    def _bad(self, rt: DroneRuntime, what: str, exc: Exception, now: float) -> None:
-        if now - rt.last_bad_log > 5.0:
-            rt.last_bad_log = now
-            log_event(logging.WARNING, what, drone=rt.id, error=str(exc)[:200],
-                      bad_mocap=rt.bad_mocap, bad_telemetry=rt.bad_telemetry)
-
-    def _health(self, rt: DroneRuntime, now: float) -> None:
-        st = rt.station
-        w = rt.health.check(
-            now,
-            mocap_rate=st.filter.rate(now),
-            mocap_seen=st.filter.last is not None,
-            flying=st.flying(),
-            link=st.drone_link,
-            drone_age=now - st.drone_t_rx,
-        )
-        due, cleared = rt.health.due(now, w)
-        for k, msg in due.items():
-            log_event(logging.WARNING, "health", drone=rt.id, warning=k, detail=msg)
-        for k in cleared:
-            log_event(logging.INFO, "health_ok", drone=rt.id, warning=k)
+    def _log_events(self, events: tuple[Event, ...] | list[Event]) -> None:
+        rec = self.recorder
+        for ev in events:
+            fields = event_fields(ev)
+            name = event_name(ev)
+            if isinstance(ev, InternalError) and ev.traceback:
+                log.error("drone_error drone=%s where=%s\n%s", ev.drone, ev.where, ev.traceback,
+                          extra={"event": name, "fields": fields})
+            else:
+                log_event(level_of(ev), name, **fields)
+            if rec is not None:
+                rec.write("/mambo/events", ev.t, {"event": name, **scalars(fields)})
 
     # -- operator requests ------------------------------------------------------------------
 
     async def _serve_queries(self) -> None:
-        qbl = self.queryable
         while True:
-            try:
-                q = await qbl.get()
-            except StopAsyncIteration:
+            q = await self.transport.next_query()
+            if q is None:
                 return
             try:
-                self._handle_query(q)
+                self.handle_query(q)
             except Exception as exc:  # noqa: BLE001 - a request must never kill the daemon
                 log_event(logging.ERROR, "query_error", error=repr(exc))
                 try:
@@ -572,87 +394,39 @@ class Daemon:
                 except Exception:  # noqa: BLE001
                     pass
 
-    def _reply(self, q: Any, ok: bool, message: str, code: str, data: dict | None = None) -> None:
-        d = {"by": "groundstation", "code": code}
-        d.update(data or {})
-        try:
-            payload = encode_message(OperatorReply(ok, message[:256], d))
-        except ProtocolError:
-            payload = encode_message(OperatorReply(ok, message[:256], {"by": "groundstation", "code": code}))
-        try:
-            q.reply(q.key_expr, payload)
-        finally:
-            q.drop()
-
-    def _handle_query(self, q: Any) -> None:
-        key = str(q.key_expr)
-        parts = key.split("/")
+    def handle_query(self, q: Query) -> None:
+        """Answer one operator query (authenticate, resolve, apply, reply)."""
+        parts = q.key.split("/")
         did = parts[-2] if len(parts) >= 2 else ""
-        rt = self.drones.get(did)
-        if rt is None:
-            self._reply(q, False, f"drone {did!r} is not served by this ground station (serves: {', '.join(self.drones)})",
-                        "unknown_drone")
+        node = self.nodes.get(did)
+        if node is None:
+            served = ", ".join(self.nodes)
+            q.reply(encode_message(OperatorReply(
+                False, f"drone {did[:64]!r} is not served by this ground station (serves: {served})"[:256],
+                {"by": "groundstation", "code": "unknown_drone"})))
             return
-        payload = q.payload.to_bytes() if q.payload is not None else b""
-        try:
-            req = rt.ops.decode(payload)
-        except AuthError as exc:
-            rt.bad_requests += 1
-            log_event(logging.WARNING, "operator_auth", drone=did, error=str(exc))
-            self._reply(q, False, f"refused: {exc}", "auth")
-            return
-        except ProtocolError as exc:
-            rt.bad_requests += 1
-            log_event(logging.WARNING, "operator_malformed", drone=did, error=str(exc))
-            self._reply(q, False, f"malformed request: {exc}", "bad_request")
-            return
-        now = time.monotonic()
-        args = dict(req.args)
-        if self.stopping and req.op in ("takeoff", "arm", "goto", "scenario"):
-            self._reply(q, False, f"{req.op} refused: the ground station is shutting down", "refused")
-            return
-        try:
-            message, data = rt.station.operator(now, req.op, args)
-        except SafetyError as exc:
-            log_event(logging.WARNING, "operator_refused", drone=did, op=req.op, reason=str(exc))
-            self._reply(q, False, str(exc), "refused")
-            return
-        except ConfigError as exc:
-            log_event(logging.WARNING, "operator_bad_request", drone=did, op=req.op, reason=str(exc))
-            self._reply(q, False, f"bad argument {exc}", "bad_request")
-            return
-        except MamboError as exc:
-            self._reply(q, False, str(exc), "bad_request")
-            return
-        if req.op == "status":
-            data = dict(data)
-            data.update(self.pacer.stats())
-            data.update({
-                "bad_mocap": rt.bad_mocap,
-                "bad_telemetry": rt.bad_telemetry,
-                "bad_requests": rt.bad_requests,
-                "errors": rt.errors,
-                "warnings": "; ".join(rt.health.active.values()) or "none",
-                "uptime_s": round(now - self.started, 1),
-                "recording": bool(self.recorder is not None),
-            })
-            if rt.health.loss_rate is not None:
-                data["loss_rate"] = round(rt.health.loss_rate, 4)
-        else:
-            log_event(logging.INFO, "operator", drone=did, op=req.op, result=message)
-        self._reply(q, True, message, "ok", _scalars(data))
+        now = self.clock.now()
+        opened = node.open_request(now, q.payload)
+        reply = self._apply(node, now, opened) if isinstance(opened, OperatorRequest) else opened
+        self._log_events(node.take_events())
+        q.reply(encode_message(reply))
 
-
-def _scalars(d: dict) -> dict:
-    out = {}
-    for k, v in d.items():
-        if v is None or isinstance(v, (bool, int, str)):
-            out[k] = v
-        elif isinstance(v, float):
-            out[k] = v if math.isfinite(v) else None
-        else:
-            out[k] = str(v)
-    return out
+    def _apply(self, node: StationNode, now: float, req: OperatorRequest) -> OperatorReply:
+        scenario = None
+        if req.op == Op.SCENARIO:
+            try:
+                scenario = self.scenarios.resolve(dict(req.args), node.config.scenario, node.config.z_r)
+            except ScenarioError as exc:
+                if exc.detail:
+                    log_event(logging.WARNING, "scenario_unusable", drone=node.id, detail=exc.detail)
+                return OperatorReply(False, exc.message[:256], {"by": "groundstation", "code": exc.code})
+        extra: dict[str, Any] | None = None
+        if req.op == Op.STATUS:
+            extra = dict(self.pacer.stats())
+            extra["uptime_s"] = round(now - self.started, 1)
+            extra["recording"] = self.recorder is not None
+            extra["publish_errors"] = self.publish_errors[node.id]
+        return node.apply_request(now, req, scenario=scenario, stopping=self.stopping, status_extra=extra)
 
 
 def run_daemon(cfg: StationConfig) -> int:

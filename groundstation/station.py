@@ -21,43 +21,101 @@ Mocap staleness (tier of :class:`MocapFilter`) while flying: ``fresh``/``hold`` 
 on the last good position; ``level`` -> ARM|HOLD with phi_r = theta_r = 0 (level hover,
 integrators frozen); ``land`` -> landing (reason recorded in ``events``).
 
+Every mode transition is one row of :data:`TRANSITIONS` (``(mode, input) -> mode``, in the
+style of h11's state table); :meth:`DroneStation._fire` is the only place that changes the
+mode, and each change is a :class:`groundstation.events.ModeChanged` event.
+
 Operator requests: :meth:`operator` validates and applies (``takeoff``, ``land``, ``goto``,
 ``scenario``, ``estop``, ``status``, ``arm``); a refusal raises
 :class:`mambo.errors.SafetyError` (unsafe) or :class:`mambo.errors.ConfigError` (bad
-argument), both with the reason.
+argument), both with the reason. A ``scenario`` request is handed a :class:`Scenario` the shell resolved
+(the core reads no file); without one only the built-in ``paper`` scenario exists.
 """
 
 from __future__ import annotations
 
 import math
-from collections import deque
+from enum import StrEnum
 from typing import Any
 
 from groundstation.config import DroneConfig, fsp_params
+from groundstation.events import (
+    CommandEncodeFailed,
+    Event,
+    MocapIngestFailed,
+    MocapTierChanged,
+    ModeChanged,
+)
 from groundstation.mocap_filter import MocapFilter
 from groundstation.outer_loop import OuterLoop, OuterOutput
 from groundstation.references import References, Scenario
 from mambo import paper
 from mambo.errors import ConfigError, ProtocolError, SafetyError
 from protocol.messages import (
-    FLAG_ARM,
-    FLAG_ESTOP,
-    FLAG_HOLD,
-    FLAG_LAND,
-    FLAG_SCENARIO,
-    FLAG_TAKEOFF,
     Command,
     CommandCodec,
     DroneTelemetry,
     StationTelemetry,
     session_clock,
 )
+from protocol.vocab import CommandFlags, DroneMode, StationMode
 
-MODES = ("idle", "takeoff", "flight", "landing", "estop")
-FLYING = ("takeoff", "flight", "landing")
-DRONE_FLYING_MODES = ("flying", "flight", "hover", "hovering")
-DRONE_GROUND_MODES = ("idle", "landed", "disarmed", "crashed", "estop")
+
+class StationInput(StrEnum):
+    """What can move the station's mode (operator requests, observations, timeouts)."""
+
+    TAKEOFF = "takeoff"
+    LAND = "land"
+    ESTOP = "estop"
+    AIRBORNE = "airborne"
+    TAKEOFF_TIMEOUT = "takeoff_timeout"
+    MOCAP_LOST = "mocap_lost"
+    DRONE_DOWN = "drone_down"
+    TOUCHDOWN = "touchdown"
+    LAND_TIMEOUT = "land_timeout"
+    ESTOP_DONE = "estop_done"
+    FAIL = "fail"
+
+
+_M, _I = StationMode, StationInput
+TRANSITIONS: dict[tuple[StationMode, StationInput], StationMode] = {
+    # operator
+    (_M.IDLE, _I.TAKEOFF): _M.TAKEOFF,
+    (_M.LANDING, _I.TAKEOFF): _M.TAKEOFF,
+    (_M.ESTOP, _I.TAKEOFF): _M.TAKEOFF,
+    (_M.TAKEOFF, _I.LAND): _M.LANDING,
+    (_M.FLIGHT, _I.LAND): _M.LANDING,
+    **{(m, _I.ESTOP): _M.ESTOP for m in StationMode},
+    # observations and timeouts
+    (_M.TAKEOFF, _I.AIRBORNE): _M.FLIGHT,
+    (_M.TAKEOFF, _I.TAKEOFF_TIMEOUT): _M.FLIGHT,
+    (_M.TAKEOFF, _I.MOCAP_LOST): _M.LANDING,
+    (_M.FLIGHT, _I.MOCAP_LOST): _M.LANDING,
+    (_M.LANDING, _I.DRONE_DOWN): _M.IDLE,
+    (_M.LANDING, _I.TOUCHDOWN): _M.IDLE,
+    (_M.LANDING, _I.LAND_TIMEOUT): _M.IDLE,
+    (_M.ESTOP, _I.ESTOP_DONE): _M.IDLE,
+    # the shell's internal error around this drone
+    (_M.TAKEOFF, _I.FAIL): _M.LANDING,
+    (_M.FLIGHT, _I.FAIL): _M.LANDING,
+}
+"""Every station mode transition: ``(mode, input) -> new mode``; a pair not in the table
+leaves the mode unchanged (the caller checks :func:`allowed` first where that is a refusal)."""
+ALARMING = frozenset({_I.MOCAP_LOST, _I.FAIL, _I.TAKEOFF_TIMEOUT, _I.LAND_TIMEOUT})
+"""Inputs whose transition is a fault (logged as a warning by the shell)."""
+del _M, _I
+
+FLYING = frozenset({StationMode.TAKEOFF, StationMode.FLIGHT, StationMode.LANDING})
+DRONE_FLYING_MODES = frozenset({DroneMode.FLIGHT})
+"""Drone modes (as the drone reports them) that confirm a take-off."""
+DRONE_GROUND_MODES = frozenset({DroneMode.IDLE, DroneMode.LANDED, DroneMode.CRASHED})
+"""Drone modes (as the drone reports them) that end a landing."""
 NAN = math.nan
+
+
+def allowed(mode: StationMode, inp: StationInput) -> bool:
+    """True when ``inp`` moves the station out of (or back into) ``mode``."""
+    return (mode, inp) in TRANSITIONS
 COORD_ABS_MAX = 1000.0
 """Any go-to coordinate beyond this (m) is absurd (before the flight-volume check)."""
 
@@ -137,7 +195,7 @@ class DroneStation:
         self.t0 = float(t0)
         self.filter = MocapFilter.from_config(config)
         self.refs = References(0.0, 0.0, config.z_r)
-        self.mode = "idle"
+        self.mode = StationMode.IDLE
         self.mode_since = 0.0
         self.reason = ""
         """Why the station is in its mode (e.g. 'operator', 'mocap lost')."""
@@ -145,10 +203,10 @@ class DroneStation:
         self.sent = 0
         self.ticks = 0
         self.tier = "none"
-        self.flags = 0
+        self.flags = CommandFlags(0)
         self.out = OuterOutput(0.0, 0.0, NAN, NAN)
-        self.events: deque[tuple[float, str, str]] = deque(maxlen=64)
-        """(now, event, detail) for the shell to log (drained by it)."""
+        self.events: list[Event] = []
+        """Typed events since the shell last took them (:meth:`take_events`)."""
         self.drone_mode = ""
         self.drone_t_rx = -math.inf
         self.drone_link: dict[str, Any] = {}
@@ -180,7 +238,7 @@ class DroneStation:
             self.filter.rejected_invalid += 1
             self.mocap_errors += 1
             if self.mocap_errors == 1:
-                self.events.append((now, "mocap_error", f"{type(exc).__name__}: {exc}"[:200]))
+                self.events.append(MocapIngestFailed(now, self.drone_id, f"{type(exc).__name__}: {exc}"[:200]))
             return False
 
     def on_drone_telemetry(self, now: float, tel: Any) -> bool:
@@ -199,9 +257,13 @@ class DroneStation:
     def flying(self) -> bool:
         return self.mode in FLYING
 
-    def operator(self, now: float, op: str, args: dict[str, Any] | None = None) -> tuple[str, dict]:
+    def operator(
+        self, now: float, op: str, args: dict[str, Any] | None = None, *, scenario: Scenario | None = None
+    ) -> tuple[str, dict[str, Any]]:
         """Validate and apply an operator request; returns (message, data).
 
+        ``scenario``: for ``op = "scenario"``, the scenario the shell resolved from the
+        request (``args`` are then not looked at); without it only ``paper`` (built in).
         Raises SafetyError (refused as unsafe) or ConfigError (bad argument), with the reason.
         """
         args = dict(args or {})
@@ -216,7 +278,7 @@ class DroneStation:
             zlo, zhi = self.config.volume.z
             if not (zlo <= z <= zhi):
                 raise SafetyError(f"take-off refused: z={z:g} m is outside the flight volume [{zlo:g}, {zhi:g}] m")
-            if self.mode in ("takeoff", "flight"):
+            if not allowed(self.mode, StationInput.TAKEOFF):
                 raise SafetyError(f"take-off refused: drone {self.drone_id} is already in {self.mode}")
             tier = self.filter.tier(now)
             if tier != "fresh":
@@ -230,19 +292,19 @@ class DroneStation:
                 raise SafetyError(f"take-off refused: drone is at ({g.x:.2f}, {g.y:.2f}): {why}")
             self.loop.reset(g.x, g.y, g.x, g.y)  # bumpless: zero tilt at rest
             self.refs.goto(g.x, g.y, z)
-            self._set_mode(now, "takeoff", "operator")
+            self._fire(now, StationInput.TAKEOFF, "operator")
             return f"taking off to z={z:g} m at ({g.x:.2f}, {g.y:.2f})", {"x": g.x, "y": g.y, "z": z}
         if op == "land":
             _reject_unknown(args, ())
-            if self.mode == "landing":
+            if self.mode == StationMode.LANDING:
                 return "already landing", {}
-            if self.mode not in FLYING:
+            if not allowed(self.mode, StationInput.LAND):
                 return f"not flying (mode {self.mode}); nothing to do", {}
-            self._set_mode(now, "landing", "operator")
+            self._fire(now, StationInput.LAND, "operator")
             return "landing", {}
         if op == "estop":
             _reject_unknown(args, ())
-            self._set_mode(now, "estop", "operator")
+            self._fire(now, StationInput.ESTOP, "operator")
             return "emergency stop: motors cut", {}
         if op == "goto":
             _reject_unknown(args, ("x", "y", "z"))
@@ -254,21 +316,23 @@ class DroneStation:
             why = self.config.volume.why_outside(x, y, z)
             if why:
                 raise SafetyError(f"go-to refused: {why}")
-            if self.mode not in ("takeoff", "flight"):
+            if self.mode not in (StationMode.TAKEOFF, StationMode.FLIGHT):
                 raise SafetyError(f"go-to refused: drone {self.drone_id} is not flying (mode {self.mode}); take off first")
             self.refs.goto(x, y, z)
             return f"going to ({x:g}, {y:g}, {z:g})", {"x": x, "y": y, "z": z}
         if op == "scenario":
-            _reject_unknown(args, ("name",))
-            name = args.get("name") or self.config.scenario
-            if not isinstance(name, str):
-                raise ConfigError("name", f"must be a scenario name or file, got {name!r}")
-            sc = Scenario.named(name, self.config.z_r)
+            if scenario is None:
+                _reject_unknown(args, ("name",))
+                name = args.get("name") or self.config.scenario
+                if name != "paper":
+                    raise ConfigError("name", f"unknown scenario {name!r} (built in: paper)")
+                scenario = Scenario.paper(self.config.z_r)
+            sc = scenario
             try:
                 sc.check_volume(self.config.volume)
             except ConfigError as exc:
                 raise SafetyError(f"scenario refused: {exc}") from None
-            if self.mode not in ("takeoff", "flight"):
+            if self.mode not in (StationMode.TAKEOFF, StationMode.FLIGHT):
                 raise SafetyError(f"scenario refused: drone {self.drone_id} is not flying (mode {self.mode}); take off first")
             self.refs.play(sc, now)
             return f"scenario {sc.name!r} started ({sc.duration:g} s of references)", {
@@ -282,9 +346,9 @@ class DroneStation:
         xr, yr, zr = self.refs.at(now)
         return {
             "drone": self.drone_id,
-            "mode": self.mode,
+            "mode": str(self.mode),
             "reason": self.reason,
-            "drone_mode": self.drone_mode or "unknown",
+            "drone_mode": str(self.drone_mode) or "unknown",
             "drone_seen_s": _r(now - self.drone_t_rx) if math.isfinite(self.drone_t_rx) else None,
             "mocap": self.filter.tier(now),
             "mocap_age_s": _r(self.filter.age(now)) if g is not None else None,
@@ -307,16 +371,27 @@ class DroneStation:
 
     def fail(self, now: float, reason: str) -> None:
         """An internal error of the shell around this station: a flying drone lands."""
-        if self.mode in ("takeoff", "flight"):
-            self._set_mode(now, "landing", reason)
+        self._fire(now, StationInput.FAIL, reason)
 
-    def _set_mode(self, now: float, mode: str, reason: str) -> None:
-        if mode != self.mode:
-            self.events.append((now, "mode", f"{self.mode}->{mode} ({reason})"))
-        self.mode = mode
+    def _fire(self, now: float, inp: StationInput, reason: str) -> None:
+        """Apply ``inp`` through :data:`TRANSITIONS` (the only place the mode changes); a
+        pair not in the table changes nothing. A self-transition (estop while in estop)
+        restarts the mode's timer."""
+        new = TRANSITIONS.get((self.mode, inp))
+        if new is None:
+            return
+        if new != self.mode:
+            self.events.append(ModeChanged(now, self.drone_id, self.mode, new, reason, inp in ALARMING))
+        self.mode = new
         self.mode_since = now
         self.reason = reason
         self._low_since = None
+
+    def take_events(self) -> list[Event]:
+        """The events since the previous call (the shell logs and records them)."""
+        ev = self.events
+        self.events = []
+        return ev
 
     def tick(self, now: float, frame: Any = None, *, late: float = 0.0) -> tuple[bytes | None, StationTelemetry]:
         """One outer tick at ``now`` (s). ``frame``: newest mocap frame if not yet ingested
@@ -328,36 +403,37 @@ class DroneStation:
         f = self.filter
         tier = f.tier(now)
         if tier != self.tier:
-            self.events.append((now, "mocap", f"{self.tier}->{tier}"))
+            self.events.append(MocapTierChanged(now, self.drone_id, self.tier, tier))
             self.tier = tier
         self._advance_mode(now, tier)
         xr, yr, zr = self.refs.at(now)
         g = f.last
         data: bytes | None = None
-        flags = 0
+        F = CommandFlags
+        flags = F(0)
         if self.mode in FLYING and g is not None:
-            if self.mode == "landing":
-                flags = FLAG_ARM | FLAG_LAND
-            elif self.mode == "takeoff":
-                flags = FLAG_ARM | FLAG_TAKEOFF
+            if self.mode == StationMode.LANDING:
+                flags = F.ARM | F.LAND
+            elif self.mode == StationMode.TAKEOFF:
+                flags = F.ARM | F.TAKEOFF
             else:
-                flags = FLAG_ARM
+                flags = F.ARM
             if self.refs.playing not in ("hold", ""):
-                flags |= FLAG_SCENARIO
+                flags |= F.SCENARIO
             # the predictor records the command only once it is really encoded (a failed
             # encode sends nothing: the drone keeps its previous command, so does the FSP)
             if tier in ("fresh", "hold"):
                 out = self.loop.step(g.x, g.y, xr, yr, commit=False)
             else:  # level hover on stale mocap
                 out = self.loop.override(g.x, g.y, 0.0, 0.0, commit=False)
-                flags |= FLAG_HOLD
-            data = self._encode(now, out.phi_r, out.theta_r, zr, flags)
+                flags |= F.HOLD
+            data = self._encode(now, out.phi_r, out.theta_r, zr, int(flags))
             if data is not None:
                 self.loop.sent(out.phi_r, out.theta_r)
             self.out = out
-        elif self.mode == "estop":
-            flags = FLAG_ESTOP
-            data = self._encode(now, 0.0, 0.0, None, flags)
+        elif self.mode == StationMode.ESTOP:
+            flags = F.ESTOP
+            data = self._encode(now, 0.0, 0.0, None, int(flags))
             self.out = OuterOutput(0.0, 0.0, NAN, NAN)
         else:
             self.out = OuterOutput(NAN, NAN, NAN, NAN)
@@ -376,19 +452,19 @@ class DroneStation:
             theta_r=self.out.theta_r,
             seq=self.seq,
             late_ms=late * 1e3,
-            mode=self.mode,
+            mode=str(self.mode),
             extra={
                 "mocap": tier,
                 "mocap_age_ms": _r(f.age(now) * 1e3) if g else None,
                 "mocap_rate": _r(f.rate(now)),
                 "rejected": f.rejected,
-                "flags": flags,
+                "flags": int(flags),
                 "sent": data is not None,
                 "e_ix": _r(self.loop.integrators[0]),
                 "e_iy": _r(self.loop.integrators[1]),
                 "sat": bool(self.loop.saturated[0] or self.loop.saturated[1]),
                 "fsp": self.loop.has_fsp,
-                "drone_mode": self.drone_mode,
+                "drone_mode": str(self.drone_mode),
             },
         )
         return data, tel
@@ -400,7 +476,7 @@ class DroneStation:
             data = self.codec.encode(Command(seq, session_clock(now, self.t0), phi, theta, zr, flags))
         except ProtocolError as exc:  # never fatal: counted and reported
             self.encode_errors += 1
-            self.events.append((now, "encode_error", str(exc)))
+            self.events.append(CommandEncodeFailed(now, self.drone_id, str(exc)))
             return None
         self.seq = seq
         self.sent += 1
@@ -411,17 +487,18 @@ class DroneStation:
         age = now - self.mode_since
         dm = self.drone_mode
         g = self.filter.last
-        if m in ("takeoff", "flight") and tier in ("land", "none"):
-            self._set_mode(now, "landing", "mocap lost")
+        I = StationInput
+        if m in (StationMode.TAKEOFF, StationMode.FLIGHT) and tier in ("land", "none"):
+            self._fire(now, I.MOCAP_LOST, "mocap lost")
             return
-        if m == "takeoff":
+        if m == StationMode.TAKEOFF:
             if dm in DRONE_FLYING_MODES or (g is not None and g.z >= 0.9 * self.refs.at(now)[2] and tier == "fresh"):
-                self._set_mode(now, "flight", "airborne")
+                self._fire(now, I.AIRBORNE, "airborne")
             elif age > self.takeoff_timeout:
-                self._set_mode(now, "flight", "take-off timeout")
-        elif m == "landing":
+                self._fire(now, I.TAKEOFF_TIMEOUT, "take-off timeout")
+        elif m == StationMode.LANDING:
             if age > 0.5 and dm in DRONE_GROUND_MODES:
-                self._set_mode(now, "idle", f"drone {dm}")
+                self._fire(now, I.DRONE_DOWN, f"drone {dm}")
                 return
             # touchdown seen by mocap: 1 s on the ground (a drone whose own land detector is
             # slower finishes its landing without us: its watchdog never cancels a landing)
@@ -429,14 +506,14 @@ class DroneStation:
                 if self._low_since is None:
                     self._low_since = now
                 elif now - self._low_since > 1.0:
-                    self._set_mode(now, "idle", "touched down")
+                    self._fire(now, I.TOUCHDOWN, "touched down")
                     return
             else:
                 self._low_since = None
             if age > self.land_timeout:
-                self._set_mode(now, "idle", "landing timeout")
-        elif m == "estop" and age > self.estop_repeat:
-            self._set_mode(now, "idle", "after estop")
+                self._fire(now, I.LAND_TIMEOUT, "landing timeout")
+        elif m == StationMode.ESTOP and age > self.estop_repeat:
+            self._fire(now, I.ESTOP_DONE, "after estop")
 
 
 def fsp_designs(config: DroneConfig, Ts: float) -> tuple[Any, Any] | None:

@@ -1,4 +1,4 @@
-"""``groundstation demo`` (the README's main job): real processes, wall time, loopback zenoh;
+"""``mambo-lab demo`` (the README's main job): real processes, wall time, loopback zenoh;
 its metrics must agree with the virtual-time run of the same case."""
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ pytestmark = pytest.mark.slow
 @pytest.mark.timeout(240)
 def test_demo_flies_the_paper_scenario_and_agrees_with_virtual_time(tmp_path):
     out = tmp_path / "demo"
-    p = subprocess.run([sys.executable, "-m", "groundstation.cli", "demo", "--no-view", "--out", str(out)],
+    p = subprocess.run([sys.executable, "-m", "experiments", "demo", "--no-view", "--out", str(out)],
                        capture_output=True, text=True, timeout=220, cwd=ROOT)
     print(p.stdout[-2000:])
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]

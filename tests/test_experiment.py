@@ -85,7 +85,7 @@ def test_report_analysis_table_matches_the_code():
 
 def test_cli_json_contract_single_case(tmp_path):
     p = subprocess.run(
-        [sys.executable, "-m", "groundstation.cli", "experiment", "paper", "--delay", "4",
+        [sys.executable, "-m", "experiments", "experiment", "paper", "--delay", "4",
          "--compensation", "fsp", "--t-end", "26", "--out", str(tmp_path), "--json"],
         capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert p.returncode == 0, p.stderr
@@ -95,7 +95,7 @@ def test_cli_json_contract_single_case(tmp_path):
 
 
 def test_bad_variant_is_a_clear_error(tmp_path):
-    p = subprocess.run([sys.executable, "-m", "groundstation.cli", "experiment", "paper",
+    p = subprocess.run([sys.executable, "-m", "experiments", "experiment", "paper",
                         "--variant", "nope", "--out", str(tmp_path)],
                        capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert p.returncode == 2 and "nope" in p.stderr

@@ -1,4 +1,4 @@
-"""``groundstation demo``: the README's main job.
+"""``mambo-lab demo``: the README's main job.
 
 Flies the paper's Sec. VI scenario in **wall time across processes** on loopback zenoh:
 
@@ -63,6 +63,14 @@ def _free_tcp() -> int:
     return free_tcp_port()
 
 
+def _write_private(path: Path, text: str) -> None:
+    """Write a file only its owner can read (the demo's configs hold the drone key)."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    os.fchmod(fd, 0o600)  # an existing file keeps its mode otherwise
+    with os.fdopen(fd, "w", encoding="utf-8") as fh:
+        fh.write(text)
+
+
 def _write_configs(out: Path, args, variant, key_hex: str, ep: str) -> tuple[Path, Path, Path]:
     from experiments.closed_loop import COMMAND_BYTES, Case, link_floor
     from experiments.variants import ATTITUDE_WEIGHT_SCALE
@@ -70,7 +78,7 @@ def _write_configs(out: Path, args, variant, key_hex: str, ep: str) -> tuple[Pat
     from protocol.link import LinkConfig
 
     emu = out / "emulator.toml"
-    emu.write_text(
+    _write_private(emu,
         f"seed = {int(args.seed)}\n"
         f"[drone]\nid = \"1\"\nkey = \"{key_hex}\"\n"
         f"[inner]\nattitude_weight_scale = {ATTITUDE_WEIGHT_SCALE if variant.separated else 1.0}\n"
@@ -84,7 +92,7 @@ def _write_configs(out: Path, args, variant, key_hex: str, ep: str) -> tuple[Pat
     if variant.inner_model:
         extra = (f"fsp_model = \"inner_loop\"\n"
                  f"inner_attitude_weight_scale = {ATTITUDE_WEIGHT_SCALE if variant.separated else 1.0}\n")
-    gs.write_text(
+    _write_private(gs,
         f"[station]\nlisten = [\"{ep}\"]\nrecord = true\nrecord_path = \"{out / 'flight.mcap'}\"\n"
         f"status_every = 0.0\n"
         f"[drones.1]\nkey = \"{key_hex}\"\nn_tau = {args.delay}\nfsp = {fsp}\n"
@@ -103,7 +111,10 @@ def run(args: argparse.Namespace) -> int:
     emu_cfg, gs_cfg, rec = _write_configs(out, args, variant, key_hex, ep)
     env = dict(os.environ)
     env["MAMBO_KEY_DIR"] = str(out / "keys")
-    root = Path(__file__).resolve().parents[2]
+    # the subprocesses import the same packages as this process, installed or not
+    import groundstation
+
+    root = Path(groundstation.__file__).resolve().parents[1]
     env["PYTHONPATH"] = str(root) + os.pathsep + env.get("PYTHONPATH", "")
     logs = {n: open(out / f"{n}.log", "w") for n in ("emulator", "groundstation")}
     say = _Say(sys.stderr)

@@ -1,9 +1,9 @@
-"""``groundstation experiment``: reproduce the paper's experiment in virtual time.
+"""``mambo-lab experiment``: reproduce the paper's experiment in virtual time.
 
-``groundstation experiment paper [--delay N] [--compensation fsp|none] [--variant NAME]
+``mambo-lab experiment paper [--delay N] [--compensation fsp|none] [--variant NAME]
 [--seed S] [--out DIR] [--json]`` flies the Sec. VI scenario through the whole stack
 (station, codec, lossy link, jitter buffer, onboard estimator, inner loop, nonlinear plant)
-in virtual time. ``groundstation experiment sweep`` runs the robustness sweeps.
+in virtual time. ``mambo-lab experiment sweep`` runs the robustness sweeps.
 
 This is an offline tool: it imports the emulator's core (the ground-station *daemon* never
 does).

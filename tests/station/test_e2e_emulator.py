@@ -201,7 +201,7 @@ def test_natnet_path_flies_and_sigterm_lands(tmp_path):
         assert rig.gs.wait(20) == 0
         text = rig.log()
         # the station told the drone to land and kept ticking until the drone reported it was down
-        assert "landing=True" in text and "flight->landing" in text
+        assert "landing=True" in text and "old=flight new=landing" in text
         assert "all_landed" in text, text
     finally:
         rig.close()

@@ -1,50 +1,25 @@
-"""Pacer (absolute deadlines, overruns skipped), Health warnings, the benchmark script, the
+"""Health warnings, the benchmark script, the
 deploy files, and DroneStation in virtual time behind an exact delay."""
 
 from __future__ import annotations
 
-import asyncio
 import json
 import math
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 
 from groundstation.config import DroneConfig, HealthConfig, StationConfig
-from groundstation.daemon import Pacer
 from groundstation.health import Health
 from groundstation.references import Scenario
 from groundstation.station import DroneStation
 from mambo import paper
+from mambo.clock import WallClock
 from protocol.messages import CommandCodec, MocapFrame
 
 ROOT = Path(__file__).resolve().parents[2]
-
-
-def test_pacer_absolute_deadlines_and_overruns():
-    async def main():
-        p = Pacer(0.01, 0.001)
-        t = []
-        for i in range(30):
-            now, late = await p.wait()
-            t.append(now)
-            if i == 10:
-                time.sleep(0.045)  # a stall of 4.5 periods
-        return p, t
-
-    p, t = asyncio.run(main())
-    # woke 35 ms after deadline 11: deadlines 11, 12, 13 skipped, tick 14 runs (5 ms late)
-    assert p.overruns >= 3  # the missed deadlines are skipped, not replayed in a burst
-    gaps = [b - a for a, b in zip(t, t[1:], strict=False)]
-    assert sum(g < 0.002 for g in gaps) <= 1  # no burst after the stall (a replay: 3 gaps ~0)
-    # no drift: tick i+overruns sits on the grid t0 + k T
-    k_last = len(t) - 1 + p.overruns
-    assert abs(t[-1] - (p.t0 + k_last * 0.01)) < 0.005
-    s = p.stats()
-    assert s["ticks"] == 30 and s["late_max_ms"] < 20 and s["late_p50_ms"] < 2
 
 
 def test_health_warnings():
@@ -131,12 +106,12 @@ def test_station_in_virtual_time_behind_exact_delay():
 def test_spin_yield_is_configurable_and_reaches_the_pacer(tmp_path):
     """station.spin_yield = false selects the busy spin (the p99 <= 0.5 ms mode)."""
     from groundstation.config import load
-    from groundstation.daemon import Pacer
+    from groundstation.daemon import Daemon
 
     f = tmp_path / "gs.toml"
-    f.write_text("[station]\nspin_yield = false\n")
+    f.write_text(f"[station]\nspin_yield = false\n[drones.1]\nkey = \"{'ab' * 32}\"\n")
     cfg = load(f)
     assert cfg.spin_yield is False
-    p = Pacer(cfg.period, cfg.spin, spin_yield=cfg.spin_yield)
-    assert p.spin_yield is False
+    d = Daemon(cfg)
+    assert isinstance(d.clock, WallClock) and d.clock.spin_yield is False
     assert load(None).spin_yield is True

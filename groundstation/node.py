@@ -1,0 +1,396 @@
+"""The station node: everything the ground station does for its drones, without I/O.
+
+:class:`StationNode` is one drone's unit; :class:`StationCore` holds every node and the
+station-wide loop health. Inputs are drained samples (bytes as they came off the network,
+or already decoded frames), operator requests and ``now``; outputs are the command bytes,
+the station telemetry (and its encoded payload when due), recording items and typed events
+(:mod:`groundstation.events`). The wall-time daemon (:mod:`groundstation.daemon`) and the
+lab's virtual-time loops (``experiments``) both drive this, so neither of them holds tick
+logic: a shell only moves bytes and writes logs.
+
+Per tick of a node (:meth:`StationNode.tick`): the control core
+:class:`groundstation.station.DroneStation` (mocap tier, modes, outer loop + FSP, command
+encoding), telemetry every ``telemetry_every`` ticks, the health monitor
+(:class:`groundstation.health.Health`), recording items when ``record`` is on, and the
+events of the tick. Bad remote input is counted and reported as throttled
+:class:`~groundstation.events.BadInput` events, never raised.
+"""
+
+from __future__ import annotations
+
+import math
+import traceback
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from groundstation.config import DroneConfig, HealthConfig
+from groundstation.events import (
+    BadInput,
+    Event,
+    HealthCleared,
+    HealthWarning,
+    InternalError,
+    OperatorHandled,
+)
+from groundstation.health import Health
+from groundstation.references import Scenario
+from groundstation.station import DroneStation, drone_line, station_line
+from mambo.errors import AuthError, ConfigError, MamboError, ProtocolError, SafetyError
+from protocol.messages import (
+    CommandCodec,
+    DroneTelemetry,
+    MocapFrame,
+    OperatorCodec,
+    OperatorReply,
+    OperatorRequest,
+    StationTelemetry,
+    decode_message,
+    encode_message,
+)
+from protocol.vocab import Op
+
+BAD_INPUT_INTERVAL = 5.0
+"""Seconds between two BadInput events of the same kind for one drone (counts in between)."""
+
+REFUSED_WHILE_STOPPING = frozenset({Op.TAKEOFF, Op.ARM, Op.GOTO, Op.SCENARIO})
+
+
+@dataclass(frozen=True, slots=True)
+class Record:
+    """One item for the recorder: topic, time on the station clock (s), JSON-able fields."""
+
+    topic: str
+    t: float
+    data: dict[str, Any]
+
+
+@dataclass(frozen=True, slots=True)
+class TickOutput:
+    """What one tick of one drone's node produced."""
+
+    drone: str
+    command: bytes | None
+    """Authenticated command packet to send now (None: nothing to send)."""
+    telemetry: StationTelemetry
+    telemetry_payload: bytes | None
+    """Encoded telemetry when due this tick (every ``telemetry_every`` ticks), else None."""
+    records: tuple[Record, ...]
+    events: tuple[Event, ...]
+
+
+def mocap_record(drone: str, t_rx: float, f: MocapFrame) -> Record:
+    return Record(f"/mambo/{drone}/mocap", t_rx, {
+        "seq": f.seq, "t": f.t, "x": f.x, "y": f.y, "z": f.z,
+        "qw": f.qw, "qx": f.qx, "qy": f.qy, "qz": f.qz,
+    })
+
+
+class _Throttle:
+    """Counts one kind of bad input and says when to report it (once per interval)."""
+
+    __slots__ = ("total", "since", "last")
+
+    def __init__(self) -> None:
+        self.total = 0
+        self.since = 0
+        self.last = -math.inf
+
+    def hit(self, now: float) -> int | None:
+        """Count one; the number since the last report when a report is due now."""
+        self.total += 1
+        self.since += 1
+        if now - self.last >= BAD_INPUT_INTERVAL:
+            self.last = now
+            n, self.since = self.since, 0
+            return n
+        return None
+
+
+class StationNode:
+    """One drone's part of the ground station (see the module docstring).
+
+    Parameters
+    ----------
+    config : DroneConfig
+    key : bytes
+        The drone's key (commands and operator requests).
+    design : OuterDesign
+        The outer LQR design (shared by every node; default: designed for ``period``).
+    health : HealthConfig
+    period : float
+        Outer period T_s^o (s), for the health monitor's tau.
+    fsp : "auto" | FSPDesign | (FSPDesign, FSPDesign) | None
+        As :class:`DroneStation`.
+    initial_seq, t0 : as :class:`DroneStation`.
+    redundancy : int
+        Past commands repeated in each packet (:class:`protocol.messages.CommandCodec`).
+    telemetry_every : int
+        Encode the station telemetry every this many ticks (1 = every tick, 0 = never).
+    record : bool
+        Produce recording items.
+    """
+
+    def __init__(
+        self,
+        config: DroneConfig,
+        key: bytes,
+        design: Any,
+        health: HealthConfig,
+        *,
+        period: float,
+        fsp: Any = "auto",
+        initial_seq: int = 0,
+        t0: float = 0.0,
+        redundancy: int = 0,
+        telemetry_every: int = 1,
+        record: bool = False,
+    ) -> None:
+        self.id = config.id
+        self.config = config
+        self.station = DroneStation(
+            config, CommandCodec(config.id, key, redundancy), design, fsp, initial_seq=initial_seq, t0=t0
+        )
+        self.ops = OperatorCodec(config.id, key)
+        self.health = Health(health, 1e3 * config.n_tau * period)
+        self.telemetry_every = max(0, int(telemetry_every))
+        self.record = record
+        self.bad = {"mocap": _Throttle(), "telemetry": _Throttle(), "request": _Throttle()}
+        self.errors = 0
+        """Unexpected exceptions in this drone's ingest/tick (counted, first one reported)."""
+        self._records: list[Record] = []
+        self._events: list[Event] = []
+
+    # -- counters ----------------------------------------------------------------------------
+
+    @property
+    def bad_mocap(self) -> int:
+        return self.bad["mocap"].total
+
+    @property
+    def bad_telemetry(self) -> int:
+        return self.bad["telemetry"].total
+
+    @property
+    def bad_requests(self) -> int:
+        return self.bad["request"].total
+
+    def _bad(self, now: float, kind: str, error: str) -> None:
+        th = self.bad[kind]
+        n = th.hit(now)
+        if n is not None:
+            self._events.append(BadInput(now, self.id, kind, n, th.total, error[:200]))
+
+    def _error(self, now: float, where: str, exc: BaseException, *, land: bool) -> None:
+        self.errors += 1
+        if self.errors == 1:
+            tb = "".join(traceback.format_exception(exc))
+            self._events.append(InternalError(now, self.id, where, repr(exc)[:200], tb))
+        if land:
+            try:
+                self.station.fail(now, f"internal error in {where}")
+            except Exception:  # noqa: BLE001 - nothing more to do
+                pass
+
+    # -- inputs ------------------------------------------------------------------------------
+
+    def on_mocap_payload(self, t_rx: float, payload: bytes) -> bool:
+        """A mocap sample as received (bytes); True when the gate accepted the frame."""
+        try:
+            frame = decode_message(MocapFrame, payload)
+        except ProtocolError as exc:
+            self._bad(t_rx, "mocap", str(exc))
+            return False
+        return self.on_mocap(t_rx, frame)
+
+    def on_mocap(self, t_rx: float, frame: MocapFrame) -> bool:
+        """A decoded mocap frame received at ``t_rx`` (zenoh, NatNet or the lab)."""
+        try:
+            ok = self.station.on_mocap(t_rx, frame)
+            if self.record:
+                self._records.append(mocap_record(self.id, t_rx, frame))
+            return ok
+        except Exception as exc:  # noqa: BLE001 - one bad frame never stops the loop
+            self.bad["mocap"].total += 1
+            self._error(t_rx, "mocap", exc, land=False)
+            return False
+
+    def on_telemetry_payload(self, t_rx: float, payload: bytes) -> bool:
+        """Drone telemetry as received; True when it was accepted (then the shell may
+        forward the same bytes to observers)."""
+        try:
+            tel = decode_message(DroneTelemetry, payload)
+        except ProtocolError as exc:
+            self._bad(t_rx, "telemetry", str(exc))
+            return False
+        return self.on_telemetry(t_rx, tel)
+
+    def on_telemetry(self, t_rx: float, tel: DroneTelemetry) -> bool:
+        try:
+            ok = self.station.on_drone_telemetry(t_rx, tel)
+            if ok and self.record:
+                self._records.append(Record(f"/mambo/{self.id}/drone", t_rx, drone_line(self.id, tel)))
+            return ok
+        except Exception as exc:  # noqa: BLE001 - bad remote input is never fatal
+            self.bad["telemetry"].total += 1
+            self._error(t_rx, "telemetry", exc, land=False)
+            return False
+
+    # -- operator requests -------------------------------------------------------------------
+
+    def open_request(self, now: float, payload: bytes) -> OperatorRequest | OperatorReply:
+        """Authenticate and decode a request: the request, or the refusal to send back (a
+        fixed message: no decoder or exception text goes back to the sender)."""
+        try:
+            return self.ops.decode(payload)
+        except AuthError as exc:
+            self._bad(now, "request", str(exc))
+            return self._refusal(now, "?", "auth", "refused: authentication failed (wrong key, or a replayed request)")
+        except ProtocolError as exc:
+            self._bad(now, "request", str(exc))
+            return self._refusal(now, "?", "bad_request", "malformed request")
+
+    def _refusal(self, now: float, op: str, code: str, message: str) -> OperatorReply:
+        self._events.append(OperatorHandled(now, self.id, op, False, code, message))
+        return OperatorReply(False, message[:256], {"by": "groundstation", "code": code})
+
+    def apply_request(
+        self,
+        now: float,
+        req: OperatorRequest,
+        *,
+        scenario: Scenario | None = None,
+        stopping: bool = False,
+        status_extra: Mapping[str, Any] | None = None,
+    ) -> OperatorReply:
+        """Apply an authenticated request; the reply to send. ``scenario``: what the shell
+        resolved for a ``scenario`` request; ``stopping``: the station is shutting down
+        (take-off, go-to and scenarios are refused); ``status_extra``: station-wide values
+        added to a ``status`` reply (loop statistics)."""
+        op = str(req.op)
+        if stopping and req.op in REFUSED_WHILE_STOPPING:
+            return self._refusal(now, op, "refused", f"{op} refused: the ground station is shutting down")
+        try:
+            message, data = self.station.operator(now, op, dict(req.args), scenario=scenario)
+        except SafetyError as exc:
+            return self._refusal(now, op, "refused", str(exc))
+        except ConfigError as exc:
+            return self._refusal(now, op, "bad_request", f"bad argument {exc}")
+        except MamboError as exc:
+            return self._refusal(now, op, "bad_request", str(exc))
+        if req.op == Op.STATUS:
+            data = dict(data)
+            data.update(status_extra or {})
+            data.update({
+                "bad_mocap": self.bad_mocap,
+                "bad_telemetry": self.bad_telemetry,
+                "bad_requests": self.bad_requests,
+                "errors": self.errors,
+                "warnings": "; ".join(self.health.active.values()) or "none",
+            })
+            if self.health.loss_rate is not None:
+                data["loss_rate"] = round(self.health.loss_rate, 4)
+        else:
+            self._events.append(OperatorHandled(now, self.id, op, True, "ok", message))
+        d: dict[str, Any] = {"by": "groundstation", "code": "ok"}
+        d.update(scalars(data))
+        return OperatorReply(True, message[:256], d)
+
+    # -- the tick ----------------------------------------------------------------------------
+
+    def tick(self, now: float, late: float = 0.0) -> TickOutput:
+        """One outer tick at ``now`` (s); ``late``: this tick's lateness (s), for telemetry."""
+        st = self.station
+        data, tel = st.tick(now, late=late)
+        every = self.telemetry_every
+        payload = encode_message(tel) if every and st.ticks % every == 0 else None
+        if self.record:
+            self._records.append(Record(f"/mambo/{self.id}/station", now, station_line(self.id, tel)))
+        events = self._events
+        events.extend(st.take_events())
+        self._health(now, events)
+        records = tuple(self._records)
+        self._records.clear()
+        self._events = []
+        return TickOutput(self.id, data, tel, payload, records, tuple(events))
+
+    def fail(self, now: float, where: str, exc: BaseException) -> TickOutput | None:
+        """An exception escaped :meth:`tick`: counted, reported, the drone lands."""
+        self._error(now, where, exc, land=True)
+        return None
+
+    def take_events(self) -> list[Event]:
+        """Events produced outside a tick (ingest, requests) not yet returned by a tick."""
+        ev = self._events
+        self._events = []
+        return ev
+
+    def _health(self, now: float, out: list[Event]) -> None:
+        st = self.station
+        w = self.health.check(
+            now,
+            mocap_rate=st.filter.rate(now),
+            mocap_seen=st.filter.last is not None,
+            flying=st.flying(),
+            link=st.drone_link,
+            drone_age=now - st.drone_t_rx,
+        )
+        due, cleared = self.health.due(now, w)
+        for k, msg in due.items():
+            out.append(HealthWarning(now, self.id, k, msg))
+        for k in cleared:
+            out.append(HealthCleared(now, self.id, k))
+
+
+class StationCore:
+    """Every drone's node plus the loop-wide health: the whole station, pure.
+
+    :meth:`tick` ticks every node in order, each isolated: an exception in one node is
+    counted, reported and lands that drone, the others go on.
+    """
+
+    def __init__(self, nodes: Iterable[StationNode], health: HealthConfig) -> None:
+        self.nodes: dict[str, StationNode] = {n.id: n for n in nodes}
+        self.loop_health = Health(health)
+
+    def flying(self) -> list[str]:
+        return [n.id for n in self.nodes.values() if n.station.flying()]
+
+    def land_all(self, now: float) -> list[str]:
+        """Tell every flying drone that is not yet landing to land; their ids."""
+        out = []
+        for n in self.nodes.values():
+            if n.station.flying() and n.station.mode != "landing":
+                n.station.operator(now, "land")
+                out.append(n.id)
+        return out
+
+    def tick(self, now: float, late: float = 0.0) -> tuple[list[TickOutput], list[Event]]:
+        """One tick of every drone: (their outputs, loop-wide events)."""
+        outs = []
+        for n in self.nodes.values():
+            try:
+                outs.append(n.tick(now, late))
+            except Exception as exc:  # noqa: BLE001 - one drone's failure never stops the others
+                n.fail(now, "tick", exc)
+        w = self.loop_health.check(now, late_ms=1e3 * late)
+        due, _ = self.loop_health.due(now, w)
+        loop_events: list[Event] = [HealthWarning(now, "station", k, msg) for k, msg in due.items()]
+        ticked = {o.drone for o in outs}
+        for did, n in self.nodes.items():  # the events of a tick that raised
+            if did not in ticked:
+                loop_events.extend(n.take_events())
+        return outs, loop_events
+
+
+def scalars(d: Mapping[str, Any]) -> dict[str, Any]:
+    """Reply data on the wire: scalars only (NaN/inf -> None, other types -> str)."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if v is None or isinstance(v, (bool, int, str)):
+            out[k] = v
+        elif isinstance(v, float):
+            out[k] = v if math.isfinite(v) else None
+        else:
+            out[k] = str(v)
+    return out

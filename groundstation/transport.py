@@ -1,0 +1,286 @@
+"""How the daemon's bytes come and go: zenoh in deployment, memory in the lab and in tests.
+
+The daemon (:mod:`groundstation.daemon`) only sees :class:`StationTransport`: drain the
+samples received per drone, put command/telemetry bytes, answer operator queries. Two
+implementations:
+
+* :class:`ZenohStationTransport`: the zenoh session of ``groundstation run`` (callbacks hand
+  samples to the loop through the protocol's bounded bridges; nothing is decoded there);
+* :class:`MemoryStationTransport`: plain queues, filled and emptied by whoever drives it (the
+  virtual-time lab :mod:`experiments.vdaemon`, unit tests).
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections import deque
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from protocol.keys import KeySpace
+
+
+@dataclass(frozen=True, slots=True)
+class Sample:
+    """A received payload and its reception time on the daemon's clock (s)."""
+
+    t_rx: float
+    payload: bytes
+
+
+class Query(Protocol):
+    """An operator query: its key expression, payload, and one reply."""
+
+    @property
+    def key(self) -> str: ...
+
+    @property
+    def payload(self) -> bytes: ...
+
+    def reply(self, payload: bytes) -> None:
+        """Send the one reply (and finish the query)."""
+        ...
+
+    def drop(self) -> None:
+        """Finish the query without a reply."""
+        ...
+
+
+def forwarded_key(ks: KeySpace) -> str:
+    """Where the station re-publishes the drone telemetry it receives, unchanged:
+    ``<prefix>/<id>/telemetry/forwarded/drone``. In peer mode zenoh peers do not route
+    between other peers, so a client connected to the station (the CLI, a script) would not
+    see the drone's own ``telemetry/drone`` samples otherwise."""
+    return f"{ks.root}/telemetry/forwarded/drone"
+
+
+class StationTransport(Protocol):
+    def open(self, drones: Iterable[str], zenoh_mocap: Iterable[str]) -> None:
+        """Start serving ``drones``; subscribe to mocap on the network for ``zenoh_mocap``."""
+        ...
+
+    def drain_mocap(self, drone: str) -> list[Sample]: ...
+
+    def drain_telemetry(self, drone: str) -> list[Sample]: ...
+
+    def put_command(self, drone: str, data: bytes) -> None: ...
+
+    def put_telemetry(self, drone: str, data: bytes) -> None: ...
+
+    def forward_telemetry(self, drone: str, data: bytes) -> None: ...
+
+    async def next_query(self) -> Query | None:
+        """The next operator query, or None once the transport is closed."""
+        ...
+
+    def close(self) -> None: ...
+
+
+# ------------------------------------------------------------------------------------------
+# zenoh
+# ------------------------------------------------------------------------------------------
+
+
+class _ZenohQuery:
+    __slots__ = ("_q", "key", "payload")
+
+    def __init__(self, q: Any) -> None:
+        self._q = q
+        self.key = str(q.key_expr)
+        self.payload = q.payload.to_bytes() if q.payload is not None else b""
+
+    def reply(self, payload: bytes) -> None:
+        try:
+            self._q.reply(self._q.key_expr, payload)
+        finally:
+            self._q.drop()
+
+    def drop(self) -> None:
+        self._q.drop()
+
+
+class ZenohStationTransport:
+    """The daemon's zenoh session: per drone a command publisher (best effort, express),
+    telemetry publishers, bounded subscribers for mocap and drone telemetry, a liveliness
+    token; one queryable ``<prefix>/*/ctl`` for operator requests."""
+
+    def __init__(self, *, listen: Iterable[str], connect: Iterable[str], prefix: str = "mambo") -> None:
+        self.listen = tuple(listen)
+        self.connect = tuple(connect)
+        self.prefix = prefix
+        self.session: Any = None
+        self._pubs: dict[tuple[str, str], Any] = {}
+        self._subs: dict[tuple[str, str], Any] = {}
+        self._tokens: list[Any] = []
+        self._queryable: Any = None
+
+    def open(self, drones: Iterable[str], zenoh_mocap: Iterable[str]) -> None:
+        from protocol.zenoh_transport import (
+            AsyncQueryable,
+            AsyncSubscriber,
+            command_publisher,
+            declare_token,
+            open_session,
+            telemetry_publisher,
+        )
+
+        mocap = set(zenoh_mocap)
+        self.session = open_session(listen=list(self.listen), connect=list(self.connect))
+        loop = asyncio.get_running_loop()
+        for did in drones:
+            ks = KeySpace(did, self.prefix)
+            self._pubs[did, "cmd"] = command_publisher(self.session, ks.cmd)
+            self._pubs[did, "tel"] = telemetry_publisher(self.session, ks.telemetry_station)
+            self._pubs[did, "fwd"] = telemetry_publisher(self.session, forwarded_key(ks))
+            self._subs[did, "tel"] = AsyncSubscriber(self.session, ks.telemetry_drone, maxsize=64, loop=loop)
+            if did in mocap:
+                self._subs[did, "mocap"] = AsyncSubscriber(self.session, ks.mocap, maxsize=256, loop=loop)
+            self._tokens.append(declare_token(self.session, ks.liveliness("ground")))
+        self._queryable = AsyncQueryable(self.session, f"{self.prefix}/*/ctl", loop=loop)
+
+    def _drain(self, drone: str, what: str) -> list[Sample]:
+        sub = self._subs.get((drone, what))
+        if sub is None:
+            return []
+        return [Sample(r.t_rx, r.payload) for r in sub.drain()]
+
+    def drain_mocap(self, drone: str) -> list[Sample]:
+        return self._drain(drone, "mocap")
+
+    def drain_telemetry(self, drone: str) -> list[Sample]:
+        return self._drain(drone, "tel")
+
+    def put_command(self, drone: str, data: bytes) -> None:
+        self._pubs[drone, "cmd"].put(data)
+
+    def put_telemetry(self, drone: str, data: bytes) -> None:
+        self._pubs[drone, "tel"].put(data)
+
+    def forward_telemetry(self, drone: str, data: bytes) -> None:
+        self._pubs[drone, "fwd"].put(data)
+
+    async def next_query(self) -> Query | None:
+        if self._queryable is None:
+            return None
+        try:
+            q = await self._queryable.get()
+        except StopAsyncIteration:
+            return None
+        return _ZenohQuery(q)
+
+    def close(self) -> None:
+        for sub in self._subs.values():
+            sub.close()
+        for obj in (*self._pubs.values(), *self._tokens):
+            try:
+                obj.undeclare()
+            except Exception:  # noqa: BLE001 - closing anyway
+                pass
+        if self._queryable is not None:
+            self._queryable.close()
+        if self.session is not None:
+            self.session.close()
+        self._subs.clear()
+        self._pubs.clear()
+        self._tokens.clear()
+
+
+# ------------------------------------------------------------------------------------------
+# memory
+# ------------------------------------------------------------------------------------------
+
+
+@dataclass(slots=True)
+class MemoryQuery:
+    """A query in memory: ``reply`` hands the payload to ``on_reply``."""
+
+    key: str
+    payload: bytes
+    on_reply: Callable[[bytes | None], None] = field(default=lambda _p: None)
+
+    def reply(self, payload: bytes) -> None:
+        self.on_reply(payload)
+
+    def drop(self) -> None:
+        self.on_reply(None)
+
+
+class MemoryStationTransport:
+    """Queues instead of a network. The driver pushes with :meth:`push_mocap`,
+    :meth:`push_telemetry`, :meth:`submit` and reads what the daemon sent from ``sent``
+    (or gets it through the ``on_*`` callbacks, e.g. straight into an emulated drone)."""
+
+    def __init__(
+        self,
+        *,
+        on_command: Callable[[str, bytes], None] | None = None,
+        on_telemetry: Callable[[str, bytes], None] | None = None,
+        keep: int = 1000,
+    ) -> None:
+        self.on_command = on_command
+        self.on_telemetry = on_telemetry
+        self.mocap: dict[str, deque[Sample]] = {}
+        self.telemetry: dict[str, deque[Sample]] = {}
+        self.sent: dict[str, deque[tuple[str, bytes]]] = {}
+        self.keep = keep
+        self._queries: asyncio.Queue[MemoryQuery | None] | None = None
+        self.closed = False
+
+    def open(self, drones: Iterable[str], zenoh_mocap: Iterable[str]) -> None:
+        for did in drones:
+            self.mocap[did] = deque(maxlen=256)
+            self.telemetry[did] = deque(maxlen=64)
+            self.sent[did] = deque(maxlen=self.keep)
+        self._queries = asyncio.Queue()
+
+    # driver side
+    def push_mocap(self, drone: str, t_rx: float, payload: bytes) -> None:
+        self.mocap[drone].append(Sample(t_rx, payload))
+
+    def push_telemetry(self, drone: str, t_rx: float, payload: bytes) -> None:
+        self.telemetry[drone].append(Sample(t_rx, payload))
+
+    def submit(self, query: MemoryQuery) -> None:
+        assert self._queries is not None, "transport not open"
+        self._queries.put_nowait(query)
+
+    # daemon side
+    def drain_mocap(self, drone: str) -> list[Sample]:
+        q = self.mocap.get(drone)
+        if not q:
+            return []
+        out = list(q)
+        q.clear()
+        return out
+
+    def drain_telemetry(self, drone: str) -> list[Sample]:
+        q = self.telemetry.get(drone)
+        if not q:
+            return []
+        out = list(q)
+        q.clear()
+        return out
+
+    def put_command(self, drone: str, data: bytes) -> None:
+        self.sent[drone].append(("cmd", data))
+        if self.on_command is not None:
+            self.on_command(drone, data)
+
+    def put_telemetry(self, drone: str, data: bytes) -> None:
+        self.sent[drone].append(("tel", data))
+        if self.on_telemetry is not None:
+            self.on_telemetry(drone, data)
+
+    def forward_telemetry(self, drone: str, data: bytes) -> None:
+        self.sent[drone].append(("fwd", data))
+
+    async def next_query(self) -> Query | None:
+        if self._queries is None:
+            return None
+        return await self._queries.get()
+
+    def close(self) -> None:
+        self.closed = True
+        if self._queries is not None:
+            self._queries.put_nowait(None)
