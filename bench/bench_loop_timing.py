@@ -1,10 +1,10 @@
 """Loop-timing benchmark of the ground station's 30 ms outer loop.
 
-Runs the daemon's :class:`groundstation.daemon.Pacer` (absolute deadlines, sleep until
-``spin`` before the deadline, then ``time.sleep(0)`` spin) in asyncio for ``--duration``
-seconds (default 120) with the real per-tick work of ``--drones`` drones: 120 Hz synthetic
-mocap frames into the gate, ``DroneStation.tick`` (outer LQR + filtered Smith predictor,
-n_tau = 4), command encoding + MAC, telemetry encoding; with ``--zenoh`` the commands and
+Runs the daemon's :class:`groundstation.pacing.Pacer` on the wall clock (absolute deadlines,
+sleep until ``spin`` before the deadline, then ``time.sleep(0)`` spin) in asyncio for
+``--duration`` seconds (default 120) with the per-tick work of ``--drones`` station nodes:
+120 Hz synthetic mocap frames decoded into the gate, ``StationNode.tick`` (outer LQR +
+filtered Smith predictor, n_tau = 4, command encoding + MAC, health, telemetry encoding); with ``--zenoh`` the commands and
 telemetry are also published on a loopback zenoh session (best effort, DROP, REAL_TIME,
 express). Prints lateness p50/p99/max (ms), overruns, tick compute time, as text and with
 ``--json`` as one JSON object.
@@ -26,11 +26,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from groundstation.config import DroneConfig, StationConfig  # noqa: E402
-from groundstation.daemon import Pacer  # noqa: E402
-from groundstation.station import DroneStation  # noqa: E402
+from groundstation.config import DroneConfig, HealthConfig, StationConfig  # noqa: E402
+from groundstation.node import StationNode  # noqa: E402
+from groundstation.pacing import Pacer  # noqa: E402
+from mambo.clock import WallClock  # noqa: E402
 from mambo.design.outer_lqr import design_outer  # noqa: E402
-from protocol.auth import CommandCodec  # noqa: E402
 from protocol.messages import MocapFrame  # noqa: E402
 from protocol.wire import encode_message  # noqa: E402
 
@@ -46,8 +46,7 @@ async def bench(duration: float, drones: int, use_zenoh: bool, spin: float, peri
     stations = []
     for i in range(drones):
         d = DroneConfig(id=str(i + 1), n_tau=4)
-        st = DroneStation(d, CommandCodec(d.id, key), design)
-        stations.append(st)
+        stations.append(StationNode(d, key, design, HealthConfig(), period=period))
     pubs = []
     session = None
     if use_zenoh:
@@ -61,9 +60,9 @@ async def bench(duration: float, drones: int, use_zenoh: bool, spin: float, peri
 
         session = open_session(listen=[f"tcp/127.0.0.1:{free_tcp_port()}"])
         for st in stations:
-            ks = KeySpace(st.drone_id)
+            ks = KeySpace(st.id)
             pubs.append((command_publisher(session, ks.cmd), telemetry_publisher(session, ks.telemetry_station)))
-    pacer = Pacer(period, spin, spin_yield=spin_yield)
+    pacer = Pacer(period, WallClock(spin, spin_yield))
     t_start = time.monotonic()
     seq = 0
     # feed mocap and take off every drone so that the full flying path runs
@@ -71,7 +70,7 @@ async def bench(duration: float, drones: int, use_zenoh: bool, spin: float, peri
         for k in range(12):
             t = t_start - 0.1 + k / 120
             st.on_mocap(t, MocapFrame(k, t, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0))
-        st.operator(t_start, "takeoff")
+        st.station.operator(t_start, "takeoff")
     work: list[float] = []
     t_mocap = t_start
     while True:
@@ -82,15 +81,16 @@ async def bench(duration: float, drones: int, use_zenoh: bool, spin: float, peri
         while t_mocap <= now:  # 120 Hz frames since the last tick (a slow circle)
             seq += 1
             x, y = 0.3 * math.cos(0.5 * t_mocap), 0.3 * math.sin(0.5 * t_mocap)
-            for st in stations:
-                st.on_mocap(t_mocap, MocapFrame(seq, t_mocap, x, y, 1.0, 1.0, 0.0, 0.0, 0.0))
+            payload = encode_message(MocapFrame(seq, t_mocap, x, y, 1.0, 1.0, 0.0, 0.0, 0.0))
+            for st in stations:  # decoded per drone, as the daemon does
+                st.on_mocap_payload(t_mocap, payload)
             t_mocap += 1 / 120
         for i, st in enumerate(stations):
-            data, tel = st.tick(now, late=late)
-            payload = encode_message(tel)
-            if pubs and data is not None:
-                pubs[i][0].put(data)
-                pubs[i][1].put(payload)
+            out = st.tick(now, late)  # outer loop, FSP, encode, health, telemetry encode
+            if pubs and out.command is not None:
+                pubs[i][0].put(out.command)
+                if out.telemetry_payload is not None:
+                    pubs[i][1].put(out.telemetry_payload)
         work.append(time.perf_counter() - t0)
     if session is not None:
         session.close()

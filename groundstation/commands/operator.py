@@ -88,7 +88,8 @@ def configure(parser: argparse.ArgumentParser, name: str) -> None:
         parser.add_argument("--z", type=float, default=None, help="altitude (m; default z_r of the config, 1 m)")
     elif name == "scenario":
         parser.add_argument(
-            "name", nargs="?", default=None, help="'paper' (Sec. VI steps) or a CSV/TOML file on the station host"
+            "name", nargs="?", default=None, help="'paper' (Sec. VI steps), a CSV/TOML file here (its points are sent), or the name "
+            "of a file in the station's scenario_dir"
         )
     parser.set_defaults(_op=name)
 
@@ -112,10 +113,21 @@ def build_args(args: argparse.Namespace) -> dict[str, Any]:
             if v is not None:
                 out[k] = float(v)
     if op == "scenario" and args.name:
-        # a file that exists here is sent as an absolute path (the daemon usually runs on
-        # the same host, in another working directory)
+        # a file that exists here travels as points (the station reads no file named by a
+        # remote caller); any other name is looked up in the station's scenario directory
         p = Path(args.name)
-        out["name"] = str(p.resolve()) if args.name != "paper" and p.is_file() else args.name
+        if args.name != "paper" and (p.suffix in (".csv", ".toml", ".txt") or p.is_file()):
+            from groundstation.references import Scenario
+            from groundstation.scenarios import MAX_INLINE_POINTS, scenario_points
+
+            sc = Scenario.from_file(p)
+            if len(sc.points) > MAX_INLINE_POINTS:
+                raise ConfigError("scenario", f"{p}: {len(sc.points)} points; a request carries at most "
+                                  f"{MAX_INLINE_POINTS} (put the file in the station's scenario_dir "
+                                  "and give its name)")
+            out.update(scenario_points(sc))
+        else:
+            out["name"] = args.name
     return out
 
 

@@ -6,7 +6,6 @@ files, and the tau mismatch health warning."""
 
 from __future__ import annotations
 
-import asyncio
 import math
 from pathlib import Path
 
@@ -15,6 +14,7 @@ import pytest
 
 from groundstation.commands.operator import next_operator_seq
 from groundstation.config import DroneConfig, HealthConfig, StationConfig
+from groundstation.events import MocapIngestFailed
 from groundstation.health import Health
 from groundstation.mocap_filter import MocapFilter
 from groundstation.outer_loop import OuterLoop
@@ -101,61 +101,40 @@ def test_on_mocap_counts_anything_that_raises(design):
     assert not st.on_mocap(0.01, Evil())
     assert not st.on_mocap(0.02, Evil())
     assert st.mocap_errors == 2 and st.filter.rejected == 3
-    assert [e for e in st.events if e[1] == "mocap_error"] == [(0.01, "mocap_error", "OverflowError: boom")]
+    assert [e for e in st.events if isinstance(e, MocapIngestFailed)] == [
+        MocapIngestFailed(0.01, "1", "OverflowError: boom")]
     assert st.on_mocap(0.03, frame(1, 0.03))
 
 
-class _Sample:
-    def __init__(self, payload: bytes, t_rx: float) -> None:
-        self.payload, self.t_rx = payload, t_rx
+class _FixedClock:
+    def __init__(self, t: float) -> None:
+        self.t = t
 
+    def now(self) -> float:
+        return self.t
 
-class _Sub:
-    def __init__(self) -> None:
-        self.q: list = []
-
-    def drain(self):
-        q, self.q = self.q, []
-        return q
-
-
-class _Pub:
-    def __init__(self) -> None:
-        self.sent: list[bytes] = []
-
-    def put(self, data) -> None:
-        self.sent.append(bytes(data))
-
-
-class _Pacer:
-    def __init__(self, daemon, t0: float, n: int) -> None:
-        self.d, self.t, self.n = daemon, t0, n
-
-    async def wait(self):
-        self.n -= 1
-        if self.n <= 0:
-            self.d.stopping = True  # stop_time None: the loop returns at the next turn
-        self.t += T
-        return self.t, 0.0
-
-    def stats(self):
-        return {}
+    async def sleep_until(self, t: float) -> None:
+        self.t = max(self.t, t)
 
 
 def test_daemon_isolates_a_failing_drone(monkeypatch, caplog):
-    from groundstation import daemon as dmod
+    """The real Daemon on a memory transport: one drone's bad sample is counted, another
+    drone whose tick raises lands, is logged once, and the first one keeps flying."""
+    from groundstation.daemon import Daemon
+    from groundstation.transport import MemoryStationTransport
     from protocol.messages import encode_message
 
     cfg = StationConfig.from_dict({"station": {"status_every": 0.0}, "drones": {
         "a": {"key": KEY.hex()}, "b": {"key": KEY.hex()}}})
-    d = dmod.Daemon(cfg)
+    tr = MemoryStationTransport()
+    d = Daemon(cfg, transport=tr, clock=_FixedClock(100.0), handle_signals=False)
+    d._open()
     t = 100.0
-    for rt in d.drones.values():
-        rt.mocap_sub, rt.cmd_pub, rt.tel_pub = _Sub(), _Pub(), _Pub()
-        fly(rt.station, t=t, n=5)
-        rt.station.events.clear()
+    for node in d.nodes.values():
+        fly(node.station, t=t, n=5)
+        node.station.take_events()
     t += 1.0 + 5 * T
-    a, b = d.drones["a"], d.drones["b"]
+    a, b = d.nodes["a"], d.nodes["b"]
 
     # drone a: a frame whose ingest raises (not a ProtocolError) among good ones
     calls = {"n": 0}
@@ -170,18 +149,21 @@ def test_daemon_isolates_a_failing_drone(monkeypatch, caplog):
     monkeypatch.setattr(a.station, "on_mocap", flaky)
     # drone b: its tick raises every time
     monkeypatch.setattr(b.station, "tick", lambda now, late=0.0: (_ for _ in ()).throw(RuntimeError("bug")))
-
-    d.pacer = _Pacer(d, t, 20)
     for i in range(12):  # good frames for both
-        for rt in (a, b):
-            rt.mocap_sub.q.append(_Sample(encode_message(frame(1000 + i, t + i * T)), t + i * T))
+        for did in ("a", "b"):
+            tr.push_mocap(did, t + i * T, encode_message(frame(1000 + i, t + i * T)))
     with caplog.at_level("ERROR", logger="groundstation"):
-        asyncio.run(d._tick_loop())
-    # a: one bad sample counted, every tick still published a command, still flying
+        for k in range(20):
+            d.tick(t + k * T, 0.0)
+
+    def sent(did: str) -> list[bytes]:
+        return [p for kind, p in tr.sent[did] if kind == "cmd"]
+
+    # a: one bad sample counted, every tick still sent a command, still flying
     assert a.errors == 1 and a.bad_mocap == 1
-    assert len(a.cmd_pub.sent) == 20 and a.station.mode == "flight"
+    assert len(sent("a")) == 20 and a.station.mode == "flight"
     # b: every tick failed, counted, logged once, its station went to landing
-    assert b.errors == 20 and b.cmd_pub.sent == []
+    assert b.errors == 20 and sent("b") == []
     assert b.station.mode == "landing" and "internal error" in b.station.reason
     errs = [r for r in caplog.records if getattr(r, "event", "") == "drone_error"]
     assert [r.fields["drone"] for r in errs] == ["a", "b"]
@@ -215,7 +197,7 @@ def test_daemon_uses_wall_clock_seq_and_session_clock():
     cfg = StationConfig.from_dict({"drones": {"1": {"key": KEY.hex()}}})
     w = time.time()
     d = Daemon(cfg)
-    st = d.drones["1"].station
+    st = d.nodes["1"].station
     assert initial_seq(w) <= st.seq <= initial_seq(time.time())
     assert st.t0 == d.started
 
@@ -489,11 +471,14 @@ def test_unreadable_scenario_files_are_config_errors(tmp_path, monkeypatch, desi
     with pytest.raises(ConfigError, match="cannot read .*Permission denied"):
         Scenario.from_file(ok)
     monkeypatch.undo()
-    # through the station: a refusal with a reason (the daemon replies bad_request)
-    st = DroneStation(DroneConfig(), CommandCodec("1", KEY), design)
-    fly(st, n=2)
-    with pytest.raises(ConfigError):
-        st.operator(5.0, "scenario", {"name": str(b)})
+    # through the shell's library: a fixed refusal (the daemon replies bad_request), the
+    # file's problem only in the detail for the station's log
+    from groundstation.scenarios import ScenarioError, ScenarioLibrary
+
+    with pytest.raises(ScenarioError) as ei:
+        ScenarioLibrary(tmp_path).resolve({"name": "bin"}, "paper", 1.0)
+    assert ei.value.message == "scenario 'bin' cannot be used (see the ground-station log)"
+    assert "UTF-8" in ei.value.detail
 
 
 def test_scenario_times_precomputed():

@@ -9,6 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from groundstation.config import DroneConfig, StationConfig, load, resolve_key
+from groundstation.events import ModeChanged
 from groundstation.mocap_filter import MocapFilter
 from groundstation.references import References, Scenario
 from groundstation.station import DroneStation, drone_line, station_line
@@ -142,7 +143,7 @@ def test_staleness_hold_level_land(design):
     ld = seen["land"]
     assert ld and all(m == "landing" and c.flags & FLAG_LAND for a, c, m in ld)
     assert min(a for a, c, m in ld) > 1.5
-    assert any("mocap lost" in ev[2] for ev in s.events)
+    assert any(isinstance(ev, ModeChanged) and ev.reason == "mocap lost" and ev.alarming for ev in s.events)
 
 
 def test_stale_then_fresh_again_resumes(design):
@@ -249,17 +250,21 @@ def test_goto_and_scenario_refused_when_not_flying(design):
     assert "not flying" in msg
 
 
-def test_scenario_paper_and_bad_file(design, tmp_path):
+def test_scenario_paper_builtin_and_handed_scenarios(design):
+    """The core reads no file: ``paper`` is built in, anything else comes resolved by the
+    shell as a Scenario, and its points are checked against the flight volume."""
     s, rx, t, _ = flying(design)
     msg, data = s.operator(t, "scenario", {"name": "paper"})
     assert data["name"] == "paper"
     assert s.refs.at(t + 26.0)[:2] == (-0.8, 0.0)
-    with pytest.raises(ConfigError, match="no such file"):
-        s.operator(t, "scenario", {"name": str(tmp_path / "nope.csv")})
-    big = tmp_path / "far.csv"
-    big.write_text("t,x,y\n0,0,0\n5,3.0,0\n")
+    with pytest.raises(ConfigError, match="unknown scenario '/etc/passwd' \\(built in: paper\\)"):
+        s.operator(t, "scenario", {"name": "/etc/passwd"})
+    far = Scenario(((0.0, 0.0, 0.0, 1.0), (5.0, 3.0, 0.0, 1.0)), "step", "far")
     with pytest.raises(SafetyError, match=r"point\[1\].*outside the flight volume"):
-        s.operator(t, "scenario", {"name": str(big)})
+        s.operator(t, "scenario", {}, scenario=far)
+    ok = Scenario(((0.0, 0.0, 0.0, 1.0), (5.0, 0.3, 0.0, 1.0)), "linear", "mine")
+    msg, data = s.operator(t, "scenario", {"ignored": 1}, scenario=ok)
+    assert data["name"] == "mine" and s.refs.at(t + 2.5)[0] == pytest.approx(0.15)
 
 
 def test_land_and_estop(design):
