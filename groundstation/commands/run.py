@@ -28,11 +28,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from groundstation.daemon import run_daemon
-
+    # the configuration first: a bad file is one error line before anything starts
     cfg = load(args.config).with_endpoints(args.listen, args.connect)
     if args.record:
         cfg = cfg.replace(record=True, record_path=args.record)
     if args.json_logs:
         cfg = cfg.replace(log_format="json")
+
+    from groundstation.daemon import run_daemon
+
     return run_daemon(cfg)
