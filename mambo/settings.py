@@ -378,6 +378,8 @@ def _bounds(meta: list[Any]) -> tuple[Any, bool, Any, bool]:
 
 
 def _num(x: float) -> str:
+    if isinstance(x, int):
+        return str(x)
     return str(int(x)) if x == int(x) and abs(x) < 1e15 else f"{x:g}"
 
 
