@@ -55,6 +55,7 @@ from groundstation.events import (
     event_fields,
     event_name,
 )
+from groundstation.mocap_filter import MocapTier
 from groundstation.node import StationCore, StationNode, TickOutput, scalars
 from groundstation.pacing import Pacer
 from groundstation.scenarios import ScenarioError, ScenarioLibrary
@@ -135,7 +136,7 @@ def level_of(ev: Event) -> int:
     if isinstance(ev, ModeChanged):
         return logging.WARNING if ev.alarming else logging.INFO
     if isinstance(ev, MocapTierChanged):
-        return logging.WARNING if ev.new in ("level", "land") else logging.INFO
+        return logging.WARNING if ev.new in (MocapTier.LEVEL, MocapTier.LAND) else logging.INFO
     if isinstance(ev, OperatorHandled):
         return logging.INFO if ev.ok else logging.WARNING
     return logging.INFO

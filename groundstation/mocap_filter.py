@@ -32,11 +32,28 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from enum import StrEnum
 from typing import NamedTuple, Protocol
 
 from protocol.messages import MOCAP_POS_MAX
 
-TIERS = ("none", "fresh", "hold", "level", "land")
+
+class MocapTier(StrEnum):
+    """Staleness of a drone's mocap: what the station may do with it (see the module doc)."""
+
+    NONE = "none"
+    """No good frame yet."""
+    FRESH = "fresh"
+    """Newest good frame younger than ``fresh_max``: fly (take-off needs it)."""
+    HOLD = "hold"
+    """Up to ``stale_hold``: the outer loop holds on the last good position."""
+    LEVEL = "level"
+    """Up to ``stale_land``: level hover (HOLD flag), integrators frozen."""
+    LAND = "land"
+    """Older: the station lands the drone."""
+
+
+TIERS = tuple(MocapTier)
 
 
 class Good(NamedTuple):
@@ -193,21 +210,21 @@ class MocapFilter:
         """Age (s) of the newest good frame; inf when none."""
         return math.inf if self.last is None else now - self.last.t_arrival
 
-    def tier(self, now: float) -> str:
-        """One of :data:`TIERS` (see module doc)."""
+    def tier(self, now: float) -> MocapTier:
+        """The :class:`MocapTier` at ``now`` (see module doc)."""
         if self.last is None:
-            return "none"
+            return MocapTier.NONE
         a = now - self.last.t_arrival
         if a <= self.fresh_max:
-            return "fresh"
+            return MocapTier.FRESH
         if a <= self.stale_hold:
-            return "hold"
+            return MocapTier.HOLD
         if a <= self.stale_land:
-            return "level"
-        return "land"
+            return MocapTier.LEVEL
+        return MocapTier.LAND
 
     def fresh(self, now: float) -> bool:
-        return self.tier(now) == "fresh"
+        return self.tier(now) == MocapTier.FRESH
 
     def rate(self, now: float) -> float:
         """Good frames per second over the last ``rate_window`` seconds (Hz)."""

@@ -46,7 +46,7 @@ from groundstation.events import (
     MocapTierChanged,
     ModeChanged,
 )
-from groundstation.mocap_filter import MocapFilter
+from groundstation.mocap_filter import MocapFilter, MocapTier
 from groundstation.outer_loop import OuterLoop, OuterOutput
 from groundstation.references import References, Scenario
 from mambo import paper
@@ -202,7 +202,7 @@ class DroneStation:
         self.seq = int(initial_seq) & 0xFFFFFFFF
         self.sent = 0
         self.ticks = 0
-        self.tier = "none"
+        self.tier = MocapTier.NONE
         self.flags = CommandFlags(0)
         self.out = OuterOutput(0.0, 0.0, NAN, NAN)
         self.events: list[Event] = []
@@ -281,9 +281,9 @@ class DroneStation:
             if not allowed(self.mode, StationInput.TAKEOFF):
                 raise SafetyError(f"take-off refused: drone {self.drone_id} is already in {self.mode}")
             tier = self.filter.tier(now)
-            if tier != "fresh":
+            if tier != MocapTier.FRESH:
                 age = self.filter.age(now)
-                detail = "no mocap frame received" if tier == "none" else f"last good frame {age:.2f} s old"
+                detail = "no mocap frame received" if tier == MocapTier.NONE else f"last good frame {age:.2f} s old"
                 raise SafetyError(f"take-off refused: no fresh mocap for drone {self.drone_id} ({detail})")
             g = self.filter.last
             assert g is not None
@@ -350,7 +350,7 @@ class DroneStation:
             "reason": self.reason,
             "drone_mode": str(self.drone_mode) or "unknown",
             "drone_seen_s": _r(now - self.drone_t_rx) if math.isfinite(self.drone_t_rx) else None,
-            "mocap": self.filter.tier(now),
+            "mocap": str(self.filter.tier(now)),
             "mocap_age_s": _r(self.filter.age(now)) if g is not None else None,
             "mocap_rate_hz": _r(self.filter.rate(now)),
             "mocap_rejected": self.filter.rejected,
@@ -422,7 +422,7 @@ class DroneStation:
                 flags |= F.SCENARIO
             # the predictor records the command only once it is really encoded (a failed
             # encode sends nothing: the drone keeps its previous command, so does the FSP)
-            if tier in ("fresh", "hold"):
+            if tier in (MocapTier.FRESH, MocapTier.HOLD):
                 out = self.loop.step(g.x, g.y, xr, yr, commit=False)
             else:  # level hover on stale mocap
                 out = self.loop.override(g.x, g.y, 0.0, 0.0, commit=False)
@@ -454,7 +454,7 @@ class DroneStation:
             late_ms=late * 1e3,
             mode=str(self.mode),
             extra={
-                "mocap": tier,
+                "mocap": str(tier),
                 "mocap_age_ms": _r(f.age(now) * 1e3) if g else None,
                 "mocap_rate": _r(f.rate(now)),
                 "rejected": f.rejected,
@@ -482,17 +482,17 @@ class DroneStation:
         self.sent += 1
         return data
 
-    def _advance_mode(self, now: float, tier: str) -> None:
+    def _advance_mode(self, now: float, tier: MocapTier) -> None:
         m = self.mode
         age = now - self.mode_since
         dm = self.drone_mode
         g = self.filter.last
         I = StationInput
-        if m in (StationMode.TAKEOFF, StationMode.FLIGHT) and tier in ("land", "none"):
+        if m in (StationMode.TAKEOFF, StationMode.FLIGHT) and tier in (MocapTier.LAND, MocapTier.NONE):
             self._fire(now, I.MOCAP_LOST, "mocap lost")
             return
         if m == StationMode.TAKEOFF:
-            if dm in DRONE_FLYING_MODES or (g is not None and g.z >= 0.9 * self.refs.at(now)[2] and tier == "fresh"):
+            if dm in DRONE_FLYING_MODES or (g is not None and g.z >= 0.9 * self.refs.at(now)[2] and tier == MocapTier.FRESH):
                 self._fire(now, I.AIRBORNE, "airborne")
             elif age > self.takeoff_timeout:
                 self._fire(now, I.TAKEOFF_TIMEOUT, "take-off timeout")
@@ -502,7 +502,7 @@ class DroneStation:
                 return
             # touchdown seen by mocap: 1 s on the ground (a drone whose own land detector is
             # slower finishes its landing without us: its watchdog never cancels a landing)
-            if g is not None and g.z < 0.05 and tier == "fresh":
+            if g is not None and g.z < 0.05 and tier == MocapTier.FRESH:
                 if self._low_since is None:
                     self._low_since = now
                 elif now - self._low_since > 1.0:
