@@ -72,7 +72,8 @@ Z_MIN, Z_MAX = -5.0, 30.0
 
 _ANGLE_Q = round(ANGLE_MAX / ANGLE_LSB)
 _Z_Q_MIN, _Z_Q_MAX = round(Z_MIN / ALT_LSB), round(Z_MAX / ALT_LSB)
-_FLAGS = tuple(CommandFlags(v) for v in range(FLAGS_ALL + 1))
+_FLAGS_MAX = FLAGS_ALL.value
+_FLAGS = tuple(CommandFlags(v) for v in range(_FLAGS_MAX + 1))
 """CommandFlags of every valid wire value (decoding indexes this instead of calling the
 enum, which is ~20 times slower)."""
 
@@ -214,11 +215,16 @@ def _dq_angle(v: object, name: str) -> float:
 
 
 def _q_flags(v: object) -> int:
-    if type(v) is not CommandFlags and type(v) is not int:  # not bool
+    """CommandFlags or a plain int (not a bool) with only defined bits -> the wire int."""
+    if type(v) is int:
+        x = v
+    elif type(v) is CommandFlags:
+        x = v.value
+    else:
         raise ProtocolError(f"flags: expected int, got {type(v).__name__}")
-    if not 0 <= v <= FLAGS_ALL:
-        raise ProtocolError(f"flags: {int(v)} out of range [0, {int(FLAGS_ALL)}]")
-    return int(v)
+    if not 0 <= x <= _FLAGS_MAX:
+        raise ProtocolError(f"flags: {x} out of range [0, {_FLAGS_MAX}]")
+    return x
 
 
 def quantize(cmd: Command) -> Command:
@@ -370,7 +376,7 @@ class CommandCodec:
         theta = _dq_angle(obj[4], "theta_r")
         zw = obj[5]
         z = None if zw is None else _int(zw, "z_r", _Z_Q_MIN, _Z_Q_MAX) * ALT_LSB
-        flags = _FLAGS[_int(obj[6], "flags", 0, FLAGS_ALL)]
+        flags = _FLAGS[_int(obj[6], "flags", 0, _FLAGS_MAX)]
         hist = tuple(
             (_dq_angle(obj[i], "history.phi_r"), _dq_angle(obj[i + 1], "history.theta_r"))
             for i in range(7, len(obj), 2)

@@ -104,7 +104,7 @@ class ClockEstimator:
             raise ConfigError("clock", "window, refit, min_span, block must be > 0, max_skew >= 0")
         self.window, self.refit, self.min_span = window, refit, min_span
         self.max_skew, self.block = max_skew, block
-        self._blocks: deque[list] = deque()  # [index, s, y] of the lowest point per block
+        self._blocks: deque[list[float]] = deque()  # [index, s, y] of the lowest point per block
         self.c: float | None = None
         self.skew = 0.0
         self._last_fit = -math.inf
@@ -180,7 +180,7 @@ class ClockEstimator:
             # form one run: the floor. Theil-Sen over them: median of their pairwise slopes at
             # least min_span/2 apart (long baselines; one short noisy edge cannot dominate).
             lim = self.max_skew
-            keep = set()
+            keep: set[int] = set()
             for i in range(len(hull) - 1):
                 (x1, y1), (x2, y2) = hull[i], hull[i + 1]
                 if x2 > x1 and abs(y2 - y1) <= lim * (x2 - x1):

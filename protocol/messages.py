@@ -63,8 +63,8 @@ class FrozenDict(dict[str, _V]):
     def _readonly(self, *args: object, **kwargs: object) -> NoReturn:
         raise TypeError("message mappings are read-only; copy with dict(...)")
 
-    __setitem__ = __delitem__ = clear = pop = popitem = setdefault = update = _readonly  # type: ignore[assignment]
-    __ior__ = _readonly  # type: ignore[assignment]
+    __setitem__ = __delitem__ = clear = pop = popitem = setdefault = update = _readonly
+    __ior__ = _readonly
 
     def __hash__(self) -> int:  # type: ignore[override]
         return hash(frozenset(self.items()))

@@ -204,13 +204,12 @@ def _text(spec: Text, name: str) -> Check:
 
 
 def _finite_float(v: object, name: str) -> float:
-    t = type(v)
-    if t is float:
-        x = cast(float, v)
-    elif t is int:
-        x = float(cast(int, v))
+    if type(v) is float:
+        x = v
+    elif type(v) is int:
+        x = float(v)
     else:
-        raise ProtocolError(f"{name}: expected float, got {t.__name__}")
+        raise ProtocolError(f"{name}: expected float, got {type(v).__name__}")
     if not math.isfinite(x):
         raise ProtocolError(f"{name}: not finite")
     return x
@@ -219,11 +218,10 @@ def _finite_float(v: object, name: str) -> float:
 def _scalar(x: object, name: str, lists: bool) -> object:
     """None, bool, str, int (msgpack range), finite float; with ``lists`` also a list/tuple
     of finite floats (returned as a tuple)."""
-    t = type(x)
-    if x is None or t is bool:
+    if x is None or type(x) is bool:
         return x
-    if t is float:
-        if not math.isfinite(cast(float, x)):
+    if type(x) is float:
+        if not math.isfinite(x):
             raise ProtocolError(f"{name}: not finite")
         return x
     if isinstance(x, str):  # str subclasses (StrEnum members) on the sending side
@@ -234,12 +232,11 @@ def _scalar(x: object, name: str, lists: bool) -> object:
         if not INT_MIN <= x < INT_END:
             raise ProtocolError(f"{name}: int out of range")
         return x
-    if lists and (t is list or t is tuple):
-        seq = cast(Sequence[object], x)
-        if len(seq) > MAX_LIST:
+    if lists and (type(x) is list or type(x) is tuple):
+        if len(x) > MAX_LIST:
             raise ProtocolError(f"{name}: list longer than {MAX_LIST}")
-        return tuple(_finite_float(e, f"{name}[]") for e in seq)
-    raise ProtocolError(f"{name}: unsupported value type {t.__name__}")
+        return tuple(_finite_float(e, f"{name}[]") for e in x)
+    raise ProtocolError(f"{name}: unsupported value type {type(x).__name__}")
 
 
 def _map(spec: Map, name: str) -> Check:
@@ -259,12 +256,19 @@ def _map(spec: Map, name: str) -> Check:
                 raise ProtocolError(f"{name}: keys must be str of <= {MAX_KEY} chars")
             tx = type(x)
             if numbers:
-                if tx is float or tx is int and INT_MIN <= cast(int, x) < INT_END:
+                # (hot loop: ``tx`` instead of type(x) in each test, so no narrowing for mypy)
+                if tx is float or tx is int and INT_MIN <= x < INT_END:  # type: ignore[operator]
                     out[k] = x
                 elif tx is int:
-                    out[k] = float(cast(int, x))
+                    out[k] = float(x)  # type: ignore[arg-type]
                 else:
                     raise ProtocolError(f"{name}.{k}: expected float, got {tx.__name__}")
+            elif tx is float:  # the common cases inline; the rest (and errors) in _scalar
+                if x - x != 0.0:  # type: ignore[operator]  # NaN or +-inf
+                    raise ProtocolError(f"{name}.{k}: not finite")
+                out[k] = x
+            elif tx is str and len(x) <= MAX_STR or tx is bool or x is None:  # type: ignore[arg-type]
+                out[k] = x
             else:
                 out[k] = _scalar(x, f"{name}.{k}", lists)
         return FrozenDict(out)
@@ -359,45 +363,75 @@ def schema_of(cls: type[Message], type_id: int) -> Schema:
             cond.append((wi, decl[n], decl[spec.when], _check(spec, n), _check(spec, n, False)))
         else:
             plain.append((wi, decl[n], _check(spec, n)))
-    count = len(names)
-    convert: Callable[[Sequence[object]], list[object]]
-    if not cond and not rules:
-        checks = tuple(c for _, _, c in plain)
-        perm = tuple(wire.index(n) for n in names)
-        if perm == tuple(range(count)):
-
-            def convert(f: Sequence[object]) -> list[object]:
-                return [c(v) for c, v in zip(checks, f, strict=True)]
-        else:
-
-            def convert(f: Sequence[object]) -> list[object]:
-                w = [c(v) for c, v in zip(checks, f, strict=True)]
-                return [w[i] for i in perm]
+    make: Callable[..., Message] = cls  # the values are checked here, not by the type system
+    if cond or rules:
+        convert, decode = _general(make, len(names), plain, cond, rules)
     else:
+        checks = tuple(c for _, _, c in plain)
+        convert, decode = _one_pass(make, checks, tuple(wire.index(n) for n in names))
+    return Schema(cls, type_id, tuple(wire), convert, decode, operator.attrgetter(*wire))
+
+
+Convert = Callable[[Sequence[object]], list[object]]
+Decode = Callable[[Sequence[object]], Message]
+
+
+def _one_pass(
+    make: Callable[..., Message], checks: tuple[Check, ...], perm: tuple[int, ...]
+) -> tuple[Convert, Decode]:
+    """Every field checked on its own, in wire order; ``perm``: declaration -> wire index."""
+    if perm == tuple(range(len(perm))):
 
         def convert(f: Sequence[object]) -> list[object]:
-            if len(f) != count:
-                raise ProtocolError(f"expected {count} fields")
-            out: list[object] = [None] * count
-            for wi, di, c in plain:
-                out[di] = c(f[wi])
-            for wi, di, when, strict, lax in cond:
-                out[di] = (strict if out[when] else lax)(f[wi])
-            for rule in rules:
-                rule(out)
-            return out
+            return [c(v) for c, v in zip(checks, f, strict=True)]
+
+        def decode(f: Sequence[object]) -> Message:
+            return make(*[c(v) for c, v in zip(checks, f, strict=True)])
+
+        return convert, decode
+
+    def convert_permuted(f: Sequence[object]) -> list[object]:
+        w = [c(v) for c, v in zip(checks, f, strict=True)]
+        return [w[i] for i in perm]
+
+    def decode_permuted(f: Sequence[object]) -> Message:
+        return make(*convert_permuted(f))
+
+    return convert_permuted, decode_permuted
+
+
+def _general(
+    make: Callable[..., Message],
+    count: int,
+    plain: list[tuple[int, int, Check]],
+    cond: list[tuple[int, int, int, Check, Check]],
+    rules: list[Callable[[list[object]], None]],
+) -> tuple[Convert, Decode]:
+    """Fields with a ``when`` condition checked after the others, then the message rules."""
+
+    def convert(f: Sequence[object]) -> list[object]:
+        if len(f) != count:
+            raise ProtocolError(f"expected {count} fields")
+        out: list[object] = [None] * count
+        for wi, di, c in plain:
+            out[di] = c(f[wi])
+        for wi, di, when, strict, lax in cond:
+            out[di] = (strict if out[when] else lax)(f[wi])
+        for rule in rules:
+            rule(out)
+        return out
 
     def decode(f: Sequence[object]) -> Message:
-        return cls(*convert(f))
+        return make(*convert(f))
 
-    getter = operator.attrgetter(*wire)
-    return Schema(cls, type_id, tuple(wire), convert, decode, getter)
-
-
-_SCHEMAS: dict[type[Message], Schema] = {cls: schema_of(cls, t) for cls, t in TYPE_IDS.items()}
+    return convert, decode
 
 
-def schema(cls: type[Message]) -> Schema:
+_SCHEMAS: dict[type[object], Schema] = {cls: schema_of(cls, t) for cls, t in TYPE_IDS.items()}
+"""The wire schema of every envelope message class."""
+
+
+def schema(cls: type[object]) -> Schema:
     """The wire schema of a message class (ConfigError if it has none)."""
     try:
         return _SCHEMAS[cls]
