@@ -51,7 +51,8 @@ from mambo.errors import ConfigError
 
 __all__ = [
     "UNITS", "Unit", "Expect", "Secret", "Section", "Settings", "load_toml", "parse_quantity",
-    "invalid", "one_of", "unknown_key", "show", "kind_of", "as_tuple", "Tuple", "Seconds", "Period",
+    "invalid", "one_of", "unknown_key", "show", "kind_of", "format_error", "config_error",
+    "as_tuple", "Tuple", "Seconds", "Period",
     "Milliseconds", "Hertz", "Meters", "MetersPerSecond", "MetersPerSecond2", "Radians",
     "RadiansPerSecond", "Celsius", "Kilograms", "Ratio",
 ]
