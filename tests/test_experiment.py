@@ -7,16 +7,29 @@ import re
 import subprocess
 import sys
 import time
+import warnings
 from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
+from experiments.analysis import MOCAP_AGE, analyse_channel
 from experiments.closed_loop import Case, run_case
 from experiments.paper_experiment import default_cases, run_many, write_outputs
-from experiments.variants import RECOMMENDED
+from experiments.variants import RECOMMENDED, designs, get_variant
+from mambo.vehicle.params import NOMINAL
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def _rho(variant: str, delay: int, compensation: str) -> float:
+    """Spectral radius of the linear cascade of a case, as in the report's analysis table
+    (the emulator's nominal drag and mocap-frame age)."""
+    inner, outer, fsp = designs(get_variant(variant), delay, compensation)
+    with warnings.catch_warnings():  # python-control's margin fallbacks (as analysis_rows)
+        warnings.simplefilter("ignore")
+        return analyse_channel(inner, outer, fsp, d_true=delay, drag=NOMINAL.drag,
+                               extra_delay=MOCAP_AGE).spectral_radius
 
 
 @pytest.fixture(scope="module")
@@ -59,8 +72,42 @@ def test_recommended_variant_recovers_no_delay_performance(recommended):
         assert not c["crashed"], d
         assert c["iae_x"] <= 1.5 * base["iae_x"], (d, c["iae_x"], base["iae_x"])
         assert c["iae_y"] <= 1.5 * base["iae_y"], (d, c["iae_y"], base["iae_y"])
+    # n_tau = 8 without compensation (docs/paper-reproduction.md): the linear loop is
+    # unstable (spectral radius 1.0191) while the recommended predictor's is stable (0.9830);
+    # in the emulator the oscillation is bounded by the station's tilt limit (no crash within
+    # the run) and costs 8x / 6.4x the compensated IAE (seeds 2-4: 8-10x / 6-10x)
+    assert _rho(RECOMMENDED, 8, "none") > 1.0 > _rho(RECOMMENDED, 8, "fsp")
     comp, none = by[(8, "fsp")], by[(8, "none")]
-    assert none["crashed"] or (none["iae_x"] >= 1.5 * comp["iae_x"] and none["iae_y"] >= 1.5 * comp["iae_y"])
+    assert not none["crashed"], none["crash_reason"]
+    assert none["iae_x"] >= 5.0 * comp["iae_x"], (none["iae_x"], comp["iae_x"])
+    assert none["iae_y"] >= 5.0 * comp["iae_y"], (none["iae_y"], comp["iae_y"])
+
+
+def test_literal_design_fsp_does_not_recover_n_tau_8(recommended):
+    """The paper's own predictor (double-integrator model, no attitude lag): stable at
+    n_tau = 4 (spectral radius 0.9950, IAE 1.11x / 1.23x the no-delay case), unstable at
+    n_tau = 8 (1.0064): a growing, tilt-limited oscillation, IAE 4.5x / 4.7x, no crash
+    (docs/paper-reproduction.md, summary and analysis table)."""
+    by, _, _ = recommended
+    base = by[(0, "none")]  # the variants differ only in the predictor: same no-delay loop
+    rho4, rho8 = _rho("paper", 4, "fsp"), _rho("paper", 8, "fsp")
+    print(f"\n  paper FSP spectral radius: n_tau=4 {rho4:.4f}, n_tau=8 {rho8:.4f}")
+    assert rho4 < 1.0 < rho8
+    assert rho8 == pytest.approx(1.0064, abs=5e-4)
+    r4, r8 = (r.summary() for r in run_many(
+        [Case(delay=d, compensation="fsp", variant="paper", seed=1) for d in (4, 8)]))
+    for c in (r4, r8):
+        print(f"  paper n_tau={c['delay']} fsp: IAE x {c['iae_x']:.3f} "
+              f"({c['iae_x'] / base['iae_x']:.2f}x) y {c['iae_y']:.3f} "
+              f"({c['iae_y'] / base['iae_y']:.2f}x) crashed={c['crashed']}")
+        assert not c["crashed"], (c["delay"], c["crash_reason"])
+    # n_tau = 4: most of the no-delay performance recovered (the loop is stable)
+    assert r4["iae_x"] <= 1.5 * base["iae_x"] and r4["iae_y"] <= 1.5 * base["iae_y"]
+    # n_tau = 8: not recovered (the loop with the predictor is unstable)
+    assert r8["iae_x"] >= 3.0 * base["iae_x"], (r8["iae_x"], base["iae_x"])
+    assert r8["iae_y"] >= 3.0 * base["iae_y"], (r8["iae_y"], base["iae_y"])
+    assert r8["iae_x"] >= 3.0 * by[(8, "fsp")]["iae_x"]  # the recommended predictor's run
+    assert r8["iae_y"] >= 3.0 * by[(8, "fsp")]["iae_y"]
 
 
 def test_deterministic_for_a_seed_and_seeds_differ():
