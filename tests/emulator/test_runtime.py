@@ -21,7 +21,8 @@ import numpy as np
 import pytest
 from emulator_sim import report
 
-from drone_emulator.runtime import Scheduler, drone_ctl_key
+from drone_emulator.runtime import LateStats, drone_ctl_key
+from mambo.schedule import DeadlineSchedule
 from protocol.auth import CommandCodec, OperatorCodec, generate_key
 from protocol.keys import KeySpace
 from protocol.messages import (
@@ -38,16 +39,19 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_scheduler_absolute_deadlines_skip_and_count():
-    s = Scheduler(0.005, 100.0)
-    assert s.start_tick(100.0001) == 0.0
-    s.next()
-    assert abs(s.deadline() - 100.005) < 1e-12
-    # 23 ms late: overrun counted, 4 missed deadlines skipped, time stays on the grid
-    t = s.start_tick(100.005 + 0.023)
-    assert s.overruns == 1 and s.skipped == 4
-    assert abs(t - 0.025) < 1e-12
-    s.next()
-    assert abs(s.deadline() - 100.030) < 1e-12
+    """The runtime's 5 ms loop on the shared DeadlineSchedule: a tick 23 ms late is one
+    overrun with 4 deadlines skipped, and the drone time stays on the grid."""
+    s, lat = DeadlineSchedule(0.005, 100.0), LateStats()
+    w = s.wake(100.0001)
+    lat.add(w, 0.005)
+    assert w.k * 0.005 == 0.0
+    assert abs(s.next_deadline() - 100.005) < 1e-12
+    w = s.wake(100.005 + 0.023)
+    lat.add(w, 0.005)
+    assert lat.overruns == 1 and lat.skipped == 4
+    assert abs(w.k * 0.005 - 0.025) < 1e-12
+    assert abs(lat.max_late - 0.023) < 1e-12  # the whole stall, not only the residue
+    assert abs(s.next_deadline() - 100.030) < 1e-12
 
 
 @pytest.fixture
