@@ -12,9 +12,14 @@ from __future__ import annotations
 
 import math
 
-from emulator_sim import deg, make_sim, report
+import numpy as np
+import pytest
+from emulator_sim import deg, make_sim, report, with_estimator
 
 from drone_emulator.config import EmulatorConfig
+from drone_emulator.drone import Drone
+from drone_emulator.estimator import kalman_weights
+from mambo.design.kalman import STATES, design_kalman
 
 
 def _report(r) -> str:
@@ -67,16 +72,48 @@ def test_roll_bias_converges(hover_default):
     assert abs(r.b_est - r.b_true) < 0.0015
 
 
+def _flown_gain(design: str) -> np.ndarray:
+    """K_inf (13 x 9) the emulated drone's estimator really flies with ``design``."""
+    cfg = with_estimator(EmulatorConfig(), design=design)
+    d = Drone(cfg, np.random.default_rng(0))
+    K = np.asarray(d.estimator.f_full.K)
+    assert np.array_equal(K, design_kalman(*kalman_weights(design)).K)
+    return K
+
+
 def test_paper_weights_do_not_learn_the_roll_bias(hover_paper):
-    """The paper's w_Q/w_R as mapped by mambo.design.kalman: the attitude rows of K_inf are ~0,
-    so phi is the open-loop integral of the bias-corrected gyro and b is learnt far too slowly.
-    This test *documents* the failure with numbers (docs/emulator.md)."""
+    """The paper's w_Q/w_R as mapped by mambo.design.kalman: the rows of K_inf for phi, theta
+    and the bias b are ~0 (largest entries 2.6e-5, 5.7e-7, 1.0e-6; docs/paper-reproduction.md),
+    so phi is the open-loop integral of the gyro and b is not learnt; the flow-aided default's
+    rows are not (5.2e-3, 3.0e-3, 1.0e-3). With phi_r = 0 the unlearnt bias integrates into
+    the roll estimate, the true roll follows it, and the drone leaves the flight volume."""
     r = hover_paper
     report(_report(r))
     report(f"[paper] b after {r.b_hist[-1][0]:.0f} s of flight: {r.b_est:.4f} of "
           f"{r.b_true:.4f} rad/s; roll estimate error up to {deg(r.phi_est_err_max):.1f} deg")
-    assert r.crashed or r.phi_est_err_max > math.radians(5.0)
-    assert abs(r.b_est) < 0.5 * abs(r.b_true)
+    # the mechanism: the gain rows of phi, theta and b
+    paper_K, flow_K = _flown_gain("paper"), _flown_gain("flow-aided")
+    rows = {s: (float(np.abs(paper_K[STATES.index(s)]).max()),
+                float(np.abs(flow_K[STATES.index(s)]).max())) for s in ("phi", "theta", "b")}
+    report("max |K_inf row| paper / flow-aided: " + ", ".join(
+        f"{s} {p:.2e} / {f:.2e}" for s, (p, f) in rows.items()))
+    assert rows["phi"][0] < 3e-5 and rows["theta"][0] < 1e-6 and rows["b"][0] < 1.1e-6
+    assert rows["phi"][1] > 5e-3 and rows["theta"][1] > 2.5e-3 and rows["b"][1] > 9e-4
+    assert all(f > 100.0 * p for p, f in rows.values()), rows
+    # its consequence: b stays at ~0 (0.15 % of the true bias after 45 s) ...
+    assert abs(r.b_est) < 0.01 * abs(r.b_true), (r.b_est, r.b_true)
+    # ... the roll estimate error is the open-loop integral of the unlearnt bias ...
+    h = r.b_hist
+    drift = sum(0.5 * (t1 - t0) * ((bt0 - be0) + (bt1 - be1))
+                for (t0, bt0, be0), (t1, bt1, be1) in zip(h, h[1:], strict=False))
+    report(f"[paper] integral of (b - b_hat) over the flight {deg(drift):.1f} deg, "
+           f"max roll estimate error {deg(r.phi_est_err_max):.1f} deg")
+    assert drift > math.radians(30.0)
+    assert r.phi_est_err_max == pytest.approx(drift, rel=0.1)
+    # the inner loop holds phi_hat at phi_r = 0, so the true roll is that estimate error
+    assert r.att_max == pytest.approx(r.phi_est_err_max, rel=0.05)
+    # ... and the drone escapes (the flow-aided default hovers: test_hover_60s_on_estimates)
+    assert r.crashed and r.crash_reason.startswith("left the flight volume"), r.crash_reason
 
 
 def test_hover_without_bias_paper_weights_hold_altitude():
