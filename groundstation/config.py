@@ -239,6 +239,10 @@ class StationConfig(Settings):
     """Write every telemetry sample to MCAP (groundstation.recording)."""
     record_path: str = "recordings/groundstation-%Y%m%dT%H%M%S.mcap"
     """MCAP path; strftime patterns expanded at start."""
+    scenario_dir: str = ""
+    """Directory of the scenario files an operator may name (``groundstation scenario NAME``
+    plays ``NAME.toml`` / ``NAME.csv`` from here; relative to the config file). Empty: only
+    the built-in ``paper`` and scenarios whose points travel in the request."""
     telemetry_every: Annotated[int, Field(ge=1, le=100000)] = 1
     """Publish station telemetry every N ticks."""
     log_format: Literal["text", "json"] = "text"
@@ -291,6 +295,9 @@ class StationConfig(Settings):
             if k in cls.toml_tables:
                 raise unknown_key(f"station.{k}", str(k), station_keys)
         kw: dict[str, Any] = dict(st)
+        sd = kw.get("scenario_dir")
+        if base is not None and isinstance(sd, str) and sd and not Path(sd).is_absolute():
+            kw["scenario_dir"] = str(base / sd)
         if "health" in data:
             kw["health"] = data["health"]
         if "drones" in data:

@@ -203,7 +203,7 @@ class Daemon:
             ))
             self.publish_errors[did] = 0
         self.core = StationCore(nodes, cfg.health)
-        self.scenarios = ScenarioLibrary(getattr(cfg, "scenario_dir", "") or None)
+        self.scenarios = ScenarioLibrary(cfg.scenario_dir or None)
 
     @property
     def nodes(self) -> dict[str, StationNode]:

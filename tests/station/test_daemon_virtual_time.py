@@ -1,13 +1,13 @@
 """The real :class:`groundstation.daemon.Daemon` (not a copy of its logic) in virtual time,
 with the emulator core as its drone (experiments.vdaemon): ten flights of the paper scenario
-in ten simulated minutes, shutdown with a drone in the air, and remote bad input."""
+in ten simulated minutes, shutdown with a drone in the air, and scenario resolution in the shell."""
 
 from __future__ import annotations
 
 import statistics
 import time
 
-from experiments.vdaemon import Step, VResult, fly_daemon, flight_iae, flights
+from experiments.vdaemon import Step, VResult, flight_iae, flights, fly_daemon
 
 FLIGHTS = 10
 PERIOD = 60.0
@@ -59,3 +59,25 @@ def test_shutdown_lands_a_flying_drone_before_the_daemon_exits():
     assert res.drone_modes[-1][1] == "landed"
     assert res.stats["station_mode"] == "idle"
     assert res.t_end < 15.0 + 8.0  # within station.shutdown_timeout
+
+
+def test_daemon_resolves_scenarios_in_the_shell(tmp_path):
+    """Names come from the station's scenario_dir, points may travel in the request, and a
+    refusal is a fixed message with a reason code (no path, no file contents)."""
+    d = tmp_path / "scen"
+    d.mkdir()
+    (d / "square.csv").write_text("t,x,y\n0,0,0\n2,0.3,0\n4,0.3,0.3\n")
+    (d / "broken.toml").write_text('kind = "zigzag"\n[[point]]\nt = 0\nx = 0\ny = 0\n')
+    steps = [Step(1.0, "takeoff"), Step(4.0, "scenario", {"name": "square"}),
+             Step(5.0, "scenario", {"name": "../../etc/passwd"}), Step(5.5, "scenario", {"name": "broken"}),
+             Step(6.0, "scenario", {"points": [0.0, 0.0, 0.0, 1.0, 2.0, -0.2, 0.0, 1.0], "name": "inline"}),
+             Step(10.0, "land")]
+    res = fly_daemon(steps, 16.0, seed=5, station={"scenario_dir": str(d)})
+    by_t = {round(t, 1): rep for t, _op, rep in res.replies}
+    assert by_t[4.0].ok and by_t[4.0].data["name"] == "square"
+    assert not by_t[5.0].ok and by_t[5.0].data["code"] == "bad_request"
+    assert "plain name" in by_t[5.0].message and "passwd" not in by_t[5.0].message
+    assert not by_t[5.5].ok and by_t[5.5].message == "scenario 'broken' cannot be used (see the ground-station log)"
+    assert "zigzag" not in by_t[5.5].message
+    assert by_t[6.0].ok and by_t[6.0].data["name"] == "inline"
+    assert not res.crashed and res.drone_modes[-1][1] == "landed"
