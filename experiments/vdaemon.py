@@ -32,14 +32,10 @@ from groundstation.config import StationConfig
 from groundstation.daemon import Daemon
 from groundstation.transport import MemoryQuery, MemoryStationTransport
 from mambo import paper
+from protocol.auth import OperatorCodec
 from protocol.link import LinkConfig, LinkModel
-from protocol.messages import (
-    OperatorCodec,
-    OperatorReply,
-    OperatorRequest,
-    decode_message,
-    encode_message,
-)
+from protocol.messages import OperatorReply, OperatorRequest, StationTelemetry
+from protocol.wire import decode_message, encode_message
 
 
 class VirtualAsyncClock:
@@ -144,8 +140,6 @@ def fly_daemon(
         arm()
 
     def on_telemetry(_did: str, data: bytes) -> None:
-        from protocol.messages import StationTelemetry
-
         tel = decode_message(StationTelemetry, data)
         s = drone.true_state
         trace["t"].append(tel.t)

@@ -61,14 +61,10 @@ from groundstation.pacing import Pacer
 from groundstation.scenarios import ScenarioError, ScenarioLibrary
 from groundstation.transport import Query, StationTransport, ZenohStationTransport, forwarded_key
 from mambo.clock import Clock, WallClock
-from protocol.messages import (
-    MocapFrame,
-    OperatorReply,
-    OperatorRequest,
-    encode_message,
-    initial_seq,
-)
+from protocol.auth import initial_seq
+from protocol.messages import MocapFrame, OperatorReply, OperatorRequest
 from protocol.vocab import Op
+from protocol.wire import encode_message
 
 log = logging.getLogger("groundstation")
 

@@ -37,18 +37,16 @@ from groundstation.health import Health
 from groundstation.references import Scenario
 from groundstation.station import DroneStation, drone_line, station_line
 from mambo.errors import AuthError, ConfigError, MamboError, ProtocolError, SafetyError
+from protocol.auth import CommandCodec, OperatorCodec
 from protocol.messages import (
-    CommandCodec,
     DroneTelemetry,
     MocapFrame,
-    OperatorCodec,
     OperatorReply,
     OperatorRequest,
     StationTelemetry,
-    decode_message,
-    encode_message,
 )
 from protocol.vocab import Op
+from protocol.wire import decode_message, encode_message
 
 BAD_INPUT_INTERVAL = 5.0
 """Seconds between two BadInput events of the same kind for one drone (counts in between)."""

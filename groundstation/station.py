@@ -51,13 +51,8 @@ from groundstation.outer_loop import OuterLoop, OuterOutput
 from groundstation.references import References, Scenario
 from mambo import paper
 from mambo.errors import ConfigError, ProtocolError, SafetyError
-from protocol.messages import (
-    Command,
-    CommandCodec,
-    DroneTelemetry,
-    StationTelemetry,
-    session_clock,
-)
+from protocol.auth import CommandCodec, session_clock
+from protocol.messages import Command, DroneTelemetry, StationTelemetry
 from protocol.vocab import CommandFlags, DroneMode, StationMode
 
 
