@@ -5,15 +5,22 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
+from groundstation.config import DroneConfig
 from groundstation.outer_loop import OuterLoop, OuterOutput
+from groundstation.station import DroneStation, fsp_designs, inner_design
 from mambo import paper
+from mambo.design.inner_lqr import lifted_channel
 from mambo.design.outer_lqr import design_outer
-from mambo.design.smith_predictor import design_fsp
+from mambo.design.smith_predictor import design_fsp, for_y_channel
+from protocol.messages import CommandCodec
 
 TS = paper.T_s_o
 G = paper.g
+KEY = bytes(range(32))
+T = paper.T_s_o
 
 
 @pytest.fixture(scope="module")
@@ -173,3 +180,121 @@ def test_bumpless_reset_off_origin(design):
     xs, ys, outs = run(loop, plant, lambda t: (0.7, -0.4), 200)
     assert max(abs(o.phi_r) + abs(o.theta_r) for o in outs) < 1e-12
     assert max(abs(x - 0.7) for x in xs) < 1e-12
+
+
+# ---------------------------------------------------- commit after send, per-channel FSP
+
+
+class _DelayedDI:
+    """ZOH double integrator with a d-sample input delay; holds the last command when one
+    is missing (the drone's jitter buffer, on_missing = "hold")."""
+
+    def __init__(self, d: int) -> None:
+        self.x = self.vx = 0.0
+        self.buf = [0.0] * d
+        self.u = 0.0
+
+    def step(self, u: float | None) -> None:
+        self.buf.append(u)
+        v = self.buf.pop(0)
+        if v is not None:
+            self.u = v
+        a = paper.g * self.u
+        self.x += T * self.vx + 0.5 * T * T * a
+        self.vx += T * a
+
+
+def test_commit_after_send_keeps_the_prediction_exact(design):
+    """A command that is never sent (failed encode): with commit-after-send the predictor
+    assumes the held command, exactly what the drone applies: x_pred[k] == x[k + d]."""
+    d = 4
+    for commit_unsent, exact in ((False, True), (True, False)):
+        loop = OuterLoop(design, design_fsp(d, 0.7), tilt_max=0.3)
+        plant = _DelayedDI(d)
+        xs, preds = [], []
+        for k in range(300):
+            out = loop.step(plant.x, 0.0, 0.5, 0.0, commit=False)
+            sent = k not in (40, 41, 90)
+            if sent or commit_unsent:
+                loop.sent(out.phi_r, out.theta_r)
+            xs.append(plant.x)
+            preds.append(out.x_pred)
+            plant.step(out.theta_r if sent else None)
+        err = max(abs(preds[k] - xs[k + d]) for k in range(295))
+        assert (err < 1e-9) == exact, (commit_unsent, err)
+
+
+class _Lifted:
+    """Exact lifted channel (inner loop closed, lifted to T_s^o) with a d-sample input delay."""
+
+    def __init__(self, abc, d: int) -> None:
+        self.A, self.B, self.C = abc
+        self.s = np.zeros((4, 1))
+        self.buf = [0.0] * d
+
+    @property
+    def pos(self) -> float:
+        return float((self.C @ self.s)[0, 0])
+
+    def step(self, u: float) -> None:
+        self.buf.append(u)
+        self.s = self.A @ self.s + self.B * self.buf.pop(0)
+
+
+def _refs(k: int) -> tuple[float, float]:
+    t = k * T
+    return (-0.8 if t >= 1.0 else 0.0), (-0.5 if t >= 6.0 else 0.0)
+
+
+def _run(loop: OuterLoop, inner, d: int, n: int):
+    px, py = _Lifted(lifted_channel(inner, "x", T), d), _Lifted(lifted_channel(inner, "y", T), d)
+    xs, ys, outs = [], [], []
+    for k in range(n):
+        out = loop.step(px.pos, py.pos, *_refs(k))
+        xs.append(px.pos)
+        ys.append(py.pos)
+        outs.append(out)
+        px.step(out.theta_r)
+        py.step(out.phi_r)
+    return xs, ys, outs
+
+
+@pytest.mark.parametrize("scale", [1.0, 100.0])
+def test_inner_loop_fsp_smith_principle_on_both_channels(design, scale):
+    d, n = 4, 500
+    cfg = DroneConfig().replace(n_tau=d, fsp_model="inner_loop", inner_attitude_weight_scale=scale)
+    fx, fy = fsp_designs(cfg, T)
+    assert fx.nominal.gain_sign == 1 and fy.nominal.gain_sign == -1
+    inner = inner_design(scale)
+    x0, y0, o0 = _run(OuterLoop(design, tilt_max=0.1), inner, 0, n)
+    xd, yd, od = _run(OuterLoop(design, fx, tilt_max=0.1, fsp_y=fy), inner, d, n + d)
+    # Smith principle: the prediction is the undelayed closed-loop position, on x and y
+    assert max(abs(od[k].x_pred - x0[k]) for k in range(n)) < 1e-6
+    assert max(abs(od[k].y_pred - y0[k]) for k in range(n)) < 1e-6
+    assert max(abs(xd[k + d] - x0[k]) + abs(yd[k + d] - y0[k]) for k in range(n)) < 1e-6
+    assert min(y0) < -0.4 and min(x0) < -0.7  # both channels really moved
+    # the station builds the same loop from its config ("auto")
+    st = DroneStation(cfg, CommandCodec("1", KEY), design)
+    assert isinstance(st.fsp, tuple) and st.fsp[1].S_num == fy.S_num
+
+
+def test_outer_loop_fsp_y_and_station_fsp_forms(design):
+    fx = design_fsp(4, 0.7)
+    with pytest.raises(ValueError, match="gain_sign -1"):
+        OuterLoop(design, fx, tilt_max=0.1, fsp_y=fx)
+    with pytest.raises(ValueError, match="needs fsp"):
+        OuterLoop(design, None, tilt_max=0.1, fsp_y=for_y_channel(fx))
+    with pytest.raises(ValueError, match="d=8"):
+        OuterLoop(design, fx, tilt_max=0.1, fsp_y=for_y_channel(design_fsp(8, 0.9)))
+    # one design (mirrored for y), a pair, None, auto: same default predictor as before
+    c = DroneConfig(n_tau=4)
+    one = DroneStation(c, CommandCodec("1", KEY), design, fsp=fx)
+    pair = DroneStation(c, CommandCodec("1", KEY), design, fsp=(fx, for_y_channel(fx)))
+    auto = DroneStation(c, CommandCodec("1", KEY), design)
+    none = DroneStation(c, CommandCodec("1", KEY), design, fsp=None)
+    assert not none.loop.has_fsp and fsp_designs(c.replace(n_tau=0), T) is None
+    outs = [s.loop.step(0.1, 0.2, 0.5, -0.5) for s in (one, pair, auto)]
+    outs += [s.loop.step(0.12, 0.18, 0.5, -0.5) for s in (one, pair, auto)]
+    assert outs[0] == outs[1] == outs[2] and outs[3] == outs[4] == outs[5]
+    with pytest.raises(ValueError, match="auto"):
+        DroneStation(c, CommandCodec("1", KEY), design, fsp="on")

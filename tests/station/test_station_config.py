@@ -5,6 +5,7 @@ the key space. (The exact messages of malformed files: tests/test_config_errors.
 from __future__ import annotations
 
 import importlib.resources
+import math
 from pathlib import Path
 
 import pytest
@@ -23,6 +24,7 @@ from mambo.errors import ConfigError
 from protocol.auth_keys import default_key_file, resolve_drone_key
 from protocol.ids import DRONE_ID_RULE, check_drone_id
 from protocol.keys import KeySpace
+from protocol.messages import ANGLE_MAX
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -137,3 +139,30 @@ def test_one_drone_id_rule_refuses_everywhere_with_one_message(did, tmp_path):
         errors.append(ei.value.message)
     assert all(m.endswith(expected) for m in errors), errors
     assert len(set(errors)) == 1
+
+
+# -------------------------------------------- limits: tilt_max, FSP model, tau tolerance
+
+
+def test_tilt_max_limited_to_the_wire_limit():
+    StationConfig.from_dict({"drones": {"1": {"tilt_max": ANGLE_MAX}}})
+    with pytest.raises(ConfigError) as ei:
+        StationConfig.from_dict({"drones": {"1": {"tilt_max": 0.55}}})
+    assert ei.value.key == "drones.1.tilt_max" and "0.5" in str(ei.value)
+
+
+@pytest.mark.parametrize("key,val", [("fsp_model", "smith"), ("inner_attitude_weight_scale", 0.0),
+                                     ("inner_attitude_weight_scale", -1.0)])
+def test_fsp_model_config_checked(key, val):
+    with pytest.raises(ConfigError) as ei:
+        StationConfig.from_dict({"drones": {"1": {key: val}}})
+    assert ei.value.key == f"drones.1.{key}"
+    ok = StationConfig.from_dict({"drones": {"1": {"fsp_model": "inner_loop", "inner_attitude_weight_scale": 100}}})
+    assert ok.drones["1"].inner_attitude_weight_scale == 100.0
+
+
+def test_tau_tolerance_config():
+    with pytest.raises(ConfigError) as ei:
+        StationConfig.from_dict({"health": {"tau_tolerance_ms": 0.0}})
+    assert ei.value.key == "health.tau_tolerance_ms"
+    assert math.isclose(StationConfig().health.tau_tolerance_ms, 15.0)

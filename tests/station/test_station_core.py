@@ -9,13 +9,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from groundstation.config import DroneConfig, StationConfig, load, resolve_key
-from groundstation.events import ModeChanged
+from groundstation.events import MocapIngestFailed, ModeChanged
 from groundstation.mocap_filter import MocapFilter
 from groundstation.references import References, Scenario
 from groundstation.station import DroneStation, drone_line, station_line
 from mambo import paper
 from mambo.design.outer_lqr import design_outer
-from mambo.errors import ConfigError, SafetyError
+from mambo.errors import AuthError, ConfigError, ProtocolError, SafetyError
 from protocol.messages import (
     FLAG_ARM,
     FLAG_ESTOP,
@@ -28,6 +28,7 @@ from protocol.messages import (
     StationTelemetry,
     decode_message,
     encode_message,
+    initial_seq,
 )
 
 KEY = bytes(range(32))
@@ -483,3 +484,95 @@ def test_landing_ends_on_mocap_touchdown(design):
         modes.append(s.mode)
     assert modes[:30] == ["landing"] * 30
     assert s.mode == "idle" and s.reason == "touched down"
+
+
+# -------------------------------------- mocap ingest, command seq, encode, session clock
+# (these take conftest.py's `frame` fixture, a frame at z = 1 m with an optional qx, which
+# shadows this module's `frame`, and its `fly` fixture)
+
+
+def test_on_mocap_counts_anything_that_raises(design, frame):
+    st = DroneStation(DroneConfig(), CommandCodec("1", KEY), design)
+    assert not st.on_mocap(0.0, frame(0, 0.0, x=1e200, qx=-1e192))
+
+    class Evil:
+        valid = True
+        t = 0.0
+        y = z = 0.0
+
+        @property
+        def x(self):
+            raise OverflowError("boom")
+
+    assert not st.on_mocap(0.01, Evil())
+    assert not st.on_mocap(0.02, Evil())
+    assert st.mocap_errors == 2 and st.filter.rejected == 3
+    assert [e for e in st.events if isinstance(e, MocapIngestFailed)] == [
+        MocapIngestFailed(0.01, "1", "OverflowError: boom")]
+    assert st.on_mocap(0.03, frame(1, 0.03))
+
+
+def test_restarted_station_is_accepted_by_the_drone(design, fly):
+    """The drone's decoder saw the old station's stream; a station restarted 5 s later with
+    initial_seq(wall time) is accepted at once; one restarted at seq 0 is rejected."""
+    drone = CommandCodec("1", KEY)
+    w0 = 1_765_000_000.0
+    old = DroneStation(DroneConfig(), CommandCodec("1", KEY), design, initial_seq=initial_seq(w0))
+    _t, _s, cmds = fly(old, drone, n=200)
+    assert [c.seq for c in cmds] == list(range(initial_seq(w0) + 1, initial_seq(w0) + 201))
+    w1 = w0 + 200 * T + 5.0
+    new = DroneStation(DroneConfig(), CommandCodec("1", KEY), design, initial_seq=initial_seq(w1))
+    _t, _s, cmds2 = fly(new, drone, n=10)
+    assert all(c.seq > cmds[-1].seq for c in cmds2) and drone.stats.replayed == 0
+    naive = DroneStation(DroneConfig(), CommandCodec("1", KEY), design)  # seq from 0
+    with pytest.raises(AuthError, match="replayed or too old"):
+        fly(naive, drone, n=1)
+
+
+class _FailingCodec(CommandCodec):
+    fail_at: set[int] = set()
+
+    def __init__(self, *a, **kw) -> None:
+        super().__init__(*a, **kw)
+        self.calls = 0
+
+    def encode(self, cmd):
+        self.calls += 1
+        if self.calls in self.fail_at:
+            raise ProtocolError("phi_r: |0.6| > 0.5 rad")
+        return super().encode(cmd)
+
+
+def test_failed_encode_does_not_desynchronize_the_predictor(design, frame, fly):
+    codec = _FailingCodec("1", KEY)
+    st = DroneStation(DroneConfig(n_tau=4), codec, design)
+    rx = CommandCodec("1", KEY)
+    fly(st, rx, n=10)
+    st.operator(10.0, "goto", {"x": 0.5, "y": 0.0})
+    t = 10.0
+    u_before = st.loop._fx._u
+    seq_before = st.seq
+    codec.fail_at = {codec.calls + 1}
+    data, tel = st.tick(t + T, frame(10_000, t + T))
+    assert data is None and st.encode_errors == 1
+    assert st.loop._fx._u == u_before and st.seq == seq_before  # nothing recorded, no seq used
+    data, tel = st.tick(t + 2 * T, frame(10_001, t + 2 * T))
+    assert rx.decode(data).seq == seq_before + 1
+
+
+def test_t_send_is_session_relative(design, frame):
+    rx = CommandCodec("1", KEY)
+    up = 6 * 86400.0  # host up for 6 days
+    rel = DroneStation(DroneConfig(), CommandCodec("1", KEY), design, t0=up)
+    raw = DroneStation(DroneConfig(), CommandCodec("1", KEY), design)
+    sizes = []
+    for st_ in (rel, raw):
+        for i in range(120):
+            st_.on_mocap(up + i / 120, frame(i, up + i / 120))
+        st_.operator(up + 1.0, "takeoff")
+        data, _ = st_.tick(up + 1.0 + T, frame(200, up + 1.0 + T))
+        sizes.append(len(data))
+        cmd = rx.decode(data, check_replay=False)
+        if st_ is rel:
+            assert cmd.t_send == pytest.approx(1.0 + T, abs=1e-4)
+    assert sizes[1] - sizes[0] >= 4  # float64 instead of the integer wire form

@@ -115,3 +115,25 @@ def test_spin_yield_is_configurable_and_reaches_the_pacer(tmp_path):
     d = Daemon(cfg)
     assert isinstance(d.clock, WallClock) and d.clock.spin_yield is False
     assert load(None).spin_yield is True
+
+
+# -------------------------------------------------------------------------- tau mismatch
+
+
+@pytest.mark.parametrize("link,warn", [
+    ({"jb_delay_ms_mean": 120.5}, False),
+    ({"jb_delay_ms_mean": 60.5}, True),     # drone tau 60 ms < station 120 ms
+    ({"jb_delay_ms_mean": 180.5}, True),    # drone tau larger (below the latency warning)
+    ({"jb_tau": 0.12, "jb_delay_ms_mean": 200.0}, False),  # reported tau wins
+    ({"jb_tau": 0.09}, True),
+    ({"tau_ms": 150.0}, True),
+    ({"jb_lost": 0.0}, False),              # nothing to tell
+])
+def test_tau_mismatch_warning(link, warn):
+    h = Health(HealthConfig(), tau_ms=120.0)
+    w = h.check(1.0, link=link)
+    assert ("tau" in w) == warn, w
+    if warn:
+        assert "station tau 120 ms" in w["tau"]
+    assert (h.drone_tau_ms is None) == (link == {"jb_lost": 0.0})
+    assert "latency" not in w or link.get("jb_delay_ms_mean", 0) > 220
