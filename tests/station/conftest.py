@@ -9,7 +9,8 @@ import pytest
 from groundstation.station import DroneStation
 from mambo import paper
 from mambo.design.outer_lqr import design_outer
-from protocol.messages import CommandCodec, MocapFrame
+from protocol.auth import CommandCodec
+from protocol.messages import MocapFrame
 
 T = paper.T_s_o
 

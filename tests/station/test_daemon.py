@@ -120,14 +120,10 @@ def test_bad_network_input_never_fatal(daemon):
     answered or ignored; the daemon keeps running and says so in its status."""
     import zenoh
 
+    from protocol.auth import OperatorCodec
     from protocol.keys import KeySpace
-    from protocol.messages import (
-        OperatorCodec,
-        OperatorReply,
-        OperatorRequest,
-        decode_message,
-        encode_message,
-    )
+    from protocol.messages import OperatorReply, OperatorRequest
+    from protocol.wire import decode_message, encode_message
     from protocol.zenoh_transport import open_session
 
     ks = KeySpace("1")

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from groundstation.config import StationConfig
 from mambo import paper
-from protocol.messages import initial_seq
+from protocol.auth import initial_seq
 
 KEY = bytes(range(32))
 T = paper.T_s_o
@@ -28,7 +28,7 @@ def test_daemon_isolates_a_failing_drone(monkeypatch, caplog, frame, fly):
     drone whose tick raises lands, is logged once, and the first one keeps flying."""
     from groundstation.daemon import Daemon
     from groundstation.transport import MemoryStationTransport
-    from protocol.messages import encode_message
+    from protocol.wire import encode_message
 
     cfg = StationConfig.from_dict({"station": {"status_every": 0.0}, "drones": {
         "a": {"key": KEY.hex()}, "b": {"key": KEY.hex()}}})

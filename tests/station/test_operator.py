@@ -4,7 +4,8 @@ backwards, per drone state file, accepted in order by the daemon's replay window
 from __future__ import annotations
 
 from groundstation.commands.operator import next_operator_seq
-from protocol.messages import OperatorCodec, OperatorRequest
+from protocol.auth import OperatorCodec
+from protocol.messages import OperatorRequest
 
 KEY = bytes(range(32))
 

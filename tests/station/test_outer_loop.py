@@ -15,7 +15,7 @@ from mambo import paper
 from mambo.design.inner_lqr import lifted_channel
 from mambo.design.outer_lqr import design_outer
 from mambo.design.smith_predictor import design_fsp, for_y_channel
-from protocol.messages import CommandCodec
+from protocol.auth import CommandCodec
 
 TS = paper.T_s_o
 G = paper.g

@@ -21,10 +21,10 @@ from groundstation.config import (
     load,
 )
 from mambo.errors import ConfigError
+from protocol.auth import ANGLE_MAX
 from protocol.auth_keys import default_key_file, resolve_drone_key
 from protocol.ids import DRONE_ID_RULE, check_drone_id
 from protocol.keys import KeySpace
-from protocol.messages import ANGLE_MAX
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -16,20 +16,10 @@ from groundstation.station import DroneStation, drone_line, station_line
 from mambo import paper
 from mambo.design.outer_lqr import design_outer
 from mambo.errors import AuthError, ConfigError, ProtocolError, SafetyError
-from protocol.messages import (
-    FLAG_ARM,
-    FLAG_ESTOP,
-    FLAG_HOLD,
-    FLAG_LAND,
-    FLAG_TAKEOFF,
-    CommandCodec,
-    DroneTelemetry,
-    MocapFrame,
-    StationTelemetry,
-    decode_message,
-    encode_message,
-    initial_seq,
-)
+from protocol.auth import CommandCodec, initial_seq
+from protocol.messages import DroneTelemetry, MocapFrame, StationTelemetry
+from protocol.vocab import CommandFlags
+from protocol.wire import decode_message, encode_message
 
 KEY = bytes(range(32))
 T = paper.T_s_o
@@ -86,7 +76,7 @@ def test_takeoff_and_commands(design):
     assert s.mode == "takeoff"
     b, tel = s.tick(1.0)
     cmd = rx.decode(b)
-    assert cmd.flags == FLAG_ARM | FLAG_TAKEOFF
+    assert cmd.flags == CommandFlags.ARM | CommandFlags.TAKEOFF
     assert cmd.z_r == pytest.approx(paper.z_r)
     # the take-off target is the current position: no tilt at start
     assert abs(cmd.phi_r) < 1e-3 and abs(cmd.theta_r) < 1e-3
@@ -135,14 +125,14 @@ def test_staleness_hold_level_land(design):
         cmd = rx.decode(b) if b else None
         seen.setdefault(tel.extra["mocap"], []).append((age, cmd, s.mode))
     # hold: last good estimate, normal commands (no HOLD flag)
-    assert all(c.flags & FLAG_HOLD == 0 for a, c, m in seen["hold"])
+    assert all(c.flags & CommandFlags.HOLD == 0 for a, c, m in seen["hold"])
     assert all(0.1 < a <= 0.25 + 1e-9 for a, c, m in seen["hold"])
     # level hover: HOLD flag, zero tilt
     lv = seen["level"]
-    assert lv and all(c.flags & FLAG_HOLD and c.phi_r == 0 and c.theta_r == 0 for a, c, m in lv)
+    assert lv and all(c.flags & CommandFlags.HOLD and c.phi_r == 0 and c.theta_r == 0 for a, c, m in lv)
     # then land (station mode landing, LAND flag)
     ld = seen["land"]
-    assert ld and all(m == "landing" and c.flags & FLAG_LAND for a, c, m in ld)
+    assert ld and all(m == "landing" and c.flags & CommandFlags.LAND for a, c, m in ld)
     assert min(a for a, c, m in ld) > 1.5
     assert any(isinstance(ev, ModeChanged) and ev.reason == "mocap lost" and ev.alarming for ev in s.events)
 
@@ -151,10 +141,10 @@ def test_stale_then_fresh_again_resumes(design):
     s, rx, t, seq = flying(design)
     t += 0.4  # 0.4 s gap: level hover
     b, tel = s.tick(t)
-    assert rx.decode(b).flags & FLAG_HOLD
+    assert rx.decode(b).flags & CommandFlags.HOLD
     seq = feed(s, t, t + 0.1, (0.0, 0.0, 1.0), seq0=seq)
     b, tel = s.tick(t + 0.1)
-    assert tel.extra["mocap"] == "fresh" and not rx.decode(b).flags & FLAG_HOLD
+    assert tel.extra["mocap"] == "fresh" and not rx.decode(b).flags & CommandFlags.HOLD
     assert s.mode == "flight"
 
 
@@ -272,14 +262,14 @@ def test_land_and_estop(design):
     s, rx, t, seq = flying(design)
     s.operator(t, "land")
     b, _ = s.tick(t + T)
-    assert rx.decode(b).flags == FLAG_ARM | FLAG_LAND
+    assert rx.decode(b).flags == CommandFlags.ARM | CommandFlags.LAND
     # drone reports it is down -> idle, nothing sent
     s.on_drone_telemetry(t + 1.0, _dtel("landed"))
     b, _ = s.tick(t + 1.0)
     assert s.mode == "idle" and b is None
     s.operator(t + 1.1, "estop")
     b, _ = s.tick(t + 1.2)
-    assert rx.decode(b).flags == FLAG_ESTOP
+    assert rx.decode(b).flags == CommandFlags.ESTOP
     s.tick(t + 2.5)
     assert s.mode == "idle"
 

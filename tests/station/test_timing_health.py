@@ -17,7 +17,8 @@ from groundstation.references import Scenario
 from groundstation.station import DroneStation
 from mambo import paper
 from mambo.clock import WallClock
-from protocol.messages import CommandCodec, MocapFrame
+from protocol.auth import CommandCodec
+from protocol.messages import MocapFrame
 
 ROOT = Path(__file__).resolve().parents[2]
 
