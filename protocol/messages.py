@@ -259,7 +259,7 @@ class OperatorRequest:
     """Operator clock at send (s)."""
     op: Annotated[str, Text(choices=Op)]
     """The operation (:class:`protocol.vocab.Op`: arm, takeoff, land, goto, scenario, estop,
-    status); decoded as an ``Op`` member."""
+    status, reset); decoded as an ``Op`` member."""
     args: Annotated[Mapping[str, ArgValue], Map(MapValues.SCALARS_OR_LISTS)] = field(
         default_factory=dict
     )

@@ -42,6 +42,8 @@ class Op(enum.StrEnum):
     SCENARIO = "scenario"
     ESTOP = "estop"
     STATUS = "status"
+    RESET = "reset"
+    """Acknowledge a crash (the station refuses take-off after one until this)."""
 
 
 class DroneMode(enum.StrEnum):
