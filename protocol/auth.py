@@ -35,6 +35,7 @@ import msgpack
 from mambo import paper
 from mambo.errors import AuthError, ConfigError, ProtocolError
 
+from .ids import check_drone_id
 from .messages import SEQ_MAX, Command, OperatorRequest
 from .vocab import FLAGS_ALL, CommandFlags
 from .wire import (
@@ -90,9 +91,9 @@ def _check_key(key: bytes) -> bytes:
 
 
 def _drone_id_bytes(drone_id: str) -> bytes:
-    if not isinstance(drone_id, str) or not 1 <= len(drone_id.encode()) <= 64:
-        raise ConfigError("drone_id", "must be a non-empty str of <= 64 bytes")
-    return drone_id.encode()
+    """The drone id as authenticated in every MAC (ASCII, 1..32 bytes): the one drone-id
+    rule, :func:`protocol.ids.check_drone_id`."""
+    return check_drone_id(drone_id).encode()
 
 
 def mac(key: bytes, domain: bytes, drone_id: bytes, body: bytes) -> bytes:
