@@ -38,7 +38,7 @@ def check_drone_id(drone_id: Any, key: str = "drone_id") -> str:
     ``drone_id: "a/b" is not allowed: expected a drone id (1 to 32 characters of ...)``."""
     if not isinstance(drone_id, str):
         raise ConfigError(key, f"{show(drone_id)} is {kind_of(drone_id)}: expected {DRONE_ID_RULE}")
-    if not _DRONE_ID.match(drone_id):
+    if not _DRONE_ID.fullmatch(drone_id):  # fullmatch: "$" alone would accept "d1\n"
         raise ConfigError(key, f"{show(drone_id)} is not allowed: expected {DRONE_ID_RULE}")
     return drone_id
 

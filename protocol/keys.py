@@ -36,7 +36,7 @@ class KeySpace:
 
     def __post_init__(self) -> None:
         check_drone_id(self.drone_id, "drone_id")
-        if not isinstance(self.prefix, str) or not _PREFIX.match(self.prefix):
+        if not isinstance(self.prefix, str) or not _PREFIX.fullmatch(self.prefix):
             raise ConfigError("prefix", f"{self.prefix!r} is not a valid key prefix")
 
     @property
@@ -73,7 +73,7 @@ class KeySpace:
         return f"{self.root}/alive/*"
 
     def liveliness(self, role: str) -> str:
-        if not isinstance(role, str) or not _ROLE.match(role):
+        if not isinstance(role, str) or not _ROLE.fullmatch(role):
             raise ConfigError("role", f"{role!r} must match [A-Za-z0-9_-]{{1,32}}")
         return f"{self.root}/alive/{role}"
 
