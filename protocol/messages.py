@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Annotated, ClassVar, NoReturn, TypeVar
+from typing import Annotated, ClassVar, NoReturn, TypeVar
 
 from .schema import After, Bool, Map, MapValues, NormSquared, Real, Rule, Text, UInt
 from .vocab import CommandFlags, Op
@@ -290,24 +290,3 @@ class OperatorReply:
 Message = MocapFrame | DroneTelemetry | StationTelemetry | OperatorRequest | OperatorReply
 """Every message of the generic envelope (everything but :class:`Command`)."""
 
-
-# transitional re-exports (removed once station/daemon/config migrate) ----------------------
-# The envelope moved to protocol.wire, the command codec and authentication to protocol.auth,
-# the flags to protocol.vocab. Resolved lazily (PEP 562): wire and auth import this module.
-FLAG_ARM, FLAG_TAKEOFF, FLAG_LAND = CommandFlags.ARM, CommandFlags.TAKEOFF, CommandFlags.LAND
-FLAG_HOLD, FLAG_ESTOP, FLAG_SCENARIO = CommandFlags.HOLD, CommandFlags.ESTOP, CommandFlags.SCENARIO
-_MOVED_TO = {"encode_message": "wire", "decode_message": "wire", "CommandCodec": "auth",
-             "OperatorCodec": "auth", "session_clock": "auth", "initial_seq": "auth",
-             "ANGLE_MAX": "auth"}  # fmt: skip
-if TYPE_CHECKING:
-    from .auth import ANGLE_MAX, CommandCodec, OperatorCodec, initial_seq, session_clock  # noqa: F401
-    from .wire import decode_message, encode_message  # noqa: F401
-
-
-def __getattr__(name: str) -> object:
-    mod = _MOVED_TO.get(name)
-    if mod is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    import importlib
-
-    return getattr(importlib.import_module(f"{__package__}.{mod}"), name)
