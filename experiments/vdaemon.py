@@ -99,10 +99,13 @@ def fly_daemon(
     n_tau: int = 4,
     link: str = "bluetooth",
     station: dict[str, Any] | None = None,
+    station_key: bytes | None = None,
     on_tick: Callable[[float], None] | None = None,
 ) -> VResult:
     """Run the real :class:`Daemon` for ``t_end`` virtual seconds against the emulator core,
-    following the operator ``steps``; returns what happened (see :class:`VResult`)."""
+    following the operator ``steps``; returns what happened (see :class:`VResult`).
+    ``station_key``: give the station another key than the drone's (a key mismatch; the
+    operator requests are signed with the station's key)."""
     ss = np.random.SeedSequence(seed)
     r_drone, r_link, r_mocap = (np.random.default_rng(s) for s in ss.spawn(3))
     tau = n_tau * paper.T_s_o
@@ -113,7 +116,7 @@ def fly_daemon(
     did = drone.id
     scfg = StationConfig.from_dict({
         "station": {"status_every": 0.0, **(station or {})},
-        "drones": {did: {"key": drone.key.hex(), "n_tau": n_tau}},
+        "drones": {did: {"key": (station_key or drone.key).hex(), "n_tau": n_tau}},
     })
 
     vclock = VirtualClock()
@@ -169,7 +172,7 @@ def fly_daemon(
     def downlink(t: float) -> None:
         transport.push_telemetry(did, t, encode_message(drone.telemetry(t)))
 
-    ops = OperatorCodec(did, drone.key)
+    ops = OperatorCodec(did, station_key or drone.key)
     replies: list[tuple[float, str, OperatorReply]] = []
 
     def request(step: Step, seq: int) -> Callable[[float], None]:

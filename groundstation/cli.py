@@ -22,6 +22,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "scenario": ("groundstation.commands.operator", "start a reference scenario (e.g. the paper's)"),
     "estop": ("groundstation.commands.operator", "emergency stop: cut the motors of a drone"),
     "status": ("groundstation.commands.operator", "query the daemon's status"),
+    "reset": ("groundstation.commands.operator", "acknowledge a crash (take-off is refused after one until then)"),
     "telemetry": ("groundstation.commands.telemetry", "subscribe to live telemetry"),
     "design": ("groundstation.commands.design", "print every designed quantity (gains, poles, FSP)"),
 }

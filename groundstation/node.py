@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import traceback
+from collections import deque
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -158,6 +159,7 @@ class StationNode:
         """Unexpected exceptions in this drone's ingest/tick (counted, first one reported)."""
         self._records: list[Record] = []
         self._events: list[Event] = []
+        self._rej: deque[tuple[float, float, float]] = deque()
 
     # -- counters ----------------------------------------------------------------------------
 
@@ -323,6 +325,27 @@ class StationNode:
         self._events = []
         return ev
 
+    def _rejections(self, now: float) -> str:
+        """A warning when the drone refused commands of ours over the last health window
+        (from its own link statistics), else ''."""
+        link = self.station.drone_link
+        vals = [link.get(k) for k in ("codec_bad_mac", "codec_malformed", "codec_replayed")]
+        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals):
+            return ""
+        bad_mac = float(vals[0])  # type: ignore[arg-type]
+        total = float(sum(vals))  # type: ignore[arg-type]
+        q = self._rej
+        if not q or q[-1][0] < now:
+            q.append((now, total, bad_mac))
+        while len(q) > 2 and q[1][0] <= now - self.health.cfg.window:
+            q.popleft()
+        d_total, d_mac = q[-1][1] - q[0][1], q[-1][2] - q[0][2]
+        if d_total <= 0:
+            return ""
+        span = q[-1][0] - q[0][0]
+        hint = f" ({int(d_mac)} bad MAC: key mismatch?)" if d_mac > 0 else ""
+        return f"the drone refused {int(d_total)} of our commands in {span:.1f} s{hint}"
+
     def _health(self, now: float, out: list[Event]) -> None:
         st = self.station
         w = self.health.check(
@@ -333,6 +356,9 @@ class StationNode:
             link=st.drone_link,
             drone_age=now - st.drone_t_rx,
         )
+        rej = self._rejections(now)
+        if rej:
+            w["rejected"] = rej
         due, cleared = self.health.due(now, w)
         for k, msg in due.items():
             out.append(HealthWarning(now, self.id, k, msg))

@@ -70,6 +70,9 @@ class StationInput(StrEnum):
     LAND_TIMEOUT = "land_timeout"
     ESTOP_DONE = "estop_done"
     FAIL = "fail"
+    TAKEOFF_FAILED = "takeoff_failed"
+    DRONE_SILENT = "drone_silent"
+    DRONE_LANDING = "drone_landing"
 
 
 _M, _I = StationMode, StationInput
@@ -83,9 +86,15 @@ TRANSITIONS: dict[tuple[StationMode, StationInput], StationMode] = {
     **{(m, _I.ESTOP): _M.ESTOP for m in StationMode},
     # observations and timeouts
     (_M.TAKEOFF, _I.AIRBORNE): _M.FLIGHT,
-    (_M.TAKEOFF, _I.TAKEOFF_TIMEOUT): _M.FLIGHT,
+    (_M.TAKEOFF, _I.TAKEOFF_FAILED): _M.LANDING,
     (_M.TAKEOFF, _I.MOCAP_LOST): _M.LANDING,
     (_M.FLIGHT, _I.MOCAP_LOST): _M.LANDING,
+    (_M.TAKEOFF, _I.DRONE_SILENT): _M.LANDING,
+    (_M.FLIGHT, _I.DRONE_SILENT): _M.LANDING,
+    # the drone's own word: its failsafe landing, a landing or a crash of its own
+    (_M.FLIGHT, _I.DRONE_LANDING): _M.LANDING,
+    (_M.TAKEOFF, _I.DRONE_DOWN): _M.IDLE,
+    (_M.FLIGHT, _I.DRONE_DOWN): _M.IDLE,
     (_M.LANDING, _I.DRONE_DOWN): _M.IDLE,
     (_M.LANDING, _I.TOUCHDOWN): _M.IDLE,
     (_M.LANDING, _I.LAND_TIMEOUT): _M.IDLE,
@@ -96,7 +105,8 @@ TRANSITIONS: dict[tuple[StationMode, StationInput], StationMode] = {
 }
 """Every station mode transition: ``(mode, input) -> new mode``; a pair not in the table
 leaves the mode unchanged (the caller checks :func:`allowed` first where that is a refusal)."""
-ALARMING = frozenset({_I.MOCAP_LOST, _I.FAIL, _I.TAKEOFF_TIMEOUT, _I.LAND_TIMEOUT})
+ALARMING = frozenset({_I.MOCAP_LOST, _I.FAIL, _I.TAKEOFF_FAILED, _I.LAND_TIMEOUT, _I.DRONE_SILENT,
+                      _I.DRONE_LANDING})
 """Inputs whose transition is a fault (logged as a warning by the shell)."""
 del _M, _I
 
@@ -155,8 +165,17 @@ class DroneStation:
     """
 
     takeoff_timeout = 15.0
+    """A take-off that has not reached 0.9 z_r (mocap) with the drone in flight by then fails."""
     land_timeout = 20.0
     estop_repeat = 1.0
+    silent_timeout = 2.0
+    """Drone telemetry silent this long (s) while taking off or flying: the station lands the
+    drone through the protocol (the drone's own watchdog lands it if commands stop too)."""
+    reject_window = 1.5
+    """After this long (s) of take-off commands, a drone that rejected them (bad MAC,
+    malformed, replayed) and accepted none fails the take-off at once."""
+    REJECT_COUNTERS = ("codec_bad_mac", "codec_malformed", "codec_replayed")
+    """The drone's link statistics that count commands it refused."""
 
     def __init__(
         self,
@@ -194,6 +213,10 @@ class DroneStation:
         self.mode_since = 0.0
         self.reason = ""
         """Why the station is in its mode (e.g. 'operator', 'mocap lost')."""
+        self.failure = ""
+        """The last fault that forced a mode change (a failed take-off, a silent drone, lost
+        mocap...), kept until the next confirmed take-off: what ``status`` reports as
+        ``failure`` after the station is back in idle."""
         self.seq = int(initial_seq) & 0xFFFFFFFF
         self.sent = 0
         self.ticks = 0
@@ -207,6 +230,12 @@ class DroneStation:
         self.drone_link: dict[str, Any] = {}
         self.drone_rejected = 0
         self.drone_pos = (NAN, NAN, NAN)
+        self.drone_extra: dict[str, Any] = {}
+        self.crashed = False
+        """Latched when the drone reports ``crashed``: take-off is refused until ``reset``."""
+        self.crash_reason = ""
+        self._link0: dict[str, float] = {}
+        """The drone's link counters when the take-off started (what it did with our commands since)."""
         self._low_since: float | None = None
         self._last_frame: Any = None
         self.encode_errors = 0
@@ -244,7 +273,12 @@ class DroneStation:
         self.drone_mode = tel.mode
         self.drone_t_rx = now
         self.drone_link = dict(tel.link)
+        self.drone_extra = dict(tel.extra)
         self.drone_pos = (tel.x, tel.y, tel.z)
+        if tel.mode == DroneMode.CRASHED and not self.crashed:
+            self.crashed = True
+            why = tel.extra.get("crash_reason")
+            self.crash_reason = str(why)[:120] if why else "reported by the drone"
         return True
 
     # -- operator ----------------------------------------------------------------------------
@@ -275,6 +309,10 @@ class DroneStation:
                 raise SafetyError(f"take-off refused: z={z:g} m is outside the flight volume [{zlo:g}, {zhi:g}] m")
             if not allowed(self.mode, StationInput.TAKEOFF):
                 raise SafetyError(f"take-off refused: drone {self.drone_id} is already in {self.mode}")
+            if self.crashed or self.drone_mode == DroneMode.CRASHED:
+                raise SafetyError(
+                    f"take-off refused: drone {self.drone_id} crashed ({self.crash_reason or 'reported by the drone'}); "
+                    f"check it, then `groundstation reset --drone {self.drone_id}`")
             tier = self.filter.tier(now)
             if tier != MocapTier.FRESH:
                 age = self.filter.age(now)
@@ -287,6 +325,7 @@ class DroneStation:
                 raise SafetyError(f"take-off refused: drone is at ({g.x:.2f}, {g.y:.2f}): {why}")
             self.loop.reset(g.x, g.y, g.x, g.y)  # bumpless: zero tilt at rest
             self.refs.goto(g.x, g.y, z)
+            self._link0 = self._link_counters()
             self._fire(now, StationInput.TAKEOFF, "operator")
             return f"taking off to z={z:g} m at ({g.x:.2f}, {g.y:.2f})", {"x": g.x, "y": g.y, "z": z}
         if op == "land":
@@ -301,6 +340,16 @@ class DroneStation:
             _reject_unknown(args, ())
             self._fire(now, StationInput.ESTOP, "operator")
             return "emergency stop: motors cut", {}
+        if op == "reset":
+            _reject_unknown(args, ())
+            if self.mode in FLYING:
+                raise SafetyError(f"reset refused: drone {self.drone_id} is in {self.mode}")
+            if self.drone_mode == DroneMode.CRASHED:
+                raise SafetyError(f"reset refused: drone {self.drone_id} still reports crashed "
+                                  "(restart or repair it first)")
+            was = self.crashed
+            self.crashed, self.crash_reason = False, ""
+            return ("crash acknowledged: take-off allowed again" if was else "nothing to reset"), {}
         if op == "goto":
             _reject_unknown(args, ("x", "y", "z"))
             x = _num(args, "x", required=True)
@@ -360,7 +409,51 @@ class DroneStation:
             "n_tau": self.config.n_tau,
             "seq": self.seq,
             "sent": self.sent,
+            "crashed": self.crashed,
+            "failure": self.failure or None,
+            **self.drone_link_status(),
         }
+
+    def _link_counters(self) -> dict[str, float]:
+        out: dict[str, float] = {}
+        for k, v in self.drone_link.items():
+            if isinstance(v, (int, float)) and not isinstance(v, bool):
+                out[k] = float(v)
+        return out
+
+    def _since_takeoff(self, key: str) -> float:
+        """How much one of the drone's link counters grew since the take-off started."""
+        now_v = self._link_counters().get(key)
+        if now_v is None:
+            return 0.0
+        return now_v - self._link0.get(key, 0.0)
+
+    def drone_link_status(self) -> dict[str, Any]:
+        """What the drone says it did with our commands (its link statistics), for status."""
+        c = self._link_counters()
+        names = {"codec_accepted": "drone_accepted", "codec_bad_mac": "drone_bad_mac",
+                 "codec_replayed": "drone_replayed", "codec_malformed": "drone_malformed",
+                 "jb_lost": "drone_lost", "jb_late": "drone_late", "jb_delay_ms_mean": "drone_delay_ms"}
+        return {out: (int(c[k]) if k != "jb_delay_ms_mean" else _r(c[k])) for k, out in names.items() if k in c}
+
+    def takeoff_failure(self) -> str:
+        """Why a take-off did not leave the ground, from what the drone and mocap say."""
+        refused = sum(self._since_takeoff(k) for k in self.REJECT_COUNTERS)
+        accepted = self._since_takeoff("codec_accepted")
+        bad_mac = self._since_takeoff("codec_bad_mac")
+        if not math.isfinite(self.drone_t_rx):
+            return "no telemetry from the drone and mocap shows no climb: is the emulator/drone up and connected?"
+        if refused > 0 and accepted == 0:
+            if bad_mac > 0:
+                return (f"the drone rejects our commands ({int(bad_mac)} bad MACs, none accepted): "
+                        "key mismatch? (MAMBO_DRONE_KEY / key_file on both sides)")
+            return f"the drone rejects our commands ({int(refused)} refused, none accepted)"
+        if accepted == 0:
+            return "the drone accepted none of our commands (are they reaching it? check the link)"
+        g = self.filter.last
+        z = f"{g.z:.2f} m" if g is not None else "unknown"
+        return (f"not airborne after {self.takeoff_timeout:g} s: drone reports {self.drone_mode or 'nothing'}, "
+                f"mocap z = {z}")
 
     # -- the tick ---------------------------------------------------------------------------
 
@@ -377,6 +470,10 @@ class DroneStation:
             return
         if new != self.mode:
             self.events.append(ModeChanged(now, self.drone_id, self.mode, new, reason, inp in ALARMING))
+        if inp in ALARMING or inp == StationInput.DRONE_DOWN and "crash" in reason:
+            self.failure = reason
+        elif inp == StationInput.AIRBORNE:
+            self.failure = ""
         self.mode = new
         self.mode_since = now
         self.reason = reason
@@ -483,14 +580,33 @@ class DroneStation:
         dm = self.drone_mode
         g = self.filter.last
         I = StationInput
-        if m in (StationMode.TAKEOFF, StationMode.FLIGHT) and tier in (MocapTier.LAND, MocapTier.NONE):
-            self._fire(now, I.MOCAP_LOST, "mocap lost")
-            return
+        if m in (StationMode.TAKEOFF, StationMode.FLIGHT):
+            if tier in (MocapTier.LAND, MocapTier.NONE):
+                self._fire(now, I.MOCAP_LOST, "mocap lost")
+                return
+            silent = now - self.drone_t_rx
+            if math.isfinite(silent) and silent > self.silent_timeout:
+                self._fire(now, I.DRONE_SILENT, f"no drone telemetry for {silent:.1f} s: landing it "
+                           "(commands say LAND; its own watchdog lands it if they do not reach it)")
+                return
+            if dm == DroneMode.CRASHED:
+                self._fire(now, I.DRONE_DOWN, f"drone crashed ({self.crash_reason})")
+                return
         if m == StationMode.TAKEOFF:
-            if dm in DRONE_FLYING_MODES or (g is not None and g.z >= 0.9 * self.refs.at(now)[2] and tier == MocapTier.FRESH):
-                self._fire(now, I.AIRBORNE, "airborne")
+            seen = math.isfinite(self.drone_t_rx)
+            up = g is not None and g.z >= 0.9 * self.refs.at(now)[2] and tier == MocapTier.FRESH
+            if up and (dm in DRONE_FLYING_MODES or not seen):
+                self._fire(now, I.AIRBORNE, "airborne" if seen else "airborne (mocap only: no drone telemetry)")
+            elif age > self.reject_window and self._rejecting():
+                self._fire(now, I.TAKEOFF_FAILED, "take-off failed: " + self.takeoff_failure())
             elif age > self.takeoff_timeout:
-                self._fire(now, I.TAKEOFF_TIMEOUT, "take-off timeout")
+                self._fire(now, I.TAKEOFF_FAILED, "take-off failed: " + self.takeoff_failure())
+        elif m == StationMode.FLIGHT:
+            if dm == DroneMode.LANDING:
+                fs = self.drone_extra.get("failsafe")
+                self._fire(now, I.DRONE_LANDING, f"the drone is landing on its own{f' (failsafe {fs})' if fs else ''}")
+            elif dm in (DroneMode.IDLE, DroneMode.LANDED):
+                self._fire(now, I.DRONE_DOWN, f"the drone reports {dm}: it landed on its own")
         elif m == StationMode.LANDING:
             if age > 0.5 and dm in DRONE_GROUND_MODES:
                 self._fire(now, I.DRONE_DOWN, f"drone {dm}")
@@ -506,9 +622,18 @@ class DroneStation:
             else:
                 self._low_since = None
             if age > self.land_timeout:
-                self._fire(now, I.LAND_TIMEOUT, "landing timeout")
+                silent = now - self.drone_t_rx
+                if math.isfinite(silent) and silent > self.silent_timeout:
+                    self._fire(now, I.LAND_TIMEOUT, f"drone lost: no telemetry for {silent:.0f} s")
+                else:
+                    self._fire(now, I.LAND_TIMEOUT, "landing timeout")
         elif m == StationMode.ESTOP and age > self.estop_repeat:
             self._fire(now, I.ESTOP_DONE, "after estop")
+
+    def _rejecting(self) -> bool:
+        """The drone refused our take-off commands and accepted none of them."""
+        refused = sum(self._since_takeoff(k) for k in self.REJECT_COUNTERS)
+        return refused >= 5 and self._since_takeoff("codec_accepted") == 0
 
 
 def fsp_designs(config: DroneConfig, Ts: float) -> tuple[Any, Any] | None:

@@ -1,4 +1,4 @@
-"""Operator commands to the running daemon: ``groundstation takeoff|land|goto|scenario|estop|status``.
+"""Operator commands to the running daemon: ``groundstation takeoff|land|goto|scenario|estop|status|reset``.
 
 Each sends one authenticated :class:`protocol.messages.OperatorRequest` to the daemon's
 queryable ``mambo/<id>/ctl`` and prints the reply. Exit codes: 0 accepted, 1 refused by the
@@ -86,6 +86,9 @@ def configure(parser: argparse.ArgumentParser, name: str) -> None:
         parser.add_argument("--z", type=float, default=None, help="target z (m; default: keep the altitude reference)")
     elif name == "takeoff":
         parser.add_argument("--z", type=float, default=None, help="altitude (m; default z_r of the config, 1 m)")
+        parser.add_argument("--no-wait", action="store_true",
+                            help=f"return once the station accepted the take-off (default: wait up to "
+                            f"{TAKEOFF_WAIT:g} s until it confirms the drone airborne, rc 1 if it fails)")
     elif name == "scenario":
         parser.add_argument(
             "name", nargs="?", default=None, help="'paper' (Sec. VI steps), a CSV/TOML file here (its points are sent), or the name "
@@ -131,6 +134,23 @@ def build_args(args: argparse.Namespace) -> dict[str, Any]:
     return out
 
 
+PROBE = 1.5
+"""Seconds the CLI looks for a ground station before it says none is running."""
+
+
+def _stations(session: Any, prefix: str, deadline: float) -> set[str]:
+    """Drone ids served by the ground stations reachable through ``session`` (their
+    liveliness tokens ``<prefix>/<id>/alive/ground``), looking until ``deadline``."""
+    served: set[str] = set()
+    while True:
+        for rep in session.liveliness().get(f"{prefix}/*/alive/ground", timeout=0.3):
+            if rep.ok is not None:
+                served.add(str(rep.ok.key_expr).split("/")[-3])
+        if served or time.monotonic() >= deadline:
+            return served
+        time.sleep(0.05)
+
+
 def request(
     drone: str,
     op: str,
@@ -139,8 +159,12 @@ def request(
     cfg: StationConfig,
     connect: list[str],
     timeout: float = 5.0,
+    session: Any = None,
 ) -> tuple[int, Any]:
-    """Send one request; (exit code, OperatorReply or error text)."""
+    """Send one request; (exit code, OperatorReply or error text).
+
+    First contact comes first: a station must be reachable (rc 3 within ``PROBE`` s) and
+    serve ``drone`` (rc 2 with the ids it serves) before the key is even looked up."""
     import zenoh
 
     from protocol.auth import OperatorCodec
@@ -149,46 +173,34 @@ def request(
     from protocol.wire import decode_message
     from protocol.zenoh_transport import open_session
 
-    dcfg = cfg.drones.get(drone)
-    if dcfg is None:
-        from groundstation.config import DroneConfig
-
-        dcfg = DroneConfig(id=drone)
-    key = resolve_key(dcfg)
     ks = KeySpace(drone)
-    codec = OperatorCodec(drone, key)
-    seq = next_operator_seq(seq_file(drone), time.time())
-    req = OperatorRequest(seq, time.monotonic(), op, op_args)
-    payload = codec.encode(req)
-    session = open_session(connect=connect)
+    own = session is None
+    if own:
+        session = open_session(connect=connect)
     try:
-        deadline = time.monotonic() + timeout
-        # wait until the daemon's liveliness token is visible: routes are then in place
-        alive = False
-        while time.monotonic() < deadline and not alive:
-            for rep in session.liveliness().get(ks.liveliness("ground"), timeout=0.5):
-                if rep.ok is not None:
-                    alive = True
-            if not alive:
-                time.sleep(0.1)
-        if not alive:
-            served = sorted(
-                {
-                    str(rep.ok.key_expr).split("/")[-3]
-                    for rep in session.liveliness().get(f"{ks.prefix}/*/alive/ground", timeout=0.5)
-                    if rep.ok is not None
-                }
-            )
-            if served:
-                return EXIT_USAGE, (
-                    f"no ground station serves drone {drone!r}; the reachable ones serve: {', '.join(served)}"
-                )
+        t0 = time.monotonic()
+        served = _stations(session, ks.prefix, t0 + min(PROBE, timeout))
+        if not served:
             return EXIT_UNREACHABLE, (
-                f"no ground station serving drone {drone} reachable at {', '.join(connect)} "
-                f"within {timeout:g} s (is `groundstation run` up, is the id right?)"
+                f"no ground station running at {', '.join(connect)} (nothing answered within "
+                f"{min(PROBE, timeout):g} s): start one with `groundstation run`"
             )
+        if drone not in served:
+            return EXIT_USAGE, (
+                f"no ground station serves drone {drone!r}; the reachable ones serve: {', '.join(sorted(served))}"
+            )
+        dcfg = cfg.drones.get(drone)
+        if dcfg is None:
+            from groundstation.config import DroneConfig
+
+            dcfg = DroneConfig(id=drone)
+        key = resolve_key(dcfg)
+        codec = OperatorCodec(drone, key)
+        seq = next_operator_seq(seq_file(drone), time.time())
+        req = OperatorRequest(seq, time.monotonic(), op, op_args)
+        payload = codec.encode(req)
         replies = []
-        left = max(0.5, deadline - time.monotonic())
+        left = max(0.5, t0 + timeout - time.monotonic())
         for rep in session.get(ks.ctl, payload=payload, timeout=left, target=zenoh.QueryTarget.ALL):
             if rep.ok is None:
                 continue
@@ -206,7 +218,46 @@ def request(
             return EXIT_OK, r
         return (EXIT_USAGE if code == "bad_request" else EXIT_REFUSED), r
     finally:
+        if own:
+            session.close()
+
+
+TAKEOFF_WAIT = 17.0
+"""Seconds ``takeoff`` waits for the station to confirm (its take-off timeout is 15 s)."""
+
+
+def wait_airborne(drone: str, *, cfg: StationConfig, connect: list[str], timeout: float,
+                  wait: float = TAKEOFF_WAIT, say: Any = None) -> tuple[int, str]:
+    """After an accepted take-off: poll ``status`` until the station confirms the drone is
+    airborne (rc 0) or says the take-off failed (rc 1, with the station's reason)."""
+    from protocol.zenoh_transport import open_session
+
+    session = open_session(connect=connect)
+    try:
+        deadline = time.monotonic() + wait
+        while time.monotonic() < deadline:
+            code, r = request(drone, "status", {}, cfg=cfg, connect=connect, timeout=timeout, session=session)
+            if code == EXIT_OK:
+                d = r.data
+                mode = d.get("mode")
+                if mode == "flight":
+                    return EXIT_OK, f"airborne at z = {d.get('z')} m ({d.get('reason')})"
+                if mode != "takeoff":
+                    why = d.get("failure") or d.get("reason") or mode
+                    return EXIT_REFUSED, f"{why} (station now {mode})"
+                if say is not None:
+                    say(f"drone {drone}: taking off... (drone reports {d.get('drone_mode')}, z = {d.get('z')} m)")
+            time.sleep(0.5)
+        return EXIT_REFUSED, f"not confirmed airborne within {wait:g} s"
+    finally:
         session.close()
+
+
+def status_table(drone: str, data: dict[str, Any]) -> str:
+    """``status`` as an aligned two-column table (keys as the JSON has them)."""
+    rows = [(k, "-" if v is None else str(v)) for k, v in data.items() if k not in ("by", "code")]
+    w = max((len(k) for k, _ in rows), default=0)
+    return "\n".join([f"drone {drone}"] + [f"  {k:<{w}}  {v}" for k, v in rows])
 
 
 def run(args: argparse.Namespace) -> int:
@@ -232,9 +283,16 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps({"ok": r.ok, "message": r.message, "data": data}))
     elif r.ok:
         if args._op == "status":
-            print(f"drone {args.drone}: " + ", ".join(f"{k}={v}" for k, v in data.items() if k not in ("by", "code")))
+            print(status_table(args.drone, data))
         else:
             print(f"drone {args.drone}: {args._op}: {r.message}")
     else:
         print(f"drone {args.drone}: {args._op}: REFUSED: {r.message}", file=sys.stderr)
+    if code == EXIT_OK and args._op == "takeoff" and not args.no_wait:
+        code, msg = wait_airborne(args.drone, cfg=cfg, connect=connect, timeout=args.timeout,
+                                  say=None if args.json else lambda m: print(m, file=sys.stderr))
+        if code == EXIT_OK:
+            print(f"drone {args.drone}: {msg}")
+        else:
+            print(f"drone {args.drone}: take-off FAILED: {msg}", file=sys.stderr)
     return code
