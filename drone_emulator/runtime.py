@@ -102,14 +102,20 @@ class LateStats:
         return self.sum_late / self.n if self.n else 0.0
 
 
+QUIET_LOG = 10.0
+"""Seconds between two "no ground station / no commands" log lines of a waiting emulator."""
+
+
 class EmulatorRuntime:
     """One emulated drone in real time over zenoh."""
 
     def __init__(self, config: EmulatorConfig, key: bytes, *, seed: int | None = None,
-                 natnet: int | None = None, clock: Clock | None = None) -> None:
+                 natnet: int | None = None, clock: Clock | None = None,
+                 natnet_options: dict[str, str] | None = None) -> None:
         self.cfg = config
         self.key = key
         self.clock: Clock = clock if clock is not None else WallClock(spin=0.0)
+        self._quiet_mark = (0, 0)
         seed = config.seed if seed is None else seed
         root = np.random.default_rng(seed)
         r_drone, r_mocap = root.spawn(2)
@@ -121,7 +127,24 @@ class EmulatorRuntime:
         self.op_codec = OperatorCodec(config.drone.id, key)
         self.stats = RuntimeStats()
         self.natnet_port = natnet
+        # keyword arguments of natnet_server.server_from_options: bind, multicast, version, up
+        self.natnet_options = dict(natnet_options or {})
         self._stop = asyncio.Event()
+
+    def _say_if_quiet(self, t: float, cmd_key: str, rc: object) -> None:
+        """Every QUIET_LOG s: say so when no command (or none accepted) came in meanwhile."""
+        st, d = self.stats, self.drone
+        n_in, n_ok = st.commands_in, d.codec.stats.accepted
+        last_in, last_ok = self._quiet_mark
+        self._quiet_mark = (n_in, n_ok)
+        if n_in == last_in:
+            eps = ", ".join([*getattr(rc, "connect", ()), *getattr(rc, "listen", ())]) or "-"
+            log.warning("no commands from a ground station for %.0f s (waiting on %s via %s; mode %s)",
+                        QUIET_LOG, cmd_key, eps, d.mode)
+        elif n_ok == last_ok:
+            c = d.codec.stats
+            log.warning("%d commands in %.0f s, none accepted (bad MAC %d, replayed %d, malformed %d): "
+                        "key mismatch?", n_in - last_in, QUIET_LOG, c.bad_mac, c.replayed, c.malformed)
 
     def stop(self) -> None:
         self._stop.set()
@@ -143,11 +166,14 @@ class EmulatorRuntime:
         natnet = None
         if self.natnet_port is not None:
             try:
-                from drone_emulator.natnet_server import NatNetServer
-                natnet = NatNetServer(command_port=self.natnet_port,
-                                      rigid_bodies={f"mambo{self.cfg.drone.id}": 1}).start()
-                log.info("NatNet server on 127.0.0.1:%d, rigid body mambo%s (id 1)",
-                         natnet.command_port, self.cfg.drone.id)
+                from drone_emulator.natnet_server import server_from_options
+                natnet = server_from_options(self.natnet_port,
+                                             {f"mambo{self.cfg.drone.id}": 1},
+                                             **self.natnet_options).start()
+                log.info("NatNet %d.%d server on %s:%d (%s, data port %d, %s up), rigid body "
+                         "mambo%s (id 1)", *natnet.natnet_version, natnet.host,
+                         natnet.command_port, natnet.multicast_group or "unicast",
+                         natnet.data_port, natnet.up_axis, self.cfg.drone.id)
             except (ImportError, OSError, ValueError) as e:
                 log.error("NatNet server not started: %s", e)
         log.info("drone %s running: cmd %s, telemetry %s, mocap %s, ctl %s", self.cfg.drone.id,
@@ -155,6 +181,8 @@ class EmulatorRuntime:
         T = paper.T_s_i
         tel_every = max(1, round(1.0 / (rc.telemetry_rate * T)))
         clock = self.clock
+        quiet_every = max(1, round(QUIET_LOG / T))
+        self._quiet_mark = (0, 0)
         t0 = clock.now()
         sch = DeadlineSchedule(T, t0)
         lat = LateStats()
@@ -193,6 +221,8 @@ class EmulatorRuntime:
                 for q in qbl.drain():
                     self._answer(q, t)
                 st.ticks += 1
+                if w.k % quiet_every == 0 and w.k:
+                    self._say_if_quiet(t, cmd_key, rc)
         finally:
             st.overruns, st.skipped_ticks = lat.overruns, lat.skipped
             st.max_late_ms = lat.max_late * 1e3

@@ -61,9 +61,11 @@ def _f(v: Any, w: int = 7, p: int = 3) -> str:
 
 def render(state: dict[str, dict[str, dict]], bad: int) -> str:
     lines = ["mambo-gs telemetry  (^C to quit)", ""]
-    hdr = f"{'drone':>6} {'mode':>8} {'drone':>9} {'mocap':>6} {'x':>7} {'x_ref':>7} {'y':>7} {'y_ref':>7} " \
+    hdr = f"{'drone':>6} {'station':>8} {'drone':>9} {'mocap':>6} {'x':>7} {'x_ref':>7} {'y':>7} {'y_ref':>7} " \
           f"{'z':>7} {'phi_r':>7} {'theta_r':>7} {'late':>6} {'loss':>6}"
-    lines.append(hdr)
+    units = f"{'id':>6} {'mode':>8} {'mode':>9} {'tier':>6} {'m':>7} {'m':>7} {'m':>7} {'m':>7} " \
+            f"{'m':>7} {'rad':>7} {'rad':>7} {'ms':>6} {'%':>6}"
+    lines += [hdr, units]
     for did in sorted(state):
         s = state[did].get("station", {})
         d = state[did].get("drone", {})
@@ -80,6 +82,20 @@ def render(state: dict[str, dict[str, dict]], bad: int) -> str:
     lines.append("")
     lines.append(f"malformed samples skipped: {bad}")
     return "\n".join(lines)
+
+
+def _who(session: Any) -> str:
+    """Which ground stations and drones are reachable (their liveliness tokens)."""
+    found: dict[str, list[str]] = {"ground": [], "drone": []}
+    try:
+        for rep in session.liveliness().get("mambo/*/alive/*", timeout=0.3):
+            if rep.ok is not None:
+                parts = str(rep.ok.key_expr).split("/")
+                found.setdefault(parts[-1], []).append(parts[-3])
+    except Exception:  # noqa: BLE001 - a hint only
+        return "reachability unknown"
+    g, d = sorted(found["ground"]), sorted(found["drone"])
+    return (f"ground stations for drones: {', '.join(g) or 'none'}; drones: {', '.join(d) or 'none'}")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -103,15 +119,21 @@ def run(args: argparse.Namespace) -> int:
     seen_order: deque = deque()
     last_draw = 0.0
     t_start = time.monotonic()
+    next_note = 0.0
     tty = sys.stdout.isatty()
     try:
         while args.count <= 0 or n < args.count:
             try:
                 k, payload = q.get(timeout=0.2)
             except queue.Empty:
-                if args.timeout and n == 0 and time.monotonic() - t_start > args.timeout:
+                waited = time.monotonic() - t_start
+                if args.timeout and n == 0 and waited > args.timeout:
                     print(f"groundstation telemetry: no sample on {key} within {args.timeout:g} s", file=sys.stderr)
                     return 3
+                if n == 0 and waited >= next_note:
+                    next_note += 5.0
+                    print(f"groundstation telemetry: waiting for {key} at {', '.join(connect)} "
+                          f"({waited:.0f} s; {_who(session)})", file=sys.stderr)
                 continue
             try:
                 line = parse_sample(k, payload)

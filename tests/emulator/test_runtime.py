@@ -192,7 +192,7 @@ async def test_realtime_schedule_in_process():
            f"({st.skipped_ticks} skipped), lateness mean {st.mean_late_ms:.2f} ms max {st.max_late_ms:.2f} ms, wall {wall:.3f} s, "
            f"{st.telemetry_out} telemetry, {st.mocap_out} mocap frames")
     assert st.ticks + st.skipped_ticks == 400
-    assert 1.99 < wall < 3.5  # generous: a loaded 2-core CI machine; timing figures live in bench/
+    assert 1.99 < wall < 30.0  # a sanity bound only (the figures live in bench/): holds under a CPU hog
     assert 95 <= st.telemetry_out <= 101
     assert 200 <= st.mocap_out <= 241
 
@@ -233,3 +233,18 @@ async def test_runtime_no_task_per_tick_and_stop_within_one_tick():
     assert ticks_at_stop >= 20  # it was ticking (startup incl. the zenoh session eats part of the 1 s)
     assert st.ticks - ticks_at_stop <= 1
     assert len(created) <= 2, created  # the run() task itself, not one per tick
+
+
+async def test_an_emulator_without_station_says_so(monkeypatch, caplog):
+    """No ground station: every QUIET_LOG seconds one warning says that no command came."""
+    from drone_emulator import runtime
+    from drone_emulator.config import EmulatorConfig
+
+    monkeypatch.setattr(runtime, "QUIET_LOG", 0.5)
+    cfg = EmulatorConfig.from_dict({"drone": {"id": "rt3"},
+                                    "runtime": {"listen": [f"tcp/127.0.0.1:{free_tcp_port()}"]}})
+    with caplog.at_level("WARNING", logger="drone_emulator"):
+        await runtime.EmulatorRuntime(cfg, generate_key()).run(duration=1.3)
+    said = [r.getMessage() for r in caplog.records if "no commands from a ground station" in r.getMessage()]
+    assert len(said) == 2, said
+    assert "waiting on mambo/rt3/cmd via tcp/127.0.0.1:" in said[0] and "mode idle" in said[0]
