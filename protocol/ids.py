@@ -15,7 +15,7 @@ A drone key in a configuration file is hex of 16 to 64 bytes, or empty (then it 
 from __future__ import annotations
 
 import re
-from typing import Annotated, Any
+from typing import Annotated
 
 from pydantic import AfterValidator, StringConstraints
 
@@ -33,7 +33,7 @@ DroneId = Annotated[str, StringConstraints(pattern=DRONE_ID_PATTERN), Expect(DRO
 """A drone id in a configuration model."""
 
 
-def check_drone_id(drone_id: Any, key: str = "drone_id") -> str:
+def check_drone_id(drone_id: object, key: str = "drone_id") -> str:
     """``drone_id`` if it is a valid drone id, else :class:`ConfigError` naming ``key``:
     ``drone_id: "a/b" is not allowed: expected a drone id (1 to 32 characters of ...)``."""
     if not isinstance(drone_id, str):

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Annotated, ClassVar, NoReturn, TypeVar
+from typing import Annotated, ClassVar, NoReturn, TypeVar, cast
 
 from .schema import After, Bool, Map, MapValues, NormSquared, Real, Rule, Text, UInt
 from .vocab import CommandFlags, Op
@@ -66,7 +66,7 @@ class FrozenDict(dict[str, _V]):
     __setitem__ = __delitem__ = clear = pop = popitem = setdefault = update = _readonly
     __ior__ = _readonly
 
-    def __hash__(self) -> int:  # type: ignore[override]
+    def __hash__(self) -> int:  # type: ignore[override]  # typeshed: dict.__hash__ is None
         return hash(frozenset(self.items()))
 
     def __reduce__(self) -> tuple[type[FrozenDict[_V]], tuple[dict[str, _V]]]:
@@ -87,7 +87,7 @@ def _ro(d: Mapping[str, _V] | None) -> FrozenDict[_V]:
     if type(d) is FrozenDict:
         return d
     return FrozenDict(
-        {k: tuple(v) if isinstance(v, list) else v for k, v in (d or {}).items()}  # type: ignore[misc]
+        {k: cast(_V, tuple(v)) if isinstance(v, list) else v for k, v in (d or {}).items()}
     )
 
 

@@ -83,8 +83,8 @@ class Relay:
             pub.undeclare()
 
 
-def _parse_set(items: list[str]) -> dict:
-    out: dict = {}
+def _parse_set(items: list[str]) -> dict[str, object]:
+    out: dict[str, object] = {}
     for it in items:
         if "=" not in it:
             raise ConfigError("--set", f"expected key=value, got {it!r}")

@@ -18,7 +18,7 @@ import operator
 import typing
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Generic, TypeVar, cast
+from typing import Any, Generic, TypeVar, cast
 
 import msgpack
 
@@ -247,7 +247,9 @@ def _map(spec: Map, name: str) -> Check:
         tv = type(v)
         if tv is not dict and tv is not FrozenDict and not isinstance(v, Mapping):
             raise ProtocolError(f"{name}: expected map, got {tv.__name__}")
-        m = cast(Mapping[object, object], v)
+        # values of any type, tested through ``tx`` in the hot loop below (type(x) once per
+        # value, so no narrowing for mypy): Any, the checks are the code's own
+        m = cast(Mapping[object, Any], v)
         if len(m) > MAX_MAP:
             raise ProtocolError(f"{name}: more than {MAX_MAP} entries")
         out: dict[str, object] = {}
@@ -256,18 +258,17 @@ def _map(spec: Map, name: str) -> Check:
                 raise ProtocolError(f"{name}: keys must be str of <= {MAX_KEY} chars")
             tx = type(x)
             if numbers:
-                # (hot loop: ``tx`` instead of type(x) in each test, so no narrowing for mypy)
-                if tx is float or tx is int and INT_MIN <= x < INT_END:  # type: ignore[operator]
+                if tx is float or tx is int and INT_MIN <= x < INT_END:
                     out[k] = x
                 elif tx is int:
-                    out[k] = float(x)  # type: ignore[arg-type]
+                    out[k] = float(x)
                 else:
                     raise ProtocolError(f"{name}.{k}: expected float, got {tx.__name__}")
             elif tx is float:  # the common cases inline; the rest (and errors) in _scalar
-                if x - x != 0.0:  # type: ignore[operator]  # NaN or +-inf
+                if x - x != 0.0:  # NaN or +-inf
                     raise ProtocolError(f"{name}.{k}: not finite")
                 out[k] = x
-            elif tx is str and len(x) <= MAX_STR or tx is bool or x is None:  # type: ignore[arg-type]
+            elif tx is str and len(x) <= MAX_STR or tx is bool or x is None:
                 out[k] = x
             else:
                 out[k] = _scalar(x, f"{name}.{k}", lists)

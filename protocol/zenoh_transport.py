@@ -15,9 +15,9 @@ import socket
 import threading
 import time
 from collections import deque
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Generic, Self, TypeVar
 
 import zenoh
 
@@ -31,7 +31,7 @@ killed process disappear within about one lease (keep-alives every lease/4)."""
 
 
 def _endpoints(name: str, eps: Iterable[str]) -> list[str]:
-    out = []
+    out: list[str] = []
     for e in eps or ():
         if not isinstance(e, str) or "/" not in e:
             raise ConfigError(name, f"endpoint {e!r} must look like 'udp/127.0.0.1:7447'")
@@ -46,7 +46,7 @@ def make_config(
     mode: str = "peer",
     scouting: bool = False,
     lease_ms: int = DEFAULT_LEASE_MS,
-    extra: dict[str, Any] | None = None,
+    extra: Mapping[str, object] | None = None,
 ) -> zenoh.Config:
     """A zenoh.Config: explicit endpoints, multicast scouting off unless asked, short lease.
     ``extra`` maps config paths (e.g. "transport/link/tx/batch_size") to JSON values."""
@@ -77,7 +77,7 @@ def open_session(
     mode: str = "peer",
     scouting: bool = False,
     lease_ms: int = DEFAULT_LEASE_MS,
-    extra: dict[str, Any] | None = None,
+    extra: Mapping[str, object] | None = None,
 ) -> zenoh.Session:
     """Open a zenoh session (the caller closes it). See :func:`make_config`."""
     conf = make_config(
@@ -117,14 +117,16 @@ def free_udp_port() -> int:
     """A currently free UDP port on 127.0.0.1 (for tests)."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+        port: int = s.getsockname()[1]
+        return port
 
 
 def free_tcp_port() -> int:
     """A currently free TCP port on 127.0.0.1 (for tests)."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+        port: int = s.getsockname()[1]
+        return port
 
 
 @dataclass(frozen=True, slots=True)
@@ -139,7 +141,10 @@ class Received:
     """time.monotonic() in the zenoh callback thread at reception (s)."""
 
 
-class _Bridge:
+_T = TypeVar("_T")
+
+
+class _Bridge(Generic[_T]):
     """Bounded, drop-oldest queue filled thread-safely from zenoh callbacks.
 
     The zenoh thread appends to a ``deque(maxlen=maxsize)`` under a lock (a full queue
@@ -153,11 +158,11 @@ class _Bridge:
         if maxsize < 1:
             raise ConfigError("maxsize", "must be >= 1")
         self._loop = loop or asyncio.get_running_loop()
-        self._q: deque = deque(maxlen=maxsize)
+        self._q: deque[_T] = deque(maxlen=maxsize)
         self._maxsize = maxsize
         self._lock = threading.Lock()
         self._wake_pending = False
-        self._waiter: asyncio.Future | None = None
+        self._waiter: asyncio.Future[None] | None = None
         self._closed = False
         self.received = 0
         """Items handed over by zenoh (including the dropped ones)."""
@@ -166,7 +171,7 @@ class _Bridge:
         self.wakeups = 0
         """Wake-ups scheduled on the loop (``call_soon_threadsafe`` calls), <= received."""
 
-    def _hand(self, item: Any) -> None:  # zenoh thread: never blocks, never calls zenoh
+    def _hand(self, item: _T) -> None:  # zenoh thread: never blocks, never calls zenoh
         with self._lock:
             if self._closed:
                 return
@@ -184,7 +189,7 @@ class _Bridge:
         except RuntimeError:  # loop closed: nothing to deliver to (flag stays set)
             pass
 
-    def _accept_locked(self, item: Any) -> None:
+    def _accept_locked(self, item: _T) -> None:
         """Hook, zenoh thread, lock held: every item handed over, dropped later or not."""
 
     def _sync_locked(self) -> None:
@@ -198,7 +203,7 @@ class _Bridge:
         if w is not None and not w.done():
             w.set_result(None)
 
-    def get_nowait(self) -> Any:
+    def get_nowait(self) -> _T:
         """Next item or raise asyncio.QueueEmpty."""
         with self._lock:
             self._sync_locked()
@@ -206,7 +211,7 @@ class _Bridge:
                 raise asyncio.QueueEmpty
             return self._q.popleft()
 
-    def drain(self) -> list:
+    def drain(self) -> list[_T]:
         """All queued items (possibly none)."""
         with self._lock:
             self._sync_locked()
@@ -217,7 +222,7 @@ class _Bridge:
     def qsize(self) -> int:
         return len(self._q)
 
-    async def get(self) -> Any:
+    async def get(self) -> _T:
         while True:
             try:
                 return self.get_nowait()
@@ -234,10 +239,10 @@ class _Bridge:
             finally:
                 self._waiter = None
 
-    def __aiter__(self):
+    def __aiter__(self) -> Self:
         return self
 
-    async def __anext__(self) -> Any:
+    async def __anext__(self) -> _T:
         return await self.get()
 
     def _close(self) -> None:
@@ -248,7 +253,7 @@ class _Bridge:
             w.set_result(None)
 
 
-class AsyncSubscriber(_Bridge):
+class AsyncSubscriber(_Bridge[Received]):
     """Subscriber whose samples (:class:`Received`) are consumed from asyncio:
     ``async for r in sub`` or ``await sub.get()``; bounded, drop-oldest (``dropped``)."""
 
@@ -275,10 +280,10 @@ class AsyncSubscriber(_Bridge):
         except zenoh.ZError:
             pass
 
-    def __enter__(self):
+    def __enter__(self) -> Self:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()
 
 
@@ -294,7 +299,7 @@ class LivelinessEvent:
     """time.monotonic() at reception (s)."""
 
 
-class LivelinessWatcher(_Bridge):
+class LivelinessWatcher(_Bridge[LivelinessEvent]):
     """Watches liveliness tokens matching ``key`` (e.g. KeySpace.liveliness_all), including
     the tokens alive at declaration (history). Items are :class:`LivelinessEvent`;
     ``alive`` is the current set of live keys (updated on the loop thread)."""
@@ -320,7 +325,7 @@ class LivelinessWatcher(_Bridge):
 
         self._sub = session.liveliness().declare_subscriber(key, cb, history=True)
 
-    def _accept_locked(self, item: Any) -> None:  # zenoh thread, also for items dropped later
+    def _accept_locked(self, item: LivelinessEvent) -> None:  # zenoh thread, also for items dropped later
         if isinstance(item, LivelinessEvent):
             self._pending_alive[item.key] = item.alive
 
@@ -343,7 +348,7 @@ def declare_token(session: zenoh.Session, key: str) -> zenoh.LivelinessToken:
     return session.liveliness().declare_token(key)
 
 
-class AsyncQueryable(_Bridge):
+class AsyncQueryable(_Bridge[zenoh.Query]):
     """Queryable whose queries (zenoh.Query) are consumed from asyncio; the loop replies with
     ``query.reply(query.key_expr, payload)`` and then ``query.drop()``. Queries dropped for a
     full queue are finalised by zenoh (the querier sees no reply)."""
