@@ -31,7 +31,7 @@ import math
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Literal
 
 from pydantic import BeforeValidator, Field, field_validator, model_validator
 
@@ -78,7 +78,7 @@ _AccelBias = Annotated[MetersPerSecond2, Field(ge=-5.0, le=5.0)]
 _Drift = Annotated[DriftPerDegree, Field(ge=-0.1, le=0.1)]
 
 
-def _endpoints(v: Any) -> Any:
+def _endpoints(v: object) -> object:
     if isinstance(v, str):
         return (v,)
     return tuple(v) if isinstance(v, list) else v
@@ -419,7 +419,7 @@ class VehicleSection(Settings):
         return VehicleParams(**{name: getattr(self, name) for name in type(self).model_fields})
 
 
-def _vehicle(v: Any) -> Any:
+def _vehicle(v: object) -> object:
     if isinstance(v, Mapping):
         return VehicleSection.from_mapping(v).params()
     return v
@@ -453,7 +453,7 @@ class EmulatorConfig(Settings):
 
     # -- loaders --------------------------------------------------------------------------------
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> EmulatorConfig:
+    def from_dict(cls, data: Mapping[str, object]) -> EmulatorConfig:
         """Build from a nested mapping (as read from TOML); errors name the dotted key."""
         return cls.from_mapping(data)
 
@@ -462,7 +462,7 @@ class EmulatorConfig(Settings):
         """Read a TOML file; a missing file or a syntax error is a ConfigError naming it."""
         return cls.from_dict(load_toml(path))
 
-    def with_overrides(self, **sections: Any) -> EmulatorConfig:
+    def with_overrides(self, **sections: object) -> EmulatorConfig:
         """Copy with whole sections replaced (``cfg.with_overrides(sensors=...)``), validated."""
         return self.replace(**sections)
 

@@ -21,20 +21,23 @@ from __future__ import annotations
 import functools
 import math
 
+import numpy as np
+
 from drone_emulator.config import EmulatorConfig
 from drone_emulator.estimator import Estimator, kalman_weights
 from drone_emulator.inner_loop import InnerLoop
 from drone_emulator.modes import Failsafe, FlightModes
 from drone_emulator.plant import Plant
-from drone_emulator.sensors import Sensors
+from drone_emulator.sensors import Readings, Sensors
 from mambo import paper
-from mambo.design.inner_lqr import design_inner
-from mambo.design.kalman import design_kalman
+from mambo.design.inner_lqr import InnerDesign, design_inner
+from mambo.design.kalman import KalmanDesign, design_kalman
 from mambo.errors import MamboError, ProtocolError, SafetyError
+from mambo.vehicle.params import VehicleParams
 from protocol.auth import CommandCodec
-from protocol.jitter_buffer import JitterBuffer
+from protocol.jitter_buffer import JitterBuffer, Setpoint
 from protocol.link import LinkConfig, LinkModel
-from protocol.messages import DroneTelemetry, OperatorReply
+from protocol.messages import ArgValue, DroneTelemetry, OperatorReply, Scalar
 from protocol.vocab import CommandFlags, DroneMode, Op, SetpointStatus
 
 TICK = paper.T_s_i
@@ -43,7 +46,8 @@ _APPLIED = (SetpointStatus.FRESH, SetpointStatus.RECOVERED)
 
 
 @functools.lru_cache(maxsize=16)
-def _designs(vehicle, est_design: str, attitude_weight_scale: float = 1.0):
+def _designs(vehicle: VehicleParams, est_design: str, attitude_weight_scale: float = 1.0
+             ) -> tuple[InnerDesign, KalmanDesign, KalmanDesign]:
     """Inner LQR and the two Kalman designs (cached: identical for every drone)."""
     q = list(paper.Q_i)
     q[1] *= attitude_weight_scale
@@ -73,7 +77,7 @@ class Drone:
         in-process ground station).
     """
 
-    def __init__(self, config: EmulatorConfig, rng, *, clock_offset: float = 0.0,
+    def __init__(self, config: EmulatorConfig, rng: np.random.Generator, *, clock_offset: float = 0.0,
                  clock_drift: float = 0.0, key: bytes | None = None) -> None:
         self.config = config
         self.id = config.drone.id
@@ -98,12 +102,12 @@ class Drone:
         self.codec = CommandCodec(self.id, key, 0, lc.replay_window)
         self.jitter = JitterBuffer(lc.tau, lc.period, lc.grace, d_min=lc.d_min)
         self.link = LinkModel(LinkConfig.profile(lc.profile), r_link) if lc.profile else None
-        self.thrust_cmd = (0.0, 0.0, 0.0, 0.0)
-        self.u_prev = (0.0, 0.0, 0.0, 0.0)
+        self.thrust_cmd: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+        self.u_prev: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
         self.phi_r = 0.0
         self.theta_r = 0.0
-        self.setpoint = None
-        self.readings = None
+        self.setpoint: Setpoint | None = None
+        self.readings: Readings | None = None
         self.t = 0.0
         self.ticks = 0
         self.rejected = 0
@@ -120,7 +124,8 @@ class Drone:
             self.estimator.x, self.estimator.y = config.plant.x0, config.plant.y0
             self.estimator.psi = config.plant.psi0
             ks = config.uncertainty.thrust_scale
-            self.thrust_cmd = tuple(t / ks for t in self.plant.thrust)
+            th = self.plant.thrust
+            self.thrust_cmd = (th[0] / ks, th[1] / ks, th[2] / ks, th[3] / ks)
 
     # -- clocks ------------------------------------------------------------------------------
     def drone_time(self, now: float) -> float:
@@ -206,7 +211,7 @@ class Drone:
             return True
         return self._deliver(now, data)
 
-    def _deliver(self, now: float, data) -> bool:
+    def _deliver(self, now: float, data: bytes) -> bool:
         try:
             cmd = self.codec.decode(data)
             if cmd.flags & CommandFlags.ESTOP and self.modes.mode != DroneMode.CRASHED:
@@ -222,7 +227,7 @@ class Drone:
         return True
 
     # -- operator ----------------------------------------------------------------------------
-    def operator(self, now: float, op: str, **args) -> OperatorReply:
+    def operator(self, now: float, op: str, **args: object) -> OperatorReply:
         """Operator request: arm, disarm, takeoff (``z``/``altitude`` m), land, estop, status."""
         try:
             if op == Op.STATUS:
@@ -238,7 +243,7 @@ class Drone:
             self.operator_rejected += 1
             return OperatorReply(False, str(e)[:256], self._status())
 
-    def _status(self) -> dict:
+    def _status(self) -> dict[str, ArgValue]:
         m = self.modes
         pl = self.plant
         return {"mode": m.mode, "armed": m.armed, "failsafe": m.failsafe,
@@ -286,7 +291,7 @@ class Drone:
         if self.link is not None:
             link.update({f"link_{k}": v for k, v in self.link.stats.as_dict().items()})
         m = self.modes
-        extra = {
+        extra: dict[str, Scalar] = {
             "armed": m.armed, "failsafe": m.failsafe, "crashed": self.plant.crashed,
             "crash_time": self.plant.crash_time, "crash_reason": self.plant.crash_reason[:200],
             "b_est": e.b, "temperature": self.readings.temperature if self.readings else None,

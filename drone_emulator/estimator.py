@@ -46,9 +46,13 @@ about 3x faster than numpy for these sizes (see ``bench/bench_emulator.py``).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+from typing import Protocol, cast
 
 import numpy as np
+import numpy.typing as npt
 
+from drone_emulator.config import EstimatorSection
 from drone_emulator.sensors import Readings
 from mambo import paper
 from mambo.design import kalman
@@ -92,7 +96,28 @@ STATES = ("z", "phi", "theta", "xdot", "ydot", "zdot", "phidot", "thetadot", "ps
 IZ, IPHI, ITH, IXD, IYD, IZD, IPD, ITD, IPSD, IXDD, IYDD, IZDD, IB = range(13)
 
 
-def compile_affine(M: np.ndarray, name: str, extra: np.ndarray | None = None):
+class Affine(Protocol):
+    """A function made by :func:`compile_affine`: ``f(x, u=None) -> tuple``."""
+
+    def __call__(self, x: Sequence[float], u: Sequence[float] | None = None, /
+                 ) -> tuple[float, ...]: ...
+
+
+class KalmanGains(Protocol):
+    """What the filter reads of a design (:class:`mambo.design.kalman.KalmanDesign`)."""
+
+    @property
+    def K(self) -> npt.ArrayLike: ...  # 13x9
+    @property
+    def A_d(self) -> npt.ArrayLike: ...  # 13x13
+    @property
+    def B_d(self) -> npt.ArrayLike: ...  # 13x4
+    @property
+    def C_d(self) -> npt.ArrayLike: ...  # 9x13
+
+
+def compile_affine(M: npt.ArrayLike, name: str, extra: npt.NDArray[np.float64] | None = None
+                   ) -> Affine:
     """Straight-line Python for ``out = M @ x (+ extra @ u)``: returns f(x, u) -> tuple.
 
     Exact-zero entries are skipped; coefficients are written with ``repr`` so the result is
@@ -107,15 +132,15 @@ def compile_affine(M: np.ndarray, name: str, extra: np.ndarray | None = None):
                       if extra[i, j] != 0.0]
         rows.append(" + ".join(terms) if terms else "0.0")
     src = f"def {name}(x, u=None):\n    return (" + ", ".join(rows) + ",)\n"
-    ns: dict = {}
+    ns: dict[str, object] = {}
     exec(compile(src, f"<{name}>", "exec"), ns)  # noqa: S102 - generated from matrices only
-    return ns[name]
+    return cast(Affine, ns[name])
 
 
 class _Compiled:
     """A KalmanDesign turned into three straight-line functions."""
 
-    def __init__(self, design) -> None:
+    def __init__(self, design: KalmanGains) -> None:
         K = np.asarray(design.K, dtype=float)
         A = np.asarray(design.A_d, dtype=float)
         B = np.asarray(design.B_d, dtype=float)
@@ -133,7 +158,7 @@ class Estimator:
 
     Parameters
     ----------
-    full, takeoff : KalmanDesign
+    full, takeoff : KalmanGains
         ``design_kalman(use_ultrasound=True)`` and ``(use_ultrasound=False)`` (or any object
         with ``K``, ``A_d``, ``B_d``, ``C_d`` of the same shapes).
     cfg : EstimatorSection
@@ -143,7 +168,8 @@ class Estimator:
         Filter period (T_s^i).
     """
 
-    def __init__(self, full, takeoff, cfg, g: float, period: float) -> None:
+    def __init__(self, full: KalmanGains, takeoff: KalmanGains | None, cfg: EstimatorSection,
+                 g: float, period: float) -> None:
         self.f_full = _Compiled(full)
         self.f_to = _Compiled(takeoff) if takeoff is not None else self.f_full
         self.cfg = cfg

@@ -16,8 +16,10 @@ commands.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
+import numpy.typing as npt
 
 from mambo.vehicle.params import VehicleParams
 from mambo.vehicle.rotors import forces, mix, saturate
@@ -28,7 +30,8 @@ class InnerLoop:
 
     __slots__ = ("K", "p", "tilt_max", "tilt_comp", "u", "saturated", "n_saturated", "_rows")
 
-    def __init__(self, K, params: VehicleParams, tilt_max: float, tilt_compensation: bool = False):
+    def __init__(self, K: npt.ArrayLike, params: VehicleParams, tilt_max: float,
+                 tilt_compensation: bool = False) -> None:
         K = np.asarray(K, dtype=float)
         if K.shape != (4, 8):
             raise ValueError(f"inner gain must be 4x8, got {K.shape}")
@@ -42,7 +45,7 @@ class InnerLoop:
         self.saturated = False
         self.n_saturated = 0
 
-    def step(self, xi, z_r: float, phi_r: float, theta_r: float, psi_r: float = 0.0
+    def step(self, xi: Sequence[float], z_r: float, phi_r: float, theta_r: float, psi_r: float = 0.0
              ) -> tuple[float, float, float, float]:
         """Rotor thrusts (N) for the estimate ``xi`` and the references."""
         tm = self.tilt_max

@@ -19,7 +19,11 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 
+import numpy as np
+
+from drone_emulator.config import EmulatorConfig, MocapSection
 from mambo.frames import euler_to_quat
 from protocol.messages import MocapFrame
 
@@ -27,22 +31,22 @@ from protocol.messages import MocapFrame
 class MocapEmulator:
     """Pure step object: ``sample(now, true_state)`` every tick."""
 
-    def __init__(self, config, rng) -> None:
-        mc = config.mocap if hasattr(config, "mocap") else config
+    def __init__(self, config: EmulatorConfig | MocapSection, rng: np.random.Generator) -> None:
+        mc = config.mocap if isinstance(config, EmulatorConfig) else config
         self.cfg = mc
         self.rng = rng
         self.period = 1.0 / mc.rate
         self.k = 0
         """Index of the next capture instant k * period."""
-        self.prev: tuple[float, tuple] | None = None
-        self.queue: deque = deque()
+        self.prev: tuple[float, tuple[float, ...]] | None = None
+        self.queue: deque[MocapFrame] = deque()
         self.dropout_until = -math.inf
         self.captured = 0
         self.lost = 0
         self.delivered = 0
         self.dropped_overrun = 0
 
-    def _pose(self, tc: float, now: float, s) -> tuple[float, ...]:
+    def _pose(self, tc: float, now: float, s: Sequence[float]) -> tuple[float, ...]:
         if self.prev is None or self.prev[0] >= now:
             return tuple(s[:6])
         t0, s0 = self.prev
@@ -50,7 +54,7 @@ class MocapEmulator:
         a = min(1.0, max(0.0, a))
         return tuple(s0[i] + a * (s[i] - s0[i]) for i in range(6))
 
-    def sample(self, now: float, true_state) -> MocapFrame | None:
+    def sample(self, now: float, true_state: Sequence[float]) -> MocapFrame | None:
         """Capture every frame instant up to ``now``; return the newest frame due by ``now``."""
         c = self.cfg
         while self.k * self.period <= now + 1e-12:

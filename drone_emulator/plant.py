@@ -37,9 +37,15 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from drone_emulator.config import EmulatorConfig
-from mambo.vehicle.dynamics import derivatives
+from mambo.vehicle.dynamics import State, derivatives
+from mambo.vehicle.params import VehicleParams
 from mambo.vehicle.rotors import forces
+
+Vec4 = tuple[float, float, float, float]
+"""Rotor thrusts (N) or the generalized inputs (U_coll, U_phi, U_theta, U_psi)."""
 
 
 class Plant:
@@ -52,18 +58,18 @@ class Plant:
         "_xr", "_yr", "_zmax", "_tilt", "_vcrash", "_lag_cache", "last_touchdown_speed",
     )
 
-    def __init__(self, cfg: EmulatorConfig, rng) -> None:
+    def __init__(self, cfg: EmulatorConfig, rng: np.random.Generator) -> None:
         self.cfg = cfg
         self.rng = rng
         self.p = cfg.true_vehicle
         pc = cfg.plant
         self.t = 0.0
-        self.state = (pc.x0, pc.y0, pc.z0, 0.0, 0.0, pc.psi0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-        self.thrust = (0.0, 0.0, 0.0, 0.0)
+        self.state: State = (pc.x0, pc.y0, pc.z0, 0.0, 0.0, pc.psi0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        self.thrust: Vec4 = (0.0, 0.0, 0.0, 0.0)
         if pc.z0 > 0.0:  # airborne start at hover thrust of the true vehicle
             h = self.p.m * self.p.g / 4.0
             self.thrust = (h, h, h, h)
-        self.u = (0.0, 0.0, 0.0, 0.0)
+        self.u: Vec4 = (0.0, 0.0, 0.0, 0.0)
         self.landed = pc.z0 <= 0.0
         self.crashed = False
         self.crash_time: float | None = None
@@ -103,7 +109,7 @@ class Plant:
             self._lag_cache[h] = c
         return c
 
-    def _drag_force(self, s) -> tuple[float, float, float]:
+    def _drag_force(self, s: State) -> tuple[float, float, float]:
         """World-frame rotor drag on the air-relative velocity."""
         wx = self.wind[0] + self.gust[0]
         wy = self.wind[1] + self.gust[1]
@@ -140,7 +146,7 @@ class Plant:
         self.u = (0.0, 0.0, 0.0, 0.0)
 
     # -- step -------------------------------------------------------------------------------
-    def advance(self, now: float, thrust_cmd: tuple[float, float, float, float]) -> None:
+    def advance(self, now: float, thrust_cmd: Vec4) -> None:
         """Integrate the plant from ``self.t`` to ``now`` with the commanded rotor thrusts
         (N, as computed by the flight controller against the nominal model) held."""
         dt_total = now - self.t
@@ -160,7 +166,11 @@ class Plant:
                          a * g[2] + sg[2] * b * float(n[2]))
         ks = self.cfg.uncertainty.thrust_scale
         lo, hi = p.T_min, p.T_max
-        tc = tuple(min(hi, max(lo, ks * t)) if t > 0.0 else 0.0 for t in thrust_cmd)
+        c0, c1, c2, c3 = thrust_cmd
+        tc = (min(hi, max(lo, ks * c0)) if c0 > 0.0 else 0.0,
+              min(hi, max(lo, ks * c1)) if c1 > 0.0 else 0.0,
+              min(hi, max(lo, ks * c2)) if c2 > 0.0 else 0.0,
+              min(hi, max(lo, ks * c3)) if c3 > 0.0 else 0.0)
         nsub = max(1, math.ceil(dt_total / self._dt - 1e-9))
         h = dt_total / nsub
         e, mf = self._lag(h)
@@ -170,7 +180,7 @@ class Plant:
         impulse = 0.0
         # motor lag and rotor forces are linear: track the generalized inputs directly,
         # U(T) = Uc + (U(T_0) - Uc) e^{-t/tau}; a sub-step holds the mean over the sub-step
-        uc = forces(tc, p)  # type: ignore[arg-type]
+        uc = forces(tc, p)
         if self._tau > 0.0:
             uk = forces(self.thrust, p)
             lag = True
@@ -234,7 +244,8 @@ class Plant:
         if lag:
             en = e ** nsub
             T0 = self.thrust
-            self.thrust = tuple(c + (x - c) * en for x, c in zip(T0, tc, strict=True))
+            self.thrust = (tc[0] + (T0[0] - tc[0]) * en, tc[1] + (T0[1] - tc[1]) * en,
+                           tc[2] + (T0[2] - tc[2]) * en, tc[3] + (T0[3] - tc[3]) * en)
         else:
             self.thrust = tc
         self.t = now
@@ -270,7 +281,8 @@ class Plant:
         return (s[9] - st * s[11], cf * s[10] + sf * ct * s[11], -sf * s[10] + cf * ct * s[11])
 
 
-def _rk4(s, u, h, p, f_ext):
+def _rk4(s: State, u: Vec4, h: float, p: VehicleParams,
+         f_ext: tuple[float, float, float]) -> State:
     """Classical RK4 of :func:`mambo.vehicle.dynamics.derivatives` (unrolled tuples)."""
     k1 = derivatives(s, u, p, f_ext)
     hh = 0.5 * h

@@ -35,9 +35,16 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
+from typing import Generic, TypeVar
+
+import numpy as np
 
 from drone_emulator.config import EmulatorConfig
+from drone_emulator.plant import Plant
 from mambo import paper
+
+_V = TypeVar("_V")
+_Vec3 = tuple[float, float, float]
 
 
 @dataclass(slots=True)
@@ -64,16 +71,16 @@ class Readings:
     """Pressure altitude (m) relative to power-on."""
 
 
-class _Delay:
+class _Delay(Generic[_V]):
     """Fixed delay line of n ticks (n = 0: pass-through)."""
 
     __slots__ = ("n", "q")
 
     def __init__(self, n: int) -> None:
         self.n = n
-        self.q: deque = deque()
+        self.q: deque[_V] = deque()
 
-    def __call__(self, v):
+    def __call__(self, v: _V) -> _V:
         if self.n == 0:
             return v
         self.q.append(v)
@@ -85,7 +92,7 @@ class _Delay:
 class Sensors:
     """All onboard sensors. ``sample(now, plant, motors_on) -> Readings``."""
 
-    def __init__(self, cfg: EmulatorConfig, rng, period: float = paper.T_s_i) -> None:
+    def __init__(self, cfg: EmulatorConfig, rng: np.random.Generator, period: float = paper.T_s_i) -> None:
         self.rng = rng
         self.period = period
         sc = cfg.sensors
@@ -138,8 +145,11 @@ class Sensors:
         def nd(d: float) -> int:
             return 0 if self.ideal else int(round(d / period))
 
-        self.d_acc, self.d_gyro = _Delay(nd(a.delay)), _Delay(nd(gy.delay))
-        self.d_us, self.d_fl, self.d_ba = _Delay(nd(us.delay)), _Delay(nd(fl.delay)), _Delay(nd(ba.delay))
+        self.d_acc: _Delay[_Vec3] = _Delay(nd(a.delay))
+        self.d_gyro: _Delay[_Vec3] = _Delay(nd(gy.delay))
+        self.d_us: _Delay[float] = _Delay(nd(us.delay))
+        self.d_fl: _Delay[tuple[float, float, float, float, float]] = _Delay(nd(fl.delay))
+        self.d_ba: _Delay[float] = _Delay(nd(ba.delay))
 
     def gyro_bias(self) -> tuple[float, float, float]:
         """Current true gyro bias (rad/s): fixed + temperature drift + random walk."""
@@ -147,7 +157,7 @@ class Sensors:
         b0, tc, w = self.gyro_bias0, self.gyro_tc, self.gyro_walk
         return (b0[0] + self.roll_bias * self.onset + tc[0] * dT + w[0], b0[1] + tc[1] * dT + w[1], b0[2] + tc[2] * dT + w[2])
 
-    def sample(self, now: float, plant, motors_on: bool) -> Readings:
+    def sample(self, now: float, plant: Plant, motors_on: bool) -> Readings:
         """Sample every sensor at ``now`` from the true plant (after ``plant.advance(now)``)."""
         n = self.rng.standard_normal(12).tolist()
         s = plant.state
