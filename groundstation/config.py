@@ -19,7 +19,7 @@ import importlib.resources
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Annotated, Any, Literal, get_args
+from typing import Annotated, Literal, get_args
 
 from pydantic import BeforeValidator, Field, model_validator
 
@@ -59,7 +59,7 @@ DEFAULTS_RESOURCE = "defaults.toml"
 """The packaged defaults (``groundstation/defaults.toml``), read by :func:`load` without a path."""
 
 
-def _endpoints(v: Any) -> Any:
+def _endpoints(v: object) -> object:
     """One endpoint string or a list of them."""
     if isinstance(v, str):
         return (v,)
@@ -204,7 +204,7 @@ class HealthConfig(Settings):
         return self
 
 
-def _drone_sections(v: Any) -> Any:
+def _drone_sections(v: object) -> object:
     """The id of a ``[drones.<id>]`` section is its name."""
     if isinstance(v, Mapping):
         return {k: ({"id": k, **s} if isinstance(s, Mapping) and "id" not in s else s)
@@ -280,7 +280,7 @@ class StationConfig(Settings):
         return cls.from_dict(load_toml(p), base=p.parent)
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any], *, base: Path | None = None) -> StationConfig:
+    def from_dict(cls, data: Mapping[str, object], *, base: Path | None = None) -> StationConfig:
         """Build from the tables of a file (``station``, ``health``, ``drones``)."""
         if not isinstance(data, Mapping):
             raise ConfigError("<root>", f"{show(data)} is {kind_of(data)}: expected a table")
@@ -294,7 +294,7 @@ class StationConfig(Settings):
         for k in st:
             if k in cls.toml_tables:
                 raise unknown_key(f"station.{k}", str(k), station_keys)
-        kw: dict[str, Any] = dict(st)
+        kw: dict[str, object] = dict(st)
         sd = kw.get("scenario_dir")
         if base is not None and isinstance(sd, str) and sd and not Path(sd).is_absolute():
             kw["scenario_dir"] = str(base / sd)
@@ -320,11 +320,11 @@ class StationConfig(Settings):
         return fsp_params(self.drones[drone_id])
 
 
-def _relative_key_files(drones: Any, base: Path | None) -> Any:
+def _relative_key_files(drones: object, base: Path | None) -> object:
     """``key_file`` of each drone section relative to the config file's directory."""
     if base is None or not isinstance(drones, Mapping):
         return drones
-    out: dict[Any, Any] = {}
+    out: dict[object, object] = {}
     for did, sec in drones.items():
         kf = sec.get("key_file") if isinstance(sec, Mapping) else None
         if isinstance(kf, str) and kf and not Path(kf).is_absolute():

@@ -25,12 +25,12 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from typing import Any
+from collections.abc import Mapping
 
 from groundstation.config import HealthConfig
 
 
-def _link_num(link: dict[str, Any], *names: str) -> float | None:
+def _link_num(link: Mapping[str, object], *names: str) -> float | None:
     for n in names:
         for k in (n, f"jb_{n}", f"jitter_{n}"):
             v = link.get(k)
@@ -66,7 +66,7 @@ class Health:
         mocap_rate: float | None = None,
         mocap_seen: bool = False,
         flying: bool = False,
-        link: dict[str, Any] | None = None,
+        link: Mapping[str, object] | None = None,
         drone_age: float | None = None,
         late_ms: float | None = None,
     ) -> dict[str, str]:
@@ -109,19 +109,20 @@ class Health:
             w["late"] = f"tick {late_ms:.1f} ms late (> {c.late_max_ms:g} ms)"
         return w
 
-    def _check_tau(self, link: dict[str, Any], delay_ms: float | None, w: dict[str, str]) -> None:
+    def _check_tau(self, link: Mapping[str, object], delay_ms: float | None, w: dict[str, str]) -> None:
         tau_s = _link_num(link, "tau")
         tau_ms = _link_num(link, "tau_ms")
-        if tau_s is not None or tau_ms is not None:
-            t = 1e3 * tau_s if tau_s is not None else tau_ms
-            tol, how = 1.0, "reported"
+        if tau_s is not None:
+            t, tol, how = 1e3 * tau_s, 1.0, "reported"
+        elif tau_ms is not None:
+            t, tol, how = tau_ms, 1.0, "reported"
         elif delay_ms is not None:
             t, tol, how = delay_ms, self.cfg.tau_tolerance_ms, "inferred from the applied delay"
         else:
             self.drone_tau_ms = None
             return
         self.drone_tau_ms = t
-        if abs(t - self.tau_ms) > tol:  # type: ignore[operator]
+        if abs(t - self.tau_ms) > tol:
             w["tau"] = (
                 f"drone tau {t:.0f} ms ({how}) != station tau {self.tau_ms:.0f} ms "
                 f"(n_tau * T_s^o): the Smith predictor is designed for the station's"

@@ -114,7 +114,7 @@ def _quantity(value: str, unit: str) -> float:
     return v
 
 
-def parse_quantity(key: str, value: Any, unit: str) -> float:
+def parse_quantity(key: str, value: object, unit: str) -> float:
     """A number (in ``unit``) or a ``"<number> <unit>"`` string to a float in ``unit``;
     :class:`ConfigError` naming ``key`` otherwise."""
     noun = _NOUNS.get(unit, f"a quantity in {unit}")
@@ -148,7 +148,7 @@ class Unit:
     ) -> core_schema.CoreSchema:
         return core_schema.no_info_before_validator_function(self._parse, handler(source))
 
-    def _parse(self, value: Any) -> Any:
+    def _parse(self, value: object) -> object:
         return _quantity(value, self.unit) if isinstance(value, str) else value
 
     @property
@@ -176,7 +176,7 @@ class Section:
     model: type[BaseModel]
 
 
-def as_tuple(value: Any) -> Any:
+def as_tuple(value: object) -> object:
     """TOML arrays (lists) are read as tuples."""
     return tuple(value) if isinstance(value, list) else value
 
@@ -200,16 +200,16 @@ Ratio = Annotated[float, Unit("1")]
 
 
 # --- custom errors ---------------------------------------------------------------------------
-_NO_VALUE: Any = object()
+_NO_VALUE = object()
 
 
-def invalid(problem: str, *, field: str | tuple[str, ...] | None = None, value: Any = _NO_VALUE,
+def invalid(problem: str, *, field: str | tuple[str, ...] | None = None, value: object = _NO_VALUE,
             expected: str | None = None, hint: str | None = None) -> PydanticCustomError:
     """An error for a validator to raise: ``<key>: <value> <problem>: expected <expected>
     <hint>``. ``field`` names a field below the validated model (model validators),
     ``value`` the value shown (default: the validated input), ``expected`` overrides the
     description derived from the annotation."""
-    ctx: dict[str, Any] = {"problem": problem}
+    ctx: dict[str, object] = {"problem": problem}
     if field is not None:
         ctx["field"] = field
     if value is not _NO_VALUE:
@@ -221,7 +221,7 @@ def invalid(problem: str, *, field: str | tuple[str, ...] | None = None, value: 
     return PydanticCustomError("mambo", "{problem}", ctx)
 
 
-def one_of(value: Any, choices: Sequence[str], *, field: str | tuple[str, ...] | None = None) -> NoReturn:
+def one_of(value: object, choices: Sequence[str], *, field: str | tuple[str, ...] | None = None) -> NoReturn:
     """Raise the error of a value that is not one of ``choices`` (like a Literal field)."""
     raise invalid("is not allowed", field=field, value=value,
                   expected="one of " + ", ".join(json.dumps(c) for c in choices),
@@ -234,7 +234,7 @@ def unknown_key(key: str, name: str, known: Sequence[str]) -> ConfigError:
     return ConfigError(key, f"unknown key {hint}".rstrip())
 
 
-def show(value: Any) -> str:
+def show(value: object) -> str:
     """A value as written in TOML, shortened: ``true``, ``4.5``, ``"abc"``, ``[1, 2]``."""
     if isinstance(value, bool):
         return "true" if value else "false"
@@ -260,7 +260,7 @@ def _short(s: str) -> str:
     return s if len(s) <= 60 else s[:55] + " ..." + s[-1]
 
 
-def kind_of(value: Any) -> str:
+def kind_of(value: object) -> str:
     """What a value is, in TOML words: ``a boolean``, ``a float``, ``a table``."""
     if isinstance(value, bool):
         return "a boolean"
@@ -277,7 +277,7 @@ def kind_of(value: Any) -> str:
     return f"a {type(value).__name__}"
 
 
-def _did_you_mean(value: Any, choices: Sequence[str], *, quote: bool = False) -> str | None:
+def _did_you_mean(value: object, choices: Sequence[str], *, quote: bool = False) -> str | None:
     if not isinstance(value, str):
         return None
     m = difflib.get_close_matches(value, list(choices), n=1, cutoff=0.6)
@@ -463,7 +463,7 @@ _SLIPS: dict[str, tuple[str, ...]] = {
 """Smaller units a bare number too large for the documented unit was probably meant in."""
 
 
-def _slip_hint(value: Any, info: _Info) -> str | None:
+def _slip_hint(value: object, info: _Info) -> str | None:
     """A bare number above the range that fits in a smaller unit: ``(did you mean "30 ms"?)``."""
     unit = _unit_of(info)
     if unit is None or isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -606,7 +606,7 @@ class Settings(BaseModel):
             _DEPTH.reset(token)
 
     @classmethod
-    def from_mapping(cls, data: Any) -> Self:
+    def from_mapping(cls, data: object) -> Self:
         """Validate a nested mapping (as read from TOML); errors as ConfigError. (Use this
         rather than ``model_validate``, which reports a ConfigError inside a ValidationError.)"""
         token = _DEPTH.set(_DEPTH.get() + 1)
@@ -619,7 +619,7 @@ class Settings(BaseModel):
         finally:
             _DEPTH.reset(token)
 
-    def replace(self, **changes: Any) -> Self:
+    def replace(self, **changes: object) -> Self:
         """A copy with ``changes``, validated like a new object (``dataclasses.replace`` of
         the old config classes did not validate)."""
         current = {name: getattr(self, name) for name in type(self).model_fields}
