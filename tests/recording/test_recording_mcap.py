@@ -12,7 +12,13 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from groundstation.recording import Recorder, infer_schema, read_recording
+from groundstation.recording import (
+    METADATA_NAME,
+    Recorder,
+    infer_schema,
+    read_metadata,
+    read_recording,
+)
 
 T_O = 0.030  # outer-loop period (s)
 
@@ -146,7 +152,9 @@ def test_bad_input_never_crashes(tmp_path):
     rec.write("/a", 1.0, {"v": 3})  # after close: counted as dropped
     assert rec.rejected == 4 and rec.dropped == 1
     msgs = read_recording(path)
-    assert msgs[0] == ("/a", 0.0, {"v": None, "w": [1.0, None]})
+    # NaN/inf are not JSON: omitted from objects (the field's schema type stays one type),
+    # null inside a list (the position matters)
+    assert msgs[0] == ("/a", 0.0, {"w": [1.0, None]})
     assert msgs[1][2] == {"v": 2.5, "arr": [0, 1, 2]}
     assert msgs[2][0] == "/b" and isinstance(msgs[2][2]["obj"], str)
 
@@ -192,3 +200,41 @@ def test_flush_from_other_thread_and_schema_override(tmp_path):
         "b": {"type": "string"},
         "c": {"type": "object", "properties": {"d": {"type": "number"}}},
     }
+
+
+def test_unix_log_time_and_metadata_record(tmp_path):
+    """log_time = t + clock_offset in Unix ns; the metadata record comes first and holds the
+    time base; read_recording gives the station clock back, exactly."""
+    path = tmp_path / "tb.mcap"
+    offset = 1_700_000_000.123456789
+    with Recorder(path, clock_offset=offset, origin=100.0, drones=["1", "2"],
+                  metadata={"config": "lab.toml"}) as rec:
+        for k in range(100):
+            rec.write("/station/1", 100.0 + k * T_O, station_sample(k))
+    meta = read_metadata(path)
+    assert meta is not None
+    off_ns = round(offset * 1e9)
+    assert meta["clock_offset_ns"] == str(off_ns)
+    assert meta["monotonic_origin_s"] == "100.0"
+    assert meta["start_unix_ns"] == str(round(100.0 * 1e9) + off_ns)
+    assert meta["start_wall_time"].startswith("2023-11-14T22:1")
+    assert meta["drones"] == "1,2" and meta["config"] == "lab.toml"
+    assert {"host", "version", "pid", "format", "time_base"} <= set(meta)
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        md = list(reader.iter_metadata())
+        assert [m.name for m in md] == [METADATA_NAME]
+        log_times = [m.log_time for _s, _c, m in reader.iter_messages()]
+    assert log_times[5] == round((100.0 + 5 * T_O) * 1e9) + off_ns
+    msgs = read_recording(path)
+    assert [t for _tp, t, _m in msgs[:3]] == [100.0, 100.0 + T_O, 100.0 + 2 * T_O]
+    assert read_recording(path, unix_time=True)[0][1] == pytest.approx(offset + 100.0, abs=1e-6)
+
+
+def test_default_time_base_is_the_monotonic_clock(tmp_path):
+    path = tmp_path / "mono.mcap"
+    with Recorder(path) as rec:
+        rec.write("/x", time.monotonic(), {"x": 1.0})
+    [(_topic, t_unix, _m)] = read_recording(path, unix_time=True)
+    assert abs(t_unix - time.time()) < 5.0  # a date of today, not 1970
+    assert abs(rec.stats()["clock_offset_ns"] / 1e9 - (time.time() - time.monotonic())) < 1.0
