@@ -60,7 +60,7 @@ import threading
 import time
 import typing
 from collections import defaultdict
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Generator, Iterator, Mapping, Sequence
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -260,6 +260,10 @@ DRONE_EXTRA: dict[str, dict[str, Any]] = {
     "zdot_est": _prop("number", "estimated vertical speed (m/s)"),
     "u_coll": _prop("number", "collective thrust (N)"),
     "saturated": _prop("integer", "saturated inner-loop commands"),
+    "cmd_seq": _prop("integer", "seq of the command in force"),
+    "cmd_t_send": _prop("number", "its send time (s, station session clock)"),
+    "cmd_t_apply": _prop("number", "drone-clock time it took effect (s)"),
+    "cmd_delay_ms": _prop("number", "its applied delay (ms)"),
 }
 """The ``extra`` entries of the emulator's drone telemetry
 (:meth:`drone_emulator.drone.Drone.telemetry`)."""
@@ -847,7 +851,7 @@ class Recorder:
             self._thread = None
         with self._lock:
             try:
-                self._writer.finish()
+                self._writer.finish()  # type: ignore[no-untyped-call]
                 self._file.flush()
                 if self.fsync:
                     os.fsync(self._file.fileno())
@@ -934,7 +938,7 @@ class Recorder:
         try:
             with self._lock:
                 n = self.written
-                self._writer.flush()  # finalises the chunk and flushes the stream
+                self._writer.flush()  # type: ignore[no-untyped-call]  # finalises the chunk
                 if self.fsync:
                     os.fsync(self._file.fileno())
             self.messages_flushed = n
@@ -971,7 +975,7 @@ class Recorder:
 
 
 # ---------------------------------------------------------------------- reading
-def _records(path: str | Path, strict: bool) -> Iterator[object]:
+def _records(path: str | Path, strict: bool) -> Generator[object, None, None]:
     with open(path, "rb") as f:
         reader = StreamReader(f, validate_crcs=True, record_size_limit=1 << 30)
         it = reader.records

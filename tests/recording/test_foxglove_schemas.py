@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from flight_fixture import DRONE, channels_of
 from foxglove_jsonschema import (
     FoxgloveSchemaError,
     check_message,
@@ -27,7 +28,6 @@ from foxglove_jsonschema import (
 )
 from mcap.reader import make_reader
 
-from experiments.vdaemon import Step, fly_daemon
 from groundstation.recording import (
     DRONE_LINK_KEYS,
     FRAME_TRANSFORM_JSON,
@@ -43,7 +43,6 @@ from protocol.link import LinkStats
 from protocol.messages import StationTelemetry
 from protocol.wire import CodecStats
 
-DRONE = "1"  # the emulator's default id (fly_daemon)
 TOPICS = {
     f"/mambo/{DRONE}/station": "mambo.StationSample",
     f"/mambo/{DRONE}/drone": "mambo.DroneSample",
@@ -55,26 +54,6 @@ TOPICS = {
 }
 
 
-@pytest.fixture(scope="module")
-def flight(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    path = tmp_path_factory.mktemp("foxglove") / "flight.mcap"
-    steps = [Step(0.5, "takeoff"), Step(3.0, "scenario", {"name": "paper"}), Step(6.0, "land"),
-             Step(6.5, "status"), Step(7.0, "goto", {"x": 99.0})]  # the last one is refused
-    res = fly_daemon(steps, 9.0, seed=2, station={"record": True, "record_path": str(path)})
-    assert res.stats["rc"] == 0 and not res.crashed
-    return path
-
-
-def _channels(path: Path) -> dict[str, tuple[str, str, str, bytes]]:
-    """topic -> (message encoding, schema name, schema encoding, schema data)."""
-    with open(path, "rb") as f:
-        summary = make_reader(f).get_summary()
-    assert summary is not None
-    out = {}
-    for ch in summary.channels.values():
-        s = summary.schemas[ch.schema_id]
-        out[ch.topic] = (ch.message_encoding, s.name, s.encoding, s.data)
-    return out
 
 
 # ------------------------------------------------------------------------------------------
@@ -151,7 +130,7 @@ def test_the_old_inferred_schema_of_an_idle_sample_is_what_foxglove_rejected() -
 
 
 def test_every_channel_of_a_real_recording_passes_foxglove_parser(flight: Path) -> None:
-    channels = _channels(flight)
+    channels = channels_of(flight)
     assert {t: c[1] for t, c in channels.items()} == TOPICS
     for topic, (menc, name, senc, data) in channels.items():
         assert (menc, senc) == ("json", "jsonschema"), topic
@@ -165,7 +144,7 @@ def test_every_channel_of_a_real_recording_passes_foxglove_parser(flight: Path) 
 def test_every_message_matches_its_schema(flight: Path) -> None:
     """Each field is declared (so Foxglove's message paths know it), of its declared type
     (integers within uint32), never null; unknown values are absent instead."""
-    channels = _channels(flight)
+    channels = channels_of(flight)
     dts = {t: parse_channel(*c) for t, c in channels.items()}
     counts: dict[str, int] = defaultdict(int)
     violations: list[str] = []
@@ -187,7 +166,7 @@ def test_every_message_matches_its_schema(flight: Path) -> None:
 
 
 def test_pose_channels_carry_the_official_schemas_and_the_measured_pose(flight: Path) -> None:
-    channels = _channels(flight)
+    channels = channels_of(flight)
     assert json.loads(channels[f"/mambo/{DRONE}/pose"][3]) == json.loads(POSE_IN_FRAME_JSON)
     assert json.loads(channels[f"/mambo/{DRONE}/pose_ref"][3]) == json.loads(POSE_IN_FRAME_JSON)
     assert json.loads(channels[f"/mambo/{DRONE}/tf"][3]) == json.loads(FRAME_TRANSFORM_JSON)
