@@ -380,6 +380,11 @@ class RuntimeSection(Settings):
     command_key: Literal["cmd", "link/cmd"] = "cmd"
     """Which command key to subscribe: ``cmd`` (straight from the ground station) or
     ``link/cmd`` (after a ``protocol`` relay process emulating the link)."""
+    command_udp: str = "auto"
+    """The station's UDP command port (``host:port``), where this drone says hello and
+    from which it receives its commands as datagrams (:mod:`protocol.command_udp`);
+    ``"auto"``: the host of the first ``connect`` endpoint, its port + 1 (none when there is
+    no connect endpoint); ``""``: commands over zenoh only."""
     clock_offset: Annotated[Seconds, Field(ge=-1e6, le=1e6)] = 0.0
     """Offset of the emulated drone clock from the process clock (s)."""
     clock_drift: Annotated[Ratio, Field(ge=-0.01, le=0.01)] = 0.0

@@ -302,6 +302,9 @@ class Drone:
             "zdot_est": e.s[5], "u_coll": self.u_prev[0] + self.nominal.m * self.nominal.g,
             "saturated": self.inner.n_saturated,
         }
+        f = self.jitter.in_force
+        if f is not None:  # the command in force: seq, its send time (station clock), apply time
+            extra.update(cmd_seq=f[0], cmd_t_send=f[1], cmd_t_apply=f[2], cmd_delay_ms=round(f[3], 3))
         return DroneTelemetry(
             t=self.drone_time(now), mode=m.mode, x=s[0], y=s[1], z=s[2], phi=s[3], theta=s[4],
             psi=s[5], z_est=e.s[0], phi_est=e.s[1], theta_est=e.s[2], psi_est=e.psi,

@@ -27,6 +27,7 @@ import asyncio
 import contextlib
 import logging
 import signal
+from collections import deque
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -66,6 +67,8 @@ class RuntimeStats:
     max_late_ms: float = 0.0
     mean_late_ms: float = 0.0
     commands_in: int = 0
+    commands_udp: int = 0
+    """Of commands_in, those that came as UDP datagrams (protocol.command_udp)."""
     operator_in: int = 0
     operator_rejected: int = 0
     telemetry_out: int = 0
@@ -102,6 +105,22 @@ class LateStats:
         return self.sum_late / self.n if self.n else 0.0
 
 
+def command_udp_target(setting: str, connect: tuple[str, ...] | list[str]) -> tuple[str, int] | None:
+    """The station's UDP command port from ``runtime.command_udp``: ``host:port``, ``"auto"``
+    (the host of the first connect endpoint, port + 1), or ``""`` (none: zenoh only)."""
+    from protocol.command_udp import endpoint_hostport, parse_hostport
+
+    if not setting:
+        return None
+    if setting != "auto":
+        return parse_hostport(setting, "runtime.command_udp")
+    for ep in connect:
+        hp = endpoint_hostport(ep)
+        if hp is not None:
+            return hp[0], hp[1] + 1
+    return None
+
+
 QUIET_LOG = 10.0
 """Seconds between two "no ground station / no commands" log lines of a waiting emulator."""
 
@@ -116,6 +135,8 @@ class EmulatorRuntime:
         self.key = key
         self.clock: Clock = clock if clock is not None else WallClock(spin=0.0)
         self._quiet_mark = (0, 0)
+        self.udp: object = None
+        """The DroneCommandSocket while running with UDP commands (protocol.command_udp)."""
         seed = config.seed if seed is None else seed
         root = np.random.default_rng(seed)
         r_drone, r_mocap = root.spawn(2)
@@ -176,8 +197,24 @@ class EmulatorRuntime:
                          natnet.data_port, natnet.up_axis, self.cfg.drone.id)
             except (ImportError, OSError, ValueError) as e:
                 log.error("NatNet server not started: %s", e)
-        log.info("drone %s running: cmd %s, telemetry %s, mocap %s, ctl %s", self.cfg.drone.id,
-                 cmd_key, ks.telemetry_drone, ks.mocap, drone_ctl_key(ks))
+        udp_in: deque[tuple[float, bytes]] = deque(maxlen=1024)
+        udp = None
+        station_udp = command_udp_target(rc.command_udp, rc.connect)
+        if station_udp is not None:
+            from protocol.command_udp import DroneCommandSocket
+
+            udp = DroneCommandSocket(self.cfg.drone.id, self.key, station_udp,
+                                     lambda data: udp_in.append((self.clock.now(), data)))
+            try:
+                await udp.open()
+            except OSError as e:
+                log.error("UDP command socket to %s:%d not opened (%s): commands over zenoh only",
+                          *station_udp, e)
+                udp = None
+        self.udp = udp
+        log.info("drone %s running: cmd %s%s, telemetry %s, mocap %s, ctl %s", self.cfg.drone.id,
+                 cmd_key, f" and udp via {station_udp[0]}:{station_udp[1]}" if udp else "",
+                 ks.telemetry_drone, ks.mocap, drone_ctl_key(ks))
         T = paper.T_s_i
         tel_every = max(1, round(1.0 / (rc.telemetry_rate * T)))
         clock = self.clock
@@ -203,6 +240,13 @@ class EmulatorRuntime:
                 for r in sub.drain():
                     st.commands_in += 1
                     d.receive_command(max(0.0, min(t, r.t_rx - t0)), r.payload)
+                while udp_in:
+                    t_rx, payload = udp_in.popleft()
+                    st.commands_in += 1
+                    st.commands_udp += 1
+                    d.receive_command(max(0.0, min(t, t_rx - t0)), payload)
+                if udp is not None:
+                    udp.tick(t)
                 try:
                     d.tick(t)
                 except Exception as e:  # noqa: BLE001 - a bug must be loud but not fatal
@@ -227,6 +271,8 @@ class EmulatorRuntime:
             st.overruns, st.skipped_ticks = lat.overruns, lat.skipped
             st.max_late_ms = lat.max_late * 1e3
             st.mean_late_ms = lat.mean_late * 1e3
+            if udp is not None:
+                udp.close()
             for closer in (sub.close, qbl.close, token.undeclare, pub_tel.undeclare,
                            pub_moc.undeclare, session.close):
                 with contextlib.suppress(Exception):

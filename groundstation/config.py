@@ -50,6 +50,13 @@ from protocol.ids import DroneId, HexKey
 DEFAULT_LISTEN: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
 """Default zenoh listen endpoint of ``groundstation run``: the CLI and user scripts connect here."""
 
+def _redundancy(v: object) -> int | str:
+    """``redundancy``: an int in 0..8 or "auto"."""
+    if v == "auto" or (type(v) is int and 0 <= v <= 8):
+        return v
+    raise ValueError("not a redundancy")
+
+
 MocapBackend = Literal["zenoh", "natnet"]
 FspModel = Literal["double_integrator", "inner_loop"]
 MOCAP_BACKENDS: tuple[str, ...] = get_args(MocapBackend)
@@ -126,6 +133,12 @@ class DroneConfig(Settings):
     """Constant delay tau = n_tau * T_s^o enforced by the drone's jitter buffer (Sec. III);
     must match the drone (the emulator's default tau = 0.12 s is n_tau = 4, the paper's
     first delay case)."""
+    redundancy: Annotated[int | str, BeforeValidator(_redundancy), Expect("0..8 past commands per packet or \"auto\"")] = "auto"
+    """Past commands repeated in each command packet (RFC 2198 style, +6-7 B each: 28 B
+    with none, 42 B with 2), so that one lost packet costs nothing. ``"auto"``: 2 until the
+    drone reports its loss, then the smallest k with p^(k+1) <= 1e-3 for the measured loss
+    rate p, from 1 to min(n_tau, 4) (only copies that still arrive before their play-out
+    time help)."""
     fsp: bool | None = None
     """Filtered Smith predictor on/off; default: on when n_tau > 0."""
     alpha: Annotated[float, Field(gt=0.0, lt=1.0), Expect("a filter pole")] | None = None
@@ -239,6 +252,11 @@ class StationConfig(Settings):
     """Write every telemetry sample to MCAP (groundstation.recording)."""
     record_path: str = "recordings/groundstation-%Y%m%dT%H%M%S.mcap"
     """MCAP path; strftime patterns expanded at start."""
+    command_udp: str = "auto"
+    """UDP port (``host:port``) the commands go out of as datagrams to the drones that said
+    hello there (:mod:`protocol.command_udp`); ``"auto"``: the host of the first ``listen``
+    endpoint, its port + 1 (7448 by default); ``""``: commands over zenoh only. A drone
+    without a fresh hello gets its commands over zenoh."""
     scenario_dir: str = ""
     """Directory of the scenario files an operator may name (``groundstation scenario NAME``
     plays ``NAME.toml`` / ``NAME.csv`` from here; relative to the config file). Empty: only

@@ -123,6 +123,23 @@ def use_json_logs() -> None:
 # ------------------------------------------------------------------------------------------
 
 
+def command_udp_address(cfg: StationConfig) -> tuple[str, int] | None:
+    """Where the command datagrams go out from: ``station.command_udp`` ("auto": the host of
+    the first listen endpoint, its port + 1), or None (zenoh only)."""
+    from protocol.command_udp import endpoint_hostport, parse_hostport
+
+    v = cfg.command_udp
+    if not v:
+        return None
+    if v != "auto":
+        return parse_hostport(v, "station.command_udp")
+    for ep in cfg.listen:
+        hp = endpoint_hostport(ep)
+        if hp is not None:
+            return hp[0], hp[1] + 1
+    return None
+
+
 def level_of(ev: Event) -> int:
     """The log level of an event, by type (and, for mode and tier changes, by what they mean)."""
     if isinstance(ev, InternalError):
@@ -170,9 +187,11 @@ class Daemon:
         self.cfg = cfg
         self.prefix = prefix
         self.clock: Clock = clock if clock is not None else WallClock(cfg.spin, cfg.spin_yield)
+        self._keys = {did: resolve_key(d, create=True) for did, d in cfg.drones.items()}
         self.transport: StationTransport = (
             transport if transport is not None
-            else ZenohStationTransport(listen=cfg.listen, connect=cfg.connect, prefix=prefix)
+            else ZenohStationTransport(listen=cfg.listen, connect=cfg.connect, prefix=prefix,
+                                       command_udp=command_udp_address(cfg), keys=self._keys)
         )
         self.handle_signals = handle_signals
         self.pacer = Pacer(cfg.period, self.clock)
@@ -193,7 +212,7 @@ class Daemon:
         nodes = []
         for did, dcfg in cfg.drones.items():
             nodes.append(StationNode(
-                dcfg, resolve_key(dcfg, create=True), self.design, cfg.health, period=cfg.period,
+                dcfg, self._keys[did], self.design, cfg.health, period=cfg.period,
                 initial_seq=seq0, t0=self.started, telemetry_every=cfg.telemetry_every,
                 record=bool(cfg.record),
             ))
@@ -221,9 +240,15 @@ class Daemon:
         self.core.land_all(now)
         log_event(logging.INFO, "shutdown", reason=reason, landing=True, timeout_s=self.cfg.shutdown_timeout)
 
-    def _open(self) -> None:
+    async def _open(self) -> None:
         zenoh_mocap = [did for did, n in self.nodes.items() if n.config.mocap == "zenoh"]
-        self.transport.open(list(self.nodes), zenoh_mocap)
+        await self.transport.open(list(self.nodes), zenoh_mocap)
+        udp = getattr(self.transport, "udp", None)
+        if udp is not None:
+            log_event(logging.INFO, "command_udp", local=f"{udp.local[0]}:{udp.local[1]}")
+        elif getattr(self.transport, "udp_error", ""):
+            log_event(logging.WARNING, "command_udp_unavailable", error=self.transport.udp_error,  # type: ignore[attr-defined]
+                      fallback="zenoh")
         if self.cfg.record:
             self._open_recorder()
 
@@ -274,7 +299,7 @@ class Daemon:
 
     async def run(self) -> int:
         loop = asyncio.get_running_loop()
-        self._open()
+        await self._open()
         if self.handle_signals:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 try:
@@ -423,6 +448,8 @@ class Daemon:
             extra["uptime_s"] = round(now - self.started, 1)
             extra["recording"] = self.recorder is not None
             extra["publish_errors"] = self.publish_errors[node.id]
+            extra["command_path"] = self.transport.command_path(node.id)
+            extra["redundancy"] = node.station.codec.history
         return node.apply_request(now, req, scenario=scenario, stopping=self.stopping, status_extra=extra)
 
 

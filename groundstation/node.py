@@ -49,6 +49,23 @@ from protocol.messages import (
 from protocol.vocab import Op
 from protocol.wire import decode_message, encode_message
 
+AUTO_START = 2
+"""Redundancy of ``"auto"`` before the drone has reported any loss (42 B packets)."""
+
+
+def auto_redundancy(loss: float, n_tau: int) -> int:
+    """Past commands per packet for a measured loss rate: the smallest k with
+    loss^(k+1) <= 1e-3 (a command is lost only when its packet and the k after it are),
+    between 1 and min(n_tau, 4) (later copies arrive after the command's play-out time)."""
+    hi = max(1, min(4, n_tau))
+    if loss <= 0.0:
+        return 1
+    if loss >= 1.0:
+        return hi
+    k = math.ceil(math.log(1e-3) / math.log(loss)) - 1
+    return max(1, min(hi, k))
+
+
 BAD_INPUT_INTERVAL = 5.0
 """Seconds between two BadInput events of the same kind for one drone (counts in between)."""
 
@@ -122,8 +139,10 @@ class StationNode:
     fsp : "auto" | FSPDesign | (FSPDesign, FSPDesign) | None
         As :class:`DroneStation`.
     initial_seq, t0 : as :class:`DroneStation`.
-    redundancy : int
-        Past commands repeated in each packet (:class:`protocol.messages.CommandCodec`).
+    redundancy : int, optional
+        Past commands repeated in each packet (:class:`protocol.auth.CommandCodec`); default:
+        the config's ``redundancy`` (``"auto"``: adapted to the loss the drone reports,
+        :func:`auto_redundancy`).
     telemetry_every : int
         Encode the station telemetry every this many ticks (1 = every tick, 0 = never).
     record : bool
@@ -141,12 +160,17 @@ class StationNode:
         fsp: Any = "auto",
         initial_seq: int = 0,
         t0: float = 0.0,
-        redundancy: int = 0,
+        redundancy: int | None = None,
         telemetry_every: int = 1,
         record: bool = False,
     ) -> None:
         self.id = config.id
         self.config = config
+        if redundancy is None:
+            self.auto_redundancy = config.redundancy == "auto"
+            redundancy = AUTO_START if self.auto_redundancy else int(config.redundancy)
+        else:
+            self.auto_redundancy = False
         self.station = DroneStation(
             config, CommandCodec(config.id, key, redundancy), design, fsp, initial_seq=initial_seq, t0=t0
         )
@@ -304,6 +328,8 @@ class StationNode:
         data, tel = st.tick(now, late=late)
         every = self.telemetry_every
         payload = encode_message(tel) if every and st.ticks % every == 0 else None
+        if self.auto_redundancy and self.health.loss_rate is not None:
+            st.codec.history = auto_redundancy(self.health.loss_rate, self.config.n_tau)
         if self.record:
             self._records.append(Record(f"/mambo/{self.id}/station", now, station_line(self.id, tel)))
         events = self._events

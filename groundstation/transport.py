@@ -56,7 +56,7 @@ def forwarded_key(ks: KeySpace) -> str:
 
 
 class StationTransport(Protocol):
-    def open(self, drones: Iterable[str], zenoh_mocap: Iterable[str]) -> None:
+    async def open(self, drones: Iterable[str], zenoh_mocap: Iterable[str]) -> None:
         """Start serving ``drones``; subscribe to mocap on the network for ``zenoh_mocap``."""
         ...
 
@@ -69,6 +69,10 @@ class StationTransport(Protocol):
     def put_telemetry(self, drone: str, data: bytes) -> None: ...
 
     def forward_telemetry(self, drone: str, data: bytes) -> None: ...
+
+    def command_path(self, drone: str) -> str:
+        """How this drone's commands travel now (for status)."""
+        ...
 
     async def next_query(self) -> Query | None:
         """The next operator query, or None once the transport is closed."""
@@ -103,19 +107,38 @@ class _ZenohQuery:
 class ZenohStationTransport:
     """The daemon's zenoh session: per drone a command publisher (best effort, express),
     telemetry publishers, bounded subscribers for mocap and drone telemetry, a liveliness
-    token; one queryable ``<prefix>/*/ctl`` for operator requests."""
+    token; one queryable ``<prefix>/*/ctl`` for operator requests. With ``command_udp``
+    (host, port) and the drones' keys, commands go as UDP datagrams to every drone that said
+    hello there (:mod:`protocol.command_udp`), over zenoh to the others."""
 
-    def __init__(self, *, listen: Iterable[str], connect: Iterable[str], prefix: str = "mambo") -> None:
+    def __init__(self, *, listen: Iterable[str], connect: Iterable[str], prefix: str = "mambo",
+                 command_udp: tuple[str, int] | None = None, keys: dict[str, bytes] | None = None) -> None:
         self.listen = tuple(listen)
         self.connect = tuple(connect)
         self.prefix = prefix
+        self.command_udp = command_udp
+        self.keys = dict(keys or {})
+        self.udp: Any = None
+        """The StationCommandSocket once open (None: zenoh only)."""
+        self.udp_error = ""
+        self.zenoh_commands: dict[str, int] = {}
         self.session: Any = None
         self._pubs: dict[tuple[str, str], Any] = {}
         self._subs: dict[tuple[str, str], Any] = {}
         self._tokens: list[Any] = []
         self._queryable: Any = None
 
-    def open(self, drones: Iterable[str], zenoh_mocap: Iterable[str]) -> None:
+    async def open(self, drones: Iterable[str], zenoh_mocap: Iterable[str]) -> None:
+        drones = list(drones)
+        if self.command_udp is not None:
+            from protocol.command_udp import StationCommandSocket
+
+            udp = StationCommandSocket({d: self.keys[d] for d in drones if d in self.keys})
+            try:
+                await udp.open(*self.command_udp)
+                self.udp = udp
+            except OSError as exc:  # e.g. the port is taken: commands over zenoh only
+                self.udp_error = f"{self.command_udp[0]}:{self.command_udp[1]}: {exc.strerror or exc}"
         from protocol.zenoh_transport import (
             AsyncQueryable,
             AsyncSubscriber,
@@ -152,7 +175,15 @@ class ZenohStationTransport:
         return self._drain(drone, "tel")
 
     def put_command(self, drone: str, data: bytes) -> None:
+        if self.udp is not None and self.udp.send(drone, data):
+            return
+        self.zenoh_commands[drone] = self.zenoh_commands.get(drone, 0) + 1
         self._pubs[drone, "cmd"].put(data)
+
+    def command_path(self, drone: str) -> str:
+        """``udp host:port`` while the drone's hellos are fresh, else ``zenoh``."""
+        addr = self.udp.target(drone) if self.udp is not None else None
+        return f"udp {addr[0]}:{addr[1]}" if addr else "zenoh"
 
     def put_telemetry(self, drone: str, data: bytes) -> None:
         self._pubs[drone, "tel"].put(data)
@@ -170,6 +201,8 @@ class ZenohStationTransport:
         return _ZenohQuery(q)
 
     def close(self) -> None:
+        if self.udp is not None:
+            self.udp.close()
         for sub in self._subs.values():
             sub.close()
         for obj in (*self._pubs.values(), *self._tokens):
@@ -227,7 +260,7 @@ class MemoryStationTransport:
         self._queries: asyncio.Queue[MemoryQuery | None] | None = None
         self.closed = False
 
-    def open(self, drones: Iterable[str], zenoh_mocap: Iterable[str]) -> None:
+    async def open(self, drones: Iterable[str], zenoh_mocap: Iterable[str]) -> None:
         for did in drones:
             self.mocap[did] = deque(maxlen=256)
             self.telemetry[did] = deque(maxlen=64)
@@ -261,6 +294,9 @@ class MemoryStationTransport:
         out = list(q)
         q.clear()
         return out
+
+    def command_path(self, drone: str) -> str:
+        return "memory"
 
     def put_command(self, drone: str, data: bytes) -> None:
         self.sent[drone].append(("cmd", data))

@@ -317,6 +317,10 @@ class JitterBuffer:
         self._pending: dict[int, tuple[Command, float]] = {}
         self._next: int | None = None
         self._sp = Setpoint(0.0, 0.0, None, -1, _NONE, -math.inf)
+        self.in_force: tuple[int, float, float, float] | None = None
+        """(seq, t_send on the sender's clock, drone-clock instant it took effect, applied
+        delay in ms on the buffer's clock estimate) of the command in force, None before
+        the first one: what lets an outsider check the constant delay."""
         self._ref: tuple[int, float] | None = None  # (seq, t_send) of the last command taken
         self._done: deque[int] = deque(maxlen=512)
         self._done_set: set[int] = set()
@@ -342,6 +346,7 @@ class JitterBuffer:
         if err > self.stats.tick_error_max:
             self.stats.tick_error_max = err
         delay_ms = (now - (t_send + self.clock.offset(t_send) - self.d_min)) * 1000.0
+        self.in_force = (seq, t_send, now, delay_ms)
         b = int(math.floor(delay_ms))
         self.stats.delay_hist[b] = self.stats.delay_hist.get(b, 0) + 1
 

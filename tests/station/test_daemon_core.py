@@ -4,6 +4,8 @@ test_daemon.py; in virtual time: test_daemon_virtual_time.py.)"""
 
 from __future__ import annotations
 
+import asyncio
+
 from groundstation.config import StationConfig
 from mambo import paper
 from protocol.auth import initial_seq
@@ -34,7 +36,7 @@ def test_daemon_isolates_a_failing_drone(monkeypatch, caplog, frame, fly):
         "a": {"key": KEY.hex()}, "b": {"key": KEY.hex()}}})
     tr = MemoryStationTransport()
     d = Daemon(cfg, transport=tr, clock=_FixedClock(100.0), handle_signals=False)
-    d._open()
+    asyncio.run(d._open())
     t = 100.0
     for node in d.nodes.values():
         fly(node.station, t=t, n=5)

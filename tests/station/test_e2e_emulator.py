@@ -138,6 +138,11 @@ def test_fly_takeoff_hover_goto_scenario_land(rig, tmp_path):
     d, s = rig.wait_for(lambda d, s: d["mode"] == "flight" and abs(d["z"] - 1.0) < 0.1 and s["mode"] == "flight",
                         40, "hover at 1 m")
     assert abs(d["x"]) < 0.3 and abs(d["y"]) < 0.3
+    # the commands travel as UDP datagrams (the drone said hello on the station's port)
+    r = rig.cli("status", "--json")
+    st = json.loads(r.stdout)["data"]
+    assert st["command_path"].startswith("udp 127.0.0.1:"), st
+    assert st["drone_bad_mac"] == 0 and st["drone_accepted"] > 50 and st["redundancy"] >= 1
     # go-to: refused outside the volume, accepted inside, followed
     r = rig.cli("goto", "--x", "3", "--y", "0")
     assert r.returncode == 1 and "outside the flight volume" in r.stderr
