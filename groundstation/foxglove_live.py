@@ -32,14 +32,13 @@ from groundstation.recording import (
     EVENTS_TOPIC,
     FoxgloveDerivation,
     clean,
+    drone_of,
     drone_topics,
     schema_for,
     time_base,
 )
 
 __all__ = ["FoxgloveLive"]
-
-_DRONE_OF = "/mambo/"
 
 
 class FoxgloveLive:
@@ -119,7 +118,7 @@ class FoxgloveLive:
             return
         try:
             topic = str(topic)
-            drone = self._drone_of(topic)
+            drone = drone_of(topic)
             if drone is not None and drone not in self._drones:
                 self._add_drone(drone)
             ch = self._channels.get(topic)
@@ -180,13 +179,6 @@ class FoxgloveLive:
         return ch is not None and ch.has_sinks()
 
     # -- internals ---------------------------------------------------------------------------
-
-    @staticmethod
-    def _drone_of(topic: str) -> str | None:
-        if not topic.startswith(_DRONE_OF) or topic == EVENTS_TOPIC:
-            return None
-        parts = topic.split("/")
-        return parts[2] if len(parts) == 4 and parts[2] else None
 
     def _add_drone(self, drone: str) -> None:
         self._drones.add(drone)

@@ -88,6 +88,7 @@ __all__ = [
     "builtin_schema",
     "clean",
     "drone_frame",
+    "drone_of",
     "drone_topics",
     "encode_json",
     "infer_schema",
@@ -115,6 +116,12 @@ _DRONE_TOPIC = re.compile(r"^/mambo/([A-Za-z0-9_-]{1,32})/(station|drone|mocap|p
 def drone_topics(drone: str) -> list[str]:
     """Every topic of one drone: the recorded ones, then the derived Foxglove channels."""
     return [f"/mambo/{drone}/{k}" for k in (*RECORDED_KINDS, *DERIVED_KINDS)]
+
+
+def drone_of(topic: str) -> str | None:
+    """The drone id of one of a drone's topics (:func:`drone_topics`), else None."""
+    m = _DRONE_TOPIC.match(topic)
+    return m.group(1) if m else None
 
 
 def drone_frame(drone: str) -> str:
@@ -882,7 +889,8 @@ class Recorder:
             "queue_high_water": self.queue_high_water,
             "write_errors": self.write_errors,
             "clock_offset_ns": self.clock_offset_ns,
-            "fields_not_in_schema": {k: sorted(v) for k, v in self.fields_not_in_schema.items()},
+            # copied first: the writer thread may add topics meanwhile
+            "fields_not_in_schema": {k: sorted(v) for k, v in dict(self.fields_not_in_schema).items()},
         }
 
     # ------------------------------------------------------------------ internals

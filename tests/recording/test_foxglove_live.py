@@ -146,8 +146,10 @@ def test_nothing_is_serialised_without_a_client_and_bad_input_never_raises() -> 
         live.write("/mambo/7/mocap", "soon", _mocap(0))  # type: ignore[arg-type]
         live.write("/other", 1.0, {"obj": object(), "v": [1, 2]})  # new topic, inferred schema
         live.write("/mambo/8/mocap", 1.0, _mocap(1))  # a drone seen later gets its channels
+        live.write("/mambo/status/text", 1.0, {"v": 1.0})  # not a drone topic: no drone "status"
         st = live.stats()
     assert st["published"] == 0 and st["unsubscribed"] >= 50 and st["rejected"] == 2
     assert st["errors"] == 0
     assert set(drone_topics("8")) <= set(live.topics) and "/other" in live.topics
+    assert "/mambo/status/pose" not in live.topics and "/mambo/status/text" in live.topics
     live.write("/mambo/7/station", 1.0, _station(1))  # after close: ignored
