@@ -1,7 +1,9 @@
 """``drone-emulator`` command line.
 
     drone-emulator run [--config FILE] [--id ID] [--listen EP] [--connect EP] [--seed N]
-                       [--duration S] [--natnet PORT] [--log-level L]
+                       [--duration S] [--natnet PORT [--natnet-bind ADDR]
+                       [--natnet-multicast [GROUP]] [--natnet-version 3.0|4.1]
+                       [--natnet-up y|z]] [--log-level L]
     drone-emulator check [--config FILE]      validate a configuration and print it
 
 The authentication key comes from ``drone.key`` / ``drone.key_file`` of the config, else the
@@ -78,7 +80,18 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--duration", type=float, help="stop after this many seconds")
     r.add_argument("--log-level", default=argparse.SUPPRESS, help="logging level")
     r.add_argument("--natnet", type=int, metavar="PORT",
-                   help="also serve the mocap frames as an OptiTrack NatNet server on PORT")
+                   help="also serve the mocap frames as an OptiTrack NatNet server on PORT "
+                        "(command port; Motive's is 1510)")
+    r.add_argument("--natnet-bind", metavar="ADDR", default="127.0.0.1",
+                   help="NatNet server address (Motive's Local Interface; default 127.0.0.1)")
+    r.add_argument("--natnet-multicast", nargs="?", const="239.255.42.99", metavar="GROUP",
+                   help="stream NatNet frames by multicast to GROUP (default 239.255.42.99, "
+                        "data port 1511) instead of unicast to each client")
+    r.add_argument("--natnet-version", choices=["3.0", "4.1"], default="3.0",
+                   help="NatNet stream version (frame layout) announced (default 3.0)")
+    r.add_argument("--natnet-up", choices=["y", "z"], default="z",
+                   help="up axis of the NatNet stream: z = project frame (default), "
+                        "y = Motive's default")
     c = sub.add_parser("check", help="validate a configuration and print it as JSON")
     c.add_argument("--config", type=Path)
     return p
@@ -97,7 +110,11 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         key = resolve_key(cfg)
         from drone_emulator.runtime import EmulatorRuntime
-        rt = EmulatorRuntime(cfg, key, natnet=args.natnet)
+        natnet_options = {"bind": args.natnet_bind, "version": args.natnet_version,
+                          "up": args.natnet_up}
+        if args.natnet_multicast:
+            natnet_options["multicast"] = args.natnet_multicast
+        rt = EmulatorRuntime(cfg, key, natnet=args.natnet, natnet_options=natnet_options)
         stats = asyncio.run(rt.run(args.duration))
         print(json.dumps({"ticks": stats.ticks, "overruns": stats.overruns,
                           "skipped_ticks": stats.skipped_ticks,
