@@ -1,23 +1,31 @@
 """OptiTrack NatNet mocap ingest through libmotioncapture (the ``motioncapture`` package).
 
-``NatNetSource`` runs the library's client (backend ``"optitrack"``; NatNet over UDP,
-unicast or multicast as the server announces) on its own thread and hands frames to the
-asyncio daemon thread-safely (``loop.call_soon_threadsafe(on_frame, frame)``) and/or via
-:meth:`NatNetSource.latest`. Frames are in the project conventions: world z up, quaternion
-``(w, x, y, z)``; the library already reorders NatNet's ``(qx, qy, qz, qw)`` into an Eigen
-quaternion, and ``up_axis="y"`` converts a default (y up) Motive stream to z up:
-``(x, y, z)_ours = (x, -z, y)_motive`` for positions and the quaternion vector part.
+``NatNetSource`` runs the library's client (backend ``"optitrack"``; NatNet 2.x-4.1 over
+UDP, unicast or multicast as the server announces) on its own thread and hands frames to
+the asyncio daemon thread-safely (``loop.call_soon_threadsafe(on_frame, frame)``) and/or
+via :meth:`NatNetSource.latest`. Frames are in the project conventions: world z up,
+quaternion ``(w, x, y, z)``; the library already reorders NatNet's ``(qx, qy, qz, qw)``
+into an Eigen quaternion, and ``up_axis="y"`` converts a default (y up) Motive stream to z
+up: ``(x, y, z)_ours = (x, -z, y)_motive`` for positions and the quaternion vector part.
 
 Facts about the installed client (motioncapture 1.1, checked by experiment and against
 libmotioncapture ``src/optitrack.cpp`` / ``src/python_bindings.cpp``):
 
 * the backend name is ``"optitrack"`` (``"natnet"`` raises "Unknown motion capture type!");
-  options ``hostname`` (an IP address, not a host name), ``interface_ip`` (multicast
-  interface, default ``0.0.0.0``) and ``port_command`` (default 1510);
-* it sends ``NAT_CONNECT`` and ``NAT_REQUEST_MODELDEF`` to the command port, reads the
-  NatNet version and data port from the SERVERINFO reply and then binds ``0.0.0.0:<data
-  port>``; it parses NatNet 2.x-4.1 frames and reports only bodies flagged as tracked;
-* ``connect`` keeps the GIL while it blocks on those replies, with no timeout; a silent
+  options ``hostname`` (an IP address, not a host name), ``interface_ip`` (the interface on
+  which it joins the multicast group) and ``port_command`` (default 1510);
+* it sends ``NAT_CONNECT`` and ``NAT_REQUEST_MODELDEF`` from a temporary socket, reads the
+  NatNet version, data port and multicast group from the SERVERINFO reply and then binds
+  its data socket to ``0.0.0.0:<data port>`` -- hard-coded, ``interface_ip`` only selects
+  the multicast membership -- and joins the group if the server multicasts; it parses
+  NatNet 2.x-4.1 frames and reports only bodies flagged as tracked;
+* it never sends keepalives and, in unicast, listens only on that data port, whereas a
+  NatNet 4.x server (Motive 3.x, as OptiTrack's own SDK client shows, and the emulator)
+  sends unicast frames to the address the client's requests come from. So in unicast this
+  module subscribes itself: a socket bound to ``interface_ip`` sends ``NAT_CONNECT`` and
+  keepalives, receives the frames and relays them to the library's data socket on
+  loopback;
+* ``connect`` keeps the GIL while it blocks on the replies, with no timeout; a silent
   server would freeze the whole process. So this module first probes the server from
   Python with a timeout and only then calls ``connect``;
 * ``waitForNextFrame`` releases the GIL (fine on a thread) but has no timeout; ``close``
@@ -37,14 +45,25 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
-__all__ = ["NatNetFrame", "NatNetSource", "NatNetError", "probe_server", "ServerInfo"]
+__all__ = [
+    "NatNetFrame",
+    "NatNetSource",
+    "NatNetError",
+    "probe_server",
+    "ServerInfo",
+    "local_address_for",
+]
 
 NAT_CONNECT = 0
 NAT_SERVERINFO = 1
 NAT_REQUEST_MODELDEF = 4
 NAT_MODELDEF = 5
+NAT_FRAMEOFDATA = 7
 NAT_DISCONNECT = 9
+NAT_KEEPALIVE = 10
+CLIENT_NATNET_VERSION = (4, 1, 0, 0)  # what libmotioncapture 1.1 parses, sent in NAT_CONNECT
 
 
 class NatNetError(RuntimeError):
@@ -75,6 +94,25 @@ class ServerInfo:
     multicast: bool
     multicast_group: str
     rigid_bodies: dict[str, int]  # name -> id (from the model definitions)
+
+
+def connect_packet(version: tuple[int, int, int, int] = CLIENT_NATNET_VERSION) -> bytes:
+    """``NAT_CONNECT`` as OptiTrack's NatNet 4.x client sends it: ``"Ping"``, zeros, the
+    client's NatNet version at payload bytes 265..268, a NUL (271 payload bytes)."""
+    payload = bytearray(271)
+    payload[0:4] = b"Ping"
+    payload[265:269] = bytes(version)
+    return struct.pack("<HH", NAT_CONNECT, len(payload)) + bytes(payload)
+
+
+def local_address_for(hostname: str, port: int = 1510) -> str:
+    """The local IPv4 address the OS would use to reach ``hostname`` (no packet is sent)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.connect((hostname, int(port)))
+        except OSError as e:
+            raise NatNetError(f"no route to NatNet server {hostname} ({e})") from None
+        return str(s.getsockname()[0])
 
 
 def _rigid_body_names(pkt: bytes, major: int, minor: int) -> dict[str, int]:
@@ -118,14 +156,29 @@ def _rigid_body_names(pkt: bytes, major: int, minor: int) -> dict[str, int]:
     return out
 
 
+def _parse_server_info(info: bytes) -> tuple[str, tuple[int, int, int, int], int, bool, str]:
+    name = info[4:260].split(b"\0", 1)[0].decode(errors="replace")
+    v = info[264:268]
+    data_port, multicast = struct.unpack_from("<H?", info, 276)
+    group = ".".join(str(b) for b in info[279:283])
+    return name, (v[0], v[1], v[2], v[3]), int(data_port), bool(multicast), group
+
+
 def probe_server(
-    hostname: str, command_port: int = 1510, timeout: float = 1.0, *, disconnect: bool = True
+    hostname: str,
+    command_port: int = 1510,
+    timeout: float = 1.0,
+    *,
+    disconnect: bool = True,
+    interface_ip: str = "",
 ) -> ServerInfo:
-    """Ask a NatNet server for SERVERINFO and model definitions, with a timeout.
+    """Ask a NatNet server for SERVERINFO and model definitions, with a timeout, from a
+    socket bound to ``interface_ip`` (empty: any).
 
     Raises :class:`NatNetError` if it does not answer in ``timeout`` seconds."""
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
+        s.bind((interface_ip, 0))
         s.settimeout(timeout)
         addr = (hostname, int(command_port))
         deadline = time.monotonic() + timeout
@@ -141,10 +194,7 @@ def probe_server(
                 ) from None
             if len(data) >= 283 and struct.unpack_from("<H", data)[0] == NAT_SERVERINFO:
                 info = data
-        name = info[4:260].split(b"\0", 1)[0].decode(errors="replace")
-        ver = tuple(info[264:268])
-        data_port, multicast = struct.unpack_from("<H?", info, 276)
-        group = ".".join(str(b) for b in info[279:283])
+        name, ver, data_port, multicast, group = _parse_server_info(info)
         bodies: dict[str, int] = {}
         s.sendto(struct.pack("<HH", NAT_REQUEST_MODELDEF, 0), addr)
         with contextlib.suppress(TimeoutError, OSError):
@@ -157,7 +207,7 @@ def probe_server(
         if disconnect:
             with contextlib.suppress(OSError):
                 s.sendto(struct.pack("<HH", NAT_DISCONNECT, 0), addr)
-        return ServerInfo(name, ver, int(data_port), bool(multicast), group, bodies)
+        return ServerInfo(name, ver, data_port, multicast, group, bodies)
     finally:
         s.close()
 
@@ -168,10 +218,19 @@ class NatNetSource:
 
     ``rigid_body`` is the streamed name, or its NatNet id (mapped to a name through the
     server's model definitions). ``timeout`` bounds the connection probe (s).
+    ``interface_ip`` is this station's address on the network to the server: the unicast
+    subscription socket is bound to it and the multicast group is joined on it; empty (the
+    default) = the address the OS routes to ``hostname`` from (``127.0.0.1`` for a server
+    on this host). ``keepalive`` is the unicast keepalive period (s).
     ``on_frame`` is called in ``loop`` (via ``call_soon_threadsafe``) for every frame;
     without it, poll :meth:`latest`. ``frame_factory`` builds frames from ``(seq, t, x, y,
-    z, qw, qx, qy, qz, valid)``, e.g. ``protocol.MocapFrame``. Counters: ``frames``, ``untracked`` (packets without
-    the body tracked), ``errors``, ``callback_errors``.
+    z, qw, qx, qy, qz, valid)``, e.g. ``protocol.MocapFrame``. Counters: ``frames``,
+    ``untracked`` (packets without the body tracked), ``errors``, ``callback_errors``,
+    ``relayed`` (unicast packets handed to the library).
+
+    In unicast, use one source per server in a process (the library's data sockets of
+    two sources share the data port and only one would get the relayed frames); with
+    several drones, stream by multicast.
     """
 
     def __init__(
@@ -181,15 +240,20 @@ class NatNetSource:
         *,
         timeout: float = 2.0,
         command_port: int = 1510,
-        interface_ip: str = "0.0.0.0",
+        interface_ip: str = "",
         up_axis: str = "z",
-        on_frame: Callable[[NatNetFrame], None] | None = None,
+        keepalive: float = 1.0,
+        on_frame: Callable[[Any], None] | None = None,
         loop: asyncio.AbstractEventLoop | None = None,
         clock: Callable[[], float] = time.monotonic,
-        frame_factory: Callable[..., object] = NatNetFrame,
+        frame_factory: Callable[..., Any] = NatNetFrame,
     ) -> None:
         if up_axis not in ("y", "z"):
             raise ValueError("up_axis must be 'y' or 'z'")
+        if interface_ip == "0.0.0.0":
+            raise ValueError("interface_ip must be this host's address (or empty for auto)")
+        if interface_ip:
+            socket.inet_aton(interface_ip)
         if on_frame is not None and loop is None:
             try:
                 loop = asyncio.get_running_loop()
@@ -201,33 +265,41 @@ class NatNetSource:
         self.command_port = int(command_port)
         self.interface_ip = interface_ip
         self.up_axis = up_axis
+        self.keepalive = float(keepalive)
         self.on_frame = on_frame
         self.loop = loop
         self._clock = clock
         self._make = frame_factory
         self.server: ServerInfo | None = None
         self.body_name: str | None = None
+        self.local_address: tuple[str, int] | None = None  # unicast subscription socket
         self.frames = 0
         self.untracked = 0
         self.errors = 0
         self.callback_errors = 0
+        self.relayed = 0
         self.last_error: str | None = None
-        self._latest: NatNetFrame | None = None
+        self._latest: Any = None
         self._cond = threading.Condition()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._mc = None
+        self._relay_thread: threading.Thread | None = None
+        self._sub_sock: socket.socket | None = None
+        self._mc: Any = None
 
     # ---------------------------------------------------------------- lifecycle
     def start(self) -> NatNetSource:
-        """Probe the server (bounded by ``timeout``), connect the library, start the thread.
-        Raises :class:`NatNetError` if the server does not answer or lacks the body."""
+        """Probe the server (bounded by ``timeout``), connect the library, subscribe (in
+        unicast) and start the threads. Raises :class:`NatNetError` if the server does not
+        answer or lacks the body."""
         if self._thread is not None:
             return self
         import motioncapture  # deferred: optional at import time
 
-        info = probe_server(self.hostname, self.command_port, self.timeout)
+        iface = self.interface_ip or local_address_for(self.hostname, self.command_port)
+        info = probe_server(self.hostname, self.command_port, self.timeout, interface_ip=iface)
         self.server = info
+        self.interface_ip = iface
         if isinstance(self.rigid_body, int):
             names = [n for n, i in info.rigid_bodies.items() if i == self.rigid_body]
             if not names:
@@ -249,19 +321,59 @@ class NatNetSource:
                 {
                     "hostname": self.hostname,
                     "port_command": str(self.command_port),
-                    "interface_ip": self.interface_ip,
+                    "interface_ip": iface,
                 },
             )
         except RuntimeError as e:
             raise NatNetError(f"motioncapture connect failed: {e}") from e
         self._stop.clear()
+        if not info.multicast:
+            try:
+                self._subscribe(iface)
+            except BaseException:
+                self._mc = None
+                raise
         self._thread = threading.Thread(target=self._run, name="natnet-source", daemon=True)
         self._thread.start()
         return self
 
+    def _subscribe(self, iface: str) -> None:
+        """Unicast: connect from a socket bound to ``iface`` and wait for SERVERINFO; the
+        relay thread then keeps the subscription alive and forwards the frames."""
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            s.bind((iface, 0))
+            server = (self.hostname, self.command_port)
+            deadline = time.monotonic() + self.timeout
+            s.sendto(connect_packet(), server)
+            while True:
+                s.settimeout(max(1e-3, deadline - time.monotonic()))
+                try:
+                    data, addr = s.recvfrom(65535)
+                except OSError as e:
+                    raise NatNetError(
+                        f"NatNet server {self.hostname}:{self.command_port} did not accept "
+                        f"the unicast subscription ({e})"
+                    ) from None
+                if addr[0] == self.hostname and data[:2] == struct.pack("<H", NAT_SERVERINFO):
+                    break
+        except BaseException:
+            s.close()
+            raise
+        self._sub_sock = s
+        self.local_address = (str(s.getsockname()[0]), int(s.getsockname()[1]))
+        self._relay_thread = threading.Thread(
+            target=self._relay, args=(s,), name="natnet-unicast", daemon=True
+        )
+        self._relay_thread.start()
+
     def close(self) -> None:
-        """Stop the receive thread and release the client (idempotent)."""
+        """Stop the threads, unsubscribe and release the client (idempotent)."""
         self._stop.set()
+        r = self._relay_thread
+        if r is not None:
+            r.join(timeout=2.0)
+            self._relay_thread = None
         t = self._thread
         if t is not None:
             port = self.server.data_port if self.server else None
@@ -282,15 +394,15 @@ class NatNetSource:
     def __enter__(self) -> NatNetSource:
         return self.start()
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()
 
     # ---------------------------------------------------------------- access
-    def latest(self):
+    def latest(self) -> Any:
         """The newest frame (or None before the first)."""
         return self._latest
 
-    def wait_frame(self, after_seq: int = -1, timeout: float | None = None) -> NatNetFrame | None:
+    def wait_frame(self, after_seq: int = -1, timeout: float | None = None) -> Any:
         """Block (not in the event loop!) until a frame with ``seq > after_seq`` arrives."""
         with self._cond:
             self._cond.wait_for(
@@ -299,20 +411,59 @@ class NatNetSource:
             f = self._latest
         return f if f is not None and f.seq > after_seq else None
 
-    def stats(self) -> dict:
+    def stats(self) -> dict[str, Any]:
+        info = self.server
         return {
             "frames": self.frames,
             "untracked": self.untracked,
             "errors": self.errors,
             "callback_errors": self.callback_errors,
+            "relayed": self.relayed,
             "last_error": self.last_error,
-            "natnet_version": ".".join(map(str, self.server.natnet_version))
-            if self.server
-            else None,
-            "data_port": self.server.data_port if self.server else None,
+            "natnet_version": ".".join(map(str, info.natnet_version)) if info else None,
+            "data_port": info.data_port if info else None,
+            "transport": None if info is None else "multicast" if info.multicast else "unicast",
+            "multicast_group": info.multicast_group if info and info.multicast else None,
+            "interface_ip": self.interface_ip or None,
         }
 
-    # ---------------------------------------------------------------- thread
+    # ---------------------------------------------------------------- threads
+    def _relay(self, sock: socket.socket) -> None:
+        """Unicast: keep the subscription alive and hand each frame to the library."""
+        assert self.server is not None
+        target = ("127.0.0.1", self.server.data_port)
+        server = (self.hostname, self.command_port)
+        keepalive = struct.pack("<HH", NAT_KEEPALIVE, 0)
+        frame_id = struct.pack("<H", NAT_FRAMEOFDATA)
+        sock.settimeout(min(0.2, self.keepalive))
+        next_keepalive = time.monotonic() + self.keepalive
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as out:
+            while not self._stop.is_set():
+                try:
+                    data, addr = sock.recvfrom(65535)
+                except TimeoutError:
+                    data, addr = b"", ("", 0)
+                except OSError as e:  # e.g. ICMP port unreachable while the server restarts
+                    self.last_error = repr(e)
+                    data, addr = b"", ("", 0)
+                    time.sleep(0.05)
+                if data[:2] == frame_id and addr[0] == self.hostname:
+                    try:
+                        out.sendto(data, target)
+                        self.relayed += 1
+                    except OSError as e:
+                        self.errors += 1
+                        self.last_error = repr(e)
+                now = time.monotonic()
+                if now >= next_keepalive:
+                    next_keepalive = now + self.keepalive
+                    with contextlib.suppress(OSError):
+                        sock.sendto(keepalive, server)
+            with contextlib.suppress(OSError):
+                sock.sendto(struct.pack("<HH", NAT_DISCONNECT, 0), server)
+        sock.close()
+        self._sub_sock = None
+
     def _run(self) -> None:
         mc = self._mc
         name = self.body_name
@@ -345,7 +496,7 @@ class NatNetSource:
                 self._latest = frame
                 self.frames += 1
                 self._cond.notify_all()
-            if self.on_frame is not None:
+            if self.on_frame is not None and self.loop is not None:
                 try:
                     self.loop.call_soon_threadsafe(self.on_frame, frame)
                 except RuntimeError:  # loop closed
