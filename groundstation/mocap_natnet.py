@@ -490,7 +490,12 @@ class NatNetSource:
             if self.up_axis == "y":
                 x, y, z = x, -z, y
                 qx, qy, qz = qx, -qz, qy
-            frame = self._make(seq, t, x, y, z, qw, qx, qy, qz, True)
+            try:
+                frame = self._make(seq, t, x, y, z, qw, qx, qy, qz, True)
+            except Exception as e:  # a bad pose for frame_factory: counted, loop goes on
+                self.errors += 1
+                self.last_error = repr(e)
+                continue
             seq += 1
             with self._cond:
                 self._latest = frame
