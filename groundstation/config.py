@@ -252,6 +252,12 @@ class StationConfig(Settings):
     """Write every telemetry sample to MCAP (groundstation.recording)."""
     record_path: str = "recordings/groundstation-%Y%m%dT%H%M%S.mcap"
     """MCAP path; strftime patterns expanded at start."""
+    foxglove_port: Annotated[int, Field(ge=0, le=65535)] = 0
+    """Serve live telemetry to Foxglove / Lichtblick on this WebSocket port
+    (:mod:`groundstation.foxglove_live`; the recording's channels); 0: off."""
+    foxglove_host: str = "127.0.0.1"
+    """Interface of the Foxglove server (viewers are not authenticated: loopback unless the
+    lab network is trusted)."""
     command_udp: str = "auto"
     """UDP port (``host:port``) the commands go out of as datagrams to the drones that said
     hello there (:mod:`protocol.command_udp`); ``"auto"``: the host of the first ``listen``

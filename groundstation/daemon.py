@@ -199,6 +199,8 @@ class Daemon:
         self.stop_time: float | None = None
         self._signals = 0
         self.recorder: Any = None
+        self.live: Any = None
+        self.wall_time = wall_time
         self.natnet: dict[str, Any] = {}
         self.publish_errors: dict[str, int] = {}
         if design is None:
@@ -214,7 +216,7 @@ class Daemon:
             nodes.append(StationNode(
                 dcfg, self._keys[did], self.design, cfg.health, period=cfg.period,
                 initial_seq=seq0, t0=self.started, telemetry_every=cfg.telemetry_every,
-                record=bool(cfg.record),
+                record=bool(cfg.record or cfg.foxglove_port),
             ))
             self.publish_errors[did] = 0
         self.core = StationCore(nodes, cfg.health)
@@ -251,6 +253,8 @@ class Daemon:
                       fallback="zenoh")
         if self.cfg.record:
             self._open_recorder()
+        if self.cfg.foxglove_port:
+            self._open_live()
 
     def _open_recorder(self) -> None:
         from pathlib import Path
@@ -259,8 +263,18 @@ class Daemon:
 
         path = Path(time.strftime(self.cfg.record_path))
         path.parent.mkdir(parents=True, exist_ok=True)
-        self.recorder = Recorder(path)
+        now = self.clock.now()  # log times in Unix time: wall minus the daemon's clock
+        self.recorder = Recorder(path, clock_offset=self.wall_time() - now, origin=now, drones=list(self.nodes))
         log_event(logging.INFO, "recording", path=str(path))
+
+    def _open_live(self) -> None:
+        from groundstation.foxglove_live import FoxgloveLive
+
+        now = self.clock.now()
+        cfg = self.cfg
+        self.live = FoxgloveLive(cfg.foxglove_port, host=cfg.foxglove_host, drones=list(self.nodes),
+                                 clock_offset=self.wall_time() - now, origin=now)
+        log_event(logging.INFO, "foxglove_live", url=f"ws://{cfg.foxglove_host}:{cfg.foxglove_port}")
 
     async def _start_natnet(self, node: StationNode) -> None:
         """Connect the NatNet source (blocking probe in a thread), retrying every 5 s."""
@@ -296,6 +310,9 @@ class Daemon:
         if self.recorder is not None:
             self.recorder.close()
             log_event(logging.INFO, "recording_closed", **scalars(self.recorder.stats()))
+        if self.live is not None:
+            self.live.close()
+            log_event(logging.INFO, "foxglove_live_closed", **scalars(self.live.stats()))
 
     async def run(self) -> int:
         loop = asyncio.get_running_loop()
@@ -366,7 +383,7 @@ class Daemon:
                 if node.on_telemetry_payload(s.t_rx, s.payload):
                     self._put(did, tr.forward_telemetry, s.payload)
         outs, loop_events = self.core.tick(now, late)
-        rec = self.recorder
+        rec, live = self.recorder, self.live
         for out in outs:
             if out.command is not None:
                 self._put(out.drone, tr.put_command, out.command)
@@ -375,6 +392,9 @@ class Daemon:
             if rec is not None:
                 for r in out.records:
                     rec.write(r.topic, r.t, r.data)
+            if live is not None:
+                for r in out.records:
+                    live.write(r.topic, r.t, r.data)
             self._log_events(out.events)
         self._log_events(loop_events)
         return outs
@@ -399,6 +419,8 @@ class Daemon:
                 log_event(level_of(ev), name, **fields)
             if rec is not None:
                 rec.write("/mambo/events", ev.t, {"event": name, **scalars(fields)})
+            if self.live is not None:
+                self.live.write("/mambo/events", ev.t, {"event": name, **scalars(fields)})
 
     # -- operator requests ------------------------------------------------------------------
 

@@ -66,6 +66,9 @@ def auto_redundancy(loss: float, n_tau: int) -> int:
     return max(1, min(hi, k))
 
 
+LOSS_WINDOW = 10.0
+"""Seconds of the drone's jitter-buffer counters that ``"auto"`` redundancy looks at."""
+
 BAD_INPUT_INTERVAL = 5.0
 """Seconds between two BadInput events of the same kind for one drone (counts in between)."""
 
@@ -184,6 +187,7 @@ class StationNode:
         self._records: list[Record] = []
         self._events: list[Event] = []
         self._rej: deque[tuple[float, float, float]] = deque()
+        self._loss: deque[tuple[float, float, float, float]] = deque()
 
     # -- counters ----------------------------------------------------------------------------
 
@@ -328,8 +332,10 @@ class StationNode:
         data, tel = st.tick(now, late=late)
         every = self.telemetry_every
         payload = encode_message(tel) if every and st.ticks % every == 0 else None
-        if self.auto_redundancy and self.health.loss_rate is not None:
-            st.codec.history = auto_redundancy(self.health.loss_rate, self.config.n_tau)
+        if self.auto_redundancy:
+            p = self._raw_loss(now)
+            if p is not None:
+                st.codec.history = auto_redundancy(p, self.config.n_tau)
         if self.record:
             self._records.append(Record(f"/mambo/{self.id}/station", now, station_line(self.id, tel)))
         events = self._events
@@ -350,6 +356,26 @@ class StationNode:
         ev = self._events
         self._events = []
         return ev
+
+    def _raw_loss(self, now: float) -> float | None:
+        """The link's packet loss before redundancy, over the last LOSS_WINDOW s, from the
+        drone's jitter-buffer counters: (lost + recovered) / (applied + recovered + lost)
+        (a recovered command is one whose own packet was lost). None until measurable."""
+        link = self.station.drone_link
+        vals = [link.get(f"jb_{k}") for k in ("applied", "recovered", "lost")]
+        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals):
+            return None
+        a, r, lo = (float(v) for v in vals)  # type: ignore[arg-type]
+        q = self._loss
+        if not q or q[-1][0] < now:
+            q.append((now, a, r, lo))
+        while len(q) > 2 and q[1][0] <= now - LOSS_WINDOW:
+            q.popleft()
+        da, dr, dl = (q[-1][i] - q[0][i] for i in (1, 2, 3))
+        total = da + dr + dl
+        if total < 50 or min(da, dr, dl) < 0:
+            return None
+        return (dl + dr) / total
 
     def _rejections(self, now: float) -> str:
         """A warning when the drone refused commands of ours over the last health window

@@ -19,13 +19,11 @@ import struct
 import time
 from typing import Any
 
-import pytest
+import websockets  # noqa: E402 - a declared test dependency
 from foxglove_jsonschema import check_message, parse_channel
 
 from groundstation.foxglove_live import FoxgloveLive
 from groundstation.recording import drone_topics
-
-websockets = pytest.importorskip("websockets")
 
 SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]  # what current viewers offer
 OFFSET = 1_750_000_000.0
