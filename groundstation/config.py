@@ -122,6 +122,10 @@ class DroneConfig(Settings):
     """NatNet command port of the server."""
     natnet_up: Literal["y", "z"] = "z"
     """Up axis of the NatNet stream: ``"z"`` (emulator, Motive z-up) or ``"y"`` (Motive default)."""
+    natnet_interface: str = ""
+    """Local address the NatNet client binds to and joins multicast on; empty: the address
+    the OS uses to reach ``natnet_host`` (never 0.0.0.0: frames from other sources and
+    networks are not accepted)."""
     rigid_body: str = ""
     """NatNet rigid-body name; empty = the drone id."""
     key: HexKey = ""

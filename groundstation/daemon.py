@@ -292,7 +292,7 @@ class Daemon:
         while not self.stopping:
             src = NatNetSource(
                 d.natnet_host, body, command_port=d.natnet_port, up_axis=d.natnet_up,
-                on_frame=on_frame, loop=loop,
+                on_frame=on_frame, loop=loop, interface_ip=d.natnet_interface,
             )
             try:
                 await loop.run_in_executor(None, src.start)

@@ -23,7 +23,7 @@ import traceback
 from collections import deque
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from groundstation.config import DroneConfig, HealthConfig
 from groundstation.events import (
@@ -36,7 +36,7 @@ from groundstation.events import (
 )
 from groundstation.health import Health
 from groundstation.references import Scenario
-from groundstation.station import DroneStation, drone_line, station_line
+from groundstation.station import DroneStation, FspChoice, drone_line, station_line
 from mambo.errors import AuthError, ConfigError, MamboError, ProtocolError, SafetyError
 from protocol.auth import CommandCodec, OperatorCodec
 from protocol.messages import (
@@ -47,6 +47,9 @@ from protocol.messages import (
     StationTelemetry,
 )
 from protocol.vocab import Op
+
+if TYPE_CHECKING:
+    from mambo.design.outer_lqr import OuterDesign
 from protocol.wire import decode_message, encode_message
 
 AUTO_START = 2
@@ -156,11 +159,11 @@ class StationNode:
         self,
         config: DroneConfig,
         key: bytes,
-        design: Any,
+        design: OuterDesign,
         health: HealthConfig,
         *,
         period: float,
-        fsp: Any = "auto",
+        fsp: FspChoice = "auto",
         initial_seq: int = 0,
         t0: float = 0.0,
         redundancy: int | None = None,

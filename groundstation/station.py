@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 from enum import StrEnum
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeAlias
 
 from groundstation.config import DroneConfig, fsp_params
 from groundstation.events import (
@@ -52,7 +52,7 @@ from groundstation.references import References, Scenario
 from mambo import paper
 from mambo.errors import ConfigError, ProtocolError, SafetyError
 from protocol.auth import CommandCodec, session_clock
-from protocol.messages import Command, DroneTelemetry, StationTelemetry
+from protocol.messages import Command, DroneTelemetry, MocapFrame, StationTelemetry
 from protocol.vocab import CommandFlags, DroneMode, StationMode
 
 
@@ -116,11 +116,20 @@ DRONE_FLYING_MODES = frozenset({DroneMode.FLIGHT})
 DRONE_GROUND_MODES = frozenset({DroneMode.IDLE, DroneMode.LANDED, DroneMode.CRASHED})
 """Drone modes (as the drone reports them) that end a landing."""
 NAN = math.nan
+if TYPE_CHECKING:
+    from mambo.design.inner_lqr import InnerDesign
+    from mambo.design.outer_lqr import OuterDesign
+    from mambo.design.smith_predictor import FSPDesign
+
+FspChoice: TypeAlias = "str | FSPDesign | tuple[FSPDesign, FSPDesign] | None"
+"""``"auto"`` (from the config), one design (x, mirrored for y), an (x, y) pair, or None."""
 
 
 def allowed(mode: StationMode, inp: StationInput) -> bool:
     """True when ``inp`` moves the station out of (or back into) ``mode``."""
     return (mode, inp) in TRANSITIONS
+
+
 COORD_ABS_MAX = 1000.0
 """Any go-to coordinate beyond this (m) is absurd (before the flight-volume check)."""
 
@@ -181,8 +190,8 @@ class DroneStation:
         self,
         config: DroneConfig,
         codec: CommandCodec,
-        design: Any | None = None,
-        fsp: Any = "auto",
+        design: OuterDesign | None = None,
+        fsp: FspChoice = "auto",
         *,
         initial_seq: int = 0,
         t0: float = 0.0,
@@ -199,6 +208,8 @@ class DroneStation:
             if fsp != "auto":
                 raise ValueError(f"fsp must be 'auto', an FSPDesign, a pair of them or None, got {fsp!r}")
             fsp = fsp_designs(config, float(getattr(design, "Ts", paper.T_s_o)))
+        fsp_x: FSPDesign | None
+        fsp_y: FSPDesign | None
         if isinstance(fsp, tuple):
             fsp_x, fsp_y = fsp
         else:
@@ -237,14 +248,14 @@ class DroneStation:
         self._link0: dict[str, float] = {}
         """The drone's link counters when the take-off started (what it did with our commands since)."""
         self._low_since: float | None = None
-        self._last_frame: Any = None
+        self._last_frame: object = None
         self.encode_errors = 0
         self.mocap_errors = 0
         """Frames whose ingest raised (counted as rejected-invalid; the first one is logged)."""
 
     # -- inputs ----------------------------------------------------------------------------
 
-    def on_mocap(self, now: float, frame: Any) -> bool:
+    def on_mocap(self, now: float, frame: MocapFrame) -> bool:
         """Ingest one mocap frame received at ``now``; True when accepted by the gate."""
         self._last_frame = frame
         try:
@@ -265,7 +276,7 @@ class DroneStation:
                 self.events.append(MocapIngestFailed(now, self.drone_id, f"{type(exc).__name__}: {exc}"[:200]))
             return False
 
-    def on_drone_telemetry(self, now: float, tel: Any) -> bool:
+    def on_drone_telemetry(self, now: float, tel: object) -> bool:
         """Ingest drone telemetry (a DroneTelemetry); False (counted) if unusable."""
         if not isinstance(tel, DroneTelemetry):
             self.drone_rejected += 1
@@ -485,7 +496,7 @@ class DroneStation:
         self.events = []
         return ev
 
-    def tick(self, now: float, frame: Any = None, *, late: float = 0.0) -> tuple[bytes | None, StationTelemetry]:
+    def tick(self, now: float, frame: MocapFrame | None = None, *, late: float = 0.0) -> tuple[bytes | None, StationTelemetry]:
         """One outer tick at ``now`` (s). ``frame``: newest mocap frame if not yet ingested
         with :meth:`on_mocap` (a frame already seen is ignored). ``late``: lateness of this
         tick (s), for telemetry. Returns (command bytes or None, station telemetry)."""
@@ -519,13 +530,13 @@ class DroneStation:
             else:  # level hover on stale mocap
                 out = self.loop.override(g.x, g.y, 0.0, 0.0, commit=False)
                 flags |= F.HOLD
-            data = self._encode(now, out.phi_r, out.theta_r, zr, int(flags))
+            data = self._encode(now, out.phi_r, out.theta_r, zr, flags)
             if data is not None:
                 self.loop.sent(out.phi_r, out.theta_r)
             self.out = out
         elif self.mode == StationMode.ESTOP:
             flags = F.ESTOP
-            data = self._encode(now, 0.0, 0.0, None, int(flags))
+            data = self._encode(now, 0.0, 0.0, None, flags)
             self.out = OuterOutput(0.0, 0.0, NAN, NAN)
         else:
             self.out = OuterOutput(NAN, NAN, NAN, NAN)
@@ -561,7 +572,7 @@ class DroneStation:
         )
         return data, tel
 
-    def _encode(self, now: float, phi: float, theta: float, zr: float | None, flags: int) -> bytes | None:
+    def _encode(self, now: float, phi: float, theta: float, zr: float | None, flags: CommandFlags) -> bytes | None:
         """Encode the next command; seq and counters advance only when it succeeds."""
         seq = (self.seq + 1) & 0xFFFFFFFF
         try:
@@ -636,7 +647,7 @@ class DroneStation:
         return refused >= 5 and self._since_takeoff("codec_accepted") == 0
 
 
-def fsp_designs(config: DroneConfig, Ts: float) -> tuple[Any, Any] | None:
+def fsp_designs(config: DroneConfig, Ts: float) -> tuple[FSPDesign, FSPDesign] | None:
     """The (x, y) filtered Smith predictor designs of a drone from its config, or None when
     off (:func:`groundstation.config.fsp_params` decides on/off and alpha).
 
@@ -661,7 +672,7 @@ def fsp_designs(config: DroneConfig, Ts: float) -> tuple[Any, Any] | None:
     return fx, for_y_channel(fx)
 
 
-def inner_design(attitude_weight_scale: float = 1.0) -> Any:
+def inner_design(attitude_weight_scale: float = 1.0) -> InnerDesign:
     """The drone's inner LQR as the station models it: ``design_inner(Q=diag(Q_i with
     Q_i(phi), Q_i(theta) times attitude_weight_scale), R=diag(R_i))``."""
     import numpy as np
