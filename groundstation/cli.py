@@ -11,6 +11,7 @@ import argparse
 import importlib
 import sys
 
+from mambo.cli_util import ArgumentParser, add_log_level, add_version
 from mambo.errors import MamboError
 
 #: subcommand -> (module, one-line help)
@@ -27,6 +28,16 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "design": ("groundstation.commands.design", "print every designed quantity (gains, poles, FSP)"),
 }
 LAB = "the lab (paper experiment, sweeps, demo) is `mambo-lab`: see `mambo-lab --help`"
+EPILOG = f"""examples:
+  groundstation run                          # the daemon, listening on tcp/127.0.0.1:7447
+  groundstation takeoff --drone 1            # then: goto, scenario paper, land
+  groundstation goto --drone 1 --x -0.5 --y 0.3
+  groundstation status --drone 1 --json
+  groundstation design --json                # every designed gain, pole and predictor
+
+'groundstation COMMAND --help' describes a command and its options.
+Exit codes: 0 done, 1 refused by the station, 2 bad arguments, 3 no ground station reachable.
+{LAB}"""
 
 
 def _chosen(argv: list[str]) -> str | None:
@@ -44,16 +55,18 @@ def _chosen(argv: list[str]) -> str | None:
 
 def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     """The parser; only the chosen subcommand's module is imported (the others are listed
-    with their one-line help), so ``groundstation estop`` pays for nothing else."""
-    parser = argparse.ArgumentParser(
+    with their one-line help), so ``groundstation estop`` pays for nothing else. Each module's
+    ``configure`` adds its options, description and examples."""
+    parser = ArgumentParser(
         prog="groundstation",
         description=(
-            "mambo-gs ground station: outer-loop LQR with integral action and feed-forward, "
+            "mambo-gs ground station: outer-loop LQR with integral action and feed-forward,\n"
             "filtered Smith predictor, over zenoh to Parrot Mambo-class drones."
         ),
-        epilog=LAB,
+        epilog=EPILOG,
     )
-    parser.add_argument("--log-level", default="INFO", help="logging level (default INFO)")
+    add_version(parser)
+    add_log_level(parser)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     chosen = _chosen(list(sys.argv[1:] if argv is None else argv))
     for name, (modname, help_) in SUBCOMMANDS.items():
@@ -68,6 +81,8 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Exit codes: 0 done, 1 refused / failed, 2 bad arguments (one line on stderr naming the
+    argument), 3 no ground station reachable (operator commands), 130 interrupted."""
     import logging
 
     if argv is None:
@@ -76,9 +91,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"groundstation: '{argv[0]}' moved: {LAB}", file=sys.stderr)
         return 2
     parser = build_parser(argv)
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # a usage error (its one line is printed), --help, --version
+        return exc.code if isinstance(exc.code, int) else 2 if exc.code else 0
     logging.basicConfig(
-        level=getattr(logging, str(args.log_level).upper(), logging.INFO),
+        level=getattr(logging, args.log_level, logging.INFO),
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
         stream=sys.stderr,
     )

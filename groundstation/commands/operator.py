@@ -17,7 +17,9 @@ from pathlib import Path
 from typing import Any
 
 from groundstation.config import DEFAULT_LISTEN, StationConfig, client_endpoints, load, resolve_key
+from mambo.cli_util import checked, endpoint, existing_file, float_in, positive_float
 from mambo.errors import ConfigError
+from protocol.ids import check_drone_id
 
 EXIT_OK, EXIT_REFUSED, EXIT_USAGE, EXIT_UNREACHABLE = 0, 1, 2, 3
 COORD_MAX = 1000.0
@@ -69,29 +71,99 @@ def seq_file(drone: str) -> Path:
     return kf.with_name(kf.stem + ".opseq")
 
 
+EXIT_CODES = """\
+exit codes: 0 accepted, 1 refused by the station (the reason on stderr), 2 bad arguments or
+unknown drone, 3 no ground station reachable / no reply within --timeout."""
+
+#: operator command -> (description, examples)
+HELP: dict[str, tuple[str, str]] = {
+    "takeoff": (
+        "Ask the running daemon to take off a drone to --z, then wait until the station\n"
+        "confirms it airborne (the drone's reported mode or mocap). Refused without fresh mocap,\n"
+        "outside the flight volume, or after a crash until 'groundstation reset'.",
+        "groundstation takeoff --drone 1\n"
+        "groundstation takeoff --drone 1 --z 0.8 --no-wait",
+    ),
+    "land": (
+        "Ask the running daemon to land a drone: it holds x, y and descends; returns once the\n"
+        "station accepted (follow it with 'groundstation status' or 'telemetry').",
+        "groundstation land --drone 1",
+    ),
+    "goto": (
+        "Send a go-to target (world frame, m) to a flying drone; a target outside the flight\n"
+        "volume is refused. Negative values are plain values: --x -0.5 (or --x=-0.5).",
+        "groundstation goto --drone 1 --x -0.5 --y 0.3\n"
+        "groundstation goto --drone 1 --x 0 --y 0 --z 1.2",
+    ),
+    "scenario": (
+        "Start a reference scenario on a flying drone: 'paper' (the steps of Sec. VI, 45 s), a\n"
+        "CSV/TOML file on this machine (its points travel in the request, at most 16), or the\n"
+        "name of a file in the station's scenario_dir.",
+        "groundstation scenario --drone 1 paper\n"
+        "groundstation scenario --drone 1 deploy/scenario-paper.toml",
+    ),
+    "estop": (
+        "Emergency stop: the station sends ESTOP and the drone cuts its motors at once (it\n"
+        "falls). Use 'land' unless that is what you want.",
+        "groundstation estop --drone 1",
+    ),
+    "status": (
+        "Query the daemon for a drone's state: station and drone mode, mocap tier, age and\n"
+        "rate, references, rejected input, health warnings, link statistics, loop timing.",
+        "groundstation status --drone 1\n"
+        "groundstation status --drone 1 --json",
+    ),
+    "reset": (
+        "Acknowledge a crash: after one the station refuses take-off until this is sent.",
+        "groundstation reset --drone 1",
+    ),
+}
+
+
+drone_id = checked(check_drone_id, "drone_id")
+"""``type=`` of ``--drone``: the one drone-id rule (:func:`protocol.ids.check_drone_id`)."""
+
+coordinate = float_in(-COORD_MAX, COORD_MAX)
+"""``type=`` of ``--x/--y/--z``: a finite number of m, |v| <= COORD_MAX."""
+
+
 def configure(parser: argparse.ArgumentParser, name: str) -> None:
-    parser.add_argument("--drone", default="1", metavar="ID", help="drone id (default 1)")
-    parser.add_argument("--config", metavar="FILE", help="station config (for the drone key; default: defaults)")
+    desc, examples = HELP.get(name, ("", ""))
+    parser.description = desc or parser.description
+    parser.epilog = "examples:\n" + "".join(f"  {e}\n" for e in examples.splitlines()) + "\n" + EXIT_CODES
+    parser.add_argument("--drone", default="1", metavar="ID", type=drone_id,
+                        help="drone id (1 to 32 characters of A-Z a-z 0-9 _ -)")
+    parser.add_argument("--config", metavar="FILE", type=existing_file,
+                        help="station config, for the drone key and the daemon's endpoint (default: the "
+                        "packaged defaults)")
     parser.add_argument(
         "--connect",
         action="append",
         metavar="ENDPOINT",
-        help=f"zenoh endpoint of the daemon (default: the config's listen endpoint, {DEFAULT_LISTEN[0]})",
+        type=endpoint,
+        help=f"zenoh endpoint of the daemon (repeatable; default: the config's listen endpoint, "
+        f"{DEFAULT_LISTEN[0]})",
     )
-    parser.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the daemon (default 5)")
-    parser.add_argument("--json", action="store_true", help="print the reply as one JSON object")
+    parser.add_argument("--timeout", type=positive_float, default=5.0, metavar="S",
+                        help="seconds to wait for the daemon's reply")
+    parser.add_argument("--json", action="store_true", help="print the reply as one JSON object (default: text)")
     if name == "goto":
-        parser.add_argument("--x", type=float, required=True, help="target x (m, world frame)")
-        parser.add_argument("--y", type=float, required=True, help="target y (m)")
-        parser.add_argument("--z", type=float, default=None, help="target z (m; default: keep the altitude reference)")
+        parser.add_argument("--x", type=coordinate, required=True, metavar="M",
+                            help=f"target x (m, world frame, |x| <= {COORD_MAX:g}; required)")
+        parser.add_argument("--y", type=coordinate, required=True, metavar="M",
+                            help=f"target y (m, |y| <= {COORD_MAX:g}; required)")
+        parser.add_argument("--z", type=coordinate, default=None, metavar="M",
+                            help="target z (m; default: keep the altitude reference)")
     elif name == "takeoff":
-        parser.add_argument("--z", type=float, default=None, help="altitude (m; default z_r of the config, 1 m)")
+        parser.add_argument("--z", type=coordinate, default=None, metavar="M",
+                            help="altitude (m; default: z_r of the config, 1 m)")
         parser.add_argument("--no-wait", action="store_true",
                             help=f"return once the station accepted the take-off (default: wait up to "
                             f"{TAKEOFF_WAIT:g} s until it confirms the drone airborne, rc 1 if it fails)")
     elif name == "scenario":
         parser.add_argument(
-            "name", nargs="?", default=None, help="'paper' (Sec. VI steps), a CSV/TOML file here (its points are sent), or the name "
+            "name", nargs="?", default=None, metavar="NAME|FILE",
+            help="'paper' (Sec. VI steps), a CSV/TOML file here (its points are sent), or the name "
             "of a file in the station's scenario_dir"
         )
     parser.set_defaults(_op=name)

@@ -5,12 +5,28 @@ from __future__ import annotations
 import argparse
 
 from groundstation.config import DEFAULT_LISTEN, load
+from mambo.cli_util import endpoint, existing_file, output_file
+
+DESCRIPTION = """\
+Run the ground-station daemon: every 30 ms, for each configured drone, take the newest
+motion-capture frame, run the outer LQR (10) behind the filtered Smith predictor and send
+the command; serve the operator commands (takeoff, goto, ...) and publish telemetry.
+SIGINT/SIGTERM lands every flying drone before exiting."""
+
+EXAMPLES = """\
+examples:
+  groundstation run                                   # defaults: drone 1, tcp/127.0.0.1:7447
+  groundstation run --config deploy/groundstation.toml --record flight.mcap
+  groundstation run --listen tcp/0.0.0.0:7447 --json-logs"""
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
+    parser.description = DESCRIPTION
+    parser.epilog = EXAMPLES
     parser.add_argument(
         "--config",
         metavar="FILE",
+        type=existing_file,
         help="TOML configuration (default: the packaged defaults, one drone with id 1, emulated "
         "mocap over zenoh; see deploy/groundstation.toml)",
     )
@@ -18,20 +34,25 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--listen",
         action="append",
         metavar="ENDPOINT",
-        help=f"zenoh endpoint to listen on (repeatable; default {', '.join(DEFAULT_LISTEN)})",
+        type=endpoint,
+        help=f"zenoh endpoint to listen on (repeatable; default: the config's, {', '.join(DEFAULT_LISTEN)})",
     )
     parser.add_argument(
-        "--connect", action="append", metavar="ENDPOINT", help="zenoh endpoint to connect to (repeatable)"
+        "--connect", action="append", metavar="ENDPOINT", type=endpoint,
+        help="zenoh endpoint (router or peer) to connect to (repeatable; default: the config's, none)",
     )
-    parser.add_argument("--record", metavar="FILE.mcap", help="record every telemetry sample to this MCAP file")
-    parser.add_argument("--json-logs", action="store_true", help="structured logs as JSON lines")
+    parser.add_argument("--record", metavar="FILE.mcap", type=output_file,
+                        help="record every telemetry sample to this MCAP file (default: the config's "
+                        "record / record_path, off)")
+    parser.add_argument("--json-logs", action="store_true",
+                        help="structured logs as JSON lines (default: key=value text)")
 
 
 def run(args: argparse.Namespace) -> int:
     # the configuration first: a bad file is one error line before anything starts
     cfg = load(args.config).with_endpoints(args.listen, args.connect)
     if args.record:
-        cfg = cfg.replace(record=True, record_path=args.record)
+        cfg = cfg.replace(record=True, record_path=str(args.record))
     if args.json_logs:
         cfg = cfg.replace(log_format="json")
 

@@ -21,18 +21,40 @@ from collections import deque
 from typing import Any
 
 from groundstation.config import DEFAULT_LISTEN, client_endpoints, load
+from mambo.cli_util import checked, endpoint, existing_file, non_negative_float, non_negative_int
+from protocol.ids import check_drone_id
+
+DESCRIPTION = """\
+Subscribe to live telemetry: the station's samples (every 30 ms tick) and the drones' own
+(seen directly and as forwarded by the station, one kept per drone time t). Without --json
+a table refreshing in place (positions vs references, modes, mocap tier, lateness, command
+loss); with --json one JSON object per line (a contract: docs/groundstation.md)."""
+
+EXAMPLES = """\
+examples:
+  groundstation telemetry --drone 1
+  groundstation telemetry --drone 1 --json --source station --count 100 > samples.jsonl
+  groundstation telemetry --timeout 5          # exit code 3 if nothing arrives within 5 s"""
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--drone", default=None, metavar="ID", help="only this drone (default: all)")
-    parser.add_argument("--json", action="store_true", help="JSON lines (a contract, see docs/groundstation.md)")
-    parser.add_argument("--count", type=int, default=0, metavar="N", help="stop after N samples (default: run until ^C)")
-    parser.add_argument("--source", choices=("station", "drone"), default=None, help="only one source")
-    parser.add_argument("--config", metavar="FILE", help="station config (for its listen endpoint)")
-    parser.add_argument("--connect", action="append", metavar="ENDPOINT",
-                        help=f"zenoh endpoint of the daemon (default {DEFAULT_LISTEN[0]})")
-    parser.add_argument("--timeout", type=float, default=0.0,
-                        help="exit with code 3 if no sample arrives within this many s (default: wait forever)")
+    parser.description = DESCRIPTION
+    parser.epilog = EXAMPLES
+    parser.add_argument("--drone", default=None, metavar="ID", type=checked(check_drone_id, "drone_id"),
+                        help="only this drone (default: all)")
+    parser.add_argument("--json", action="store_true",
+                        help="JSON lines (a contract, see docs/groundstation.md; default: a live table)")
+    parser.add_argument("--count", type=non_negative_int, default=0, metavar="N",
+                        help="stop after N samples (default: 0, run until ^C)")
+    parser.add_argument("--source", choices=("station", "drone"), default=None,
+                        help="only one source (default: both)")
+    parser.add_argument("--config", metavar="FILE", type=existing_file,
+                        help="station config, for its listen endpoint (default: the packaged defaults)")
+    parser.add_argument("--connect", action="append", metavar="ENDPOINT", type=endpoint,
+                        help=f"zenoh endpoint of the daemon (repeatable; default: the config's listen "
+                        f"endpoint, {DEFAULT_LISTEN[0]})")
+    parser.add_argument("--timeout", type=non_negative_float, default=0.0, metavar="S",
+                        help="exit with code 3 if no sample arrives within S s (default: 0, wait forever)")
 
 
 def parse_sample(key: str, payload: bytes) -> dict[str, Any] | None:
