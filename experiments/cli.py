@@ -12,6 +12,7 @@ import argparse
 import importlib
 import sys
 
+from mambo.cli_util import ArgumentParser, add_log_level, add_version
 from mambo.errors import MamboError
 
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
@@ -20,13 +21,26 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+EPILOG = """\
+examples:
+  mambo-lab demo                                 # the main job (about 90 s)
+  mambo-lab experiment paper                     # Sec. VI, six cases, virtual time (< 1 min)
+  mambo-lab experiment paper --variant paper --delay 8 --json
+  mambo-lab experiment sweep --only loss
+
+'mambo-lab COMMAND --help' describes a command and its options.
+Exit codes: 0 done, 1 failed (demo: flight or agreement), 2 bad arguments."""
+
+
 def build_parser(argv: list[str]) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog="mambo-lab",
-        description="mambo-gs lab: the paper's experiment and sweeps in virtual time, and the "
+        description="mambo-gs lab: the paper's experiment and sweeps in virtual time, and the\n"
         "real-time demo (emulator + ground-station daemon as separate processes).",
+        epilog=EPILOG,
     )
-    parser.add_argument("--log-level", default="INFO", help="logging level (default INFO)")
+    add_version(parser)
+    add_log_level(parser)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     chosen = next((a for a in argv if a in SUBCOMMANDS), None)
     for name, (modname, help_) in SUBCOMMANDS.items():
@@ -39,13 +53,18 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Exit codes: 0 done, 1 failed, 2 bad arguments (one line on stderr naming the argument),
+    130 interrupted."""
     import logging
 
     argv = sys.argv[1:] if argv is None else argv
     parser = build_parser(argv)
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # a usage error (its one line is printed), --help, --version
+        return exc.code if isinstance(exc.code, int) else 2 if exc.code else 0
     logging.basicConfig(
-        level=getattr(logging, str(args.log_level).upper(), logging.INFO),
+        level=getattr(logging, args.log_level, logging.INFO),
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
         stream=sys.stderr,
     )

@@ -16,30 +16,97 @@ import json
 import sys
 from pathlib import Path
 
+from mambo.cli_util import float_in, int_in, non_negative_int, output_dir, positive_int
 
-def configure(parser: argparse.ArgumentParser) -> None:
+DELAY_MAX = 12
+"""Largest n_tau of the experiment (tau = 360 ms)."""
+T_END_MIN = 1.0
+"""Shortest scenario (s): the metrics need a few outer samples."""
+
+VARIANT_LINES = {
+    "paper": "the literal Sec. VI design; its predictor fails at n_tau = 8 (the inner loop "
+             "is not much faster than the outer one)",
+    "inner-model": "recommended: the paper's gains, a predictor that models the closed inner "
+                   "loop; no-delay performance at n_tau = 4 and 8, station software only",
+    "separated": "inner attitude weights x100 (a firmware change); the paper's own predictor "
+                 "then works, best damping",
+    "separated-inner-model": "both changes",
+}
+
+
+def variant_help(recommended: str) -> str:
+    """``--variant`` help: one line per variant (experiments/variants.py,
+    docs/paper-reproduction.md)."""
+    from experiments.variants import VARIANTS
+
+    lines = [f"design variant (default {recommended}):"]
+    lines += [f"{name}: {VARIANT_LINES.get(name, v.description)}" for name, v in VARIANTS.items()]
+    return "\n".join(lines)
+
+
+def add_case_options(p: argparse.ArgumentParser, *, out: str) -> None:
+    """--variant, --seed, --out, --json, --workers (paper and sweep)."""
     from experiments.variants import RECOMMENDED, VARIANTS
 
-    sub = parser.add_subparsers(dest="which", metavar="WHICH", required=True)
-    p = sub.add_parser("paper", help="the Sec. VI step scenario (Figs. 4-6)")
-    p.add_argument("--delay", type=int, action="append", choices=[0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12],
-                   help="n_tau (repeatable); default: 0, 4 and 8")
+    p.add_argument("--variant", default=RECOMMENDED, choices=list(VARIANTS), metavar="NAME",
+                   help=variant_help(RECOMMENDED))
+    p.add_argument("--seed", type=non_negative_int, default=1, metavar="N", help="random seed, >= 0")
+    p.add_argument("--out", type=output_dir, default=Path(out), metavar="DIR",
+                   help="output folder, created if missing")
+    p.add_argument("--json", action="store_true",
+                   help="print the results as JSON on stdout (default: Markdown tables)")
+    p.add_argument("--workers", type=positive_int, default=None, metavar="N",
+                   help="parallel processes (default: the number of cores)")
+
+
+PAPER_DESCRIPTION = """\
+Fly the paper's Sec. VI step scenario through the whole stack in virtual time (ground-station
+core, codec, lossy Bluetooth link, jitter buffer, onboard estimator, inner loop, nonlinear
+plant) for n_tau = 0, 4, 8 with and without the filtered Smith predictor; write the figures
+(Figs. 4-6) and the metrics (IAE, overshoot, settling, steady-state error) under --out."""
+
+PAPER_EXAMPLES = """\
+examples:
+  mambo-lab experiment paper                          # recommended variant, six cases
+  mambo-lab experiment paper --variant paper          # the literal design
+  mambo-lab experiment paper --delay 4 --compensation fsp --t-end 30 --json"""
+
+SWEEP_DESCRIPTION = """\
+Robustness sweeps around the nominal case (n_tau = 4 unless said), with and without
+compensation: true mass, inertia and thrust, predictor delay mismatch, uplink loss (with and
+without redundancy) and wind; plots and tables under --out."""
+
+SWEEP_EXAMPLES = """\
+examples:
+  mambo-lab experiment sweep
+  mambo-lab experiment sweep --only loss --only wind
+  mambo-lab experiment sweep --variant separated --json > sweeps.json"""
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    from experiments.sweeps import SWEEPS
+
+    parser.description = ("Reproduce the paper's experiment through the whole stack in virtual "
+                          "time:\n'paper' the Sec. VI scenario (six cases, under a minute), "
+                          "'sweep' the robustness sweeps.")
+    parser.epilog = ("examples:\n  mambo-lab experiment paper\n  mambo-lab experiment sweep --only loss\n"
+                     "  mambo-lab experiment paper --help")
+    sub = parser.add_subparsers(dest="which", metavar="{paper,sweep}", required=True)
+    p = sub.add_parser("paper", help="the Sec. VI step scenario (Figs. 4-6)",
+                       description=PAPER_DESCRIPTION, epilog=PAPER_EXAMPLES)
+    p.add_argument("--delay", type=int_in(0, DELAY_MAX), action="append", metavar="N",
+                   help=f"n_tau, 0 to {DELAY_MAX} outer samples of 30 ms (repeatable; default: 0, 4 and 8)")
     p.add_argument("--compensation", choices=["fsp", "none"], action="append",
-                   help="fsp or none (repeatable); default: both")
-    p.add_argument("--variant", default=RECOMMENDED, choices=sorted(VARIANTS),
-                   help=f"design variant (default {RECOMMENDED}; 'paper' is the literal design)")
-    p.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
-    p.add_argument("--out", type=Path, default=Path("out/paper"), help="output folder (default out/paper)")
-    p.add_argument("--json", action="store_true", help="print the metrics JSON contract on stdout")
-    p.add_argument("--workers", type=int, default=None, help="parallel processes (default: cores)")
-    p.add_argument("--t-end", type=float, default=None, help="scenario end time (s, default 45)")
-    s = sub.add_parser("sweep", help="robustness sweeps (uncertainty, delay mismatch, loss, wind)")
-    s.add_argument("--variant", default=RECOMMENDED, choices=sorted(VARIANTS))
-    s.add_argument("--seed", type=int, default=1)
-    s.add_argument("--out", type=Path, default=Path("out/sweeps"))
-    s.add_argument("--json", action="store_true")
-    s.add_argument("--only", action="append", help="run only these sweeps (repeatable)")
-    s.add_argument("--workers", type=int, default=None)
+                   help="fsp (filtered Smith predictor) or none (repeatable; default: both)")
+    add_case_options(p, out="out/paper")
+    p.add_argument("--t-end", type=float_in(T_END_MIN), default=None, metavar="S",
+                   help=f"scenario end time (s, >= {T_END_MIN:g}; default: 45, the paper's)")
+    s = sub.add_parser("sweep", help="robustness sweeps (uncertainty, delay mismatch, loss, wind)",
+                       description=SWEEP_DESCRIPTION, epilog=SWEEP_EXAMPLES)
+    add_case_options(s, out="out/sweeps")
+    s.add_argument("--only", action="append", choices=SWEEPS, metavar="SWEEP",
+                   help=f"run only this sweep (repeatable), one of: {', '.join(SWEEPS)} "
+                   "(default: all)")
 
 
 def run(args: argparse.Namespace) -> int:
