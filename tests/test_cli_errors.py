@@ -1,0 +1,225 @@
+"""No traceback reaches a user: every bad argument of ``groundstation`` and ``mambo-lab`` is
+one line on stderr naming it, with exit code 2 (docs/groundstation.md, "What a user can get
+wrong").
+
+Each case runs the real command line in a subprocess (``python -m groundstation.cli ...``,
+``python -m experiments ...``), all of them at once on a small thread pool; none needs a
+running daemon (the one case that gets past parsing connects to a free port and ends with
+rc 3 "no ground station running" after ~2 s). Also: ``--version``, and the help of every
+subcommand (a description, examples, help for every option).
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import tomllib
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+GS = [sys.executable, "-m", "groundstation.cli"]
+LAB = [sys.executable, "-m", "experiments"]
+
+# (id, cli, argv, expected rc, substring of the one stderr line). Placeholders: {dir} an
+# existing directory, {missing} a path that does not exist, {file} an existing file, {port}
+# a free TCP port on 127.0.0.1 (nothing listens there).
+CASES: list[tuple[str, str, list[str], int, str]] = [
+    # groundstation: paths
+    ("gs-run-config-dir", "gs", ["run", "--config", "{dir}"], 2, "argument --config: {dir} is a directory"),
+    ("gs-run-config-missing", "gs", ["run", "--config", "{missing}"], 2, "argument --config: {missing}: no such file"),
+    ("gs-status-config-dir", "gs", ["status", "--config", "{dir}"], 2, "argument --config: {dir} is a directory"),
+    ("gs-telemetry-config-missing", "gs", ["telemetry", "--config", "{missing}"], 2, "argument --config:"),
+    ("gs-run-record-dir", "gs", ["run", "--record", "{dir}"], 2, "argument --record: {dir} is a directory"),
+    ("gs-design-weights-dir", "gs", ["design", "--weights", "{dir}"], 2, "argument --weights:"),
+    # groundstation: endpoints, drone ids
+    ("gs-run-listen-bogus", "gs", ["run", "--listen", "bogus"], 2, "argument --listen: must look like"),
+    ("gs-land-connect-no-port", "gs", ["land", "--connect", "tcp/127.0.0.1"], 2, "argument --connect:"),
+    ("gs-reset-drone-space", "gs", ["reset", "--drone", "a b"], 2, "argument --drone: \"a b\" is not allowed"),
+    ("gs-scenario-drone-slash", "gs", ["scenario", "--drone", "a/b", "paper"], 2, "argument --drone:"),
+    ("gs-telemetry-drone-space", "gs", ["telemetry", "--drone", "a b"], 2, "argument --drone:"),
+    # groundstation: numbers
+    ("gs-takeoff-timeout-0", "gs", ["takeoff", "--timeout", "0"], 2, "argument --timeout: must be a positive number"),
+    ("gs-status-timeout-nan", "gs", ["status", "--timeout", "nan"], 2, "argument --timeout: must be a positive number"),
+    ("gs-estop-timeout-neg", "gs", ["estop", "--timeout", "-1"], 2, "argument --timeout: must be a positive number"),
+    ("gs-takeoff-z-inf", "gs", ["takeoff", "--z", "inf"], 2, "argument --z:"),
+    ("gs-goto-x-nan", "gs", ["goto", "--x", "nan", "--y", "0"], 2, "argument --x: must be a number in [-1000, 1000]"),
+    ("gs-goto-x-absurd", "gs", ["goto", "--x", "-1e4", "--y", "0"], 2, "argument --x: must be a number in [-1000, 1000]"),
+    ("gs-goto-x-missing", "gs", ["goto", "--y", "0"], 2, "the following arguments are required: --x"),
+    ("gs-goto-x-word", "gs", ["goto", "--x", "left", "--y", "0"], 2, "argument --x: not a number: 'left'"),
+    ("gs-telemetry-count-neg", "gs", ["telemetry", "--count", "-1"], 2, "argument --count: must be a whole number >= 0"),
+    ("gs-telemetry-timeout-neg", "gs", ["telemetry", "--timeout", "-1"], 2, "argument --timeout: must be a number >= 0"),
+    ("gs-design-delay-0", "gs", ["design", "--delay", "0", "--alpha", "0.5"], 2, "argument --delay: d: must be a whole number >= 1"),
+    ("gs-design-delay-word", "gs", ["design", "--delay", "four"], 2, "argument --delay: not a whole number"),
+    ("gs-design-alpha-1", "gs", ["design", "--delay", "3", "--alpha", "1"], 2, "argument --alpha: must be a number in (0, 1)"),
+    ("gs-design-alpha-missing", "gs", ["design", "--delay", "3"], 2, "--alpha: give one alpha, or one per --delay"),
+    # groundstation: the command line itself
+    ("gs-log-level-bogus", "gs", ["--log-level", "bogus", "status"], 2, "argument --log-level: invalid choice: 'BOGUS' (choose from 'DEBUG'"),
+    ("gs-unknown-command", "gs", ["bogus"], 2, "argument COMMAND: invalid choice: 'bogus'"),
+    ("gs-unknown-option", "gs", ["status", "--bogus"], 2, "unrecognized arguments: --bogus"),
+    ("gs-lab-command", "gs", ["experiment", "paper"], 2, "'experiment' moved"),
+    # negative numbers are values: goto gets past parsing and finds no station (rc 3)
+    ("gs-goto-negative-values", "gs",
+     ["goto", "--x", "-0.1", "--y", "-1e-1", "--z", "1", "--connect", "tcp/127.0.0.1:{port}", "--timeout", "1"],
+     3, "no ground station running at tcp/127.0.0.1:{port}"),
+    # mambo-lab experiment paper
+    ("lab-paper-t-end-0", "lab", ["experiment", "paper", "--t-end", "0"], 2, "argument --t-end: must be a number >= 1"),
+    ("lab-paper-t-end-neg", "lab", ["experiment", "paper", "--t-end", "-1"], 2, "argument --t-end: must be a number >= 1"),
+    ("lab-paper-seed-neg", "lab", ["experiment", "paper", "--seed", "-1"], 2, "argument --seed: must be a whole number >= 0"),
+    ("lab-paper-out-file", "lab", ["experiment", "paper", "--out", "{file}"], 2, "argument --out: {file} exists and is not a directory"),
+    ("lab-paper-delay-13", "lab", ["experiment", "paper", "--delay", "13"], 2, "argument --delay: must be a whole number <= 12"),
+    ("lab-paper-workers-0", "lab", ["experiment", "paper", "--workers", "0"], 2, "argument --workers: must be a whole number >= 1"),
+    ("lab-paper-variant-bogus", "lab", ["experiment", "paper", "--variant", "bogus"], 2, "argument --variant: invalid choice: 'bogus'"),
+    # mambo-lab experiment sweep
+    ("lab-sweep-only-bogus", "lab", ["experiment", "sweep", "--only", "bogus"], 2, "argument --only: invalid choice: 'bogus'"),
+    ("lab-sweep-seed-neg", "lab", ["experiment", "sweep", "--seed", "-1"], 2, "argument --seed:"),
+    ("lab-sweep-out-file", "lab", ["experiment", "sweep", "--out", "{file}"], 2, "argument --out:"),
+    ("lab-experiment-which-missing", "lab", ["experiment"], 2, "the following arguments are required: {{paper,sweep}}"),
+    # mambo-lab demo
+    ("lab-demo-t-end-0", "lab", ["demo", "--t-end", "0"], 2, "argument --t-end: must be a number >= 1"),
+    ("lab-demo-t-end-neg", "lab", ["demo", "--t-end", "-1"], 2, "argument --t-end:"),
+    ("lab-demo-seed-neg", "lab", ["demo", "--seed", "-1"], 2, "argument --seed: must be a whole number >= 0"),
+    ("lab-demo-out-file", "lab", ["demo", "--out", "{file}"], 2, "argument --out: {file} exists and is not a directory"),
+    ("lab-demo-delay-neg", "lab", ["demo", "--delay", "-1"], 2, "argument --delay: must be a whole number >= 0"),
+    # mambo-lab: the command line itself
+    ("lab-log-level-bogus", "lab", ["--log-level", "bogus", "demo"], 2, "argument --log-level: invalid choice"),
+    ("lab-unknown-command", "lab", ["bogus"], 2, "argument COMMAND: invalid choice: 'bogus'"),
+]
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[subprocess.CompletedProcess[str], dict[str, str]]]:
+    """Every case run once, two at a time (about 2 s each for the lab's imports)."""
+    tmp = tmp_path_factory.mktemp("cli_errors")
+    (tmp / "file.txt").write_text("not a directory\n")
+    subs = {"dir": str(tmp), "missing": str(tmp / "missing.toml"), "file": str(tmp / "file.txt"),
+            "port": str(_free_port())}
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+               MAMBO_KEY_DIR=str(tmp / "keys"), COLUMNS="100")
+    env.pop("MAMBO_DRONE_KEY", None)
+
+    def run(case: tuple[str, str, list[str], int, str]) -> tuple[str, Any]:
+        cid, cli, argv, _, _ = case
+        cmd = (GS if cli == "gs" else LAB) + [a.format(**subs) for a in argv]
+        r = subprocess.run(cmd, cwd=tmp, env=env, capture_output=True, text=True, timeout=120)
+        return cid, (r, subs)
+
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        return dict(pool.map(run, CASES))
+
+
+@pytest.mark.parametrize("cid,cli,argv,rc,needle", CASES, ids=[c[0] for c in CASES])
+def test_bad_argument_is_one_line(results: dict[str, Any], cid: str, cli: str, argv: list[str], rc: int,
+                                  needle: str) -> None:
+    r, subs = results[cid]
+    assert "Traceback" not in r.stderr, r.stderr
+    assert r.returncode == rc, (r.returncode, r.stderr)
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, r.stderr
+    assert needle.format(**subs) in lines[0], lines[0]
+    prog = "groundstation" if cli == "gs" else "mambo-lab"
+    assert lines[0].startswith(prog), lines[0]
+    if rc == 2:
+        assert r.stdout == "", r.stdout
+
+
+def test_cases_cover_every_subcommand() -> None:
+    from experiments.cli import SUBCOMMANDS as LAB_COMMANDS
+    from groundstation.cli import SUBCOMMANDS as GS_COMMANDS
+
+    gs = {argv[0] for _, cli, argv, _, _ in CASES if cli == "gs"}
+    lab = {" ".join(argv[:2]) if argv[0] == "experiment" else argv[0] for _, cli, argv, _, _ in CASES if cli == "lab"}
+    assert set(GS_COMMANDS) <= gs
+    assert set(LAB_COMMANDS) - {"experiment"} <= lab
+    assert {"experiment paper", "experiment sweep"} <= lab
+
+
+def test_the_table_is_in_the_docs() -> None:
+    """Every case id is in docs/groundstation.md, "What a user can get wrong"."""
+    doc = (ROOT / "docs" / "groundstation.md").read_text(encoding="utf-8")
+    section = doc.split("## What a user can get wrong", 1)[1].split("\n## ", 1)[0]
+    missing = [c[0] for c in CASES if f"[{c[0]}]" not in section]
+    assert not missing, missing
+
+
+# -- --version, help ----------------------------------------------------------------------------
+
+@pytest.mark.parametrize("cmd,prog", [(GS, "groundstation"), (LAB, "mambo-lab")])
+def test_version(cmd: list[str], prog: str) -> None:
+    version = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["version"]
+    r = subprocess.run([*cmd, "--version"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout == f"{prog} {version} (mambo-gs)\n"
+
+
+def test_version_fallback_matches_pyproject() -> None:
+    from mambo import cli_util
+
+    assert cli_util.VERSION == tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["version"]
+
+
+def _leaves(parser: Any, path: tuple[str, ...] = ()) -> list[tuple[tuple[str, ...], Any]]:
+    import argparse
+
+    subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    if not subs:
+        return [(path, parser)]
+    out = []
+    for name, p in subs[0].choices.items():
+        out += _leaves(p, (*path, name))
+    return out
+
+
+def _check_help(path: tuple[str, ...], parser: Any) -> None:
+    assert parser.description and len(parser.description) > 40, path
+    assert parser.epilog and "examples:" in parser.epilog, path
+    for a in parser._actions:
+        if a.option_strings and a.option_strings != ["-h", "--help"]:
+            assert a.help, (path, a.option_strings)
+    parser.format_help()  # every %(default)s expands
+
+
+@pytest.mark.parametrize("name", ["run", "takeoff", "land", "goto", "scenario", "estop", "status",
+                                  "reset", "telemetry", "design"])
+def test_groundstation_help(name: str) -> None:
+    from groundstation.cli import build_parser
+
+    parser = build_parser([name])
+    (sub,) = [p for path, p in _leaves(parser) if path == (name,)]
+    _check_help((name,), sub)
+    assert "examples:" in (parser.epilog or "")
+
+
+def test_lab_help() -> None:
+    from experiments.cli import build_parser
+
+    for chosen in ("demo", "experiment"):
+        parser = build_parser([chosen])
+        leaves = [(path, p) for path, p in _leaves(parser) if path[0] == chosen]
+        assert leaves
+        for path, p in leaves:
+            _check_help(path, p)
+            text = p.format_help()
+            for v in ("paper:", "inner-model:", "separated:", "separated-inner-model:", "recommended"):
+                assert v in text, (path, v)  # the variants explained in --variant's help
+
+
+def test_negative_numbers_are_values() -> None:
+    from groundstation.cli import build_parser
+
+    for x in ("-0.1", "-1e3", "-.5", "-1E-3", "-7"):
+        args = build_parser(["goto"]).parse_args(["goto", "--x", x, "--y", x])
+        assert args.x == float(x) == args.y
+    args = build_parser(["goto"]).parse_args(["goto", "--x=-0.1", "--y", "0"])
+    assert args.x == -0.1
