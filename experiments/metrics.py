@@ -16,6 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from mambo import paper
 
@@ -45,8 +46,8 @@ FIRST_STEP = paper.SCENARIO_STEPS[1][0]
 """Time of the first reference step of Sec. VI (25 s): metrics start here."""
 
 
-def axis_metrics(t, y, r, *, t_from: float = FIRST_STEP, band: float = 0.05,
-                 ss_window: float = 3.0) -> AxisMetrics:
+def axis_metrics(t: ArrayLike, y: ArrayLike, r: ArrayLike, *, t_from: float = FIRST_STEP,
+                 band: float = 0.05, ss_window: float = 3.0) -> AxisMetrics:
     """Metrics of one axis; ``t``, ``y``, ``r`` are equally long 1-D sequences."""
     t = np.asarray(t, float)
     y = np.asarray(y, float)

@@ -15,14 +15,35 @@ without compensation, and reports IAE (x + y), overshoot and crashes:
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 from experiments.closed_loop import Case
 from experiments.paper_experiment import run_many
 from experiments.plots import sweep_figure
+from mambo import paper
 
 SWEEPS = ("mass", "inertia", "thrust", "mismatch", "loss", "wind")
+
+AXES: dict[str, tuple[str, float]] = {
+    "mass": (f"true mass (× nominal m = {paper.m * 1000:g} g; the designs keep the nominal)", 1.0),
+    "inertia": ("true inertia I_x, I_y, I_z (× nominal; the designs keep the nominal)", 1.0),
+    "thrust": ("true rotor thrust (× nominal; the designs keep the nominal)", 1.0),
+    "mismatch": (f"predictor delay − true delay (outer samples of {paper.T_s_o * 1000:g} ms)", 1.0),
+    "loss": ("uplink Bernoulli loss (% of packets)", 100.0),
+    "wind": ("Dryden gust intensity (m/s rms; + 0.3 m/s mean wind when > 0)", 1.0),
+}
+"""Sweep name -> (x-axis label with its unit, display scale of the swept value)."""
+
+SERIES_LABELS = {"fsp": "filtered Smith predictor", "none": "no compensation",
+                 "fsp, no redundancy": "filtered Smith predictor, no redundancy",
+                 "fsp, redundancy 2": "filtered Smith predictor, 2 redundant commands",
+                 "none, no redundancy": "no compensation, no redundancy",
+                 "true n_tau=4": "true n_tau = 4 (tau = 120 ms)",
+                 "true n_tau=8": "true n_tau = 8 (tau = 240 ms)"}
+"""Legend names of the series labels (the tables keep the short ones)."""
 
 
 def sweep_cases(variant: str, seed: int) -> dict[str, list[tuple[str, float, Case]]]:
@@ -51,18 +72,19 @@ def sweep_cases(variant: str, seed: int) -> dict[str, list[tuple[str, float, Cas
     return out
 
 
-def run_sweeps(*, variant: str, seed: int, out: Path, only=None, workers=None) -> dict:
+def run_sweeps(*, variant: str, seed: int, out: Path, only: Sequence[str] | None = None,
+               workers: int | None = None) -> dict[str, Any]:
     """Run the sweeps, write plots and tables under ``out``; return a JSON-able summary."""
     table = sweep_cases(variant, seed)
     names = [n for n in SWEEPS if not only or n in only]
     flat = [(n, lab, v, c) for n in names for (lab, v, c) in table[n]]
     results = run_many([c for *_, c in flat], workers=workers, label="sweeps")
     out.mkdir(parents=True, exist_ok=True)
-    doc: dict = {"variant": variant, "seed": seed, "sweeps": {}}
+    doc: dict[str, Any] = {"variant": variant, "seed": seed, "sweeps": {}}
     md = [f"# Robustness sweeps (variant {variant}, seed {seed})\n"]
     for n in names:
         rows = [(lab, v, r) for (nn, lab, v, _), r in zip(flat, results, strict=False) if nn == n]
-        series: dict[str, tuple[list, list]] = {}
+        series: dict[str, tuple[list[float], list[float]]] = {}
         entries = []
         md.append(f"\n## {n}\n\n| series | value | IAE x | IAE y | OS x % | OS y % | crashed |\n|---|---|---|---|---|---|---|")
         for lab, v, r in rows:
@@ -75,7 +97,10 @@ def run_sweeps(*, variant: str, seed: int, out: Path, only=None, workers=None) -
             md.append(f"| {lab} | {v:g} | {s['iae_x']:.3f} | {s['iae_y']:.3f} | {s['overshoot_x_pct']:.1f} | "
                       f"{s['overshoot_y_pct']:.1f} | {'yes' if s['crashed'] else 'no'} |")
         doc["sweeps"][n] = entries
-        sweep_figure(out / f"sweep_{n}.png", f"{n} sweep (variant {variant})", n, series)
+        xlabel, xscale = AXES[n]
+        where = "with the predictor" if n == "mismatch" else "n_tau = 4 (tau = 120 ms)"
+        sweep_figure(out / f"sweep_{n}.png", f"{n} sweep: variant {variant}, {where}, seed {seed}",
+                     xlabel, series, labels=SERIES_LABELS, xscale=xscale)
     doc["markdown"] = "\n".join(md) + "\n"
     (out / "sweeps.md").write_text(doc["markdown"])
     (out / "sweeps.json").write_text(json.dumps({k: v for k, v in doc.items() if k != "markdown"}, indent=2))
