@@ -1,10 +1,14 @@
 """``drone-emulator`` command line.
 
-    drone-emulator run [--config FILE] [--id ID] [--listen EP] [--connect EP] [--seed N]
-                       [--duration S] [--natnet PORT [--natnet-bind ADDR]
-                       [--natnet-multicast [GROUP]] [--natnet-version 3.0|4.1]
-                       [--natnet-up y|z]] [--log-level L]
+    drone-emulator run [--config FILE] [--id ID] [--listen ENDPOINT]... [--connect ENDPOINT]...
+                       [--seed N] [--duration S] [--natnet PORT] [--natnet-bind ADDR]
+                       [--natnet-multicast [GROUP]] [--natnet-version {3.0,4.1}]
+                       [--natnet-up {y,z}] [--log-level LEVEL]
     drone-emulator check [--config FILE]      validate a configuration and print it
+    drone-emulator --version
+
+A bad argument is one line on stderr naming it, exit code 2 (:mod:`mambo.cli_util`), as
+for ``groundstation`` and ``mambo-lab``; so is a bad configuration (its dotted key).
 
 The authentication key comes from ``drone.key`` / ``drone.key_file`` of the config, else the
 environment (``MAMBO_DRONE_KEY_<ID>``, ``MAMBO_DRONE_KEY``, hex), else the per-user key file
@@ -19,15 +23,26 @@ import asyncio
 import json
 import logging
 import sys
-from pathlib import Path
 from typing import Any
 
 from drone_emulator.config import EmulatorConfig, defaults
+from mambo.cli_util import (
+    LOG_LEVELS,
+    ArgumentParser,
+    add_log_level,
+    add_version,
+    checked,
+    endpoint,
+    existing_file,
+    int_in,
+    positive_float,
+)
 from mambo.errors import ConfigError, MamboError
 from protocol.auth_keys import resolve_drone_key
+from protocol.ids import check_drone_id
 
 
-def resolve_key(cfg: EmulatorConfig, env: dict | None = None) -> bytes:
+def resolve_key(cfg: EmulatorConfig, env: dict[str, str] | None = None) -> bytes:
     """The drone key by the one rule of :mod:`protocol.auth_keys` (the per-user key file is
     created when absent); raises ConfigError naming the source."""
     d = cfg.drone
@@ -61,46 +76,104 @@ def load_config(args: argparse.Namespace) -> EmulatorConfig:
     return cfg.replace(runtime=rt, drone=drone, seed=seed)
 
 
+DESCRIPTION = """\
+Emulated Parrot Mambo: nonlinear plant, imperfect sensors, onboard Kalman filter, 5 ms inner
+LQR, flight modes and watchdog, over zenoh; the ground station (groundstation run) flies it."""
+
+EPILOG = """\
+examples:
+  drone-emulator run                                  # drone 1, connects to tcp/127.0.0.1:7447
+  drone-emulator run --config deploy/emulator.toml --id 2 --seed 7
+  drone-emulator check --config deploy/emulator.toml  # validate, print the configuration
+
+'drone-emulator COMMAND --help' describes a command and its options.
+Exit codes: 0 done, 1 failed, 2 bad arguments or configuration, 130 interrupted."""
+
+RUN_DESCRIPTION = """\
+Run one emulated drone in real time: the plant and the onboard loop every 5 ms, commands in
+(mambo/<id>/cmd), telemetry (50 Hz) and mocap frames (120 Hz) out, operator requests on
+mambo/<id>/ctl/drone; optionally an OptiTrack NatNet server for the mocap frames.
+SIGINT/SIGTERM (or --duration) stop it and print one JSON line of statistics."""
+
+RUN_EPILOG = """\
+examples:
+  drone-emulator run                                  # defaults: drone 1, tcp/127.0.0.1:7447
+  drone-emulator run --connect tcp/10.0.0.5:7447 --id 2 --seed 7 --duration 60
+  drone-emulator run --natnet 1510 --natnet-version 4.1   # also a NatNet server (Motive's port)"""
+
+CHECK_DESCRIPTION = """\
+Validate a configuration (the packaged defaults without --config) and print it as JSON, the
+key hidden; a bad file is one line naming the dotted key, exit code 2."""
+
+CHECK_EPILOG = """\
+examples:
+  drone-emulator check                                # the packaged defaults
+  drone-emulator check --config deploy/emulator.toml"""
+
+CONFIG_HELP = "TOML configuration (default: the packaged defaults, like deploy/emulator.toml)"
+
+
+def _add_log_level(parser: argparse.ArgumentParser) -> None:
+    """``--log-level`` after the command too (``drone-emulator run --log-level WARNING``); not
+    given there, the top-level one holds."""
+    parser.add_argument("--log-level", type=str.upper, choices=LOG_LEVELS, default=argparse.SUPPRESS,
+                        metavar="LEVEL", help=f"logging level: {', '.join(LOG_LEVELS)} (default: "
+                        "the one before the command, INFO)")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="drone-emulator",
-        description="Emulated Parrot Mambo: nonlinear plant, imperfect sensors, onboard Kalman "
-                    "filter, 5 ms inner LQR, flight modes and watchdog, over zenoh.")
-    p.add_argument("--log-level", default="INFO")
-    sub = p.add_subparsers(dest="cmd", required=True)
-    r = sub.add_parser("run", help="run one emulated drone in real time")
-    r.add_argument("--config", type=Path,
-                   help="TOML file (default: the packaged defaults, like deploy/emulator.toml)")
-    r.add_argument("--id", help="drone id (overrides drone.id)")
-    r.add_argument("--listen", action="append", metavar="ENDPOINT",
-                   help="zenoh endpoint to listen on, e.g. udp/127.0.0.1:7447 (repeatable)")
-    r.add_argument("--connect", action="append", metavar="ENDPOINT",
-                   help="zenoh endpoint to connect to (repeatable)")
-    r.add_argument("--seed", type=int, help="random seed (overrides seed)")
-    r.add_argument("--duration", type=float, help="stop after this many seconds")
-    r.add_argument("--log-level", default=argparse.SUPPRESS, help="logging level")
-    r.add_argument("--natnet", type=int, metavar="PORT",
+    p = ArgumentParser(prog="drone-emulator", description=DESCRIPTION, epilog=EPILOG)
+    add_version(p)
+    add_log_level(p)
+    sub = p.add_subparsers(dest="cmd", metavar="COMMAND", required=True)
+    r = sub.add_parser("run", help="run one emulated drone in real time",
+                       description=RUN_DESCRIPTION, epilog=RUN_EPILOG)
+    r.add_argument("--config", metavar="FILE", type=existing_file, help=CONFIG_HELP)
+    r.add_argument("--id", metavar="ID", type=checked(check_drone_id, "drone_id"),
+                   help="drone id, 1 to 32 characters of A-Z a-z 0-9 _ - (default: the config's "
+                   "drone.id, 1)")
+    r.add_argument("--listen", action="append", metavar="ENDPOINT", type=endpoint,
+                   help="zenoh endpoint to listen on, e.g. udp/127.0.0.1:7447 (repeatable; "
+                   "default: the config's runtime.listen, none)")
+    r.add_argument("--connect", action="append", metavar="ENDPOINT", type=endpoint,
+                   help="zenoh endpoint to connect to (repeatable; default: the config's "
+                   "runtime.connect, tcp/127.0.0.1:7447)")
+    r.add_argument("--seed", metavar="N", type=int_in(0, 2**63 - 1),
+                   help="random seed, 0 to 2**63-1 (default: the config's seed, 0)")
+    r.add_argument("--duration", metavar="S", type=positive_float,
+                   help="stop after this many seconds (default: run until SIGINT/SIGTERM)")
+    _add_log_level(r)
+    r.add_argument("--natnet", type=int_in(0, 65535), metavar="PORT",
                    help="also serve the mocap frames as an OptiTrack NatNet server on PORT "
-                        "(command port; Motive's is 1510)")
+                        "(command port; Motive's is 1510; 0: any free port; default: off)")
     r.add_argument("--natnet-bind", metavar="ADDR", default="127.0.0.1",
-                   help="NatNet server address (Motive's Local Interface; default 127.0.0.1)")
+                   help="NatNet server address (Motive's Local Interface)")
     r.add_argument("--natnet-multicast", nargs="?", const="239.255.42.99", metavar="GROUP",
-                   help="stream NatNet frames by multicast to GROUP (default 239.255.42.99, "
-                        "data port 1511) instead of unicast to each client")
+                   help="stream NatNet frames by multicast to GROUP (239.255.42.99 when GROUP is "
+                        "omitted, data port 1511) instead of unicast to each client (default: "
+                        "unicast)")
     r.add_argument("--natnet-version", choices=["3.0", "4.1"], default="3.0",
-                   help="NatNet stream version (frame layout) announced (default 3.0)")
+                   help="NatNet stream version (frame layout) announced")
     r.add_argument("--natnet-up", choices=["y", "z"], default="z",
-                   help="up axis of the NatNet stream: z = project frame (default), "
-                        "y = Motive's default")
-    c = sub.add_parser("check", help="validate a configuration and print it as JSON")
-    c.add_argument("--config", type=Path)
+                   help="up axis of the NatNet stream: z = the project frame, y = Motive's usual "
+                        "setting")
+    c = sub.add_parser("check", help="validate a configuration and print it as JSON",
+                       description=CHECK_DESCRIPTION, epilog=CHECK_EPILOG)
+    c.add_argument("--config", metavar="FILE", type=existing_file, help=CONFIG_HELP)
+    _add_log_level(c)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    logging.basicConfig(level=getattr(logging, str(args.log_level).upper(), logging.INFO),
+    """Exit codes: 0 done, 1 failed, 2 bad arguments or configuration (one line on stderr
+    naming the argument or the dotted key), 130 interrupted."""
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exc:  # a usage error (its one line is printed), --help, --version
+        return exc.code if isinstance(exc.code, int) else 2 if exc.code else 0
+    logging.basicConfig(level=getattr(logging, args.log_level, logging.INFO),
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    prog = f"drone-emulator {args.cmd}"
     try:
         cfg = load_config(args)
         if args.cmd == "check":
@@ -130,10 +203,10 @@ def main(argv: list[str] | None = None) -> int:
                           "mode": rt.drone.mode}), flush=True)
         return 0
     except ConfigError as e:
-        print(f"drone-emulator: configuration error: {e}", file=sys.stderr)
+        print(f"{prog}: error: {e}", file=sys.stderr)
         return 2
     except MamboError as e:
-        print(f"drone-emulator: {e}", file=sys.stderr)
+        print(f"{prog}: error: {e}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         return 130

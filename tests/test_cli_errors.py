@@ -1,9 +1,10 @@
-"""No traceback reaches a user: every bad argument of ``groundstation`` and ``mambo-lab`` is
-one line on stderr naming it, with exit code 2 (docs/groundstation.md, "What a user can get
-wrong").
+"""No traceback reaches a user: every bad argument of ``groundstation``, ``mambo-lab`` and
+``drone-emulator`` is one line on stderr naming it, with exit code 2 (docs/groundstation.md,
+"What a user can get wrong").
 
 Each case runs the real command line in a subprocess (``python -m groundstation.cli ...``,
-``python -m experiments ...``), all of them at once on a small thread pool; none needs a
+``python -m experiments ...``, ``python -m drone_emulator ...``), all of them at once on a
+small thread pool; none needs a
 running daemon (the one case that gets past parsing connects to a free port and ends with
 rc 3 "no ground station running" after ~2 s). Also: ``--version``, and the help of every
 subcommand (a description, examples, help for every option).
@@ -25,6 +26,9 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 GS = [sys.executable, "-m", "groundstation.cli"]
 LAB = [sys.executable, "-m", "experiments"]
+EMU = [sys.executable, "-m", "drone_emulator"]
+COMMANDS = {"gs": GS, "lab": LAB, "emu": EMU}
+PROGS = {"gs": "groundstation", "lab": "mambo-lab", "emu": "drone-emulator"}
 
 # (id, cli, argv, expected rc, substring of the one stderr line). Placeholders: {dir} an
 # existing directory, {missing} a path that does not exist, {file} an existing file, {port}
@@ -89,6 +93,32 @@ CASES: list[tuple[str, str, list[str], int, str]] = [
     # mambo-lab: the command line itself
     ("lab-log-level-bogus", "lab", ["--log-level", "bogus", "demo"], 2, "argument --log-level: invalid choice"),
     ("lab-unknown-command", "lab", ["bogus"], 2, "argument COMMAND: invalid choice: 'bogus'"),
+    # drone-emulator: paths
+    ("emu-run-config-missing", "emu", ["run", "--config", "{missing}"], 2, "argument --config: {missing}: no such file"),
+    ("emu-run-config-dir", "emu", ["run", "--config", "{dir}"], 2, "argument --config: {dir} is a directory"),
+    ("emu-check-config-missing", "emu", ["check", "--config", "{missing}"], 2, "argument --config: {missing}: no such file"),
+    ("emu-check-config-not-toml", "emu", ["check", "--config", "{file}"], 2, "drone-emulator check: error: {file}: not valid TOML"),
+    # drone-emulator: numbers (-1 is a value, refused by its rule)
+    ("emu-run-duration-neg", "emu", ["run", "--duration", "-1"], 2, "argument --duration: must be a positive number, got '-1'"),
+    ("emu-run-duration-0", "emu", ["run", "--duration", "0"], 2, "argument --duration: must be a positive number"),
+    ("emu-run-natnet-neg", "emu", ["run", "--natnet", "-1"], 2, "argument --natnet: must be a whole number >= 0, got '-1'"),
+    ("emu-run-natnet-65536", "emu", ["run", "--natnet", "65536"], 2, "argument --natnet: must be a whole number <= 65535"),
+    ("emu-run-natnet-word", "emu", ["run", "--natnet", "motive"], 2, "argument --natnet: not a whole number: 'motive'"),
+    ("emu-run-seed-neg", "emu", ["run", "--seed", "-1"], 2, "argument --seed: must be a whole number >= 0"),
+    ("emu-run-seed-2-63", "emu", ["run", "--seed", str(2**63)], 2, "argument --seed: must be a whole number <= 9223372036854775807"),
+    # drone-emulator: drone id, endpoints, choices
+    ("emu-run-id-slash", "emu", ["run", "--id", "a/b"], 2, "argument --id: \"a/b\" is not allowed: expected a drone id"),
+    ("emu-run-id-empty", "emu", ["run", "--id", ""], 2, "argument --id: \"\" is not allowed"),
+    ("emu-run-listen-bogus", "emu", ["run", "--listen", "bogus"], 2, "argument --listen: must look like"),
+    ("emu-run-connect-no-port", "emu", ["run", "--connect", "tcp/127.0.0.1"], 2, "argument --connect:"),
+    ("emu-run-natnet-version-4.0", "emu", ["run", "--natnet", "1510", "--natnet-version", "4.0"], 2, "argument --natnet-version: invalid choice: '4.0'"),
+    ("emu-run-natnet-up-x", "emu", ["run", "--natnet-up", "x"], 2, "argument --natnet-up: invalid choice: 'x'"),
+    # drone-emulator: the command line itself
+    ("emu-log-level-bogus", "emu", ["--log-level", "bogus", "check"], 2, "argument --log-level: invalid choice: 'BOGUS'"),
+    ("emu-run-log-level-bogus", "emu", ["run", "--log-level", "bogus"], 2, "drone-emulator run: error: argument --log-level: invalid choice"),
+    ("emu-unknown-command", "emu", ["bogus"], 2, "argument COMMAND: invalid choice: 'bogus'"),
+    ("emu-command-missing", "emu", [], 2, "the following arguments are required: COMMAND"),
+    ("emu-unknown-option", "emu", ["run", "--bogus"], 2, "unrecognized arguments: --bogus"),
 ]
 
 
@@ -111,7 +141,7 @@ def results(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[subproc
 
     def run(case: tuple[str, str, list[str], int, str]) -> tuple[str, Any]:
         cid, cli, argv, _, _ = case
-        cmd = (GS if cli == "gs" else LAB) + [a.format(**subs) for a in argv]
+        cmd = COMMANDS[cli] + [a.format(**subs) for a in argv]
         r = subprocess.run(cmd, cwd=tmp, env=env, capture_output=True, text=True, timeout=120)
         return cid, (r, subs)
 
@@ -128,8 +158,7 @@ def test_bad_argument_is_one_line(results: dict[str, Any], cid: str, cli: str, a
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1, r.stderr
     assert needle.format(**subs) in lines[0], lines[0]
-    prog = "groundstation" if cli == "gs" else "mambo-lab"
-    assert lines[0].startswith(prog), lines[0]
+    assert lines[0].startswith(PROGS[cli]), lines[0]
     if rc == 2:
         assert r.stdout == "", r.stdout
 
@@ -143,6 +172,8 @@ def test_cases_cover_every_subcommand() -> None:
     assert set(GS_COMMANDS) <= gs
     assert set(LAB_COMMANDS) - {"experiment"} <= lab
     assert {"experiment paper", "experiment sweep"} <= lab
+    emu = {argv[0] for _, cli, argv, _, _ in CASES if cli == "emu" and argv}
+    assert {"run", "check"} <= emu
 
 
 def test_the_table_is_in_the_docs() -> None:
@@ -155,7 +186,7 @@ def test_the_table_is_in_the_docs() -> None:
 
 # -- --version, help ----------------------------------------------------------------------------
 
-@pytest.mark.parametrize("cmd,prog", [(GS, "groundstation"), (LAB, "mambo-lab")])
+@pytest.mark.parametrize("cmd,prog", [(GS, "groundstation"), (LAB, "mambo-lab"), (EMU, "drone-emulator")])
 def test_version(cmd: list[str], prog: str) -> None:
     version = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["version"]
     r = subprocess.run([*cmd, "--version"], cwd=ROOT, capture_output=True, text=True, timeout=60)
@@ -213,6 +244,20 @@ def test_lab_help() -> None:
             text = p.format_help()
             for v in ("paper:", "inner-model:", "separated:", "separated-inner-model:", "recommended"):
                 assert v in text, (path, v)  # the variants explained in --variant's help
+
+
+def test_emulator_help() -> None:
+    from drone_emulator.cli import build_parser
+
+    parser = build_parser()
+    leaves = _leaves(parser)
+    assert {path for path, _ in leaves} == {("run",), ("check",)}
+    for path, p in leaves:
+        _check_help(path, p)
+    assert parser.description and "examples:" in (parser.epilog or "")
+    run = dict(leaves)[("run",)].format_help()
+    for opt in ("--natnet PORT", "--natnet-bind", "--natnet-multicast", "--natnet-version", "--natnet-up"):
+        assert opt in run, opt
 
 
 def test_negative_numbers_are_values() -> None:

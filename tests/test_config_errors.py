@@ -1,6 +1,7 @@
 """Malformed configuration files, for the station and the emulator: each is refused with one
 exact line naming the dotted key, the value and what was expected; none is silently accepted,
-none is a traceback (also through both CLIs); the table in docs/configuration.md is exactly
+none is a traceback (also through both CLIs, where a missing file is refused by the
+parser as ``argument --config: ...``); the table in docs/configuration.md is exactly
 what the code prints.
 
 Regenerate the table after changing a message or a case::
@@ -263,14 +264,20 @@ def test_cli_refuses_with_one_line_and_rc_2(case: Case, tmp_path: Path) -> None:
                MAMBO_KEY_DIR=str(tmp_path / "keys"))
     if case.program == S:
         argv = [sys.executable, "-m", "groundstation.cli", "run", "--config", FILE]
-        prefix = "groundstation run: error: "
+        prog = "groundstation run"
     else:
         argv = [sys.executable, "-m", "drone_emulator", "run", "--config", FILE, "--duration", "0.1"]
-        prefix = "drone-emulator: configuration error: "
+        prog = "drone-emulator run"
     r = subprocess.run(argv, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2, r.stderr
     assert "Traceback" not in r.stderr
-    assert r.stderr.splitlines() == [prefix + case.message]
+    if case.special in ("missing", "dir"):
+        # the path is checked by the parser (mambo.cli_util.existing_file), before any loading
+        why = {"missing": f"{FILE}: no such file", "dir": f"{FILE} is a directory, not a file"}
+        expected = f"{prog}: error: argument --config: {why[case.special]} (see '{prog} --help')"
+    else:
+        expected = f"{prog}: error: {case.message}"
+    assert r.stderr.splitlines() == [expected]
 
 
 if __name__ == "__main__":
