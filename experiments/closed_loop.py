@@ -80,6 +80,9 @@ class Case:
     default does."""
     emulator: tuple[tuple[str, str, object], ...] = ()
     """Extra (section, key, value) overrides of the emulator configuration."""
+    uio: bool = False
+    """The station's unknown-input observer (``drones.<id>.uio``); also set by a
+    ``<variant>+uio`` variant name."""
 
 
 @dataclass(slots=True)
@@ -184,8 +187,11 @@ def run_case(case: Case) -> Result:
     drone = Drone(cfg, r_drone, clock_offset=case.clock_offset, clock_drift=case.clock_drift)
     mocap = MocapEmulator(cfg, r_drone.spawn(1)[0])
     link = LinkModel(_link_config(case), r_link)
+    extra: dict[str, object] = {}
+    if case.uio or variant.uio:
+        extra = {"uio": True, "inner_attitude_weight_scale": ATTITUDE_WEIGHT_SCALE if variant.separated else 1.0}
     scfg = DroneConfig(id=drone.id, n_tau=case.delay, fsp=case.compensation == "fsp",
-                       tilt_max=case.tilt_max)
+                       tilt_max=case.tilt_max, **extra)
     node = StationNode(scfg, drone.key, outer, HealthConfig(), period=paper.T_s_o, fsp=fsp,
                        redundancy=case.redundancy, telemetry_every=0)
 

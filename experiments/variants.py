@@ -13,6 +13,10 @@ weights (Q_eo, R_eo, delta) and the paper's alpha for each delay.
   ``ATTITUDE_WEIGHT_SCALE`` so that the inner attitude loop is again much faster than the outer
   loop (the assumption of Sec. III); FSP nominal = double integrator (11).
 - ``separated-inner-model``: both changes.
+
+Any of them with ``+uio`` (e.g. ``inner-model+uio``): the same design plus the station's
+unknown-input observer (:mod:`mambo.design.uio`, ``drones.<id>.uio = true``), which
+estimates and cancels the unknown horizontal acceleration (wind, drag, mass error).
 """
 
 from __future__ import annotations
@@ -46,6 +50,8 @@ class Variant:
     inner_model: bool
     """FSP nominal model includes the closed inner loop."""
     description: str
+    uio: bool = False
+    """The station's unknown-input observer is on (``<name>+uio``)."""
 
 
 VARIANTS: dict[str, Variant] = {
@@ -58,13 +64,24 @@ VARIANTS: dict[str, Variant] = {
                                      "time-scale separation and inner-loop-aware predictor"),
 }
 RECOMMENDED = "inner-model"
+UIO_SUFFIX = "+uio"
+"""``<variant>+uio``: the variant with the station's unknown-input observer."""
+
+
+def variant_names() -> list[str]:
+    """Every selectable name: the variants, then each with ``+uio``."""
+    return [*VARIANTS, *(k + UIO_SUFFIX for k in VARIANTS)]
 
 
 def get_variant(name: str) -> Variant:
+    base, uio = (name[: -len(UIO_SUFFIX)], True) if name.endswith(UIO_SUFFIX) else (name, False)
     try:
-        return VARIANTS[name]
+        v = VARIANTS[base]
     except KeyError:
-        raise ConfigError("variant", f"unknown variant {name!r}; known: {', '.join(VARIANTS)}") from None
+        raise ConfigError("variant", f"unknown variant {name!r}; known: {', '.join(variant_names())}") from None
+    if not uio:
+        return v
+    return Variant(name, v.separated, v.inner_model, v.description + "; unknown-input observer", uio=True)
 
 
 def inner_weights(variant: Variant) -> tuple[tuple[float, ...], tuple[float, ...]]:

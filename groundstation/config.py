@@ -59,6 +59,7 @@ def _redundancy(v: object) -> int | str:
 
 MocapBackend = Literal["zenoh", "natnet"]
 FspModel = Literal["double_integrator", "inner_loop"]
+OnAttack = Literal["drop", "hold", "alert"]
 MOCAP_BACKENDS: tuple[str, ...] = get_args(MocapBackend)
 FSP_MODELS: tuple[str, ...] = get_args(FspModel)
 
@@ -154,6 +155,21 @@ class DroneConfig(Settings):
     inner_attitude_weight_scale: Annotated[Ratio, Field(gt=0.0, le=1e6)] = 1.0
     """For ``fsp_model = "inner_loop"``: the multiplier of Q_i(phi), Q_i(theta) of the drone's
     inner LQR; must match the emulator's ``inner.attitude_weight_scale``."""
+    uio: bool = False
+    """Unknown-input observer: estimate the unknown horizontal acceleration (wind, drag,
+    thrust/mass error) from mocap and the commands sent, through the delay, and cancel it in
+    the outer loop (:mod:`mambo.design.uio`, docs/resilience.md). Uses the drone's inner
+    loop as ``inner_attitude_weight_scale`` describes it."""
+    detector: bool = False
+    """Attack detector on the mocap stream and the command link
+    (:mod:`groundstation.detector`, docs/resilience.md)."""
+    on_attack: OnAttack = "alert"
+    """Response to a detected attack: ``"drop"`` ignore the suspect mocap frames (the
+    staleness tiers then hold, level and land), ``"hold"`` level hover and land on the
+    drone's own estimate, ``"alert"`` report only."""
+    watermark: Annotated[Radians, Field(ge=0.0, le=0.05)] = 0.0
+    """Standard deviation (rad) of the secret zero-mean watermark added to phi_r, theta_r
+    for replay detection (needs ``detector``); 0: off."""
     tilt_max: Annotated[Radians, Field(gt=0.0, le=ANGLE_MAX)] = 0.1
     """Saturation of phi_r and theta_r (rad), at most the wire limit protocol.auth.ANGLE_MAX
     (0.5 rad); anti-windup engages here. 0.1 rad (5.7 deg,

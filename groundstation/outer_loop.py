@@ -17,6 +17,13 @@ u = [phi_r, theta_r]; the x channel is theta_r -> x (x'' = g theta), the y chann
 phi_r -> y (y'' = -g phi), hence H_y = -H_x and the y predictor is fed -phi_r (unless a
 separate y design ``fsp_y`` is given, e.g. the inner-loop-aware model of that channel).
 
+Unknown-input observer (optional, ``uio=(x design, y design)`` of
+:func:`mambo.design.uio.design_uio`; off by default): per channel it estimates the unknown
+acceleration w_hat from the measurement and the commands sent (through the delay), and the
+command becomes ``u = u_(10) - w_hat / (s g)`` before saturation; the predictor is fed the
+sent command minus that compensation (the part that should move the nominal plant), the
+observer the whole sent command. See docs/design.md, "Unknown-input observer".
+
 Anti-windup: conditional integration. When an axis command saturates and the integrator
 increment of its channel would push the unsaturated command further beyond the limit, the
 increment is skipped (the integrator is frozen on that axis for that tick).
@@ -32,6 +39,7 @@ from mambo import paper
 
 if TYPE_CHECKING:
     from mambo.design.smith_predictor import FSPDesign
+    from mambo.design.uio import UIOChannel, UIODesign
 
 
 class OuterOutput(NamedTuple):
@@ -107,7 +115,7 @@ class OuterLoop:
 
     __slots__ = (
         "_k0", "_k1", "delta", "Ts", "tilt_max", "_px", "_py", "_eix", "_eiy",
-        "_first", "_fx", "_fy", "saturated", "frozen", "last",
+        "_first", "_fx", "_fy", "saturated", "frozen", "last", "_ox", "_oy", "_comp",
     )
 
     def __init__(
@@ -117,6 +125,7 @@ class OuterLoop:
         *,
         tilt_max: float,
         fsp_y: FSPDesign | None = None,
+        uio: tuple[UIODesign, UIODesign] | None = None,
     ) -> None:
         if not (isinstance(tilt_max, (int, float)) and math.isfinite(tilt_max) and tilt_max > 0):
             raise ValueError(f"tilt_max must be a positive number of rad, got {tilt_max!r}")
@@ -147,6 +156,18 @@ class OuterLoop:
         self.frozen = (False, False)
         """(e_ix, e_iy) increment skipped at the last step (anti-windup)."""
         self.last = OuterOutput(0.0, 0.0, 0.0, 0.0)
+        self._ox: UIOChannel | None = None
+        self._oy: UIOChannel | None = None
+        self._comp = (0.0, 0.0)
+        """(theta_r, phi_r) compensation of the last step (rad)."""
+        if uio is not None:
+            from mambo.design.uio import UIOChannel
+
+            ux, uy = uio
+            if ux.axis != "x" or uy.axis != "y":
+                raise ValueError("uio must be the (x, y) pair of observer designs")
+            self._ox = UIOChannel(ux)
+            self._oy = UIOChannel(uy)
         self.reset()
 
     # -- state ---------------------------------------------------------------------------
@@ -159,6 +180,17 @@ class OuterLoop:
     @property
     def has_fsp(self) -> bool:
         return self._fx is not None
+
+    @property
+    def has_uio(self) -> bool:
+        return self._ox is not None
+
+    @property
+    def disturbance(self) -> tuple[float, float]:
+        """Estimated unknown acceleration (w_x, w_y) in m/s^2 (0, 0 without the observer)."""
+        if self._ox is None or self._oy is None:
+            return 0.0, 0.0
+        return self._ox.w, self._oy.w
 
     def reset(
         self,
@@ -181,6 +213,10 @@ class OuterLoop:
         if self._fx is not None and self._fy is not None:
             self._fx.reset(0.0 if x is None else x)
             self._fy.reset(0.0 if y is None else y)
+        if self._ox is not None and self._oy is not None:
+            self._ox.reset(0.0 if x is None else x)
+            self._oy.reset(0.0 if y is None else y)
+        self._comp = (0.0, 0.0)
         if x is not None and y is not None and x_ref is not None and y_ref is not None:
             k0, k1 = self._k0, self._k1
             d = self.delta
@@ -210,6 +246,16 @@ class OuterLoop:
             py = self._fy.predict(y_meas)
         else:
             px, py = x_meas, y_meas
+        ox, oy = self._ox, self._oy
+        if ox is not None and oy is not None:
+            ox.step(x_meas)
+            oy.step(y_meas)
+            cx, cy = ox.compensation, oy.compensation
+            if not (math.isfinite(cx) and math.isfinite(cy)):
+                cx = cy = 0.0
+            self._comp = (cx, cy)
+        else:
+            cx = cy = 0.0
         if self._first:
             vx = vy = 0.0
             self._first = False
@@ -222,6 +268,9 @@ class OuterLoop:
         s = (px - d * x_ref, py - d * y_ref, vx, vy, self._eix, self._eiy)
         phi = -(k0[0] * s[0] + k0[1] * s[1] + k0[2] * s[2] + k0[3] * s[3] + k0[4] * s[4] + k0[5] * s[5])
         theta = -(k1[0] * s[0] + k1[1] * s[1] + k1[2] * s[2] + k1[3] * s[3] + k1[4] * s[4] + k1[5] * s[5])
+        if ox is not None:
+            phi += cy
+            theta += cx
         tm = self.tilt_max
         phi_s = tm if phi > tm else (-tm if phi < -tm else phi)
         theta_s = tm if theta > tm else (-tm if theta < -tm else theta)
@@ -262,7 +311,15 @@ class OuterLoop:
         self.frozen = (freeze_x, freeze_y)
 
     def sent(self, phi_r: float, theta_r: float) -> None:
-        """Record (phi_r, theta_r) as the command really sent this tick (predictor input)."""
+        """Record (phi_r, theta_r) as the command really sent this tick (predictor input;
+        with the observer: the observer gets it whole, the predictor without the
+        compensation of this tick)."""
+        if self._ox is not None and self._oy is not None:
+            self._ox.sent(theta_r)
+            self._oy.sent(phi_r)
+            cx, cy = self._comp
+            theta_r -= cx
+            phi_r -= cy
         if self._fx is not None and self._fy is not None:
             self._fx.sent(theta_r)
             self._fy.sent(phi_r)
@@ -273,13 +330,18 @@ class OuterLoop:
         """A tick where the station sends (phi_r, theta_r) itself (level hover, landing):
         the predictor and derivative memory advance with the command really sent, the
         integrators are frozen. ``commit``: as in :meth:`step`."""
+        if self._ox is not None and self._oy is not None:
+            self._ox.step(x_meas)
+            self._oy.step(y_meas)
+            cx, cy = self._ox.compensation, self._oy.compensation
+            self._comp = (cx, cy) if math.isfinite(cx) and math.isfinite(cy) else (0.0, 0.0)
         if self._fx is not None and self._fy is not None:
             px = self._fx.predict(x_meas)
             py = self._fy.predict(y_meas)
-            if commit:
-                self.sent(phi_r, theta_r)
         else:
             px, py = x_meas, y_meas
+        if commit:
+            self.sent(phi_r, theta_r)
         self._first = False
         self._px, self._py = px, py
         self.saturated = (False, False)

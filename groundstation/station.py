@@ -120,6 +120,7 @@ if TYPE_CHECKING:
     from mambo.design.inner_lqr import InnerDesign
     from mambo.design.outer_lqr import OuterDesign
     from mambo.design.smith_predictor import FSPDesign
+    from mambo.design.uio import UIODesign
 
 FspChoice: TypeAlias = "str | FSPDesign | tuple[FSPDesign, FSPDesign] | None"
 """``"auto"`` (from the config), one design (x, mirrored for y), an (x, y) pair, or None."""
@@ -216,7 +217,9 @@ class DroneStation:
             fsp_x, fsp_y = fsp, None
         self.fsp = fsp
         """What drives the predictor: None, one FSPDesign (x, mirrored for y) or (x, y)."""
-        self.loop = OuterLoop(design, fsp_x, tilt_max=config.tilt_max, fsp_y=fsp_y)
+        uio = uio_designs(config, fsp_x.d if fsp_x is not None else config.n_tau,
+                          float(getattr(design, "Ts", paper.T_s_o))) if config.uio else None
+        self.loop = OuterLoop(design, fsp_x, tilt_max=config.tilt_max, fsp_y=fsp_y, uio=uio)
         self.t0 = float(t0)
         self.filter = MocapFilter.from_config(config)
         self.refs = References(0.0, 0.0, config.z_r)
@@ -670,6 +673,15 @@ def fsp_designs(config: DroneConfig, Ts: float) -> tuple[FSPDesign, FSPDesign] |
         )
     fx = design_fsp(d, alpha, Ts)
     return fx, for_y_channel(fx)
+
+
+def uio_designs(config: DroneConfig, d: int, Ts: float) -> tuple[UIODesign, UIODesign]:
+    """The (x, y) unknown-input observers of a drone (:mod:`mambo.design.uio`): its inner
+    loop as ``inner_attitude_weight_scale`` describes it, the delay ``d`` the predictor
+    assumes (the config's n_tau without a predictor)."""
+    from mambo.design.uio import design_uio_pair
+
+    return design_uio_pair(inner_design(config.inner_attitude_weight_scale), d, Ts)
 
 
 def inner_design(attitude_weight_scale: float = 1.0) -> InnerDesign:

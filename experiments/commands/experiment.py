@@ -41,14 +41,16 @@ def variant_help(recommended: str) -> str:
 
     lines = [f"design variant (default {recommended}):"]
     lines += [f"{name}: {VARIANT_LINES.get(name, v.description)}" for name, v in VARIANTS.items()]
+    lines.append("<variant>+uio (e.g. inner-model+uio): with the station's unknown-input observer "
+                 "(wind rejection, docs/resilience.md)")
     return "\n".join(lines)
 
 
 def add_case_options(p: argparse.ArgumentParser, *, out: str) -> None:
     """--variant, --seed, --out, --json, --workers (paper and sweep)."""
-    from experiments.variants import RECOMMENDED, VARIANTS
+    from experiments.variants import RECOMMENDED, variant_names
 
-    p.add_argument("--variant", default=RECOMMENDED, choices=list(VARIANTS), metavar="NAME",
+    p.add_argument("--variant", default=RECOMMENDED, choices=variant_names(), metavar="NAME",
                    help=variant_help(RECOMMENDED))
     p.add_argument("--seed", type=non_negative_int, default=1, metavar="N", help="random seed, >= 0")
     p.add_argument("--out", type=output_dir, default=Path(out), metavar="DIR",

@@ -1,0 +1,329 @@
+"""Unknown-input observer of the ground station (the paper's future work, Sec. VII).
+
+The outer loop (10) with the filtered Smith predictor (Sec. V-C) rejects a *step* input
+disturbance through its integrators (F_r(1) = 1), but slowly: wind gusts on the 63 g drone
+are not steps. This module designs an observer of the unknown horizontal acceleration
+``w`` (wind, drag error, thrust/mass error) from what the station has: the mocap position
+and the commands it sent, which reach the drone exactly ``d`` outer samples later (the
+jitter buffer, Sec. III). The station then cancels ``w`` in the outer loop
+(:class:`groundstation.outer_loop.OuterLoop`, ``uio=...``).
+
+Model, per channel (theta_r -> x shown; phi_r -> y has the opposite gain sign), sampled at
+T_s^o, with the inner attitude loop closed (as :func:`mambo.design.inner_lqr.lifted_channel`),
+the rotor drag of the nominal vehicle and the unknown acceleration as an extra state::
+
+    xi = [angle, rate, p, v, w]
+
+    xi[k+1] = A xi[k] + B u[k-1-d] + G eta[k]          (the drone applies u[k-1-d] over
+    y[k]    = C xi[k] + nu[k]                            [t_k, t_{k+1}): d samples of delay)
+
+    continuous:  angle'' = inner loop(angle, rate; u)   (the designed K_i at T_s^i)
+                 p'      = v
+                 v'      = s g angle - (c/m) v + w       (s = +1 for x, -1 for y)
+                 w'      = 0 (+ noise)                   (random-walk disturbance)
+
+A, B are the exact ZOH at T_s^i of that model lifted to T_s^o (u and w held over the
+outer period), C = [0, 0, 1, 0, 0]. The observer is the steady-state Kalman filter of this
+model in the same form as the onboard filter (``mambo.design.kalman``)::
+
+    xi^-[k] = A xi[k-1] + B u[k-1-d]            (prediction: uses the command sent d+1 ticks ago)
+    r[k]    = y[k] - C xi^-[k]                  (innovation; the attack detector's residual)
+    xi[k]   = xi^-[k] + L r[k],   L = P C^T (C P C^T + R)^-1
+
+with P the a-priori DARE solution for Q = diag(0, 0, 0, q_v^2, q_w^2), R = r_v^2. Error
+dynamics e[k] = (I - L C) A e[k-1]. The innovation variance ``S = C P C^T + R`` is the
+nominal residual variance (the detector's design value).
+
+Compensation (the station, per tick)::
+
+    u[k] = u_fsp[k] - w_hat[k] / (s g)          (saturated to +-tilt_max as before)
+
+where ``u_fsp`` is the command of law (10) on the Smith prediction; the predictor is fed
+``u - (-w_hat / (s g))``, i.e. only the part of the command that should move the drone:
+the compensation cancels the disturbance, it does not move the nominal plant.
+
+Observability: (A, C) with the w state is observable because w enters v, v enters p (the
+double integrator with the disturbance at its input); the drag makes the pair detectable
+even without it. :func:`design_uio` checks the spectral radius of (I - L C) A < 1.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+from numpy.typing import NDArray
+
+from mambo import paper
+from mambo.design import _validate as v
+from mambo.errors import ConfigError, DesignError
+from mambo.vehicle.params import NOMINAL, VehicleParams
+
+STATES = ("angle", "rate", "p", "v", "w")
+"""State order of the observer model (per channel)."""
+
+
+@dataclass(frozen=True, eq=False)
+class UIODesign:
+    """Result of :func:`design_uio` (one channel).
+
+    Attributes
+    ----------
+    axis : str
+        ``'x'`` (theta_r -> x) or ``'y'`` (phi_r -> y).
+    d : int
+        Delay in outer samples (the predictor's, tau = d T_s^o).
+    Ts : float
+        Outer sample time (s).
+    A : ndarray, shape (5, 5)
+    B : ndarray, shape (5,)
+        Command input (rad -> states), gain sign included.
+    C : ndarray, shape (5,)
+        Selects the position.
+    L : ndarray, shape (5,)
+        Steady-state Kalman gain (filter form).
+    S : float
+        Innovation variance C P C^T + R (m^2).
+    accel_gain : float
+        s g: acceleration per rad of a held command in steady state (m/s^2/rad).
+    q_v, q_w, r_v : float
+        The noise weights used.
+    spectral_radius : float
+        Of the error dynamics (I - L C) A.
+    """
+
+    axis: str
+    d: int
+    Ts: float
+    A: NDArray[np.float64]
+    B: NDArray[np.float64]
+    C: NDArray[np.float64]
+    L: NDArray[np.float64]
+    S: float
+    accel_gain: float
+    q_v: float
+    q_w: float
+    r_v: float
+    spectral_radius: float
+
+    @property
+    def sigma(self) -> float:
+        """Nominal innovation standard deviation (m)."""
+        return math.sqrt(self.S)
+
+    def pole_abs(self) -> NDArray[np.float64]:
+        """|eigenvalues| of the error dynamics (I - L C) A."""
+        E = (np.eye(5) - np.outer(self.L, self.C)) @ self.A
+        return np.sort(np.abs(np.linalg.eigvals(E)))[::-1]
+
+
+def channel_model(
+    inner: object, axis: str = "x", Ts: float = paper.T_s_o, params: VehicleParams = NOMINAL,
+    drag: float | None = None,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """(A, B, E) of the lifted channel [angle, rate, p, v] with drag; E is the input of the
+    unknown acceleration w (held over the outer period).
+
+    Parameters
+    ----------
+    inner : mambo.design.inner_lqr.InnerDesign
+    axis : {'x', 'y'}
+    Ts : float
+        Outer sample time, an integer multiple of ``inner.Ts``.
+    params : VehicleParams
+        Nominal vehicle (m, g, I); ``drag`` defaults to ``params.drag``.
+    drag : float, optional
+        Linear horizontal drag coefficient (N s/m) assumed by the model; 0 for none.
+    """
+    from mambo.design.inner_lqr import InnerDesign
+    from mambo.vehicle.linear import INNER_STATES, hover_model, zoh
+
+    if not isinstance(inner, InnerDesign):
+        raise ConfigError("inner", f"must be an InnerDesign, got {type(inner).__name__}")
+    if axis not in ("x", "y"):
+        raise ConfigError("axis", f"must be 'x' or 'y', got {axis!r}")
+    Ts = v.sample_time(Ts, "Ts")
+    ratio = Ts / inner.Ts
+    n = int(round(ratio))
+    if n < 1 or abs(ratio - n) > 1e-9:
+        raise ConfigError("Ts", f"must be an integer multiple of the inner Ts={inner.Ts}, got {Ts}")
+    c = params.drag if drag is None else float(drag)
+    if not (math.isfinite(c) and c >= 0.0):
+        raise ConfigError("drag", f"must be >= 0, got {drag!r}")
+    A12, B12 = hover_model(inner.params)
+    if axis == "x":
+        idx = [4, 10, 0, 6]
+        ui, ang, rate = 2, INNER_STATES.index("theta"), INNER_STATES.index("thetadot")
+    else:
+        idx = [3, 9, 1, 7]
+        ui, ang, rate = 1, INNER_STATES.index("phi"), INNER_STATES.index("phidot")
+    A4 = A12[np.ix_(idx, idx)].copy()
+    A4[3, 3] -= c / params.m
+    Bu = B12[idx, ui : ui + 1]
+    Ew = np.array([[0.0], [0.0], [0.0], [1.0]])
+    Ad, Bd = zoh(A4, np.hstack([Bu, Ew]), inner.Ts)
+    k = np.zeros((1, 4))
+    k[0, 0] = inner.K[ui, ang]
+    k[0, 1] = inner.K[ui, rate]
+    Acl = Ad - Bd[:, :1] @ k
+    Br = Bd[:, :1] * inner.K[ui, ang]
+    Bw = Bd[:, 1:]
+    An = np.eye(4)
+    Bn = np.zeros((4, 1))
+    En = np.zeros((4, 1))
+    for _ in range(n):
+        Bn = Acl @ Bn + Br
+        En = Acl @ En + Bw
+        An = Acl @ An
+    return An, Bn[:, 0], En[:, 0]
+
+
+def design_uio(
+    inner: object,
+    axis: str = "x",
+    d: int = 4,
+    Ts: float = paper.T_s_o,
+    *,
+    q_w: float = 0.3,
+    q_v: float = 0.01,
+    r_v: float = 5e-4,
+    params: VehicleParams = NOMINAL,
+    drag: float | None = None,
+) -> UIODesign:
+    """Design the unknown-input observer of one channel (module docstring for the equations).
+
+    Parameters
+    ----------
+    inner : mambo.design.inner_lqr.InnerDesign
+        The drone's inner LQR (the station models the closed attitude loop).
+    axis : {'x', 'y'}
+    d : int
+        Delay in outer samples the commands take to reach the drone (the predictor's).
+    Ts : float
+        Outer sample time T_s^o (s).
+    q_w : float
+        Standard deviation of the per-sample increment of the unknown acceleration
+        (m/s^2): the random-walk model of w. Dryden gusts of sigma_g m/s rms, time constant
+        L/V, through the drag c/m give increments of about
+        (c/m) sigma_g sqrt(2 T_s V/L) ~ 0.08 m/s^2 for 1 m/s rms; the default 0.3 is
+        faster (measured best on the emulator: the estimate must lead the loop, whose
+        inner attitude lag and delay it cannot remove).
+    q_v : float
+        Process noise on the velocity (m/s per sample): unmodelled dynamics.
+    r_v : float
+        Position measurement noise (m): mocap noise plus the frame age the model ignores.
+    params : VehicleParams
+        Nominal vehicle; its ``drag`` is modelled unless ``drag`` is given.
+    drag : float, optional
+
+    Returns
+    -------
+    UIODesign
+
+    Raises
+    ------
+    ConfigError
+        Bad argument.
+    DesignError
+        The observer's error dynamics are not stable (cannot happen for positive weights).
+    """
+    if isinstance(d, bool) or not isinstance(d, (int, np.integer)) or d < 0:
+        raise ConfigError("d", f"must be an int >= 0, got {d!r}")
+    q_w = v.positive_float(q_w, "q_w")
+    q_v = v.positive_float(q_v, "q_v")
+    r_v = v.positive_float(r_v, "r_v")
+    A4, B4, E4 = channel_model(inner, axis, Ts, params, drag)
+    A = np.zeros((5, 5))
+    A[:4, :4] = A4
+    A[:4, 4] = E4
+    A[4, 4] = 1.0
+    B = np.zeros(5)
+    B[:4] = B4
+    C = np.array([0.0, 0.0, 1.0, 0.0, 0.0])
+    Q = np.diag([0.0, 0.0, 0.0, q_v**2, q_w**2])
+    R = np.array([[r_v**2]])
+    Cm = C[None, :]
+    P = scipy.linalg.solve_discrete_are(A.T, Cm.T, Q, R)
+    S = float((Cm @ P @ Cm.T + R)[0, 0])
+    L = (P @ Cm.T / S)[:, 0]
+    E = (np.eye(5) - np.outer(L, C)) @ A
+    rho = float(np.max(np.abs(np.linalg.eigvals(E))))
+    if not rho < 1.0:
+        raise DesignError(f"unknown-input observer not stable (spectral radius {rho:.6g})")
+    sign = 1.0 if axis == "x" else -1.0
+    return UIODesign(axis=axis, d=int(d), Ts=float(Ts), A=A, B=B, C=C, L=L, S=S,
+                     accel_gain=sign * params.g, q_v=q_v, q_w=q_w, r_v=r_v,
+                     spectral_radius=rho)
+
+
+def design_uio_pair(inner: object, d: int, Ts: float = paper.T_s_o, **kw: float) -> tuple[UIODesign, UIODesign]:
+    """The (x, y) observers of a drone (same weights)."""
+    return design_uio(inner, "x", d, Ts, **kw), design_uio(inner, "y", d, Ts, **kw)  # type: ignore[arg-type]
+
+
+class UIOChannel:
+    """Runtime of one channel's observer (pure floats; the filter form of the module docstring).
+
+    ``step(y, have_y)`` once per outer tick with the measured position (``have_y=False``:
+    predict only, e.g. a dropped frame), *then* ``sent(u)`` with the command really sent at
+    this tick (the total, compensation included). The command reaches the model ``d + 1``
+    ticks later, as it reaches the plant.
+    """
+
+    __slots__ = ("A", "B", "L", "x", "_u", "_i", "innovation", "predicted", "inv_gain")
+
+    def __init__(self, design: UIODesign, p0: float = 0.0) -> None:
+        if not isinstance(design, UIODesign):
+            raise ConfigError("uio", f"must be a UIODesign, got {type(design).__name__}")
+        self.A = [[float(a) for a in row] for row in design.A]
+        self.B = [float(b) for b in design.B]
+        self.L = [float(x) for x in design.L]
+        self.inv_gain = 1.0 / design.accel_gain
+        self._u = [0.0] * (design.d + 1)
+        self._i = 0
+        self.x = [0.0] * 5
+        self.innovation = 0.0
+        self.predicted = 0.0
+        self.reset(p0)
+
+    def reset(self, p0: float = 0.0) -> None:
+        """At rest at position p0, no disturbance, no commands in flight."""
+        self.x = [0.0, 0.0, float(p0), 0.0, 0.0]
+        self._u = [0.0] * len(self._u)
+        self._i = 0
+        self.innovation = 0.0
+        self.predicted = float(p0)
+
+    @property
+    def w(self) -> float:
+        """Estimated unknown acceleration (m/s^2)."""
+        return self.x[4]
+
+    @property
+    def compensation(self) -> float:
+        """The command that cancels the estimate: -w / (s g) (rad)."""
+        return -self.x[4] * self.inv_gain
+
+    def step(self, y: float, have_y: bool = True) -> float:
+        """Predict with the command that reaches the plant now, correct with y; the innovation."""
+        u = self._u[self._i]  # the oldest: sent d + 1 ticks ago
+        A, B, x = self.A, self.B, self.x
+        xp = [A[i][0] * x[0] + A[i][1] * x[1] + A[i][2] * x[2] + A[i][3] * x[3] + A[i][4] * x[4] + B[i] * u
+              for i in range(5)]
+        self.predicted = xp[2]
+        if have_y and math.isfinite(y):
+            r = y - xp[2]
+            L = self.L
+            self.x = [xp[i] + L[i] * r for i in range(5)]
+            self.innovation = r
+        else:
+            self.x = xp
+            self.innovation = math.nan
+        return self.innovation
+
+    def sent(self, u: float) -> None:
+        """Record the command sent at this tick (it acts d + 1 steps from now)."""
+        self._u[self._i] = float(u) if math.isfinite(u) else 0.0
+        self._i = (self._i + 1) % len(self._u)

@@ -1,0 +1,91 @@
+"""The unknown-input observer (mambo.design.uio, OuterLoop(uio=...)): design, runtime, wiring."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from experiments.variants import get_variant, variant_names
+from groundstation.config import DroneConfig, defaults
+from groundstation.outer_loop import OuterLoop
+from groundstation.station import inner_design
+from mambo.design.outer_lqr import design_outer
+from mambo.design.uio import UIOChannel, design_uio, design_uio_pair
+from mambo.errors import ConfigError
+
+
+@pytest.fixture(scope="module")
+def inner():
+    return inner_design()
+
+
+@pytest.mark.parametrize("d", [0, 4, 8])
+def test_design_is_stable_and_observes_w(inner, d):
+    for axis in ("x", "y"):
+        u = design_uio(inner, axis, d)
+        assert u.spectral_radius < 1.0
+        assert u.L[4] != 0.0
+        assert 0 < u.sigma < 0.01
+        assert math.copysign(1, u.accel_gain) == (1 if axis == "x" else -1)
+
+
+def test_bad_arguments(inner):
+    with pytest.raises(ConfigError):
+        design_uio(inner, "z", 4)
+    with pytest.raises(ConfigError):
+        design_uio(inner, "x", -1)
+    with pytest.raises(ConfigError):
+        design_uio(inner, "x", 4, q_w=0.0)
+
+
+@pytest.mark.parametrize("axis", ["x", "y"])
+def test_runtime_estimates_a_constant_acceleration_through_the_delay(inner, axis):
+    """Simulate the observer's own model with a constant w and random commands delayed by d:
+    the estimate converges to w and the innovation to the noise-free 0."""
+    u_d = design_uio(inner, axis, 4)
+    ch = UIOChannel(u_d)
+    rng = np.random.default_rng(3)
+    x = np.zeros(5)
+    x[4] = 0.4
+    pending = [0.0] * 5  # the plant applies the command sent d + 1 ticks ago
+    for _ in range(400):
+        u_now = pending.pop(0)
+        x = u_d.A @ x + u_d.B * u_now
+        ch.step(float(x[2]))
+        cmd = float(rng.normal(0, 0.02))
+        ch.sent(cmd)
+        pending.append(cmd)
+    assert ch.w == pytest.approx(0.4, abs=1e-6)
+    assert abs(ch.innovation) < 1e-8
+    assert ch.compensation == pytest.approx(-0.4 / u_d.accel_gain)
+
+
+def test_outer_loop_without_uio_is_unchanged(inner):
+    """uio=None (the default) gives bit-identical commands; with it the command differs only
+    once an acceleration is estimated."""
+    outer = design_outer()
+    a = OuterLoop(outer, None, tilt_max=0.2)
+    b = OuterLoop(outer, None, tilt_max=0.2, uio=None)
+    c = OuterLoop(outer, None, tilt_max=0.2, uio=design_uio_pair(inner, 0))
+    rng = np.random.default_rng(1)
+    for _ in range(50):
+        x, y = rng.normal(0, 0.1, 2)
+        oa, ob = a.step(x, y, 0.0, 0.0), b.step(x, y, 0.0, 0.0)
+        c.step(x, y, 0.0, 0.0)
+        assert oa == ob
+    assert c.has_uio and not a.has_uio
+    assert a.disturbance == (0.0, 0.0)
+    assert c.disturbance != (0.0, 0.0)
+
+
+def test_config_default_off_and_variants():
+    assert DroneConfig().uio is False
+    assert defaults().drones["1"].uio is False
+    assert "inner-model+uio" in variant_names()
+    v = get_variant("inner-model+uio")
+    assert v.uio and v.inner_model and not v.separated
+    assert not get_variant("inner-model").uio
+    with pytest.raises(ConfigError):
+        get_variant("nope+uio")
