@@ -120,20 +120,41 @@ def _nice_of(pid: int) -> int | None:
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
+    from experiments.commands.experiment import DELAY_MAX, T_END_MIN, variant_help
     from experiments.variants import RECOMMENDED, VARIANTS
     from mambo import paper
+    from mambo.cli_util import float_in, int_in, output_dir
 
-    parser.add_argument("--delay", type=int, default=4, help="n_tau (default 4: tau = 120 ms)")
+    parser.description = (
+        "Fly the paper's Sec. VI scenario in real time across processes on loopback zenoh: start\n"
+        "drone-emulator and the ground-station daemon, take off, play the steps with live\n"
+        "telemetry, land, then run the same case in virtual time for several seeds. Writes the\n"
+        "figure, the MCAP recording, the metrics and both processes' logs under --out.\n"
+        "Exit code 0 when the drone landed without crash, IAE x + IAE y lies in the range of\n"
+        f"{REFERENCE_SEEDS} virtual-time seeds +-{IAE_MARGIN:.0%} and the steady-state error is "
+        f"<= {SS_ERROR_MAX * 100:g} cm per axis;\n"
+        "else 1.")
+    parser.epilog = (
+        "examples:\n"
+        "  mambo-lab demo                               # n_tau = 4, fsp, recommended variant\n"
+        "  mambo-lab demo --delay 8 --variant separated --out out/demo8\n"
+        "  mambo-lab demo --t-end 30 --no-view --no-compare")
+    parser.add_argument("--delay", type=int_in(0, DELAY_MAX), default=4, metavar="N",
+                        help=f"n_tau, 0 to {DELAY_MAX} outer samples of 30 ms (default: 4, tau = 120 ms)")
     parser.add_argument("--compensation", choices=["fsp", "none"], default="fsp",
-                        help="filtered Smith predictor or none (default fsp)")
-    parser.add_argument("--variant", default=RECOMMENDED, choices=sorted(VARIANTS),
-                        help=f"design variant (default {RECOMMENDED})")
-    parser.add_argument("--seed", type=int, default=1, help="emulator seed (default 1)")
-    parser.add_argument("--t-end", type=float, default=paper.SCENARIO_END,
-                        help=f"scenario end (s, default {paper.SCENARIO_END:g})")
-    parser.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder (default out/demo)")
-    parser.add_argument("--no-view", action="store_true", help="no live view (progress lines only)")
-    parser.add_argument("--no-compare", action="store_true", help="skip the virtual-time comparison run")
+                        help="fsp (filtered Smith predictor) or none")
+    parser.add_argument("--variant", default=RECOMMENDED, choices=list(VARIANTS), metavar="NAME",
+                        help=variant_help(RECOMMENDED))
+    parser.add_argument("--seed", type=int_in(0, 2**63 - 1), default=1, metavar="N",
+                        help="emulator and virtual-time seed, >= 0")
+    parser.add_argument("--t-end", type=float_in(T_END_MIN), default=paper.SCENARIO_END, metavar="S",
+                        help=f"scenario end (s, >= {T_END_MIN:g}; default: {paper.SCENARIO_END:g}, the paper's)")
+    parser.add_argument("--out", type=output_dir, default=Path("out/demo"), metavar="DIR",
+                        help="output folder, created if missing")
+    parser.add_argument("--no-view", action="store_true",
+                        help="no live view, progress lines only (default: the live view on a terminal)")
+    parser.add_argument("--no-compare", action="store_true",
+                        help="skip the virtual-time comparison run (default: run it)")
 
 
 def _free_tcp() -> int:
