@@ -40,6 +40,7 @@ CASES: list[tuple[str, str, list[str], int, str]] = [
     ("gs-status-config-dir", "gs", ["status", "--config", "{dir}"], 2, "argument --config: {dir} is a directory"),
     ("gs-telemetry-config-missing", "gs", ["telemetry", "--config", "{missing}"], 2, "argument --config:"),
     ("gs-run-record-dir", "gs", ["run", "--record", "{dir}"], 2, "argument --record: {dir} is a directory"),
+    ("gs-run-foxglove-0", "gs", ["run", "--foxglove", "0"], 2, "argument --foxglove: must be a whole number >= 1"),
     ("gs-design-weights-dir", "gs", ["design", "--weights", "{dir}"], 2, "argument --weights:"),
     # groundstation: endpoints, drone ids
     ("gs-run-listen-bogus", "gs", ["run", "--listen", "bogus"], 2, "argument --listen: must look like"),

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from groundstation.config import DEFAULT_LISTEN, load
-from mambo.cli_util import endpoint, existing_file, output_file
+from mambo.cli_util import endpoint, existing_file, int_in, output_file
 
 DESCRIPTION = """\
 Run the ground-station daemon: every 30 ms, for each configured drone, take the newest
@@ -17,7 +17,8 @@ EXAMPLES = """\
 examples:
   groundstation run                                   # defaults: drone 1, tcp/127.0.0.1:7447
   groundstation run --config deploy/groundstation.toml --record flight.mcap
-  groundstation run --listen tcp/0.0.0.0:7447 --json-logs"""
+  groundstation run --listen tcp/0.0.0.0:7447 --json-logs
+  groundstation run --foxglove 8765                   # then open ws://127.0.0.1:8765 in Foxglove"""
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -44,6 +45,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--record", metavar="FILE.mcap", type=output_file,
                         help="record every telemetry sample to this MCAP file (default: the config's "
                         "record / record_path, off)")
+    parser.add_argument("--foxglove", metavar="PORT", type=int_in(1, 65535),
+                        help="serve live telemetry to Foxglove / Lichtblick (ws://HOST:PORT, the recording's "
+                        "channels; layout in deploy/foxglove/) on the config's foxglove_host "
+                        "(default: the config's foxglove_port, off)")
     parser.add_argument("--json-logs", action="store_true",
                         help="structured logs as JSON lines (default: key=value text)")
 
@@ -55,6 +60,8 @@ def run(args: argparse.Namespace) -> int:
         cfg = cfg.replace(record=True, record_path=str(args.record))
     if args.json_logs:
         cfg = cfg.replace(log_format="json")
+    if args.foxglove:
+        cfg = cfg.replace(foxglove_port=args.foxglove)
 
     from groundstation.daemon import run_daemon
 
