@@ -356,7 +356,7 @@ def _fly(args: argparse.Namespace, ep: str, gs_cfg: Path, say: Callable[[str], N
     """Take off, play the scenario, collect telemetry, land and wait for the drone's
     ``landed``. Returns the collected samples and the landing, None if the flight failed."""
     from groundstation.commands.operator import request, wait_airborne
-    from groundstation.commands.telemetry import parse_sample, render
+    from groundstation.commands.telemetry import parse_sample, table
     from groundstation.config import load
     from protocol.zenoh_transport import open_session
 
@@ -373,6 +373,17 @@ def _fly(args: argparse.Namespace, ep: str, gs_cfg: Path, say: Callable[[str], N
     seen: set[Any] = set()
     state: dict[str, dict[str, dict[str, Any]]] = {}
     tty = sys.stdout.isatty() and not args.no_view
+    live: Any = None
+    if tty:  # the live view: a rich table above the phase line, refreshed in place
+        from rich.console import Group
+        from rich.live import Live
+        from rich.text import Text
+
+        def view(show: str) -> Any:
+            return Group(table(state, 0), Text(show))
+
+        live = Live(view("starting"), refresh_per_second=4)
+        live.start()
 
     def ask(op: str, op_args: dict[str, Any] | None = None) -> tuple[int, Any]:
         return request("1", op, op_args or {}, cfg=cfg, connect=[ep], timeout=3.0, session=session)
@@ -403,9 +414,8 @@ def _fly(args: argparse.Namespace, ep: str, gs_cfg: Path, say: Callable[[str], N
             now = time.monotonic()
             if now - last > 0.25:
                 last = now
-                if tty:
-                    sys.stdout.write("\x1b[H\x1b[2J" + render(state, 0) + f"\n\n{show}\n")
-                    sys.stdout.flush()
+                if live is not None:
+                    live.update(view(show))
             if any(p.poll() is not None for p in procs):
                 raise RuntimeError("a demo process exited early (see its log in the output folder)")
 
@@ -452,6 +462,8 @@ def _fly(args: argparse.Namespace, ep: str, gs_cfg: Path, say: Callable[[str], N
         say(f"demo: {exc}")
         return None
     finally:
+        if live is not None:
+            live.stop()
         sub.undeclare()
         session.close()
     return {"station": station, "drone": drone, "t_takeoff": t0, "landing": landing}

@@ -81,29 +81,57 @@ def _f(v: Any, w: int = 7, p: int = 3) -> str:
     return f"{'-':>{w}}"
 
 
-def render(state: dict[str, dict[str, dict]], bad: int) -> str:
-    lines = ["mambo-gs telemetry  (^C to quit)", ""]
-    hdr = f"{'drone':>6} {'station':>8} {'drone':>9} {'mocap':>6} {'x':>7} {'x_ref':>7} {'y':>7} {'y_ref':>7} " \
-          f"{'z':>7} {'phi_r':>7} {'theta_r':>7} {'late':>6} {'loss':>6}"
-    units = f"{'id':>6} {'mode':>8} {'mode':>9} {'tier':>6} {'m':>7} {'m':>7} {'m':>7} {'m':>7} " \
-            f"{'m':>7} {'rad':>7} {'rad':>7} {'ms':>6} {'%':>6}"
-    lines += [hdr, units]
+COLUMNS = (
+    ("drone", "id"), ("station", "mode"), ("drone", "mode"), ("mocap", "tier"), ("x", "m"), ("x_ref", "m"),
+    ("y", "m"), ("y_ref", "m"), ("z", "m"), ("phi_r", "rad"), ("theta_r", "rad"), ("late", "ms"),
+    ("loss", "%"),
+)
+"""The live view's columns: (name, unit)."""
+
+
+def rows(state: dict[str, dict[str, dict]]) -> list[list[str]]:
+    """One row of formatted cells per drone (the columns of :data:`COLUMNS`)."""
+    out = []
     for did in sorted(state):
         s = state[did].get("station", {})
         d = state[did].get("drone", {})
         link = d.get("link") or {}
         lost = link.get("jb_lost", link.get("lost"))
         ok = (link.get("jb_applied", link.get("applied")) or 0) + (link.get("jb_recovered", link.get("recovered")) or 0)
-        loss = f"{100 * lost / (lost + ok):5.1f}%" if isinstance(lost, (int, float)) and lost + ok > 0 else "     -"
-        lines.append(
-            f"{did:>6} {str(s.get('mode', '-')):>8} {str(d.get('mode', '-')):>9} {str(s.get('mocap', '-')):>6} "
-            f"{_f(s.get('x'))} {_f(s.get('x_ref'))} {_f(s.get('y'))} {_f(s.get('y_ref'))} "
-            f"{_f(d.get('z', s.get('z')))} {_f(s.get('phi_r'))} {_f(s.get('theta_r'))} "
-            f"{_f(s.get('late_ms'), 6, 2)} {loss}"
-        )
-    lines.append("")
-    lines.append(f"malformed samples skipped: {bad}")
+        loss = f"{100 * lost / (lost + ok):.1f}" if isinstance(lost, (int, float)) and lost + ok > 0 else "-"
+        out.append([
+            did, str(s.get("mode", "-")), str(d.get("mode", "-")), str(s.get("mocap", "-")),
+            _f(s.get("x")).strip(), _f(s.get("x_ref")).strip(), _f(s.get("y")).strip(), _f(s.get("y_ref")).strip(),
+            _f(d.get("z", s.get("z"))).strip(), _f(s.get("phi_r")).strip(), _f(s.get("theta_r")).strip(),
+            _f(s.get("late_ms"), 6, 2).strip(), loss,
+        ])
+    return out
+
+
+def render(state: dict[str, dict[str, dict]], bad: int) -> str:
+    """The view as plain text (aligned columns, units under the names)."""
+    body = rows(state)
+    heads = [n for n, _ in COLUMNS]
+    units = [u for _, u in COLUMNS]
+    widths = [max(len(h), len(u), *(len(r[i]) for r in body)) for i, (h, u) in enumerate(zip(heads, units, strict=True))]
+    fmt = "  ".join(f"{{:>{w}}}" for w in widths)
+    lines = ["mambo-gs telemetry  (^C to quit)", "", fmt.format(*heads), fmt.format(*units)]
+    lines += [fmt.format(*r) for r in body]
+    lines += ["", f"malformed samples skipped: {bad}"]
     return "\n".join(lines)
+
+
+def table(state: dict[str, dict[str, dict]], bad: int) -> Any:
+    """The live view as a rich Table (units in the headers)."""
+    from rich.table import Table
+
+    t = Table(title="mambo-gs telemetry", caption=f"malformed samples skipped: {bad}   (^C to quit)")
+    for i, (name, unit) in enumerate(COLUMNS):
+        t.add_column(f"{name}\n[dim]{unit}[/dim]", justify="left" if i < 4 else "right")
+    for r in rows(state):
+        style = "red" if r[1] in ("landing", "estop") or r[3] in ("level", "land") else None
+        t.add_row(*r, style=style)
+    return t
 
 
 def _who(session: Any) -> str:
@@ -132,7 +160,7 @@ def run(args: argparse.Namespace) -> int:
     def cb(sample: Any) -> None:  # zenoh thread: hand over only
         q.put((str(sample.key_expr), sample.payload.to_bytes()))
 
-    session = open_session(connect=connect)
+    session = open_session(connect=connect, mode=cfg.zenoh_mode, config_file=cfg.zenoh_config or None)
     sub = session.declare_subscriber(key, cb)
     n = 0
     bad = 0
@@ -143,6 +171,12 @@ def run(args: argparse.Namespace) -> int:
     t_start = time.monotonic()
     next_note = 0.0
     tty = sys.stdout.isatty()
+    live: Any = None
+    if tty and not args.json:
+        from rich.live import Live
+
+        live = Live(table(state, bad), refresh_per_second=5, transient=False)
+        live.start()
     try:
         while args.count <= 0 or n < args.count:
             try:
@@ -179,16 +213,22 @@ def run(args: argparse.Namespace) -> int:
             else:
                 state.setdefault(line["drone"], {})[line["source"]] = line
                 now = time.monotonic()
-                if now - last_draw > 0.2:
+                if live is not None:
+                    if now - last_draw > 0.2:
+                        last_draw = now
+                        live.update(table(state, bad))
+                elif now - last_draw > 1.0:  # not a terminal: one line per drone per second
                     last_draw = now
-                    text = render(state, bad)
-                    sys.stdout.write(("\x1b[H\x1b[2J" if tty else "") + text + "\n")
+                    for r in rows(state):
+                        sys.stdout.write("  ".join(f"{n}={v}" for (n, _u), v in zip(COLUMNS, r, strict=True)) + "\n")
                     sys.stdout.flush()
     except KeyboardInterrupt:
         pass
     except BrokenPipeError:
         return 0
     finally:
+        if live is not None:
+            live.stop()
         try:
             sub.undeclare()
         except Exception:  # noqa: BLE001
