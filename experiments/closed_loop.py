@@ -83,6 +83,14 @@ class Case:
     uio: bool = False
     """The station's unknown-input observer (``drones.<id>.uio``); also set by a
     ``<variant>+uio`` variant name."""
+    detector: bool = False
+    """The station's attack detector (``drones.<id>.detector``)."""
+    on_attack: str = "alert"
+    watermark: float = 0.0
+    """Replay watermark std (rad), ``drones.<id>.watermark``."""
+    attack: tuple[tuple[str, object], ...] = ()
+    """An injected attack, :func:`experiments.attacks.make_attack` (e.g. ``(("kind", "bias"),
+    ("t", 50.0), ("size", 0.05))``); times from take-off."""
 
 
 @dataclass(slots=True)
@@ -190,10 +198,23 @@ def run_case(case: Case) -> Result:
     extra: dict[str, object] = {}
     if case.uio or variant.uio:
         extra = {"uio": True, "inner_attitude_weight_scale": ATTITUDE_WEIGHT_SCALE if variant.separated else 1.0}
+    if case.detector:
+        extra.update(detector=True, on_attack=case.on_attack, watermark=case.watermark,
+                     inner_attitude_weight_scale=ATTITUDE_WEIGHT_SCALE if variant.separated else 1.0)
     scfg = DroneConfig(id=drone.id, n_tau=case.delay, fsp=case.compensation == "fsp",
                        tilt_max=case.tilt_max, **extra)
     node = StationNode(scfg, drone.key, outer, HealthConfig(), period=paper.T_s_o, fsp=fsp,
                        redundancy=case.redundancy, telemetry_every=0)
+    attack = None
+    watch = bool(case.detector or case.attack)
+    if watch:
+        from experiments.attacks import make_attack
+
+        attack = make_attack(dict(case.attack), t_offset=0.5) if case.attack else None
+        if node.station.detector is not None:  # the secret watermark, deterministic per seed
+            node.station.detector.rng = np.random.default_rng(ss.spawn(3)[2])
+    alarms: list[tuple[float, str]] = []
+    dev = {"max": 0.0}
 
     clock = VirtualClock()
     tr = Trace()
@@ -221,7 +242,11 @@ def run_case(case: Case) -> Result:
     def drone_tick(t: float) -> None:
         drone.tick(t)
         f = mocap.sample(t, drone.true_state)
-        if f is not None:
+        if f is not None and attack is not None:
+            for g in attack.mocap(t, f):
+                node.on_mocap(t, g)
+            state["frame"] = f
+        elif f is not None:
             node.on_mocap(t, f)
             state["frame"] = f
 
@@ -232,7 +257,20 @@ def run_case(case: Case) -> Result:
             state["started"] = True
         out = node.tick(t)
         data, tel = out.command, out.telemetry
-        if data is not None:
+        if watch:
+            for ev in out.events:
+                if type(ev).__name__ == "AttackDetected":
+                    alarms.append((t - t_takeoff, ev.kind))  # type: ignore[union-attr]
+            if attack is not None and t - t_takeoff >= attack.t and str(node.station.mode) in ("flight", "landing"):
+                s = drone.true_state
+                dev["max"] = max(dev["max"], math.hypot(s[0] - tel.x_ref, s[1] - tel.y_ref))
+        extra_delay = attack.extra_delay(t) if attack is not None else 0.0
+        if data is not None and extra_delay > 0.0:
+            def late_send(tt: float, data: bytes = data) -> None:
+                link.send(tt, data)
+                arm()
+            clock.at(t + extra_delay, late_send, priority=6)
+        elif data is not None:
             link.send(t, data)
             arm()
         if state["started"]:
@@ -272,6 +310,11 @@ def run_case(case: Case) -> Result:
     my = axis_metrics(tr.t, tr.y, tr.y_ref)
     stats = {"jitter_buffer": drone.jitter.stats.as_dict(), "link": link.stats.as_dict(),
              "codec": drone.codec.stats.as_dict(), "drone_rejected": drone.rejected}
+    if watch:
+        det = node.station.detector
+        stats["attack"] = {"alarms": alarms, "max_deviation": dev["max"],
+                           "station_mode": str(node.station.mode), "drone_mode": str(drone.mode),
+                           "max_chi2": det.max_chi2 if det else None, "max_z": det.max_z if det else None}
     return Result(case, tr, mx, my, max(tr.tilt) if tr.tilt else 0.0, crashed, crash_time,
                   reason, _jsonable(stats))
 

@@ -114,9 +114,25 @@ class InternalError:
     traceback: str = ""
 
 
+@dataclass(frozen=True, slots=True)
+class AttackDetected:
+    """The attack detector (:mod:`groundstation.detector`) raised an alarm (once per kind
+    per flight)."""
+
+    t: float
+    drone: str
+    kind: str
+    """``residual``, ``drift``, ``frozen``, ``sequence``, ``replay``, ``delay`` or ``mac``."""
+    statistic: float
+    threshold: float
+    detail: str
+    response: str
+    """``drop``, ``hold`` or ``alert`` (``drones.<id>.on_attack``)."""
+
+
 Event = (
     ModeChanged | MocapTierChanged | CommandEncodeFailed | MocapIngestFailed | BadInput
-    | HealthWarning | HealthCleared | OperatorHandled | InternalError
+    | HealthWarning | HealthCleared | OperatorHandled | InternalError | AttackDetected
 )
 
 
@@ -143,4 +159,5 @@ _NAMES: dict[type, str] = {
     HealthCleared: "health_ok",
     OperatorHandled: "operator",
     InternalError: "drone_error",
+    AttackDetected: "attack",
 }

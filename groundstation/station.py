@@ -40,6 +40,7 @@ from typing import TYPE_CHECKING, Any, TypeAlias
 
 from groundstation.config import DroneConfig, fsp_params
 from groundstation.events import (
+    AttackDetected,
     CommandEncodeFailed,
     Event,
     MocapIngestFailed,
@@ -73,6 +74,8 @@ class StationInput(StrEnum):
     TAKEOFF_FAILED = "takeoff_failed"
     DRONE_SILENT = "drone_silent"
     DRONE_LANDING = "drone_landing"
+    ATTACK = "attack"
+    """The attack detector fired with ``on_attack = "hold"`` (:mod:`groundstation.detector`)."""
 
 
 _M, _I = StationMode, StationInput
@@ -102,11 +105,14 @@ TRANSITIONS: dict[tuple[StationMode, StationInput], StationMode] = {
     # the shell's internal error around this drone
     (_M.TAKEOFF, _I.FAIL): _M.LANDING,
     (_M.FLIGHT, _I.FAIL): _M.LANDING,
+    # the attack detector, on_attack = "hold": level hover, land on the drone's own estimate
+    (_M.TAKEOFF, _I.ATTACK): _M.LANDING,
+    (_M.FLIGHT, _I.ATTACK): _M.LANDING,
 }
 """Every station mode transition: ``(mode, input) -> new mode``; a pair not in the table
 leaves the mode unchanged (the caller checks :func:`allowed` first where that is a refusal)."""
 ALARMING = frozenset({_I.MOCAP_LOST, _I.FAIL, _I.TAKEOFF_FAILED, _I.LAND_TIMEOUT, _I.DRONE_SILENT,
-                      _I.DRONE_LANDING})
+                      _I.DRONE_LANDING, _I.ATTACK})
 """Inputs whose transition is a fault (logged as a warning by the shell)."""
 del _M, _I
 
@@ -117,6 +123,7 @@ DRONE_GROUND_MODES = frozenset({DroneMode.IDLE, DroneMode.LANDED, DroneMode.CRAS
 """Drone modes (as the drone reports them) that end a landing."""
 NAN = math.nan
 if TYPE_CHECKING:
+    from groundstation.detector import Alarm, AttackDetector
     from mambo.design.inner_lqr import InnerDesign
     from mambo.design.outer_lqr import OuterDesign
     from mambo.design.smith_predictor import FSPDesign
@@ -220,6 +227,20 @@ class DroneStation:
         uio = uio_designs(config, fsp_x.d if fsp_x is not None else config.n_tau,
                           float(getattr(design, "Ts", paper.T_s_o))) if config.uio else None
         self.loop = OuterLoop(design, fsp_x, tilt_max=config.tilt_max, fsp_y=fsp_y, uio=uio)
+        self.detector: AttackDetector | None = None
+        """The attack detector (``drones.<id>.detector``), None when off."""
+        self.attack_hold = False
+        """Latched by an alarm with ``on_attack = "hold"``: level commands until idle."""
+        if config.detector:
+            import numpy as np
+
+            from groundstation.detector import AttackDetector
+
+            d_uio = fsp_x.d if fsp_x is not None else config.n_tau
+            Ts_o = float(getattr(design, "Ts", paper.T_s_o))
+            # the watermark is secret: OS entropy (the lab replaces detector.rng for a seed)
+            self.detector = AttackDetector(uio_designs(config, d_uio, Ts_o), np.random.default_rng(),
+                                           tau_ms=1e3 * config.n_tau * Ts_o, watermark=config.watermark)
         self.t0 = float(t0)
         self.filter = MocapFilter.from_config(config)
         self.refs = References(0.0, 0.0, config.z_r)
@@ -261,6 +282,15 @@ class DroneStation:
     def on_mocap(self, now: float, frame: MocapFrame) -> bool:
         """Ingest one mocap frame received at ``now``; True when accepted by the gate."""
         self._last_frame = frame
+        det = self.detector
+        if det is not None:
+            try:
+                self._attack_events(now, det.frame(now, int(frame.seq), frame.x, frame.y, frame.z))
+            except (AttributeError, TypeError, ValueError):
+                pass  # the gate below counts a malformed frame
+            if det.attacked and self.config.on_attack == "drop":
+                self.filter.rejected += 1
+                return False
         try:
             if not getattr(frame, "valid", True):
                 self.filter.rejected += 1
@@ -289,6 +319,8 @@ class DroneStation:
         self.drone_link = dict(tel.link)
         self.drone_extra = dict(tel.extra)
         self.drone_pos = (tel.x, tel.y, tel.z)
+        if self.detector is not None and self.mode in FLYING:
+            self._attack_events(now, self.detector.link(now, self.drone_link, self.drone_extra))
         if tel.mode == DroneMode.CRASHED and not self.crashed:
             self.crashed = True
             why = tel.extra.get("crash_reason")
@@ -338,6 +370,9 @@ class DroneStation:
             if why:
                 raise SafetyError(f"take-off refused: drone is at ({g.x:.2f}, {g.y:.2f}): {why}")
             self.loop.reset(g.x, g.y, g.x, g.y)  # bumpless: zero tilt at rest
+            if self.detector is not None:
+                self.detector.reset(g.x, g.y)
+            self.attack_hold = False
             self.refs.goto(g.x, g.y, z)
             self._link0 = self._link_counters()
             self._fire(now, StationInput.TAKEOFF, "operator")
@@ -493,6 +528,16 @@ class DroneStation:
         self.reason = reason
         self._low_since = None
 
+    def _attack_events(self, now: float, alarms: list[Alarm]) -> None:
+        """Report the detector's new alarms and apply ``on_attack``."""
+        for a in alarms:
+            resp = self.config.on_attack
+            self.events.append(AttackDetected(now, self.drone_id, a.kind, a.statistic, a.threshold,
+                                              a.detail, resp))
+            if resp == "hold" and self.mode in (StationMode.TAKEOFF, StationMode.FLIGHT):
+                self.attack_hold = True
+                self._fire(now, StationInput.ATTACK, f"attack detected ({a.kind}): {a.detail}")
+
     def take_events(self) -> list[Event]:
         """The events since the previous call (the shell logs and records them)."""
         ev = self.events
@@ -512,6 +557,12 @@ class DroneStation:
             self.events.append(MocapTierChanged(now, self.drone_id, self.tier, tier))
             self.tier = tier
         self._advance_mode(now, tier)
+        det = self.detector
+        if det is not None:
+            lf = self._last_frame
+            xyz = (lf.x, lf.y, lf.z) if isinstance(lf, MocapFrame) else None
+            seq = int(lf.seq) if isinstance(lf, MocapFrame) else None
+            self._attack_events(now, det.step(now, xyz, self.mode == StationMode.FLIGHT, seq))
         xr, yr, zr = self.refs.at(now)
         g = f.last
         data: bytes | None = None
@@ -528,14 +579,25 @@ class DroneStation:
                 flags |= F.SCENARIO
             # the predictor records the command only once it is really encoded (a failed
             # encode sends nothing: the drone keeps its previous command, so does the FSP)
-            if tier in (MocapTier.FRESH, MocapTier.HOLD):
+            wm = (0.0, 0.0)
+            if self.attack_hold:  # an attack with on_attack = "hold": level, land on its own estimate
+                out = self.loop.override(g.x, g.y, 0.0, 0.0, commit=False)
+                flags |= F.HOLD
+            elif tier in (MocapTier.FRESH, MocapTier.HOLD):
                 out = self.loop.step(g.x, g.y, xr, yr, commit=False)
+                if det is not None and det.wm > 0.0:
+                    wm = det.watermark()
+                    tm = self.config.tilt_max
+                    out = out._replace(phi_r=max(-tm, min(tm, out.phi_r + wm[0])),
+                                       theta_r=max(-tm, min(tm, out.theta_r + wm[1])))
             else:  # level hover on stale mocap
                 out = self.loop.override(g.x, g.y, 0.0, 0.0, commit=False)
                 flags |= F.HOLD
             data = self._encode(now, out.phi_r, out.theta_r, zr, flags)
             if data is not None:
                 self.loop.sent(out.phi_r, out.theta_r)
+                if det is not None:
+                    det.sent(out.phi_r, out.theta_r, wm)
             self.out = out
         elif self.mode == StationMode.ESTOP:
             flags = F.ESTOP

@@ -93,7 +93,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                           "'sweep' the robustness sweeps.")
     parser.epilog = ("examples:\n  mambo-lab experiment paper\n  mambo-lab experiment sweep --only loss\n"
                      "  mambo-lab experiment paper --help")
-    sub = parser.add_subparsers(dest="which", metavar="{paper,sweep}", required=True)
+    sub = parser.add_subparsers(dest="which", metavar="{paper,sweep,attacks}", required=True)
     p = sub.add_parser("paper", help="the Sec. VI step scenario (Figs. 4-6)",
                        description=PAPER_DESCRIPTION, epilog=PAPER_EXAMPLES)
     p.add_argument("--delay", type=int_in(0, DELAY_MAX), action="append", metavar="N",
@@ -109,6 +109,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
     s.add_argument("--only", action="append", choices=SWEEPS, metavar="SWEEP",
                    help=f"run only this sweep (repeatable), one of: {', '.join(SWEEPS)} "
                    "(default: all)")
+    a = sub.add_parser("attacks", help="attacks on the control loop and their detection (docs/resilience.md)",
+                       description="Inject attacks on mocap and the command link in virtual time (bias, ramp, "
+                                   "jump, freeze, replay, second source, delay past tau); detection delay, worst "
+                                   "deviation with and without the station's response, false alarms per clean "
+                                   "hour, the watermark cost-vs-delay curve.")
+    add_case_options(a, out="out/attacks")
+    a.add_argument("--clean-hours", type=float_in(0.0), default=10.0, metavar="H",
+                   help="clean simulated hours for the false-alarm rate (default 10)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -125,6 +133,18 @@ def run(args: argparse.Namespace) -> int:
 
             sys.stdout.write(metrics_markdown(doc["cases"]))
             print(f"\nfigures and metrics written to {args.out}/")
+        return 0
+    if args.which == "attacks":
+        from experiments.attacks import run_attacks
+
+        adoc = run_attacks(seed=args.seed, out=args.out, workers=args.workers, clean_hours=args.clean_hours,
+                           variant=args.variant)
+        if args.json:
+            json.dump({k: v for k, v in adoc.items() if k != "markdown"}, sys.stdout, indent=2)
+            sys.stdout.write("\n")
+        else:
+            print(adoc["markdown"])
+            print(f"tables and figures written to {args.out}/")
         return 0
     from experiments.sweeps import run_sweeps
 
