@@ -24,8 +24,8 @@ import math
 import numpy as np
 
 from drone_emulator.config import EmulatorConfig
-from drone_emulator.estimator import Estimator, kalman_weights
-from drone_emulator.inner_loop import InnerLoop
+from drone_emulator.estimator import IXD, IYD, Estimator, kalman_weights
+from drone_emulator.inner_loop import InnerLoop, VelocityHold
 from drone_emulator.modes import Failsafe, FlightModes
 from drone_emulator.plant import Plant
 from drone_emulator.sensors import Readings, Sensors
@@ -43,6 +43,10 @@ from protocol.vocab import CommandFlags, DroneMode, Op, SetpointStatus
 TICK = paper.T_s_i
 _ON_GROUND = (DroneMode.IDLE, DroneMode.LANDED, DroneMode.CRASHED)
 _APPLIED = (SetpointStatus.FRESH, SetpointStatus.RECOVERED)
+_HOLD_TIERS = (Failsafe.LEVEL, Failsafe.LAND)
+TRIM_TAU = 1.0
+"""Time constant (s) of the low-pass of the applied attitude references whose value (the
+station's trim, e.g. leaning into the wind) starts the failsafe velocity hold."""
 
 
 @functools.lru_cache(maxsize=16)
@@ -98,6 +102,14 @@ class Drone:
         self.estimator = Estimator(full_d, to_d, config.estimator, nominal.g, TICK)
         self.inner = InnerLoop(inner_d.K, nominal, config.inner.tilt_max, config.inner.tilt_compensation)
         self.modes = FlightModes(config.modes, TICK)
+        mc = config.modes
+        self.hold: VelocityHold | None = (
+            VelocityHold(mc.failsafe_hold_kp, mc.failsafe_hold_ki, config.inner.tilt_max, TICK)
+            if mc.failsafe_hold else None)
+        """The onboard velocity hold of the watchdog tiers (None: they only level)."""
+        self.holding = False
+        """The velocity hold commands phi_r/theta_r this tick."""
+        self._trim = (0.0, 0.0)
         lc = config.link
         self.codec = CommandCodec(self.id, key, 0, lc.replay_window)
         self.jitter = JitterBuffer(lc.tau, lc.period, lc.grace, d_min=lc.d_min)
@@ -169,12 +181,26 @@ class Drone:
         else:
             cmd_age = now - lv
         use_cmd = m.update(now, s[0], s[5], cmd_age)
+        hold = self.hold
         if use_cmd and sp.status != SetpointStatus.NONE and not sp.flags & CommandFlags.HOLD:
             self.phi_r, self.theta_r = sp.phi_r, sp.theta_r
             if sp.z_r is not None:
                 m.follow_altitude(min(self.config.plant.z_max - 0.5, max(0.2, sp.z_r)))
+            if hold is not None:
+                a = TICK / TRIM_TAU
+                tp, tt = self._trim
+                self._trim = (tp + a * (sp.phi_r - tp), tt + a * (sp.theta_r - tt))
+            self.holding = False
+        elif hold is not None and m.failsafe in _HOLD_TIERS and m.motors_on:
+            if not self.holding:
+                tmax = self.config.modes.failsafe_hold_trim_max
+                tp, tt = self._trim
+                hold.start(min(tmax, max(-tmax, tp)), min(tmax, max(-tmax, tt)))
+                self.holding = True
+            self.phi_r, self.theta_r = hold.step(s[IXD], s[IYD])
         else:
             self.phi_r = self.theta_r = 0.0
+            self.holding = False
         if m.motors_on:
             self.thrust_cmd = self.inner.step(self.estimator.inner, m.z_r, self.phi_r, self.theta_r)
             self.u_prev = self.inner.u

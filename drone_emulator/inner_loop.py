@@ -72,3 +72,49 @@ class InnerLoop:
         else:
             self.u = (ucoll - p.m * p.g, uphi, uth, upsi)
         return T
+
+
+class VelocityHold:
+    """Onboard PI velocity hold of the command-loss failsafe (``modes.failsafe_hold``).
+
+    Per tick, on the estimated heading-frame velocity (xdot_hat, ydot_hat of the filter)::
+
+        theta_r = -(kp xdot_hat + ki X),   phi_r = kp ydot_hat + ki Y
+
+    (``xddot = g theta``, ``yddot = -g phi``), each clipped to +-``tilt_max``; X, Y integrate
+    the estimated velocity (forward Euler, T_s^i) except while that output is saturated and
+    integrating would drive it further (anti-windup). :meth:`start` sets X, Y so that the
+    hold begins at a trim attitude (bumpless; the station's wind trim). Gains:
+    :func:`mambo.design.velocity_hold.design_velocity_hold`.
+    """
+
+    __slots__ = ("kp", "ki", "tilt_max", "Ts", "X", "Y")
+
+    def __init__(self, kp: float, ki: float, tilt_max: float, period: float) -> None:
+        self.kp = kp
+        self.ki = ki
+        self.tilt_max = tilt_max
+        self.Ts = period
+        self.X = 0.0
+        self.Y = 0.0
+
+    def start(self, phi_trim: float = 0.0, theta_trim: float = 0.0) -> None:
+        """Begin a hold whose output at zero velocity is (phi_trim, theta_trim)."""
+        ki = self.ki
+        self.X = -theta_trim / ki if ki > 0.0 else 0.0
+        self.Y = phi_trim / ki if ki > 0.0 else 0.0
+
+    def step(self, vx: float, vy: float) -> tuple[float, float]:
+        """(phi_r, theta_r) for the estimated heading-frame velocity (m/s)."""
+        tm = self.tilt_max
+        th = -(self.kp * vx + self.ki * self.X)
+        ph = self.kp * vy + self.ki * self.Y
+        th_c = min(tm, max(-tm, th))
+        ph_c = min(tm, max(-tm, ph))
+        Ts = self.Ts
+        # integrate unless saturated and the integral would push further out
+        if th_c == th or (th > tm) == (vx > 0.0):
+            self.X += Ts * vx
+        if ph_c == ph or (ph > tm) == (vy < 0.0):
+            self.Y += Ts * vy
+        return ph_c, th_c

@@ -21,9 +21,11 @@ no-op with a message, e.g. ``already landing``). Modes (``FlightModes.mode``, th
   the documented bound is ``modes.touchdown_speed`` = 0.5 m/s, well below the crash speed.
 - **watchdog** (Crazyflie/PX4-like, two tiers), armed once the first valid outer-loop
   command of the flight has arrived (a drone flown without an outer loop just hovers level):
-  no valid command for ``t_level`` (0.5 s) -> ``failsafe = "level"``: phi_r = theta_r = 0,
-  altitude held; commands coming back clear it. ``t_land`` (2 s) more -> ``failsafe =
-  "land"``: controlled landing as above (not cancelled by returning commands).
+  no valid command for ``t_level`` (0.5 s) -> ``failsafe = "level"``: altitude held, and
+  the drone (``Drone``) holds its estimated velocity at zero (``failsafe_hold``, the onboard
+  PI ``drone_emulator.inner_loop.VelocityHold``) or, with the hold off, phi_r = theta_r = 0;
+  commands coming back clear it. ``t_land`` (2 s) more -> ``failsafe = "land"``: controlled
+  landing as above with the same hold (not cancelled by returning commands).
 - **battery**: after ``flight_time_limit`` (120 s, Sec. II-A) of flight -> landing.
 - **estop**: motors off at once, whatever the height (the plant may then crash).
 """

@@ -1,5 +1,8 @@
-"""Must show: with commands cut mid-flight the drone levels within T_level and lands after
-T_land, touching down slower than the documented touchdown speed. Plus the mode machine."""
+"""Must show: with commands cut mid-flight the drone enters the level tier T_level after the
+last command, holds its velocity at zero on its own optical-flow estimate (``modes.failsafe_hold``)
+and lands after T_land with the hold still active, drifting <= 10 cm from the station's loss
+to touchdown (also in 0.3 m/s of wind) and touching down slower than the documented
+touchdown speed; with the hold off it only levels (the old behaviour). Plus the mode machine."""
 
 from __future__ import annotations
 
@@ -21,10 +24,12 @@ def _tilted_sim(seed=11):
     return sim
 
 
-def test_failsafe_timeline():
+def test_failsafe_timeline_without_hold_levels():
+    """``modes.failsafe_hold = false``: the level tier only levels (references exactly 0)."""
     cfg = EmulatorConfig()
+    cfg = cfg.replace(modes=cfg.modes.replace(failsafe_hold=False))
     T_level, T_land = cfg.modes.t_level, cfg.modes.t_land
-    sim = make_sim(seed=11)
+    sim = make_sim(cfg, seed=11)
     d = sim.drone
     sim.takeoff()
     # stream commands that hold a 4 deg roll (and the true position drifts, that's fine)
@@ -52,7 +57,7 @@ def test_failsafe_timeline():
     z_at_landing = next(e[1][2] for e in log if e[0] >= t_landing)
     v_td = d.plant.last_touchdown_speed
     max_descent = max(-e[1][8] for e in log)
-    lines = ["failsafe timeline (s after the cut):"]
+    lines = ["failsafe timeline without the velocity hold (s after the cut):"]
     lines.append(f"  cut at t={t_cut:.3f} s, roll {deg(phi_at[round(t_cut + 0.005, 3)]):.2f} deg")
     lines.append(f"  last command took effect at +{t_last - t_cut:.3f} s (jitter buffer tau = "
           f"{cfg.link.tau} s): the watchdog counts from there")
@@ -76,15 +81,102 @@ def test_failsafe_timeline():
     assert d.true_state[2] == 0.0 and not d.modes.motors_on
 
 
+def _cut_and_land(seed, wind=0.0, settle=8.0):
+    """Hover under the test-only position hold, cut the commands, run to touchdown; returns
+    the sim, the cut time and the true state at the cut."""
+    cfg = EmulatorConfig()
+    if wind:
+        cfg = cfg.replace(wind=cfg.wind.replace(mean=(wind, 0.0, 0.0)))
+    sim = make_sim(cfg, seed=seed)
+    d = sim.drone
+    sim.takeoff()
+    sim.run_for(settle)
+    t_cut, s0 = sim.t, d.true_state
+    sim.cut_commands_at = t_cut
+    sim.record = True
+    sim.log.clear()
+    assert sim.run_until(lambda: d.mode in ("landed", "crashed"), 30.0), d.mode
+    return sim, t_cut, s0
+
+
+def test_failsafe_timeline_holds_velocity():
+    cfg = EmulatorConfig()
+    T_level, T_land = cfg.modes.t_level, cfg.modes.t_land
+    assert cfg.modes.failsafe_hold
+    sim, t_cut, s0 = _cut_and_land(11)
+    d = sim.drone
+    log = sim.log
+    t_last = d.last_command_time
+    t_level = next(e[0] for e in log if e[5] == "level")
+    t_landing = next(e[0] for e in log if e[4] == "landing")
+    t_landed = next(e[0] for e in log if e[4] == "landed")
+    hold = [e for e in log if t_level <= e[0] < t_landed]
+    drift = math.hypot(d.true_state[0] - s0[0], d.true_state[1] - s0[1])
+    # RMS: the estimate carries short spikes from the optical flow's wrong matches
+    above = [e for e in hold if e[1][2] > 0.3]
+    v_est = math.sqrt(sum(e[2][6] ** 2 + e[2][7] ** 2 for e in above) / len(above))
+    v_true = max(math.hypot(e[1][6], e[1][7]) for e in hold if e[1][2] > 0.3)
+    v_td = d.plant.last_touchdown_speed
+    report("\n".join([
+        "failsafe with the velocity hold (s after the cut):",
+        f"  last command took effect at +{t_last - t_cut:.3f} s; level tier + hold at "
+        f"+{t_level - t_cut:.3f} s; landing at +{t_landing - t_cut:.3f} s; landed at "
+        f"+{t_landed - t_cut:.3f} s",
+        f"  above 0.3 m: estimated |v| RMS {v_est:.3f} m/s, true max {v_true:.3f} m/s; drift from "
+        f"the cut to touchdown {100 * drift:.1f} cm; touchdown speed {v_td:.3f} m/s",
+    ]))
+    assert t_cut < t_last <= t_cut + cfg.link.tau + 0.001
+    assert t_last + T_level - 0.001 <= t_level <= t_last + T_level + 0.011
+    assert t_last + T_level + T_land - 0.001 <= t_landing <= t_last + T_level + T_land + 0.011
+    # the hold commands the references from the level tier through the whole descent
+    assert all(e[5] in ("level", "land") for e in hold)
+    assert any(e[6] != 0.0 or e[7] != 0.0 for e in hold)
+    assert all(abs(e[6]) <= cfg.inner.tilt_max and abs(e[7]) <= cfg.inner.tilt_max for e in hold)
+    assert v_est < 0.05 and v_true < 0.1
+    assert drift <= 0.10
+    assert not d.crashed and v_td is not None and v_td <= cfg.modes.touchdown_speed
+    assert d.true_state[2] == 0.0 and not d.modes.motors_on and not d.holding
+
+
+@pytest.mark.parametrize("seed,wind", [(1, 0.0), (3, 0.0), (1, 0.3), (3, 0.3)])
+def test_failsafe_drift_bound(seed, wind):
+    """Station loss to touchdown drifts <= 10 cm, also leaning into a 0.3 m/s wind (the hold
+    starts from the station's trim; its integral keeps it)."""
+    sim, _t_cut, s0 = _cut_and_land(seed, wind)
+    d = sim.drone
+    drift = math.hypot(d.true_state[0] - s0[0], d.true_state[1] - s0[1])
+    report(f"failsafe drift seed {seed}, wind {wind} m/s: {100 * drift:.1f} cm")
+    assert d.mode == "landed" and not d.crashed
+    assert drift <= 0.10
+
+
+def test_velocity_hold_design_matches_config():
+    """The configured gains are mambo.design.velocity_hold's (omega 1.2 rad/s, zeta 0.9)
+    and the sampled cascade around the inner LQR is stable with a well-damped dominant pair."""
+    from mambo.design.velocity_hold import design_velocity_hold
+
+    cfg = EmulatorConfig().modes
+    g = design_velocity_hold()
+    assert abs(g.kp - cfg.failsafe_hold_kp) < 5e-4 and abs(g.ki - cfg.failsafe_hold_ki) < 5e-4
+    assert g.stable
+    slow = sorted(g.poles_s, key=lambda p: p.real)[-3:]
+    poles = ", ".join(f"{p.real:.2f}{p.imag:+.2f}j" for p in slow)
+    report(f"velocity hold: kp {g.kp:.3f} rad/(m/s), ki {g.ki:.3f} rad/m; cascade poles {poles} rad/s")
+    assert -1.3 < g.dominant.real < -1.0
+    zeta = [-p.real / abs(p) for p in slow if abs(p.imag) > 1e-6]
+    assert zeta and min(zeta) > 0.5
+
+
 def test_commands_back_clear_level_tier():
     sim = _tilted_sim()
     d = sim.drone
     sim.cut_commands_at = sim.t
     sim.run_for(1.0)
     assert d.failsafe == "level"
+    assert d.holding
     sim.cut_commands_at = None
     sim.run_for(0.5)
-    assert d.failsafe == "" and d.mode == "flight"
+    assert d.failsafe == "" and d.mode == "flight" and not d.holding
 
 
 def test_no_commands_ever_means_level_hover():
