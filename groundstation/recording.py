@@ -36,12 +36,16 @@ queue never blocks the caller: the sample is dropped and counted in ``dropped`` 
 
 Crash safety: MCAP readers normally rely on the summary written by ``close()``. Here the
 writer finalises the current chunk at least every ``flush_interval_s`` (and whenever it
-exceeds ``chunk_size`` bytes) and flushes it to the OS, so after a crash (even SIGKILL of
-the process) every sample up to the last flush is on disk as a complete chunk.
-:func:`read_recording` reads the file sequentially with the mcap non-seeking
-``StreamReader`` and stops quietly at a truncated tail, so it recovers every complete
-chunk. (Against power loss use ``fsync=True``.) Foxglove also opens such unindexed files
-by reading them sequentially; ``mcap recover`` (mcap CLI) rewrites them with an index.
+exceeds ``chunk_size`` bytes); the MCAP writer writes into memory and each flush writes the
+new records to the file with one positioned write over the previous provisional end, then a
+new one (:data:`PROVISIONAL_END`: DataEnd, a Footer without summary, the magic). So after a
+crash (even SIGKILL of the process) the file is a valid summary-less MCAP file holding every
+sample up to the last flush, which the mcap package's own readers (``make_reader``,
+``SeekingReader``, ``NonSeekingReader``) read completely. :func:`read_recording` reads the
+file sequentially with the mcap non-seeking ``StreamReader`` and stops quietly at a
+truncated tail (only if the process dies inside a flush's write), so it recovers every
+complete chunk. (Against power loss use ``fsync=True``.) Foxglove also opens such unindexed
+files by reading them sequentially; ``mcap recover`` (mcap CLI) rewrites them with an index.
 """
 
 from __future__ import annotations
@@ -65,10 +69,11 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from mcap.data_stream import RecordBuilder
 from mcap.exceptions import McapError
-from mcap.records import Channel, Message, Metadata
+from mcap.records import Channel, DataEnd, Footer, Message, Metadata
 from mcap.stream_reader import StreamReader
-from mcap.writer import CompressionType, Writer
+from mcap.writer import MCAP0_MAGIC, CompressionType, Writer
 
 from groundstation import events as _events
 from groundstation.station import DRONE_FIELDS, STATION_FIELDS
@@ -99,6 +104,62 @@ __all__ = [
 ]
 
 _LIBRARY = "mambo-gs recording"
+
+
+def _provisional_end() -> bytes:
+    b = RecordBuilder()
+    DataEnd(data_section_crc=0).write(b)
+    Footer(summary_start=0, summary_offset_start=0, summary_crc=0).write(b)
+    return bytes(b.end()) + MCAP0_MAGIC  # type: ignore[no-untyped-call]
+
+
+PROVISIONAL_END = _provisional_end()
+"""What ends the file after every flush (50 bytes): DataEnd (no CRC), a Footer without a
+summary (``summary_start = 0``) and the closing magic. The next flush writes over it."""
+
+
+class _CrashSafeFile:
+    """The byte sink of the MCAP writer: bytes stay in memory until :meth:`commit`, which
+    writes them with one positioned write over the previous :data:`PROVISIONAL_END` and
+    appends a new one. Between commits the file is a complete, valid, summary-less MCAP
+    file; ``tell()`` is the logical offset the writer puts in its indexes."""
+
+    def __init__(self, path: Path) -> None:
+        self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        self._buf = bytearray()
+        self._pos = 0  # bytes of records on disk before the provisional end
+
+    def write(self, data: bytes | bytearray | memoryview) -> int:
+        self._buf += data
+        return len(data)
+
+    def tell(self) -> int:
+        return self._pos + len(self._buf)
+
+    def flush(self) -> None:
+        """No-op: the writer calls it; the bytes reach the file in :meth:`commit`."""
+
+    def fileno(self) -> int:
+        return self._fd
+
+    def commit(self, final: bool = False) -> None:
+        """Write what is buffered (plus the provisional end unless ``final``, when the buffer
+        holds the writer's real end: DataEnd, summary, Footer, magic)."""
+        if not self._buf and not final:
+            return
+        data = memoryview(bytes(self._buf) if final else bytes(self._buf) + PROVISIONAL_END)
+        off = self._pos
+        while data:
+            n = os.pwrite(self._fd, data, off)
+            data = data[n:]
+            off += n
+        self._pos += len(self._buf)
+        self._buf.clear()
+        if final:
+            os.ftruncate(self._fd, self._pos)
+
+    def close(self) -> None:
+        os.close(self._fd)
 METADATA_NAME = "mambo-gs"
 """Name of the MCAP metadata record written at the start of every recording."""
 FORMAT = "mambo-gs recording 2"
@@ -764,10 +825,12 @@ class Recorder:
             raise ValueError(f"compression must be one of {sorted(comp)}")
         self.clock_offset_ns, self.origin = time_base(clock_offset, origin)
         self.metadata = session_metadata(self.clock_offset_ns, self.origin, drones, metadata)
-        self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
-        self._writer = Writer(self._file, chunk_size=int(chunk_size), compression=comp[compression])
+        self._file = _CrashSafeFile(self.path)
+        self._writer = Writer(typing.cast(typing.IO[Any], self._file), chunk_size=int(chunk_size),
+                              compression=comp[compression])
         self._writer.start(profile="", library=_LIBRARY)
         self._writer.add_metadata(METADATA_NAME, self.metadata)
+        self._file.commit()  # a valid (empty) MCAP file from the start
         self._derive = FoxgloveDerivation() if foxglove else None
         self._channels: dict[str, int] = {}
         self._props: dict[str, frozenset[str]] = {}
@@ -859,7 +922,7 @@ class Recorder:
         with self._lock:
             try:
                 self._writer.finish()  # type: ignore[no-untyped-call]
-                self._file.flush()
+                self._file.commit(final=True)
                 if self.fsync:
                     os.fsync(self._file.fileno())
                 self.messages_flushed = self.written
@@ -947,6 +1010,7 @@ class Recorder:
             with self._lock:
                 n = self.written
                 self._writer.flush()  # type: ignore[no-untyped-call]  # finalises the chunk
+                self._file.commit()
                 if self.fsync:
                     os.fsync(self._file.fileno())
             self.messages_flushed = n
