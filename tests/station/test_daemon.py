@@ -89,17 +89,18 @@ def test_goto_outside_volume_refused(daemon):
 @pytest.mark.parametrize(
     "args,needle",
     [
-        (["goto", "--x", "nan", "--y", "0"], "--x: must be a finite number"),
-        (["goto", "--x", "1e9", "--y", "0"], "absurd"),
+        (["goto", "--x", "nan", "--y", "0"], "argument --x: must be a number in [-1000, 1000], got 'nan'"),
+        (["goto", "--x", "1e9", "--y", "0"], "argument --x: must be a number in [-1000, 1000], got '1e9'"),
         (["goto", "--x", "0.5"], "required: --y"),
-        (["goto", "--x", "abc", "--y", "0"], "invalid float value"),
-        (["takeoff", "--z", "inf"], "--z: must be a finite"),
+        (["goto", "--x", "abc", "--y", "0"], "argument --x: not a number: 'abc'"),
+        (["takeoff", "--z", "inf"], "argument --z: must be a number in [-1000, 1000], got 'inf'"),
     ],
 )
 def test_absurd_or_missing_args(daemon, args, needle):
     r = gs(*args, "--connect", daemon["ep"], env=daemon["env"])
     assert r.returncode == 2, (r.returncode, r.stdout, r.stderr)
     assert needle in r.stderr
+    assert len([ln for ln in r.stderr.splitlines() if ln.strip()]) == 1 and "Traceback" not in r.stderr
 
 
 def test_wrong_drone_id(daemon):
