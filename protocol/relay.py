@@ -28,13 +28,20 @@ from mambo.errors import ConfigError
 
 from .keys import KeySpace
 from .link import LinkConfig, LinkModel
-from .zenoh_transport import AsyncSubscriber, command_publisher, declare_token, open_session
+from .zenoh_transport import (
+    AsyncSubscriber,
+    command_publisher,
+    declare_token,
+    encoding_of,
+    open_session,
+)
 
 log = logging.getLogger(__name__)
 
 
 class Relay:
-    """Relay ``src_key`` -> ``dst_key`` on ``session`` through ``link`` (wall time)."""
+    """Relay ``src_key`` -> ``dst_key`` on ``session`` through ``link`` (wall time); the
+    relayed samples declare the encoding of ``message_type`` (a command by default)."""
 
     def __init__(
         self,
@@ -43,10 +50,12 @@ class Relay:
         dst_key: str,
         link: LinkModel,
         clock: Callable[[], float] = time.monotonic,
+        message_type: str = "Command",
     ) -> None:
         if src_key == dst_key:
             raise ConfigError("dst_key", "must differ from src_key (the relay would loop)")
         self.session, self.src_key, self.dst_key = session, src_key, dst_key
+        self.encoding = encoding_of(message_type)
         self.link = link
         self.clock = clock
         self.forwarded = 0
@@ -54,7 +63,7 @@ class Relay:
     async def run(self, stop: asyncio.Event) -> None:
         """Relay until ``stop`` is set."""
         sub = AsyncSubscriber(self.session, self.src_key, maxsize=4096)
-        pub = command_publisher(self.session, self.dst_key)
+        pub = command_publisher(self.session, self.dst_key, self.encoding)
         stopper = asyncio.ensure_future(stop.wait())
         try:
             while not stop.is_set():
@@ -118,7 +127,10 @@ def main(argv: list[str] | None = None) -> int:
         "--listen", action="append", default=[], help="zenoh endpoint, e.g. udp/127.0.0.1:7447"
     )
     ap.add_argument("--connect", action="append", default=[], help="zenoh endpoint")
-    ap.add_argument("--mode", default="peer")
+    ap.add_argument("--mode", default="peer", choices=("peer", "client"),
+                    help="zenoh session mode (client: behind a zenoh router)")
+    ap.add_argument("--zenoh-config", metavar="FILE.json5",
+                    help="zenoh configuration file (e.g. TLS), under --listen/--connect/--mode")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--duration", type=float, default=math.inf, help="exit after this many seconds")
     ap.add_argument("-v", "--verbose", action="store_true")
@@ -127,7 +139,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         ks = KeySpace(args.drone, args.prefix)
         cfg = LinkConfig.from_dict({"profile": args.profile, **_parse_set(args.set)})
-        session = open_session(listen=args.listen, connect=args.connect, mode=args.mode)
+        session = open_session(listen=args.listen, connect=args.connect, mode=args.mode,
+                               config_file=args.zenoh_config)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -11,12 +11,15 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import os
+import re
 import socket
 import threading
 import time
 from collections import deque
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Generic, Self, TypeVar
 
 import zenoh
@@ -30,7 +33,7 @@ DEFAULT_LEASE_MS = 1000
 killed process disappear within about one lease (keep-alives every lease/4)."""
 
 
-def _endpoints(name: str, eps: Iterable[str]) -> list[str]:
+def _endpoints(name: str, eps: Iterable[str] | None) -> list[str]:
     out: list[str] = []
     for e in eps or ():
         if not isinstance(e, str) or "/" not in e:
@@ -39,63 +42,188 @@ def _endpoints(name: str, eps: Iterable[str]) -> list[str]:
     return out
 
 
+MODES = ("peer", "client", "router")
+"""Session modes :func:`open_session` accepts (the programs use peer or client; router is for
+``groundstation router``)."""
+
+_ZENOH_DEFAULTS: zenoh.Config | None = None
+
+
+def _zenoh_default(key: str) -> object:
+    """zenoh's own default of a config path (``null`` when it depends on the mode)."""
+    global _ZENOH_DEFAULTS
+    if _ZENOH_DEFAULTS is None:
+        _ZENOH_DEFAULTS = zenoh.Config()
+    return json.loads(_ZENOH_DEFAULTS.get_json(key))
+
+
+_SERDE_MESSAGE = re.compile(r'Message \{ msg: "(.*?)", location: (?:Some\(Location \{ line: '
+                            r'(\d+), column: (\d+) \}\)|None) \}', re.S)
+
+
+def error_text(e: Exception) -> str:
+    """zenoh's error text on one line, without its Rust source location; a json5 syntax or
+    schema error as "line L, column C: what"."""
+    text = str(e).strip()
+    cut = text.rfind(" at /")
+    if cut > 0 and ".rs:" in text[cut:]:
+        text = text[:cut].rstrip()
+    m = _SERDE_MESSAGE.search(text)
+    if m:
+        where = f"line {m[2]}, column {m[3]}: " if m[2] else ""
+        text = text[:m.start()] + where + m[1] + text[m.end():]
+        text = text.replace("JSON error: ", "")
+    if "\n" in text:  # a parser's report with a caret: its position and its message
+        pos = re.search(r"-->\s*(\d+):(\d+)", text)
+        what = [ln.strip()[2:] for ln in text.splitlines() if ln.strip().startswith("= ")]
+        if pos and what:
+            return f"line {pos[1]}, column {pos[2]}: {'; '.join(what)}"
+        text = " ".join(ln.strip() for ln in text.splitlines() if ln.strip())
+    return text
+
+
+def load_config_file(path: str | os.PathLike[str]) -> zenoh.Config:
+    """A zenoh json5 (or json/yaml) config file; a ConfigError naming the file otherwise."""
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError("zenoh_config", f"{p}: no such file")
+    try:
+        return zenoh.Config.from_file(str(p))
+    except zenoh.ZError as e:
+        raise ConfigError("zenoh_config", f"{p}: {error_text(e)}") from None
+
+
 def make_config(
     *,
-    listen: Sequence[str] = (),
-    connect: Sequence[str] = (),
+    listen: Sequence[str] | None = (),
+    connect: Sequence[str] | None = (),
     mode: str = "peer",
     scouting: bool = False,
     lease_ms: int = DEFAULT_LEASE_MS,
     extra: Mapping[str, object] | None = None,
+    config_file: str | os.PathLike[str] | None = None,
 ) -> zenoh.Config:
-    """A zenoh.Config: explicit endpoints, multicast scouting off unless asked, short lease.
-    ``extra`` maps config paths (e.g. "transport/link/tx/batch_size") to JSON values."""
-    if mode not in ("peer", "client", "router"):
+    """A zenoh.Config: explicit endpoints, multicast scouting and gossip off unless asked,
+    short lease. ``extra`` maps config paths (e.g. "transport/link/tx/batch_size") to JSON
+    values.
+
+    With ``config_file`` (json5, e.g. TLS settings) the file is the base and our settings go
+    on top: ``mode`` always; ``listen`` / ``connect`` when given (non-empty; an empty list
+    keeps the file's endpoints); the project defaults (no endpoints, multicast scouting and
+    gossip off unless ``scouting``, ``lease_ms``, keep-alive lease/4) only where the file
+    leaves zenoh's own default; ``extra`` always, last. A missing or malformed file is a
+    ConfigError naming it."""
+    if mode not in MODES:
         raise ConfigError("mode", f"must be peer, client or router, got {mode!r}")
     if type(lease_ms) is not int or lease_ms < 100:
         raise ConfigError("lease_ms", "must be an int >= 100")
-    conf = zenoh.Config()
+    listen_eps = _endpoints("listen", listen)
+    connect_eps = _endpoints("connect", connect)
+    if config_file is not None and str(config_file) == "":
+        config_file = None
+    conf = zenoh.Config() if config_file is None else load_config_file(config_file)
+    where = "zenoh" if config_file is None else f"zenoh_config {config_file}"
+
+    def ours(key: str, value: object) -> None:
+        """A project default: only where the file leaves zenoh's default."""
+        if config_file is None or json.loads(conf.get_json(key)) == _zenoh_default(key):
+            conf.insert_json5(key, json.dumps(value))
+
     try:
         conf.insert_json5("mode", json.dumps(mode))
-        conf.insert_json5("listen/endpoints", json.dumps(_endpoints("listen", listen)))
-        conf.insert_json5("connect/endpoints", json.dumps(_endpoints("connect", connect)))
-        conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(scouting)))
-        conf.insert_json5("scouting/gossip/enabled", json.dumps(bool(scouting)))
-        conf.insert_json5("transport/link/tx/lease", json.dumps(lease_ms))
-        conf.insert_json5("transport/link/tx/keep_alive", json.dumps(4))
+        for key, eps in (("listen/endpoints", listen_eps), ("connect/endpoints", connect_eps)):
+            if eps:
+                conf.insert_json5(key, json.dumps(eps))
+            else:  # none given: the file's, or none (never zenoh's default tcp/[::]:0)
+                ours(key, [])
+        if scouting:
+            conf.insert_json5("scouting/multicast/enabled", "true")
+            conf.insert_json5("scouting/gossip/enabled", "true")
+        else:
+            ours("scouting/multicast/enabled", False)
+            ours("scouting/gossip/enabled", False)
+        ours("transport/link/tx/lease", lease_ms)
+        ours("transport/link/tx/keep_alive", 4)
         for k, v in (extra or {}).items():
             conf.insert_json5(k, json.dumps(v))
     except zenoh.ZError as e:
-        raise ConfigError("zenoh", str(e)) from None
+        raise ConfigError(where, error_text(e)) from None
     return conf
 
 
 def open_session(
     *,
-    listen: Sequence[str] = (),
-    connect: Sequence[str] = (),
+    listen: Sequence[str] | None = (),
+    connect: Sequence[str] | None = (),
     mode: str = "peer",
     scouting: bool = False,
     lease_ms: int = DEFAULT_LEASE_MS,
     extra: Mapping[str, object] | None = None,
+    config_file: str | os.PathLike[str] | None = None,
 ) -> zenoh.Session:
-    """Open a zenoh session (the caller closes it). See :func:`make_config`."""
+    """Open a zenoh session (the caller closes it). See :func:`make_config`; ``mode`` is
+    ``peer`` (default), ``client`` (everything through the one router or peer it connects
+    to: the mode behind a zenoh router, docs/protocol.md "Deployment") or ``router``."""
     conf = make_config(
-        listen=listen, connect=connect, mode=mode, scouting=scouting, lease_ms=lease_ms, extra=extra
+        listen=listen, connect=connect, mode=mode, scouting=scouting, lease_ms=lease_ms,
+        extra=extra, config_file=config_file,
     )
     try:
         return zenoh.open(conf)
     except zenoh.ZError as e:
+        via = f", zenoh_config {config_file}" if config_file else ""
         raise ConfigError(
-            "zenoh", f"cannot open session (listen={list(listen)}, connect={list(connect)}): {e}"
+            "zenoh",
+            f"cannot open {mode} session (listen={list(listen or ())}, "
+            f"connect={list(connect or ())}{via}): {error_text(e)}",
         ) from None
 
 
-def command_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+# ------------------------------------------------------------------------------------------
+# declared encodings: what a sample holds, for third-party tools (docs/protocol.md section 4)
+# ------------------------------------------------------------------------------------------
+
+MSGPACK = "application/msgpack"
+"""The messages of :func:`protocol.wire.encode_message` are one plain msgpack array."""
+AUTHENTICATED = "application/octet-stream"
+"""Commands and operator requests are ``msgpack body || 8-byte MAC``: not plain msgpack."""
+
+ENCODINGS: Mapping[str, str] = {
+    "Command": f"{AUTHENTICATED};mambo.Command",
+    "OperatorRequest": f"{AUTHENTICATED};mambo.OperatorRequest",
+    "MocapFrame": f"{MSGPACK};mambo.MocapFrame",
+    "DroneTelemetry": f"{MSGPACK};mambo.DroneTelemetry",
+    "StationTelemetry": f"{MSGPACK};mambo.StationTelemetry",
+    "OperatorReply": f"{MSGPACK};mambo.OperatorReply",
+}
+"""Declared encoding of each message type's samples: ``<format>;mambo.<MessageType>``."""
+
+_ENCODING_CACHE: dict[str, zenoh.Encoding] = {}
+
+
+def encoding_of(message_type: str) -> zenoh.Encoding:
+    """The zenoh.Encoding declared on samples of ``message_type`` (a key of :data:`ENCODINGS`,
+    e.g. "StationTelemetry")."""
+    enc = _ENCODING_CACHE.get(message_type)
+    if enc is None:
+        try:
+            enc = zenoh.Encoding(ENCODINGS[message_type])
+        except KeyError:
+            raise ConfigError("encoding", f"unknown message type {message_type!r}: "
+                              f"one of {', '.join(ENCODINGS)}") from None
+        _ENCODING_CACHE[message_type] = enc
+    return enc
+
+
+def command_publisher(
+    session: zenoh.Session, key: str, encoding: zenoh.Encoding | None = None
+) -> zenoh.Publisher:
     """Publisher for real-time commands: best effort, DROP on congestion, REAL_TIME priority,
-    express (no batching). A stale command is worthless: never queue, never retransmit."""
+    express (no batching). A stale command is worthless: never queue, never retransmit.
+    Every sample declares ``encoding`` (default: ``encoding_of("Command")``)."""
     return session.declare_publisher(
         key,
+        encoding=encoding if encoding is not None else encoding_of("Command"),
         congestion_control=zenoh.CongestionControl.DROP,
         priority=zenoh.Priority.REAL_TIME,
         express=True,
@@ -103,10 +231,14 @@ def command_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
     )
 
 
-def telemetry_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
-    """Publisher for telemetry: best effort, DROP, DATA priority, batched."""
+def telemetry_publisher(
+    session: zenoh.Session, key: str, encoding: zenoh.Encoding | None = None
+) -> zenoh.Publisher:
+    """Publisher for telemetry: best effort, DROP, DATA priority, batched; every sample
+    declares ``encoding`` (e.g. ``encoding_of("StationTelemetry")``; None: zenoh's default)."""
     return session.declare_publisher(
         key,
+        encoding=encoding,
         congestion_control=zenoh.CongestionControl.DROP,
         priority=zenoh.Priority.DATA,
         reliability=zenoh.Reliability.BEST_EFFORT,
