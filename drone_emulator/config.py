@@ -388,6 +388,14 @@ class RuntimeSection(Settings):
     """zenoh endpoints to connect to. Default: the ground station's documented default
     listen endpoint, so that ``drone-emulator run`` and ``groundstation run`` without
     arguments find each other on one machine."""
+    zenoh_mode: Literal["peer", "client"] = "peer"
+    """zenoh session mode: ``"peer"`` (connect straight to the station's listen endpoint) or
+    ``"client"`` (behind a zenoh router, ``groundstation router``: ``connect`` = the router's
+    endpoint). docs/protocol.md "Deployment"."""
+    zenoh_config: str = ""
+    """A zenoh json5 configuration file (e.g. TLS: the CA) under the keys above
+    (``listen``/``connect`` when non-empty and ``zenoh_mode`` win); relative to the config
+    file. Empty: none."""
     command_key: Literal["cmd", "link/cmd"] = "cmd"
     """Which command key to subscribe: ``cmd`` (straight from the ground station) or
     ``link/cmd`` (after a ``protocol`` relay process emulating the link)."""
@@ -475,8 +483,15 @@ class EmulatorConfig(Settings):
 
     @classmethod
     def from_toml(cls, path: str | Path) -> EmulatorConfig:
-        """Read a TOML file; a missing file or a syntax error is a ConfigError naming it."""
-        return cls.from_dict(load_toml(path))
+        """Read a TOML file; a missing file or a syntax error is a ConfigError naming it.
+        ``runtime.zenoh_config`` is relative to the file."""
+        data = load_toml(path)
+        rt = data.get("runtime")
+        if isinstance(rt, Mapping):
+            zc = rt.get("zenoh_config")
+            if isinstance(zc, str) and zc and not Path(zc).is_absolute():
+                data = {**data, "runtime": {**rt, "zenoh_config": str(Path(path).parent / zc)}}
+        return cls.from_dict(data)
 
     def with_overrides(self, **sections: object) -> EmulatorConfig:
         """Copy with whole sections replaced (``cfg.with_overrides(sensors=...)``), validated."""

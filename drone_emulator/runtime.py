@@ -47,6 +47,7 @@ from protocol.zenoh_transport import (
     AsyncQueryable,
     AsyncSubscriber,
     declare_token,
+    encoding_of,
     open_session,
     telemetry_publisher,
 )
@@ -176,13 +177,14 @@ class EmulatorRuntime:
         for sig in (signal.SIGINT, signal.SIGTERM):
             with contextlib.suppress(NotImplementedError, RuntimeError):
                 loop.add_signal_handler(sig, self._stop.set)
-        session = open_session(listen=list(rc.listen), connect=list(rc.connect))
+        session = open_session(listen=list(rc.listen), connect=list(rc.connect),
+                               mode=rc.zenoh_mode, config_file=rc.zenoh_config or None)
         ks = self.ks
         cmd_key = ks.cmd if rc.command_key == "cmd" else ks.link_cmd
         sub = AsyncSubscriber(session, cmd_key, maxsize=1024)
         qbl = AsyncQueryable(session, drone_ctl_key(ks))
-        pub_tel = telemetry_publisher(session, ks.telemetry_drone)
-        pub_moc = telemetry_publisher(session, ks.mocap)
+        pub_tel = telemetry_publisher(session, ks.telemetry_drone, encoding_of("DroneTelemetry"))
+        pub_moc = telemetry_publisher(session, ks.mocap, encoding_of("MocapFrame"))
         token = declare_token(session, ks.liveliness("drone"))
         natnet = None
         if self.natnet_port is not None:
@@ -310,7 +312,7 @@ class EmulatorRuntime:
             st.operator_rejected += 1
             reply = OperatorReply(False, "rejected: bad request")
         try:
-            query.reply(query.key_expr, encode_message(reply))
+            query.reply(query.key_expr, encode_message(reply), encoding=encoding_of("OperatorReply"))
         except Exception:  # noqa: BLE001
             st.publish_errors += 1
         finally:

@@ -58,6 +58,7 @@ def _redundancy(v: object) -> int | str:
 
 
 MocapBackend = Literal["zenoh", "natnet"]
+ZenohMode = Literal["peer", "client"]
 FspModel = Literal["double_integrator", "inner_loop"]
 OnAttack = Literal["drop", "hold", "alert"]
 MOCAP_BACKENDS: tuple[str, ...] = get_args(MocapBackend)
@@ -259,6 +260,15 @@ class StationConfig(Settings):
 
     listen: Endpoints = DEFAULT_LISTEN
     connect: Endpoints = ()
+    zenoh_mode: ZenohMode = "peer"
+    """zenoh session mode: ``"peer"`` (the CLI, the emulator and scripts connect to the
+    ``listen`` endpoint) or ``"client"`` (behind a zenoh router, ``groundstation router``:
+    ``connect`` = the router's endpoint, ``listen = []``; the CLI then connects to the router
+    too). docs/protocol.md "Deployment"."""
+    zenoh_config: str = ""
+    """A zenoh json5 configuration file (e.g. TLS: the CA, certificates) under the keys
+    above (``listen``/``connect`` when non-empty and ``zenoh_mode`` win); relative to this
+    file; used by the daemon and the CLI. Empty: none."""
     period: Annotated[Period, Field(ge=0.001, le=1.0)] = paper.T_s_o
     """Outer-loop period (s), T_s^o = 30 ms."""
     spin: Annotated[Seconds, Field(ge=0.0, lt=1.0)] = 0.0015
@@ -339,9 +349,10 @@ class StationConfig(Settings):
             if k in cls.toml_tables:
                 raise unknown_key(f"station.{k}", str(k), station_keys)
         kw: dict[str, object] = dict(st)
-        sd = kw.get("scenario_dir")
-        if base is not None and isinstance(sd, str) and sd and not Path(sd).is_absolute():
-            kw["scenario_dir"] = str(base / sd)
+        for rel in ("scenario_dir", "zenoh_config"):
+            sd = kw.get(rel)
+            if base is not None and isinstance(sd, str) and sd and not Path(sd).is_absolute():
+                kw[rel] = str(base / sd)
         if "health" in data:
             kw["health"] = data["health"]
         if "drones" in data:
@@ -394,7 +405,10 @@ def fsp_params(d: DroneConfig) -> tuple[int, float] | None:
 
 def client_endpoints(cfg: StationConfig) -> list[str]:
     """Where a client on this host (the CLI) connects: the station's listen endpoints, with
-    the wildcard addresses 0.0.0.0 / [::] replaced by loopback."""
+    the wildcard addresses 0.0.0.0 / [::] replaced by loopback; in ``zenoh_mode = "client"``
+    (behind a router) the station's ``connect`` endpoints, the router."""
+    if cfg.zenoh_mode == "client":
+        return list(cfg.connect)
     out = []
     for ep in cfg.listen:
         ep = ep.replace("/0.0.0.0:", "/127.0.0.1:").replace("/[::]:", "/[::1]:")

@@ -191,7 +191,8 @@ class Daemon:
         self.transport: StationTransport = (
             transport if transport is not None
             else ZenohStationTransport(listen=cfg.listen, connect=cfg.connect, prefix=prefix,
-                                       command_udp=command_udp_address(cfg), keys=self._keys)
+                                       command_udp=command_udp_address(cfg), keys=self._keys,
+                                       mode=cfg.zenoh_mode, zenoh_config=cfg.zenoh_config)
         )
         self.handle_signals = handle_signals
         self.pacer = Pacer(cfg.period, self.clock)

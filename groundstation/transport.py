@@ -95,8 +95,10 @@ class _ZenohQuery:
         self.payload = q.payload.to_bytes() if q.payload is not None else b""
 
     def reply(self, payload: bytes) -> None:
+        from protocol.zenoh_transport import encoding_of
+
         try:
-            self._q.reply(self._q.key_expr, payload)
+            self._q.reply(self._q.key_expr, payload, encoding=encoding_of("OperatorReply"))
         finally:
             self._q.drop()
 
@@ -109,12 +111,18 @@ class ZenohStationTransport:
     telemetry publishers, bounded subscribers for mocap and drone telemetry, a liveliness
     token; one queryable ``<prefix>/*/ctl`` for operator requests. With ``command_udp``
     (host, port) and the drones' keys, commands go as UDP datagrams to every drone that said
-    hello there (:mod:`protocol.command_udp`), over zenoh to the others."""
+    hello there (:mod:`protocol.command_udp`), over zenoh to the others. ``mode`` (peer or
+    client) and ``zenoh_config`` (a json5 file, "" none) go to
+    :func:`protocol.zenoh_transport.open_session`. Every sample declares its encoding
+    (:func:`protocol.zenoh_transport.encoding_of`)."""
 
     def __init__(self, *, listen: Iterable[str], connect: Iterable[str], prefix: str = "mambo",
-                 command_udp: tuple[str, int] | None = None, keys: dict[str, bytes] | None = None) -> None:
+                 command_udp: tuple[str, int] | None = None, keys: dict[str, bytes] | None = None,
+                 mode: str = "peer", zenoh_config: str = "") -> None:
         self.listen = tuple(listen)
         self.connect = tuple(connect)
+        self.mode = mode
+        self.zenoh_config = zenoh_config
         self.prefix = prefix
         self.command_udp = command_udp
         self.keys = dict(keys or {})
@@ -144,18 +152,22 @@ class ZenohStationTransport:
             AsyncSubscriber,
             command_publisher,
             declare_token,
+            encoding_of,
             open_session,
             telemetry_publisher,
         )
 
         mocap = set(zenoh_mocap)
-        self.session = open_session(listen=list(self.listen), connect=list(self.connect))
+        self.session = open_session(listen=list(self.listen), connect=list(self.connect),
+                                    mode=self.mode, config_file=self.zenoh_config or None)
         loop = asyncio.get_running_loop()
         for did in drones:
             ks = KeySpace(did, self.prefix)
-            self._pubs[did, "cmd"] = command_publisher(self.session, ks.cmd)
-            self._pubs[did, "tel"] = telemetry_publisher(self.session, ks.telemetry_station)
-            self._pubs[did, "fwd"] = telemetry_publisher(self.session, forwarded_key(ks))
+            self._pubs[did, "cmd"] = command_publisher(self.session, ks.cmd, encoding_of("Command"))
+            self._pubs[did, "tel"] = telemetry_publisher(self.session, ks.telemetry_station,
+                                                         encoding_of("StationTelemetry"))
+            self._pubs[did, "fwd"] = telemetry_publisher(self.session, forwarded_key(ks),
+                                                         encoding_of("DroneTelemetry"))
             self._subs[did, "tel"] = AsyncSubscriber(self.session, ks.telemetry_drone, maxsize=64, loop=loop)
             if did in mocap:
                 self._subs[did, "mocap"] = AsyncSubscriber(self.session, ks.mocap, maxsize=256, loop=loop)

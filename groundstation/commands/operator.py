@@ -248,7 +248,7 @@ def request(
     ks = KeySpace(drone)
     own = session is None
     if own:
-        session = open_session(connect=connect)
+        session = open_session(connect=connect, mode=cfg.zenoh_mode, config_file=cfg.zenoh_config or None)
     try:
         t0 = time.monotonic()
         served = _stations(session, ks.prefix, t0 + min(PROBE, timeout))
@@ -304,7 +304,7 @@ def wait_airborne(drone: str, *, cfg: StationConfig, connect: list[str], timeout
     airborne (rc 0) or says the take-off failed (rc 1, with the station's reason)."""
     from protocol.zenoh_transport import open_session
 
-    session = open_session(connect=connect)
+    session = open_session(connect=connect, mode=cfg.zenoh_mode, config_file=cfg.zenoh_config or None)
     try:
         deadline = time.monotonic() + wait
         while time.monotonic() < deadline:
