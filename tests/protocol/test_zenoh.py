@@ -310,3 +310,201 @@ async def test_liveliness_reports_killed_peer(proto):
 
 def test_auth_errors_are_protocol_errors():
     assert issubclass(AuthError, ProtocolError)
+
+
+# -- zenoh as deployed: config files, the router, clients (docs/protocol.md "Deployment") ----
+
+ROUTER_JSON5 = ROOT / "deploy" / "zenoh" / "router.json5"
+
+
+def _json(conf, key):
+    return json.loads(conf.get_json(key))
+
+
+def test_config_file_is_the_base_and_our_settings_go_on_top(tmp_path):
+    from protocol.zenoh_transport import make_config
+
+    f = tmp_path / "z.json5"
+    f.write_text(textwrap.dedent("""\
+        // a json5 file: comments, unquoted keys, trailing commas
+        {
+          mode: "router",
+          connect: { endpoints: ["tcp/10.0.0.1:7447"] },
+          transport: { link: { tx: { lease: 3000 } } },
+          queries_default_timeout: 1234,
+        }
+        """))
+    c = make_config(mode="client", config_file=f)
+    assert _json(c, "mode") == "client"  # the mode is always ours
+    assert _json(c, "connect/endpoints") == ["tcp/10.0.0.1:7447"]  # none given: the file's
+    assert _json(c, "listen/endpoints") == []  # the file is silent: none (not zenoh's tcp/[::]:0)
+    assert _json(c, "transport/link/tx/lease") == 3000  # the file's, not our 1 s
+    assert _json(c, "transport/link/tx/keep_alive") == 4
+    assert _json(c, "scouting/multicast/enabled") is False  # project default where it is silent
+    assert _json(c, "scouting/gossip/enabled") is False
+    assert _json(c, "queries_default_timeout") == 1234
+    c = make_config(connect=["tcp/127.0.0.1:1"], config_file=str(f),
+                    extra={"transport/link/tx/lease": 500})
+    assert _json(c, "connect/endpoints") == ["tcp/127.0.0.1:1"]  # given: replaces the file's
+    assert _json(c, "mode") == "peer" and _json(c, "transport/link/tx/lease") == 500  # extra last
+    # without a file (or with ""): exactly the old defaults
+    for cf in (None, ""):
+        c = make_config(config_file=cf)
+        assert _json(c, "listen/endpoints") == [] and _json(c, "transport/link/tx/lease") == 1000
+    # the deployed router file: router mode, the project's lease, nothing scouted
+    c = make_config(mode="router", config_file=ROUTER_JSON5)
+    assert _json(c, "listen/endpoints") == ["tcp/0.0.0.0:7447"]
+    assert _json(c, "transport/link/tx/lease") == 1000
+    assert _json(c, "scouting/multicast/enabled") is False and _json(c, "scouting/gossip/enabled") is False
+
+
+@pytest.mark.parametrize("text,needle", [
+    (None, "no such file"),
+    ("{ mode: 'peer', ", "line 1, column 17: expected"),
+    ("{ modee: 'peer' }", "unknown field `modee`"),
+    ("{ transport: { link: { tx: { lease: 'soon' } } } }", "line 1, column"),
+])
+def test_config_file_errors_name_the_file(tmp_path, text, needle):
+    from mambo.errors import ConfigError
+    from protocol.zenoh_transport import make_config
+
+    f = tmp_path / "bad.json5"
+    if text is not None:
+        f.write_text(text)
+    with pytest.raises(ConfigError) as ei:
+        make_config(config_file=f)
+    msg = str(ei.value)
+    assert str(f) in msg and needle in msg and "\n" not in msg and ".rs:" not in msg, msg
+
+
+def _exchanged(a, b, n=100):
+    got = []
+    sub = b.declare_subscriber("mambo/t/x", lambda s: got.append(1))
+    pub = a.declare_publisher("mambo/t/x")
+    t_end = time.monotonic() + 5  # routes established when a probe arrives
+    while time.monotonic() < t_end and not got:
+        pub.put(b"probe")
+        time.sleep(0.02)
+    time.sleep(0.2)
+    got.clear()
+    for _ in range(n):
+        pub.put(b"x")
+        time.sleep(0.002)
+    time.sleep(0.5)
+    sub.undeclare()
+    pub.undeclare()
+    return len(got)
+
+
+def test_through_the_deployed_router_clients_exchange_everything_peers_nothing():
+    """Why the deployment uses clients: since zenoh 1.9 a router does not forward between
+    two peers of its south region (they should meet directly; ours neither gossip nor
+    listen). If this starts failing on the peer side, zenoh changed: revisit the docs."""
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    router = open_session(listen=[ep], mode="router", config_file=ROUTER_JSON5)
+    try:
+        with sessions({"connect": [ep], "mode": "client"}, {"connect": [ep], "mode": "client"}) as (a, b):
+            assert _exchanged(a, b) == 100
+        with sessions({"connect": [ep]}, {"connect": [ep]}) as (a, b):
+            assert _exchanged(a, b, n=20) == 0
+    finally:
+        router.close()
+
+
+CLIENT = textwrap.dedent(
+    """
+    import sys, time
+    from protocol.zenoh_transport import open_session, declare_token
+    s = open_session(connect=[sys.argv[1]], mode="client")
+    tok = declare_token(s, sys.argv[2])
+    print("ready", flush=True)
+    time.sleep(60)
+    """
+)
+
+
+async def test_frozen_client_gone_through_the_router_within_its_lease():
+    """A client that stops answering (SIGSTOP: the socket stays open, no keep-alives) is
+    declared gone by the router after the client's own 1 s lease (open_session's default):
+    its liveliness token disappears for the others within about a second."""
+    ks = KeySpace("d1")
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    router = open_session(listen=[ep], mode="router", config_file=ROUTER_JSON5)
+    proc = None
+    try:
+        with sessions({"connect": [ep], "mode": "client"}) as (ground,):
+            watch = LivelinessWatcher(ground, ks.liveliness_all)
+            proc = subprocess.Popen([sys.executable, "-c", CLIENT, ep, ks.liveliness("drone")], cwd=ROOT,
+                                    stdout=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})  # fmt: skip
+            assert (await asyncio.to_thread(proc.stdout.readline)).strip() == "ready"
+            assert await wait_until(lambda: ks.liveliness("drone") in watch.alive, 5.0)
+            t_stop = time.monotonic()
+            proc.send_signal(signal.SIGSTOP)
+            gone = await wait_until(lambda: ks.liveliness("drone") not in watch.alive, 5.0, step=0.005)
+            dt = time.monotonic() - t_stop
+            print(f"\nthrough the router: frozen client reported gone after {dt * 1e3:.0f} ms")
+            assert gone and 0.5 < dt < 2.0
+            watch.close()
+    finally:
+        if proc is not None:
+            proc.kill()
+            proc.wait(timeout=5)
+        router.close()
+
+
+async def test_frozen_router_noticed_within_its_lease(tmp_path):
+    """router.json5 sets the 1 s lease: when the router stops answering (SIGSTOP of
+    ``groundstation router``), its clients drop the link after about a second, and every
+    token seen through it disappears (zenoh's default lease: 10 s)."""
+    ks = KeySpace("d1")
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    router = subprocess.Popen([sys.executable, "-m", "groundstation.cli", "router", "--config",
+                               str(ROUTER_JSON5), "--listen", ep], cwd=ROOT, env=env,
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        line = await asyncio.to_thread(router.stdout.readline)
+        assert "ready" in line and ep in line, line
+        with sessions({"connect": [ep], "mode": "client"}, {"connect": [ep], "mode": "client"}) as (ground, drone):
+            watch = LivelinessWatcher(ground, ks.liveliness_all)
+            tok = declare_token(drone, ks.liveliness("drone"))
+            assert await wait_until(lambda: ks.liveliness("drone") in watch.alive, 5.0)
+            t_stop = time.monotonic()
+            router.send_signal(signal.SIGSTOP)
+            gone = await wait_until(lambda: ks.liveliness("drone") not in watch.alive, 5.0, step=0.005)
+            dt = time.monotonic() - t_stop
+            print(f"\nfrozen router noticed after {dt * 1e3:.0f} ms")
+            assert gone and 0.5 < dt < 2.0
+            router.send_signal(signal.SIGCONT)
+            tok.undeclare()
+            watch.close()
+        router.send_signal(signal.SIGTERM)
+        assert router.wait(timeout=10) == 0
+    finally:
+        if router.poll() is None:
+            router.kill()
+            router.wait(timeout=5)
+
+
+def test_zenoh_settings_in_both_tomls(tmp_path):
+    """station.zenoh_mode/zenoh_config and runtime.zenoh_mode/zenoh_config: the mode is peer
+    or client, a relative file is relative to the TOML file, the CLI behind a router
+    connects to the station's connect endpoints."""
+    from drone_emulator.config import EmulatorConfig
+    from groundstation.config import StationConfig, client_endpoints
+    from mambo.errors import ConfigError
+
+    (tmp_path / "gs.toml").write_text('[station]\nlisten = []\nconnect = ["tls/10.0.0.1:7447"]\n'
+                                      'zenoh_mode = "client"\nzenoh_config = "z/client.json5"\n')
+    (tmp_path / "emu.toml").write_text('[runtime]\nzenoh_mode = "client"\nzenoh_config = "c.json5"\n')
+    gs = StationConfig.from_toml(tmp_path / "gs.toml")
+    assert gs.zenoh_mode == "client" and gs.zenoh_config == str(tmp_path / "z" / "client.json5")
+    assert client_endpoints(gs) == ["tls/10.0.0.1:7447"]
+    assert client_endpoints(StationConfig()) == ["tcp/127.0.0.1:7447"]
+    rt = EmulatorConfig.from_toml(tmp_path / "emu.toml").runtime
+    assert rt.zenoh_mode == "client" and rt.zenoh_config == str(tmp_path / "c.json5")
+    assert EmulatorConfig().runtime.zenoh_config == StationConfig().zenoh_config == ""
+    with pytest.raises(ConfigError, match="station.zenoh_mode"):
+        StationConfig.from_dict({"station": {"zenoh_mode": "router"}})
+    with pytest.raises(ConfigError, match="runtime.zenoh_mode"):
+        EmulatorConfig.from_dict({"runtime": {"zenoh_mode": "broker"}})
