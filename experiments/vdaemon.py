@@ -41,15 +41,22 @@ from protocol.wire import decode_message, encode_message
 class VirtualAsyncClock:
     """A :class:`mambo.clock.Clock` on a :class:`VirtualClock`: ``sleep_until(t)`` runs the
     simulated world up to ``t`` and returns at once (after one yield to the event loop, so
-    the daemon's other tasks, e.g. its query server, get their turn)."""
+    the daemon's other tasks, e.g. its query server, get their turn).
 
-    def __init__(self, vclock: VirtualClock) -> None:
+    ``gaps``: (at, seconds) pairs: the first ``sleep_until(t)`` with ``t >= at`` oversleeps
+    by ``seconds`` (the world runs on, the daemon does not: a stalled station, as SIGSTOP
+    or a loaded host make it)."""
+
+    def __init__(self, vclock: VirtualClock, gaps: list[tuple[float, float]] | None = None) -> None:
         self.v = vclock
+        self.gaps = sorted(gaps or [])
 
     def now(self) -> float:
         return self.v.now
 
     async def sleep_until(self, t: float) -> None:
+        if self.gaps and t >= self.gaps[0][0]:
+            t += self.gaps.pop(0)[1]
         if t > self.v.now:
             self.v.run_until(t)
         await asyncio.sleep(0)
@@ -84,7 +91,8 @@ class VResult:
     replies: list[tuple[float, str, OperatorReply]]
     """(time, op, reply) of every scripted request."""
     trace: dict[str, list[float]]
-    """t, x, y, z (true), x_ref, y_ref, mode code per station tick (from its telemetry)."""
+    """t, x, y, z (true), x_ref, y_ref, mode code, phi_r, theta_r, x_pred, y_pred per
+    station tick (from its telemetry)."""
     drone_modes: list[tuple[float, str]]
     """(time, mode) at every change of the drone's own mode."""
     crashed: bool
@@ -101,11 +109,13 @@ def fly_daemon(
     station: dict[str, Any] | None = None,
     station_key: bytes | None = None,
     on_tick: Callable[[float], None] | None = None,
+    gaps: list[tuple[float, float]] | None = None,
 ) -> VResult:
     """Run the real :class:`Daemon` for ``t_end`` virtual seconds against the emulator core,
     following the operator ``steps``; returns what happened (see :class:`VResult`).
     ``station_key``: give the station another key than the drone's (a key mismatch; the
-    operator requests are signed with the station's key)."""
+    operator requests are signed with the station's key). ``gaps``: stalls of the daemon,
+    (at, seconds) pairs (:class:`VirtualAsyncClock`)."""
     ss = np.random.SeedSequence(seed)
     r_drone, r_link, r_mocap = (np.random.default_rng(s) for s in ss.spawn(3))
     tau = n_tau * paper.T_s_o
@@ -120,7 +130,7 @@ def fly_daemon(
     })
 
     vclock = VirtualClock()
-    clock = VirtualAsyncClock(vclock)
+    clock = VirtualAsyncClock(vclock, gaps)
     armed: set[float] = set()
 
     def arm() -> None:
@@ -135,7 +145,8 @@ def fly_daemon(
             drone.receive_command(t, data)
         arm()
 
-    trace: dict[str, list[float]] = {k: [] for k in ("t", "x", "y", "z", "x_ref", "y_ref", "mode")}
+    trace: dict[str, list[float]] = {k: [] for k in ("t", "x", "y", "z", "x_ref", "y_ref", "mode",
+                                                     "phi_r", "theta_r", "x_pred", "y_pred")}
     mode_codes = {"idle": 0.0, "takeoff": 1.0, "flight": 2.0, "landing": 3.0, "estop": 4.0}
 
     def on_command(_did: str, data: bytes) -> None:
@@ -152,6 +163,8 @@ def fly_daemon(
         trace["x_ref"].append(tel.x_ref)
         trace["y_ref"].append(tel.y_ref)
         trace["mode"].append(mode_codes.get(tel.mode, -1.0))
+        for k in ("phi_r", "theta_r", "x_pred", "y_pred"):
+            trace[k].append(getattr(tel, k))
         if on_tick is not None:
             on_tick(tel.t)
 

@@ -368,21 +368,58 @@ class Daemon:
         next_status = self.clock.now() + (status_every or float("inf"))
         while not (self.stopping and self._done()):
             now, late = await self.pacer.wait()
+            if self.pacer.after_gap():
+                now, late = await self._settle(now, late)
             self.tick(now, late)
             if now >= next_status:
                 next_status = now + status_every
                 log_event(logging.INFO, "status", **self.pacer.stats(),
                           **{f"d{did}_mode": str(n.station.mode) for did, n in self.nodes.items()})
 
+    SETTLE_ROUNDS = 5
+    SETTLE_STEP = 0.002
+    """After a gap in ticks: up to SETTLE_ROUNDS short sleeps of SETTLE_STEP s (<= 10 ms)
+    for the receive threads to hand over what queued meanwhile (:meth:`_settle`)."""
+
+    async def _settle(self, now: float, late: float) -> tuple[float, float]:
+        """The loop stalled (a gap in ticks: SIGSTOP, a loaded host): the receive threads
+        resumed with it and are still handing over what queued during the gap. Give them a
+        few short yields (bounded: SETTLE_ROUNDS x SETTLE_STEP), draining every input into
+        the nodes after each one, until a round brings nothing new; the node then decides on
+        the newest mocap, never on the frame from before the gap. Returns the tick's time
+        and lateness, taken after the settling."""
+        n = self._ingest()
+        for i in range(self.SETTLE_ROUNDS):
+            await asyncio.sleep(self.SETTLE_STEP)  # real time: the threads are real
+            got = self._ingest()
+            n += got
+            if got == 0 and i >= 1:
+                break
+        t = self.clock.now()
+        w = self.pacer.wake
+        stall = late + (w.missed * self.pacer.period if w is not None else 0.0)
+        log_event(logging.WARNING, "tick_gap", stall_ms=round(1e3 * stall, 1),
+                  settle_ms=round(1e3 * (t - now), 2), drained=n)
+        return t, late + (t - now)
+
+    def _ingest(self) -> int:
+        """Drain the transport into the nodes; the number of samples."""
+        tr = self.transport
+        n = 0
+        for did, node in self.nodes.items():
+            for s in tr.drain_mocap(did):
+                n += 1
+                node.on_mocap_payload(s.t_rx, s.payload)
+            for s in tr.drain_telemetry(did):
+                n += 1
+                if node.on_telemetry_payload(s.t_rx, s.payload):
+                    self._put(did, tr.forward_telemetry, s.payload)
+        return n
+
     def tick(self, now: float, late: float) -> list[TickOutput]:
         """One tick: drain the transport into the nodes, tick the core, send, record, log."""
         tr = self.transport
-        for did, node in self.nodes.items():
-            for s in tr.drain_mocap(did):
-                node.on_mocap_payload(s.t_rx, s.payload)
-            for s in tr.drain_telemetry(did):
-                if node.on_telemetry_payload(s.t_rx, s.payload):
-                    self._put(did, tr.forward_telemetry, s.payload)
+        self._ingest()
         outs, loop_events = self.core.tick(now, late)
         rec, live = self.recorder, self.live
         for out in outs:

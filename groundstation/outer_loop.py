@@ -230,6 +230,26 @@ class OuterLoop:
                 self._eix = (b0 * k1[5] - k0[5] * b1) / det
                 self._eiy = (k0[4] * b1 - b0 * k1[4]) / det
 
+    def resync(self, x: float, y: float) -> None:
+        """After a gap in ticks (a stalled station): restart the predictors and the
+        derivative memory at rest at the fresh measurement (x, y), keep the integrators.
+
+        Without it the first tick after a long gap differences a position that moved for
+        the whole gap over one period (a velocity spike) and the predictor adds the
+        response to commands that were never applied meanwhile: a saturated command, of
+        either sign, for several ticks. The integrators hold the steady-state trim
+        (disturbances), still valid after the gap."""
+        self._first = True
+        self._px = self._py = 0.0
+        if self._fx is not None and self._fy is not None:
+            self._fx.reset(x)
+            self._fy.reset(y)
+        if self._ox is not None and self._oy is not None:
+            self._ox.reset(x)
+            self._oy.reset(y)
+        self._comp = (0.0, 0.0)
+        self.saturated = (False, False)
+
     # -- the step -----------------------------------------------------------------------
 
     def step(

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 
 from mambo.clock import Clock
-from mambo.schedule import DeadlineSchedule
+from mambo.schedule import DeadlineSchedule, Wake
 
 
 class LatenessStats:
@@ -84,6 +84,16 @@ class Pacer:
         self.schedule: DeadlineSchedule | None = None
         self.ticks = 0
         self.late = LatenessStats()
+        self.wake: Wake | None = None
+        """The last wake-up (``missed`` > 0: deadlines were skipped, a gap in ticks)."""
+        self.gaps = 0
+        """Wake-ups after a gap (:meth:`after_gap`)."""
+
+    def after_gap(self) -> bool:
+        """True when the last wake-up skipped deadlines or came more than 2 periods late:
+        the loop stalled, inputs queued meanwhile (the shell drains them before deciding)."""
+        w = self.wake
+        return w is not None and (w.missed > 0 or w.late > 2 * self.period)
 
     @property
     def overruns(self) -> int:
@@ -98,6 +108,9 @@ class Pacer:
         await clock.sleep_until(sched.next_deadline())
         now = clock.now()
         w = sched.wake(now)
+        self.wake = w
+        if w.missed > 0 or w.late > 2 * self.period:
+            self.gaps += 1
         self.ticks += 1
         self.late.add(w.late + w.missed * self.period)
         return now, w.late
@@ -108,6 +121,7 @@ class Pacer:
         return {
             "ticks": self.ticks,
             "overruns": self.overruns,
+            "gaps": self.gaps,
             "late_p50_ms": round(1e3 * s.quantile(0.50), 4),
             "late_p99_ms": round(1e3 * s.quantile(0.99), 4),
             "late_p999_ms": round(1e3 * s.quantile(0.999), 4),

@@ -43,6 +43,7 @@ from groundstation.events import (
     AttackDetected,
     CommandEncodeFailed,
     Event,
+    HealthWarning,
     MocapIngestFailed,
     MocapTierChanged,
     ModeChanged,
@@ -193,6 +194,13 @@ class DroneStation:
     malformed, replayed) and accepted none fails the take-off at once."""
     REJECT_COUNTERS = ("codec_bad_mac", "codec_malformed", "codec_replayed")
     """The drone's link statistics that count commands it refused."""
+    gap_periods = 2.0
+    """A tick more than this many outer periods after the previous one ends a *gap* (the
+    station itself stalled: a loaded host, SIGSTOP, a swapped-out process). After a gap
+    the predictor and the derivative memory restart from the first fresh mocap frame
+    (:meth:`OuterLoop.resync`; level hover until then) and, for ``stale_hold`` s, stale
+    mocap or silent drone telemetry are the station's own fault, not the drone's: no
+    landing for them unless they are still stale after that grace."""
 
     def __init__(
         self,
@@ -276,6 +284,14 @@ class DroneStation:
         self.encode_errors = 0
         self.mocap_errors = 0
         """Frames whose ingest raised (counted as rejected-invalid; the first one is logged)."""
+        self.period = float(getattr(design, "Ts", paper.T_s_o))
+        self.gaps = 0
+        """Gaps in ticks seen (see ``gap_periods``)."""
+        self.last_gap = 0.0
+        """Length (s) of the last gap."""
+        self._last_tick: float | None = None
+        self._gap_at = -math.inf
+        self._resync = False
 
     # -- inputs ----------------------------------------------------------------------------
 
@@ -359,6 +375,13 @@ class DroneStation:
                 raise SafetyError(
                     f"take-off refused: drone {self.drone_id} crashed ({self.crash_reason or 'reported by the drone'}); "
                     f"check it, then `groundstation reset --drone {self.drone_id}`")
+            if self.drone_mode == DroneMode.LANDING and now - self.drone_t_rx <= self.silent_timeout:
+                # one truth: the drone's own landing (watchdog, battery, or ours) runs to its
+                # touchdown; a take-off now would be an unplanned touch-and-go
+                fs = self.drone_extra.get("failsafe")
+                doing = f"its own failsafe landing ({fs})" if fs and fs not in ("none", "") else "landing"
+                raise SafetyError(f"take-off refused: drone {self.drone_id} reports {doing}; "
+                                  "wait until it reports landed")
             tier = self.filter.tier(now)
             if tier != MocapTier.FRESH:
                 age = self.filter.age(now)
@@ -460,6 +483,10 @@ class DroneStation:
             "sent": self.sent,
             "crashed": self.crashed,
             "failure": self.failure or None,
+            "stalls": self.gaps,
+            "last_stall_s": _r(self.last_gap) if self.gaps else None,
+            "drone_behind_ms": self.drone_extra.get("behind_ms"),
+            "drone_catchup_max_ms": self.drone_extra.get("catchup_max_ms"),
             **self.drone_link_status(),
         }
 
@@ -549,6 +576,9 @@ class DroneStation:
         with :meth:`on_mocap` (a frame already seen is ignored). ``late``: lateness of this
         tick (s), for telemetry. Returns (command bytes or None, station telemetry)."""
         self.ticks += 1
+        last, self._last_tick = self._last_tick, now
+        if last is not None and now - last > self.gap_periods * self.period:
+            self._after_gap(now, now - last)
         if frame is not None and frame is not self._last_frame:
             self.on_mocap(now, frame)
         f = self.filter
@@ -583,7 +613,10 @@ class DroneStation:
             if self.attack_hold:  # an attack with on_attack = "hold": level, land on its own estimate
                 out = self.loop.override(g.x, g.y, 0.0, 0.0, commit=False)
                 flags |= F.HOLD
-            elif tier in (MocapTier.FRESH, MocapTier.HOLD):
+            elif tier == MocapTier.FRESH or (tier == MocapTier.HOLD and not self._resync):
+                if self._resync:  # the first fresh frame after a gap of ours
+                    self._resync = False
+                    self.loop.resync(g.x, g.y)
                 out = self.loop.step(g.x, g.y, xr, yr, commit=False)
                 if det is not None and det.wm > 0.0:
                     wm = det.watermark()
@@ -637,6 +670,23 @@ class DroneStation:
         )
         return data, tel
 
+    def _after_gap(self, now: float, gap: float) -> None:
+        """The previous tick was ``gap`` s ago (see ``gap_periods``)."""
+        self.gaps += 1
+        self.last_gap = gap
+        self._gap_at = now
+        if self.mode in FLYING:
+            self._resync = True
+            self.events.append(HealthWarning(
+                now, self.drone_id, "stall",
+                f"no tick for {gap:.2f} s (the station stalled): the predictor restarts from fresh "
+                f"mocap, level hover until then; landing only if mocap is still stale after "
+                f"{self.filter.stale_hold:g} s"))
+
+    def in_gap_grace(self, now: float) -> bool:
+        """True for ``stale_hold`` s after a gap of the station's own ticks."""
+        return now - self._gap_at <= self.filter.stale_hold
+
     def _encode(self, now: float, phi: float, theta: float, zr: float | None, flags: CommandFlags) -> bytes | None:
         """Encode the next command; seq and counters advance only when it succeeds."""
         seq = (self.seq + 1) & 0xFFFFFFFF
@@ -656,12 +706,15 @@ class DroneStation:
         dm = self.drone_mode
         g = self.filter.last
         I = StationInput
+        if m not in FLYING:
+            self._resync = False
         if m in (StationMode.TAKEOFF, StationMode.FLIGHT):
-            if tier in (MocapTier.LAND, MocapTier.NONE):
+            grace = self.in_gap_grace(now)  # our own stall made the inputs look stale
+            if tier == MocapTier.NONE or (tier == MocapTier.LAND and not grace):
                 self._fire(now, I.MOCAP_LOST, "mocap lost")
                 return
             silent = now - self.drone_t_rx
-            if math.isfinite(silent) and silent > self.silent_timeout:
+            if math.isfinite(silent) and silent > self.silent_timeout and not grace:
                 self._fire(now, I.DRONE_SILENT, f"no drone telemetry for {silent:.1f} s: landing it "
                            "(commands say LAND; its own watchdog lands it if they do not reach it)")
                 return

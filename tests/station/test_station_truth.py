@@ -156,3 +156,22 @@ def test_key_mismatch_through_the_real_daemon():
     assert st["drone_accepted"] == 0 and st["drone_bad_mac"] > 40
     assert all(m in ("idle",) for _t, m in res.drone_modes)  # never left the ground
     assert "bad MAC" in st["warnings"]
+
+
+def test_takeoff_is_refused_while_the_drone_lands_on_its_own(rig):
+    """One truth: the drone's watchdog landing runs to touchdown; a take-off meanwhile is
+    refused with the reason (never an unplanned touch-and-go), and allowed once landed."""
+    rig.s.operator(rig.t, "takeoff")
+    rig.z = 1.0
+    rig.run(0.5, lambda t: tel("flight", accepted=10))
+    assert rig.s.mode == "flight"
+    rig.run(0.3, lambda t: tel("landing", extra={"failsafe": "land"}))
+    assert rig.s.mode == "landing"
+    with pytest.raises(SafetyError, match=r"reports its own failsafe landing \(land\); wait until it reports landed"):
+        rig.s.operator(rig.t, "takeoff")
+    assert rig.s.mode == "landing"
+    rig.z = 0.0
+    rig.run(1.0, lambda t: tel("landed"))
+    assert rig.s.mode == "idle"
+    rig.s.operator(rig.t, "takeoff")  # landed: a take-off is fine again
+    assert rig.s.mode == "takeoff"
