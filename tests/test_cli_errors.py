@@ -41,6 +41,7 @@ CASES: list[tuple[str, str, list[str], int, str]] = [
     ("gs-telemetry-config-missing", "gs", ["telemetry", "--config", "{missing}"], 2, "argument --config:"),
     ("gs-run-record-dir", "gs", ["run", "--record", "{dir}"], 2, "argument --record: {dir} is a directory"),
     ("gs-run-foxglove-0", "gs", ["run", "--foxglove", "0"], 2, "argument --foxglove: must be a whole number >= 1"),
+    ("gs-router-listen-bogus", "gs", ["router", "--listen", "bogus"], 2, "argument --listen: must look like"),
     ("gs-design-weights-dir", "gs", ["design", "--weights", "{dir}"], 2, "argument --weights:"),
     # groundstation: endpoints, drone ids
     ("gs-run-listen-bogus", "gs", ["run", "--listen", "bogus"], 2, "argument --listen: must look like"),
@@ -84,7 +85,7 @@ CASES: list[tuple[str, str, list[str], int, str]] = [
     ("lab-sweep-only-bogus", "lab", ["experiment", "sweep", "--only", "bogus"], 2, "argument --only: invalid choice: 'bogus'"),
     ("lab-sweep-seed-neg", "lab", ["experiment", "sweep", "--seed", "-1"], 2, "argument --seed:"),
     ("lab-sweep-out-file", "lab", ["experiment", "sweep", "--out", "{file}"], 2, "argument --out:"),
-    ("lab-experiment-which-missing", "lab", ["experiment"], 2, "the following arguments are required: {{paper,sweep}}"),
+    ("lab-experiment-which-missing", "lab", ["experiment"], 2, "the following arguments are required: {{paper,sweep,attacks}}"),
     # mambo-lab demo
     ("lab-demo-t-end-0", "lab", ["demo", "--t-end", "0"], 2, "argument --t-end: must be a number >= 1"),
     ("lab-demo-t-end-neg", "lab", ["demo", "--t-end", "-1"], 2, "argument --t-end:"),
@@ -223,7 +224,7 @@ def _check_help(path: tuple[str, ...], parser: Any) -> None:
 
 
 @pytest.mark.parametrize("name", ["run", "takeoff", "land", "goto", "scenario", "estop", "status",
-                                  "reset", "telemetry", "design"])
+                                  "reset", "telemetry", "design", "router"])
 def test_groundstation_help(name: str) -> None:
     from groundstation.cli import build_parser
 

@@ -113,7 +113,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                        description="Inject attacks on mocap and the command link in virtual time (bias, ramp, "
                                    "jump, freeze, replay, second source, delay past tau); detection delay, worst "
                                    "deviation with and without the station's response, false alarms per clean "
-                                   "hour, the watermark cost-vs-delay curve.")
+                                   "hour, the watermark cost-vs-delay curve.",
+                       epilog="examples:\n  mambo-lab experiment attacks                  # every attack, 10 clean hours\n"
+                              "  mambo-lab experiment attacks --clean-hours 1 --json")
     add_case_options(a, out="out/attacks")
     a.add_argument("--clean-hours", type=float_in(0.0), default=10.0, metavar="H",
                    help="clean simulated hours for the false-alarm rate (default 10)")

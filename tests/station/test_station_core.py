@@ -458,7 +458,8 @@ def test_render_view():
                "phi_r": 0.01, "theta_r": -0.02, "late_ms": 0.05}
     dr_line = {"mode": "flight", "z": 1.0, "link": {"jb_lost": 1, "jb_applied": 99}}
     text = render({"1": {"station": st_line, "drone": dr_line}}, 3)
-    assert "flight" in text and "1.0%" in text and "malformed samples skipped: 3" in text
+    assert "flight" in text and " 1.0" in text and "malformed samples skipped: 3" in text
+    assert "rad" in text and " ms " in text  # units under the column names
 
 
 def test_landing_ends_on_mocap_touchdown(design):
