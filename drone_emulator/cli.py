@@ -31,6 +31,7 @@ from mambo.cli_util import (
     ArgumentParser,
     add_log_level,
     add_version,
+    add_zenoh_session,
     checked,
     endpoint,
     existing_file,
@@ -67,6 +68,10 @@ def load_config(args: argparse.Namespace) -> EmulatorConfig:
         rt = _override("--listen", lambda: rt.replace(listen=tuple(args.listen)))
     if getattr(args, "connect", None):
         rt = _override("--connect", lambda: rt.replace(connect=tuple(args.connect)))
+    if getattr(args, "mode", None):
+        rt = _override("--mode", lambda: rt.replace(zenoh_mode=args.mode))
+    if getattr(args, "zenoh_config", None):
+        rt = _override("--zenoh-config", lambda: rt.replace(zenoh_config=str(args.zenoh_config.resolve())))
     drone = cfg.drone
     if getattr(args, "id", None):
         drone = _override("--id", lambda: drone.replace(id=args.id))
@@ -138,6 +143,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--connect", action="append", metavar="ENDPOINT", type=endpoint,
                    help="zenoh endpoint to connect to (repeatable; default: the config's "
                    "runtime.connect, tcp/127.0.0.1:7447)")
+    add_zenoh_session(r)
     r.add_argument("--seed", metavar="N", type=int_in(0, 2**63 - 1),
                    help="random seed, 0 to 2**63-1 (default: the config's seed, 0)")
     r.add_argument("--duration", metavar="S", type=positive_float,

@@ -16,6 +16,15 @@ zenoh (imperative shell around the functional core).
 - **Operator**: authenticated ``OperatorRequest`` (``OperatorCodec``) on the queryable
   ``<prefix>/<id>/ctl/drone``; the reply is an ``OperatorReply`` (a refusal on bad input).
 - **Liveliness**: token ``KeySpace.liveliness("drone")``.
+- **Catch-up**: a late wake-up (a loaded host, SIGSTOP) runs the missed 5 ms ticks in
+  order at their scheduled times (commands delivered at the tick after their reception,
+  plant, sensors, estimator, inner loop, emulated mocap), as a drone's firmware runs at its
+  own rate, up to ``CATCHUP_MAX`` (0.5 s) of them; older missed ticks are skipped (the
+  plant integrates that interval in one call) and the log says so. Telemetry says how far
+  behind the emulator was (``extra.behind_ms``: the worst lateness since the previous
+  sample; ``catchup_ticks``, ``skipped_ticks``).
+- **Fault injection**: SIGUSR1 pauses the emulated mocap (no frame is published), SIGUSR2
+  resumes it (docs/faults.md: mocap blackouts).
 - SIGINT/SIGTERM (or :meth:`EmulatorRuntime.stop`) stop the loop cleanly within one tick
   (session closed, token undeclared): the wait for the next deadline is a plain
   ``asyncio.sleep`` of at most one period followed by a check of the stop flag.
@@ -122,6 +131,9 @@ def command_udp_target(setting: str, connect: tuple[str, ...] | list[str]) -> tu
     return None
 
 
+CATCHUP_MAX = 0.5
+"""Seconds of missed 5 ms ticks a late emulator runs to catch up; older ones are skipped."""
+
 QUIET_LOG = 10.0
 """Seconds between two "no ground station / no commands" log lines of a waiting emulator."""
 
@@ -152,6 +164,8 @@ class EmulatorRuntime:
         # keyword arguments of natnet_server.server_from_options: bind, multicast, version, up
         self.natnet_options = dict(natnet_options or {})
         self._stop = asyncio.Event()
+        self.mocap_paused = False
+        """SIGUSR1 sets it (no emulated mocap published), SIGUSR2 clears it."""
 
     def _say_if_quiet(self, t: float, cmd_key: str, rc: object) -> None:
         """Every QUIET_LOG s: say so when no command (or none accepted) came in meanwhile."""
@@ -177,6 +191,9 @@ class EmulatorRuntime:
         for sig in (signal.SIGINT, signal.SIGTERM):
             with contextlib.suppress(NotImplementedError, RuntimeError):
                 loop.add_signal_handler(sig, self._stop.set)
+        for sig, paused in ((signal.SIGUSR1, True), (signal.SIGUSR2, False)):
+            with contextlib.suppress(NotImplementedError, RuntimeError, AttributeError):
+                loop.add_signal_handler(sig, self._pause_mocap, paused)
         session = open_session(listen=list(rc.listen), connect=list(rc.connect),
                                mode=rc.zenoh_mode, config_file=rc.zenoh_config or None)
         ks = self.ks
@@ -201,7 +218,9 @@ class EmulatorRuntime:
                 log.error("NatNet server not started: %s", e)
         udp_in: deque[tuple[float, bytes]] = deque(maxlen=1024)
         udp = None
-        station_udp = command_udp_target(rc.command_udp, rc.connect)
+        # behind a router (client mode) "auto" would point at the router: commands over zenoh
+        station_udp = (None if rc.zenoh_mode == "client" and rc.command_udp == "auto"
+                       else command_udp_target(rc.command_udp, rc.connect))
         if station_udp is not None:
             from protocol.command_udp import DroneCommandSocket
 
@@ -227,6 +246,9 @@ class EmulatorRuntime:
         lat = LateStats()
         st = self.stats
         d = self.drone
+        catchup_n = round(CATCHUP_MAX / T)
+        behind = 0.0
+        caught = skipped = 0
         try:
             while not self._stop.is_set():
                 # a plain sleep (no task per tick, unlike wait_for on the event); at most one
@@ -239,38 +261,59 @@ class EmulatorRuntime:
                 t = w.k * T
                 if duration is not None and t >= duration:
                     break
-                for r in sub.drain():
-                    st.commands_in += 1
-                    d.receive_command(max(0.0, min(t, r.t_rx - t0)), r.payload)
+                late = w.late + w.missed * T
+                if late > behind:
+                    behind = late
+                # catch up: the missed ticks in order (at most CATCHUP_MAX s of them)
+                n_run = min(w.missed, catchup_n)
+                if w.missed > n_run:
+                    skipped += w.missed - n_run
+                    log.warning("emulator %.0f ms behind: ran the last %d missed ticks, skipped %d",
+                                1e3 * late, n_run, w.missed - n_run)
+                caught += n_run
+                cmds = [(r.t_rx - t0, r.payload) for r in sub.drain()]
                 while udp_in:
                     t_rx, payload = udp_in.popleft()
-                    st.commands_in += 1
                     st.commands_udp += 1
-                    d.receive_command(max(0.0, min(t, t_rx - t0)), payload)
-                if udp is not None:
-                    udp.tick(t)
-                try:
-                    d.tick(t)
-                except Exception as e:  # noqa: BLE001 - a bug must be loud but not fatal
-                    if not st.tick_errors:
-                        log.exception("tick failed: %s", e)
-                    st.tick_errors += 1
-                frame = self.mocap.sample(t, d.true_state)
-                if frame is not None and rc.mocap:
-                    frame = replace(frame, t=frame.t + t0)
-                    self._put(pub_moc, lambda f=frame: encode_message(f), "mocap_out")
-                    if natnet is not None:
-                        with contextlib.suppress(OSError):
-                            natnet.publish_mocap(frame)
-                if w.k % tel_every == 0:
+                    cmds.append((t_rx - t0, payload))
+                st.commands_in += len(cmds)
+                tel_due = False
+                for k in range(w.k - n_run, w.k + 1):
+                    tk = k * T
+                    last = k == w.k
+                    while cmds and (last or cmds[0][0] <= tk):
+                        t_rx, payload = cmds.pop(0)
+                        d.receive_command(max(0.0, min(tk, t_rx)), payload)
+                    if udp is not None:
+                        udp.tick(tk)
+                    try:
+                        d.tick(tk)
+                    except Exception as e:  # noqa: BLE001 - a bug must be loud but not fatal
+                        if not st.tick_errors:
+                            log.exception("tick failed: %s", e)
+                        st.tick_errors += 1
+                    frame = self.mocap.sample(tk, d.true_state)
+                    if frame is not None and rc.mocap and not self.mocap_paused:
+                        frame = replace(frame, t=frame.t + t0)
+                        self._put(pub_moc, lambda f=frame: encode_message(f), "mocap_out")
+                        if natnet is not None:
+                            with contextlib.suppress(OSError):
+                                natnet.publish_mocap(frame)
+                    tel_due = tel_due or k % tel_every == 0
+                if tel_due:
+                    d.behind_ms = round(1e3 * behind, 2)
+                    d.catchup_ticks, d.skipped_ticks = caught, skipped
+                    d.commands_in = st.commands_in
+                    behind = 0.0
                     self._put(pub_tel, lambda t=t: encode_message(d.telemetry(t)), "telemetry_out")
                 for q in qbl.drain():
                     self._answer(q, t)
-                st.ticks += 1
+                st.ticks += n_run + 1
                 if w.k % quiet_every == 0 and w.k:
                     self._say_if_quiet(t, cmd_key, rc)
         finally:
-            st.overruns, st.skipped_ticks = lat.overruns, lat.skipped
+            st.overruns, st.skipped_ticks = lat.overruns, skipped
+            st.extra["caught_up_ticks"] = caught
             st.max_late_ms = lat.max_late * 1e3
             st.mean_late_ms = lat.mean_late * 1e3
             if udp is not None:
@@ -285,6 +328,12 @@ class EmulatorRuntime:
                      "%d commands in, %d rejected", self.cfg.drone.id, st.ticks, st.overruns,
                      st.skipped_ticks, st.max_late_ms, st.commands_in, d.rejected)
         return st
+
+    def _pause_mocap(self, paused: bool) -> None:
+        """SIGUSR1 / SIGUSR2: pause / resume the emulated mocap (fault injection)."""
+        if paused != self.mocap_paused:
+            log.warning("emulated mocap %s", "paused (SIGUSR1)" if paused else "resumed (SIGUSR2)")
+        self.mocap_paused = paused
 
     def _put(self, pub, make, counter: str) -> None:
         """Encode and publish; a failure is counted and logged once, never fatal."""

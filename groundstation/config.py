@@ -370,6 +370,16 @@ class StationConfig(Settings):
             cfg = cfg.replace(connect=tuple(connect))
         return cfg
 
+    def with_session(self, mode: str | None = None, config_file: str | Path | None = None) -> StationConfig:
+        """Override the zenoh session settings from the command line (``--mode``,
+        ``--zenoh-config``)."""
+        cfg = self
+        if mode:
+            cfg = cfg.replace(zenoh_mode=mode)
+        if config_file:
+            cfg = cfg.replace(zenoh_config=str(Path(config_file).resolve()))
+        return cfg
+
     def fsp_params(self, drone_id: str) -> tuple[int, float] | None:
         """(d, alpha) of the filtered Smith predictor for a drone, or None when off."""
         return fsp_params(self.drones[drone_id])

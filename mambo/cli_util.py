@@ -293,3 +293,16 @@ def endpoint(text: str) -> str:
         if m is None or int(m["port"]) > 65535:
             raise argparse.ArgumentTypeError(f"{rule}, port 0 to 65535, got {text!r}")
     return text
+
+
+def add_zenoh_session(parser: argparse.ArgumentParser, *, mode: bool = True) -> None:
+    """``--mode peer|client`` and ``--zenoh-config FILE.json5``: the zenoh session settings
+    of the configuration (``zenoh_mode`` / ``zenoh_config``), overridden on the command line."""
+    if mode:
+        parser.add_argument("--mode", choices=("peer", "client"), default=None,
+                            help="zenoh session mode: peer (one host, or peers that reach each other) or "
+                            "client (behind a router: `groundstation router`) (default: the config's "
+                            "zenoh_mode, peer)")
+    parser.add_argument("--zenoh-config", metavar="FILE.json5", type=existing_file, default=None,
+                        help="a zenoh configuration file (e.g. TLS settings) under the explicit settings "
+                        "(default: the config's zenoh_config, none)")

@@ -42,6 +42,9 @@ CASES: list[tuple[str, str, list[str], int, str]] = [
     ("gs-run-record-dir", "gs", ["run", "--record", "{dir}"], 2, "argument --record: {dir} is a directory"),
     ("gs-run-foxglove-0", "gs", ["run", "--foxglove", "0"], 2, "argument --foxglove: must be a whole number >= 1"),
     ("gs-router-listen-bogus", "gs", ["router", "--listen", "bogus"], 2, "argument --listen: must look like"),
+    ("gs-status-mode-bogus", "gs", ["status", "--mode", "router"], 2, "argument --mode: invalid choice: 'router'"),
+    ("gs-telemetry-zenoh-config-missing", "gs", ["telemetry", "--zenoh-config", "{missing}"], 2,
+     "argument --zenoh-config: {missing}: no such file"),
     ("gs-design-weights-dir", "gs", ["design", "--weights", "{dir}"], 2, "argument --weights:"),
     # groundstation: endpoints, drone ids
     ("gs-run-listen-bogus", "gs", ["run", "--listen", "bogus"], 2, "argument --listen: must look like"),
@@ -97,6 +100,7 @@ CASES: list[tuple[str, str, list[str], int, str]] = [
     ("lab-unknown-command", "lab", ["bogus"], 2, "argument COMMAND: invalid choice: 'bogus'"),
     # drone-emulator: paths
     ("emu-run-config-missing", "emu", ["run", "--config", "{missing}"], 2, "argument --config: {missing}: no such file"),
+    ("emu-run-mode-bogus", "emu", ["run", "--mode", "router"], 2, "argument --mode: invalid choice: 'router'"),
     ("emu-run-config-dir", "emu", ["run", "--config", "{dir}"], 2, "argument --config: {dir} is a directory"),
     ("emu-check-config-missing", "emu", ["check", "--config", "{missing}"], 2, "argument --config: {missing}: no such file"),
     ("emu-check-config-not-toml", "emu", ["check", "--config", "{file}"], 2, "drone-emulator check: error: {file}: not valid TOML"),

@@ -17,7 +17,14 @@ from pathlib import Path
 from typing import Any
 
 from groundstation.config import DEFAULT_LISTEN, StationConfig, client_endpoints, load, resolve_key
-from mambo.cli_util import checked, endpoint, existing_file, float_in, positive_float
+from mambo.cli_util import (
+    add_zenoh_session,
+    checked,
+    endpoint,
+    existing_file,
+    float_in,
+    positive_float,
+)
 from mambo.errors import ConfigError
 from protocol.ids import check_drone_id
 
@@ -144,6 +151,7 @@ def configure(parser: argparse.ArgumentParser, name: str) -> None:
         help=f"zenoh endpoint of the daemon (repeatable; default: the config's listen endpoint, "
         f"{DEFAULT_LISTEN[0]})",
     )
+    add_zenoh_session(parser)
     parser.add_argument("--timeout", type=positive_float, default=5.0, metavar="S",
                         help="seconds to wait for the daemon's reply")
     parser.add_argument("--json", action="store_true", help="print the reply as one JSON object (default: text)")
@@ -243,12 +251,18 @@ def request(
     from protocol.keys import KeySpace
     from protocol.messages import OperatorReply, OperatorRequest
     from protocol.wire import decode_message
-    from protocol.zenoh_transport import open_session
+    from protocol.zenoh_transport import encoding_of, open_session
 
     ks = KeySpace(drone)
     own = session is None
     if own:
-        session = open_session(connect=connect, mode=cfg.zenoh_mode, config_file=cfg.zenoh_config or None)
+        try:
+            session = open_session(connect=connect, mode=cfg.zenoh_mode, config_file=cfg.zenoh_config or None)
+        except ConfigError as exc:
+            if cfg.zenoh_mode == "client" and "cannot open" in str(exc):  # nothing to connect to
+                return EXIT_UNREACHABLE, (f"no zenoh router reachable at {', '.join(connect)} (client mode): "
+                                          "start one with `groundstation router`")
+            raise
     try:
         t0 = time.monotonic()
         served = _stations(session, ks.prefix, t0 + min(PROBE, timeout))
@@ -273,7 +287,8 @@ def request(
         payload = codec.encode(req)
         replies = []
         left = max(0.5, t0 + timeout - time.monotonic())
-        for rep in session.get(ks.ctl, payload=payload, timeout=left, target=zenoh.QueryTarget.ALL):
+        for rep in session.get(ks.ctl, payload=payload, timeout=left, target=zenoh.QueryTarget.ALL,
+                               encoding=encoding_of("OperatorRequest")):
             if rep.ok is None:
                 continue
             try:
@@ -335,7 +350,7 @@ def status_table(drone: str, data: dict[str, Any]) -> str:
 def run(args: argparse.Namespace) -> int:
     try:
         op_args = build_args(args)
-        cfg = load(args.config)
+        cfg = load(args.config).with_session(args.mode, args.zenoh_config)
         if not (isinstance(args.timeout, float) and math.isfinite(args.timeout) and args.timeout > 0):
             raise ConfigError("--timeout", "must be a positive number of s")
     except ConfigError as exc:

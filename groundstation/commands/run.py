@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from groundstation.config import DEFAULT_LISTEN, load
-from mambo.cli_util import endpoint, existing_file, int_in, output_file
+from mambo.cli_util import add_zenoh_session, endpoint, existing_file, int_in, output_file
 
 DESCRIPTION = """\
 Run the ground-station daemon: every 30 ms, for each configured drone, take the newest
@@ -49,13 +49,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="serve live telemetry to Foxglove / Lichtblick (ws://HOST:PORT, the recording's "
                         "channels; layout in deploy/foxglove/) on the config's foxglove_host "
                         "(default: the config's foxglove_port, off)")
+    add_zenoh_session(parser)
     parser.add_argument("--json-logs", action="store_true",
                         help="structured logs as JSON lines (default: key=value text)")
 
 
 def run(args: argparse.Namespace) -> int:
     # the configuration first: a bad file is one error line before anything starts
-    cfg = load(args.config).with_endpoints(args.listen, args.connect)
+    cfg = load(args.config).with_endpoints(args.listen, args.connect).with_session(args.mode, args.zenoh_config)
     if args.record:
         cfg = cfg.replace(record=True, record_path=str(args.record))
     if args.json_logs:

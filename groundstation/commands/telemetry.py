@@ -21,7 +21,14 @@ from collections import deque
 from typing import Any
 
 from groundstation.config import DEFAULT_LISTEN, client_endpoints, load
-from mambo.cli_util import checked, endpoint, existing_file, non_negative_float, non_negative_int
+from mambo.cli_util import (
+    add_zenoh_session,
+    checked,
+    endpoint,
+    existing_file,
+    non_negative_float,
+    non_negative_int,
+)
 from protocol.ids import check_drone_id
 
 DESCRIPTION = """\
@@ -44,6 +51,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="only this drone (default: all)")
     parser.add_argument("--json", action="store_true",
                         help="JSON lines (a contract, see docs/groundstation.md; default: a live table)")
+    add_zenoh_session(parser)
     parser.add_argument("--count", type=non_negative_int, default=0, metavar="N",
                         help="stop after N samples (default: 0, run until ^C)")
     parser.add_argument("--source", choices=("station", "drone"), default=None,
@@ -151,7 +159,7 @@ def _who(session: Any) -> str:
 def run(args: argparse.Namespace) -> int:
     from protocol.zenoh_transport import open_session
 
-    cfg = load(args.config)
+    cfg = load(args.config).with_session(args.mode, args.zenoh_config)
     connect = args.connect or client_endpoints(cfg)
     # direct samples and the ones the station forwards (telemetry/forwarded/drone)
     key = f"mambo/{args.drone or '*'}/telemetry/**"
