@@ -87,3 +87,19 @@ def test_groundstation_cli_imports_only_the_chosen_subcommand(argv):
     assert r.returncode == 0, r.stderr
     line = [x for x in r.stdout.splitlines() if x.startswith("HEAVY")][-1]
     assert line == "HEAVY ", f"{argv}: imported {line[6:]}"
+
+
+def test_an_operator_command_that_runs_imports_no_design_stack():
+    """Not only --help: a real `status` (here with no daemon: rc 3 after its probe) loads
+    neither scipy, python-control, matplotlib, the lab nor the emulator."""
+    from protocol.zenoh_transport import free_tcp_port
+
+    code = (
+        "import sys\n"
+        "from groundstation import cli\n"
+        f"rc = cli.main(['status', '--connect', 'tcp/127.0.0.1:{free_tcp_port()}', '--timeout', '0.5'])\n"
+        f"heavy = sorted({{m.split('.')[0] for m in sys.modules}} & {set(HEAVY)!r})\n"
+        "print('RC', rc, 'HEAVY', ','.join(heavy))\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert r.stdout.strip().splitlines()[-1] == "RC 3 HEAVY ", (r.stdout, r.stderr)
