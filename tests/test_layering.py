@@ -102,4 +102,4 @@ def test_an_operator_command_that_runs_imports_no_design_stack():
         "print('RC', rc, 'HEAVY', ','.join(heavy))\n"
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=60)
-    assert r.stdout.strip().splitlines()[-1] == "RC 3 HEAVY ", (r.stdout, r.stderr)
+    assert r.stdout.splitlines()[-1] == "RC 3 HEAVY ", (r.stdout, r.stderr)
