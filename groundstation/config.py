@@ -196,6 +196,9 @@ class DroneConfig(Settings):
     """Consecutive mutually consistent rejected frames after which the gate re-locks on them."""
     drone_timeout: Annotated[Seconds, Field(gt=0.0, le=60.0)] = 1.0
     """Time (s) an operator request forwarded to the drone may take."""
+    drone_silent: Annotated[Seconds, Field(ge=0.2, le=60.0)] = 2.0
+    """Drone telemetry silent this long (s) while taking off or flying: the station lands the
+    drone through the protocol (and says so); its own watchdog lands it if commands stop."""
 
     @model_validator(mode="after")
     def _consistent(self) -> DroneConfig:

@@ -215,6 +215,7 @@ class DroneStation:
         self.config = config
         self.drone_id = config.id
         self.codec = codec
+        self.silent_timeout = config.drone_silent
         if design is None:
             from mambo.design.outer_lqr import design_outer
 
