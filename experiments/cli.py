@@ -12,12 +12,12 @@ import argparse
 import importlib
 import sys
 
-from mambo.cli_util import ArgumentParser, add_log_level, add_version
-from mambo.errors import MamboError
+from mambo.cli_util import ArgumentParser, add_log_level, add_version, run_subcommand
 
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("experiments.commands.demo", "fly the paper scenario in real time across processes (the main job)"),
     "experiment": ("experiments.commands.experiment", "reproduce the paper's experiment in virtual time"),
+    "soak": ("experiments.commands.soak", "fly scenario loops through a hostile link for a duration, checked"),
 }
 
 
@@ -55,30 +55,8 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Exit codes: 0 done, 1 failed, 2 bad arguments (one line on stderr naming the argument),
     130 interrupted."""
-    import logging
-
     argv = sys.argv[1:] if argv is None else argv
-    parser = build_parser(argv)
-    try:
-        args = parser.parse_args(argv)
-    except SystemExit as exc:  # a usage error (its one line is printed), --help, --version
-        return exc.code if isinstance(exc.code, int) else 2 if exc.code else 0
-    logging.basicConfig(
-        level=getattr(logging, args.log_level, logging.INFO),
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-        stream=sys.stderr,
-    )
-    if args.command is None:
-        parser.print_help()
-        return 2
-    try:
-        return int(args._run(args) or 0)
-    except MamboError as exc:
-        print(f"mambo-lab {args.command}: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        return 130
-
+    return run_subcommand("mambo-lab", build_parser(argv), argv)
 
 if __name__ == "__main__":
     sys.exit(main())

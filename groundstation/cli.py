@@ -11,8 +11,7 @@ import argparse
 import importlib
 import sys
 
-from mambo.cli_util import ArgumentParser, add_log_level, add_version
-from mambo.errors import MamboError
+from mambo.cli_util import ArgumentParser, add_log_level, add_version, run_subcommand
 
 #: subcommand -> (module, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
@@ -84,34 +83,12 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Exit codes: 0 done, 1 refused / failed, 2 bad arguments (one line on stderr naming the
     argument), 3 no ground station reachable (operator commands), 130 interrupted."""
-    import logging
-
     if argv is None:
         argv = sys.argv[1:]
     if argv and argv[0] in ("experiment", "demo", "sweep"):
         print(f"groundstation: '{argv[0]}' moved: {LAB}", file=sys.stderr)
         return 2
-    parser = build_parser(argv)
-    try:
-        args = parser.parse_args(argv)
-    except SystemExit as exc:  # a usage error (its one line is printed), --help, --version
-        return exc.code if isinstance(exc.code, int) else 2 if exc.code else 0
-    logging.basicConfig(
-        level=getattr(logging, args.log_level, logging.INFO),
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-        stream=sys.stderr,
-    )
-    if args.command is None:
-        parser.print_help()
-        return 2
-    try:
-        return int(args._run(args) or 0)
-    except MamboError as exc:
-        print(f"groundstation {args.command}: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        return 130
-
+    return run_subcommand("groundstation", build_parser(argv), argv)
 
 if __name__ == "__main__":
     sys.exit(main())

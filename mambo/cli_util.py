@@ -306,3 +306,33 @@ def add_zenoh_session(parser: argparse.ArgumentParser, *, mode: bool = True) -> 
     parser.add_argument("--zenoh-config", metavar="FILE.json5", type=existing_file, default=None,
                         help="a zenoh configuration file (e.g. TLS settings) under the explicit settings "
                         "(default: the config's zenoh_config, none)")
+
+
+def run_subcommand(prog: str, parser: argparse.ArgumentParser, argv: list[str]) -> int:
+    """Parse ``argv`` and run the chosen subcommand (``args._run``): the one main() of the
+    subcommand CLIs. Exit codes: what the subcommand returns; 2 for a usage error (its one
+    line is printed by the parser), a missing subcommand or a :class:`mambo.errors.MamboError`
+    (printed as ``PROG COMMAND: error: ...``); 0 for --help/--version; 130 on ^C."""
+    import logging
+
+    from mambo.errors import MamboError
+
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # a usage error (its one line is printed), --help, --version
+        return exc.code if isinstance(exc.code, int) else 2 if exc.code else 0
+    logging.basicConfig(
+        level=getattr(logging, args.log_level, logging.INFO),
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+        stream=sys.stderr,
+    )
+    if args.command is None:
+        parser.print_help()
+        return 2
+    try:
+        return int(args._run(args) or 0)
+    except MamboError as exc:
+        print(f"{prog} {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130

@@ -92,7 +92,8 @@ class Relay:
             pub.undeclare()
 
 
-def _parse_set(items: list[str]) -> dict[str, object]:
+def parse_set(items: list[str]) -> dict[str, object]:
+    """``--set KEY=VALUE`` items -> {key: JSON value or the string}."""
     out: dict[str, object] = {}
     for it in items:
         if "=" not in it:
@@ -138,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, stream=sys.stderr)
     try:
         ks = KeySpace(args.drone, args.prefix)
-        cfg = LinkConfig.from_dict({"profile": args.profile, **_parse_set(args.set)})
+        cfg = LinkConfig.from_dict({"profile": args.profile, **parse_set(args.set)})
         session = open_session(listen=args.listen, connect=args.connect, mode=args.mode,
                                config_file=args.zenoh_config)
     except ConfigError as e:

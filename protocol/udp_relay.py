@@ -29,6 +29,7 @@ from mambo.errors import ConfigError
 
 from .command_udp import parse_hostport
 from .link import LinkConfig, LinkModel
+from .relay import parse_set
 
 
 class _P(asyncio.DatagramProtocol):
@@ -81,19 +82,6 @@ class UdpRelay:
                     self.to_drone += 1
 
 
-def _parse_set(items: list[str]) -> dict[str, object]:
-    out: dict[str, object] = {}
-    for it in items:
-        k, sep, v = it.partition("=")
-        if not sep:
-            raise ConfigError("--set", f"expected key=value, got {it!r}")
-        try:
-            out[k] = json.loads(v)
-        except json.JSONDecodeError:
-            out[k] = v
-    return out
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m protocol.udp_relay", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -105,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=math.inf)
     a = ap.parse_args(argv)
     try:
-        cfg = LinkConfig.from_dict({"profile": a.profile, **_parse_set(a.set)})
+        cfg = LinkConfig.from_dict({"profile": a.profile, **parse_set(a.set)})
         listen, upstream = parse_hostport(a.listen, "--listen"), parse_hostport(a.upstream, "--upstream")
     except ConfigError as e:
         print(f"python -m protocol.udp_relay: error: {e}", file=sys.stderr)
