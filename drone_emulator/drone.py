@@ -123,6 +123,14 @@ class Drone:
         self.t = 0.0
         self.ticks = 0
         self.rejected = 0
+        self.behind_ms = 0.0
+        """Set by the real-time shell: its worst lateness (ms) since the previous telemetry."""
+        self.catchup_ticks = 0
+        """Set by the real-time shell: missed ticks it ran late to catch up (total)."""
+        self.skipped_ticks = 0
+        """Set by the real-time shell: missed ticks beyond its catch-up bound (total)."""
+        self.commands_in = 0
+        """Set by the real-time shell: command datagrams it received (zenoh and UDP)."""
         """Command packets refused (bad bytes, bad MAC, replay, or a jitter-buffer error)."""
         self.operator_rejected = 0
         self._last_valid: float | None = None
@@ -327,6 +335,10 @@ class Drone:
             "setpoint": self.setpoint.status if self.setpoint else SetpointStatus.NONE,
             "zdot_est": e.s[5], "u_coll": self.u_prev[0] + self.nominal.m * self.nominal.g,
             "saturated": self.inner.n_saturated,
+            # set by the real-time shell (drone_emulator.runtime): how far behind its own
+            # schedule the emulator ran since the previous sample, ticks it caught up / skipped
+            "behind_ms": self.behind_ms, "catchup_ticks": self.catchup_ticks,
+            "skipped_ticks": self.skipped_ticks, "commands_in": self.commands_in,
         }
         f = self.jitter.in_force
         if f is not None:  # the command in force: seq, its send time (station clock), apply time

@@ -200,6 +200,8 @@ class Daemon:
         self.stop_time: float | None = None
         self._signals = 0
         self.recorder: Any = None
+        self.recording_error = ""
+        """Why the recording could not be opened ('' when it could, or none was asked for)."""
         self.live: Any = None
         self.wall_time = wall_time
         self.natnet: dict[str, Any] = {}
@@ -263,9 +265,14 @@ class Daemon:
         from groundstation.recording import Recorder
 
         path = Path(time.strftime(self.cfg.record_path))
-        path.parent.mkdir(parents=True, exist_ok=True)
         now = self.clock.now()  # log times in Unix time: wall minus the daemon's clock
-        self.recorder = Recorder(path, clock_offset=self.wall_time() - now, origin=now, drones=list(self.nodes))
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self.recorder = Recorder(path, clock_offset=self.wall_time() - now, origin=now, drones=list(self.nodes))
+        except OSError as exc:  # a full disk (ENOSPC), a read-only mount: fly without recording
+            self.recording_error = f"{type(exc).__name__}: {exc}"[:200]
+            log_event(logging.ERROR, "recording_unavailable", path=str(path), error=self.recording_error)
+            return
         log_event(logging.INFO, "recording", path=str(path))
 
     def _open_live(self) -> None:
@@ -507,6 +514,11 @@ class Daemon:
             extra = dict(self.pacer.stats())
             extra["uptime_s"] = round(now - self.started, 1)
             extra["recording"] = self.recorder is not None
+            err = getattr(self.recorder, "error", None)
+            if err is not None:  # e.g. ENOSPC: the station flies on without its recording
+                extra["recording_error"] = f"{type(err).__name__}: {err}"[:200]
+            elif self.recording_error:
+                extra["recording_error"] = self.recording_error
             extra["publish_errors"] = self.publish_errors[node.id]
             extra["command_path"] = self.transport.command_path(node.id)
             extra["redundancy"] = node.station.codec.history

@@ -110,3 +110,129 @@ def test_the_core_lands_when_mocap_stays_stale_after_the_grace(design):
     assert c.s.mode == "flight"
     c.tick(0.4, "flight", mocap=False)  # mocap does not come back: a real loss, landing
     assert c.s.mode == "landing" and c.s.reason == "mocap lost"
+
+
+# -- real processes ---------------------------------------------------------------------------
+
+import os  # noqa: E402
+import signal  # noqa: E402
+import time  # noqa: E402
+
+from experiments.soak import Rig  # noqa: E402
+
+
+def _hover(rig: Rig) -> tuple[float, float, float]:
+    ref = rig.takeoff()
+    rig.pump(2.0)  # settle
+    return float(ref["x"]), float(ref["y"]), float(ref["z"])
+
+
+def _report(name: str, **kv: object) -> None:
+    print(f"\nFAULT {name}: " + ", ".join(f"{k}={v:.3f}" if isinstance(v, float) else f"{k}={v}"
+                                         for k, v in kv.items()))
+
+
+@pytest.fixture
+def rig(tmp_path):
+    r = Rig(tmp_path / "rig", record=True, record_path="/dev/full/flight.mcap")
+    r.start()
+    try:
+        yield r
+    finally:
+        r.close()
+
+
+def test_stalls_and_blackouts_in_one_flight(rig):
+    """SIGSTOP of the station (2 s) and of the emulator (0.4 s), mocap blackouts of 0.2 and
+    1 s mid-hover: the drone flies on near its hover point and the station never lands it;
+    then a 5 s blackout: the station lands it (mocap lost). The recording could not be
+    opened (a full/unusable disk): the station flies anyway and says so."""
+    x, y, z = _hover(rig)
+    st = rig.status()
+    assert st["mode"] == "flight" and st.get("recording_error"), st
+    for who, secs, dev_max in (("gs", 2.0, 0.15), ("em", 0.4, 0.15)):
+        t0 = time.monotonic()
+        rig.stall(who, secs)
+        rig.pump(4.0)
+        dev = rig.deviation(x, y, z, t0)
+        att = rig.attitude_error(t0)
+        rec = rig.recovery_time(x, y, z, t0)
+        _report(f"SIGSTOP {who} {secs} s", worst_deviation_m=dev, attitude_est_error_deg=att, recovered_s=rec)
+        assert rig.alive() == {"gs": True, "em": True}
+        assert rig.drone_mode() == "flight" and rig.station_mode() == "flight", (who, rig.status())
+        assert dev < dev_max, (who, dev)
+        assert att < 5.0, (who, att)
+    st = rig.status()
+    assert st["stalls"] >= 1 and st["mode"] == "flight", st
+    for secs, dev_max in ((0.2, 0.15), (1.0, 0.45)):  # level hover from 0.25 s: it drifts
+        t0 = time.monotonic()
+        rig.signal("em", signal.SIGUSR1)
+        rig.pump(secs)
+        rig.signal("em", signal.SIGUSR2)
+        rig.pump(3.0)
+        dev = rig.deviation(x, y, z, t0)
+        _report(f"mocap blackout {secs} s", worst_deviation_m=dev, recovered_s=rig.recovery_time(x, y, z, t0))
+        assert rig.station_mode() == "flight" and rig.drone_mode() == "flight", secs
+        assert dev < dev_max, (secs, dev)
+    t0 = time.monotonic()
+    rig.signal("em", signal.SIGUSR1)
+    assert rig.wait(lambda: rig.station_mode() in ("landing", "idle"), 10.0)
+    assert rig.wait(lambda: rig.drone_mode() == "landed", 30.0), rig.drone_mode()
+    rig.signal("em", signal.SIGUSR2)
+    st = rig.status()
+    _report("mocap blackout 5 s", landed_after_s=time.monotonic() - t0, failure=st.get("failure"))
+    assert st.get("failure") == "mocap lost", st
+
+
+def test_kill_and_restart_either_side_mid_flight(rig):
+    """kill -9 of the station mid-hover: the drone's own watchdog levels and lands it; a
+    restarted station refuses a take-off while the drone lands (one truth), flies it again
+    once landed. kill -9 of the emulator: the station lands (silent drone) and goes idle; a
+    restarted emulator flies again."""
+    x, y, z = _hover(rig)
+    t0 = time.monotonic()
+    rig.kill("gs")
+    rig.restart("gs")
+    assert rig.wait(lambda: rig.drone_mode() == "landing", 15.0), rig.drone_mode()
+    code, rep = rig.ask("takeoff", timeout=5.0)
+    while code != 0 and "no ground station" in str(getattr(rep, "message", rep)) and time.monotonic() - t0 < 30:
+        rig.pump(0.5)
+        if rig.drone_mode() != "landing":
+            break
+        code, rep = rig.ask("takeoff", timeout=5.0)
+    if rig.drone_mode() == "landing":
+        assert code != 0 and "wait until it reports landed" in rep.message, rep
+    assert rig.wait(lambda: rig.drone_mode() == "landed", 30.0), rig.drone_mode()
+    dev = rig.deviation(x, y, z, t0)
+    _report("kill -9 station + restart", landed_after_s=time.monotonic() - t0, worst_xy_deviation_m=dev)
+    x, y, z = _hover(rig)  # the restarted station flies it again
+    t0 = time.monotonic()
+    rig.kill("em")
+    assert rig.wait(lambda: rig.station_mode() in ("landing", "idle"), 10.0), rig.station_mode()
+    t_react = time.monotonic() - t0
+    st = rig.status()
+    assert "no drone telemetry" in str(st.get("reason")) or "mocap" in str(st.get("reason")), st
+    rig.restart("em")
+    assert rig.wait(lambda: rig.drone_mode() == "idle", 30.0)
+    assert rig.wait(lambda: rig.station_mode() == "idle", 30.0), rig.station_mode()
+    _report("kill -9 emulator + restart", station_reacted_s=t_react, reason=st.get("reason"))
+    _hover(rig)
+    assert rig.land()
+
+
+def test_recorder_survives_a_full_disk(tmp_path):
+    """ENOSPC in the middle of a recording: counted, the recorder never raises."""
+    from groundstation.recording import Recorder
+
+    r = Recorder(tmp_path / "x.mcap", drones=["1"])
+    full = os.open("/dev/full", os.O_WRONLY)
+    try:
+        os.dup2(full, r._file._fd)  # the disk is full from now on
+        for i in range(20_000):
+            r.write("/mambo/1/station", i * 0.03, {"x": 1.0, "mode": "flight"})
+        time.sleep(1.5)
+        r.write("/mambo/1/station", 700.0, {"x": 1.0})
+        r.close()
+    finally:
+        os.close(full)
+    assert r.write_errors >= 1 and isinstance(r.error, OSError) and r.error.errno == 28
