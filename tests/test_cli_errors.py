@@ -95,6 +95,12 @@ CASES: list[tuple[str, str, list[str], int, str]] = [
     ("lab-demo-seed-neg", "lab", ["demo", "--seed", "-1"], 2, "argument --seed: must be a whole number >= 0"),
     ("lab-demo-out-file", "lab", ["demo", "--out", "{file}"], 2, "argument --out: {file} exists and is not a directory"),
     ("lab-demo-delay-neg", "lab", ["demo", "--delay", "-1"], 2, "argument --delay: must be a whole number >= 0"),
+    # mambo-lab soak
+    ("lab-soak-duration-short", "lab", ["soak", "--duration", "5"], 2, "argument --duration: must be a number >= 10"),
+    ("lab-soak-seed-neg", "lab", ["soak", "--seed", "-1"], 2, "argument --seed: must be a whole number >= 0"),
+    ("lab-soak-out-file", "lab", ["soak", "--out", "{file}"], 2, "argument --out: {file} exists and is not a directory"),
+    ("lab-soak-set-bogus", "lab", ["soak", "--set", "bogus=1", "--out", "{dir}"], 2, "unknown link config key(s): bogus"),
+    ("lab-soak-set-no-value", "lab", ["soak", "--set", "loss", "--out", "{dir}"], 2, "--set: expected KEY=VALUE"),
     # mambo-lab: the command line itself
     ("lab-log-level-bogus", "lab", ["--log-level", "bogus", "demo"], 2, "argument --log-level: invalid choice"),
     ("lab-unknown-command", "lab", ["bogus"], 2, "argument COMMAND: invalid choice: 'bogus'"),
