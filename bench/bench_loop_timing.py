@@ -31,8 +31,8 @@ from groundstation.node import StationNode  # noqa: E402
 from groundstation.pacing import Pacer  # noqa: E402
 from mambo.clock import WallClock  # noqa: E402
 from mambo.design.outer_lqr import design_outer  # noqa: E402
+from protocol.auth import SealCodec  # noqa: E402
 from protocol.messages import MocapFrame  # noqa: E402
-from protocol.wire import encode_message  # noqa: E402
 
 
 def _q(xs: list[float], p: float) -> float:
@@ -47,6 +47,7 @@ async def bench(duration: float, drones: int, use_zenoh: bool, spin: float, peri
     for i in range(drones):
         d = DroneConfig(id=str(i + 1), n_tau=4)
         stations.append(StationNode(d, key, design, HealthConfig(), period=period))
+    seals = {st.id: SealCodec(MocapFrame, st.id, key) for st in stations}
     pubs = []
     session = None
     if use_zenoh:
@@ -81,9 +82,9 @@ async def bench(duration: float, drones: int, use_zenoh: bool, spin: float, peri
         while t_mocap <= now:  # 120 Hz frames since the last tick (a slow circle)
             seq += 1
             x, y = 0.3 * math.cos(0.5 * t_mocap), 0.3 * math.sin(0.5 * t_mocap)
-            payload = encode_message(MocapFrame(seq, t_mocap, x, y, 1.0, 1.0, 0.0, 0.0, 0.0))
-            for st in stations:  # decoded per drone, as the daemon does
-                st.on_mocap_payload(t_mocap, payload)
+            frame = MocapFrame(seq, t_mocap, x, y, 1.0, 1.0, 0.0, 0.0, 0.0)
+            for st in stations:  # sealed by its emulator, verified per drone as the daemon does
+                st.on_mocap_payload(t_mocap, seals[st.id].encode(frame))
             t_mocap += 1 / 120
         for i, st in enumerate(stations):
             out = st.tick(now, late)  # outer loop, FSP, encode, health, telemetry encode

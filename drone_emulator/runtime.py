@@ -10,10 +10,11 @@ zenoh (imperative shell around the functional core).
 - **Commands**: subscribed on ``KeySpace.cmd`` (or ``link/cmd`` behind a relay); bytes go to
   ``Drone.receive_command`` (optional in-process lossy link, then codec + jitter buffer).
   Anything undecodable is counted (``Drone.rejected``, codec stats), never fatal.
-- **Telemetry**: ``DroneTelemetry`` on ``KeySpace.telemetry_drone`` at ``runtime.telemetry_rate``
+- **Telemetry**: sealed (``protocol.auth.SealCodec``) ``DroneTelemetry`` on ``KeySpace.telemetry_drone`` at ``runtime.telemetry_rate``
   (50 Hz); emulated mocap ``MocapFrame`` on ``KeySpace.mocap`` (120 Hz, direct path), the
   frame time on this process's monotonic clock.
-- **Operator**: authenticated ``OperatorRequest`` (``OperatorCodec``) on the queryable
+- **Operator**: authenticated ``OperatorRequest`` (``OperatorCodec(target="drone")``: its own
+  MAC domain, a request made for the station is refused here) on the queryable
   ``<prefix>/<id>/ctl/drone``; the reply is an ``OperatorReply`` (a refusal on bad input).
 - **Liveliness**: token ``KeySpace.liveliness("drone")``.
 - **Catch-up**: a late wake-up (a loaded host, SIGSTOP) runs the missed 5 ms ticks in
@@ -36,6 +37,7 @@ import asyncio
 import contextlib
 import logging
 import signal
+import time
 from collections import deque
 from dataclasses import dataclass, field, replace
 
@@ -48,9 +50,9 @@ from mambo import paper
 from mambo.clock import Clock, WallClock
 from mambo.errors import MamboError
 from mambo.schedule import DeadlineSchedule, Wake
-from protocol.auth import OperatorCodec
+from protocol.auth import MAX_COMMAND_BYTES, OperatorCodec, SealCodec, seal_counter0
 from protocol.keys import KeySpace
-from protocol.messages import OperatorReply
+from protocol.messages import DroneTelemetry, MocapFrame, OperatorReply
 from protocol.wire import encode_message
 from protocol.zenoh_transport import (
     AsyncQueryable,
@@ -158,7 +160,10 @@ class EmulatorRuntime:
                            clock_drift=rc.clock_drift, key=key)
         self.mocap = MocapEmulator(config, r_mocap)
         self.ks = KeySpace(config.drone.id)
-        self.op_codec = OperatorCodec(config.drone.id, key)
+        self.op_codec = OperatorCodec(config.drone.id, key, target="drone")
+        c0 = seal_counter0(time.time())  # a restarted emulator continues above its old counters
+        self.mocap_seal = SealCodec(MocapFrame, config.drone.id, key, counter0=c0)
+        self.telemetry_seal = SealCodec(DroneTelemetry, config.drone.id, key, counter0=c0)
         self.stats = RuntimeStats()
         self.natnet_port = natnet
         # keyword arguments of natnet_server.server_from_options: bind, multicast, version, up
@@ -198,8 +203,8 @@ class EmulatorRuntime:
                                mode=rc.zenoh_mode, config_file=rc.zenoh_config or None)
         ks = self.ks
         cmd_key = ks.cmd if rc.command_key == "cmd" else ks.link_cmd
-        sub = AsyncSubscriber(session, cmd_key, maxsize=1024)
-        qbl = AsyncQueryable(session, drone_ctl_key(ks))
+        sub = AsyncSubscriber(session, cmd_key, maxsize=1024, max_bytes=MAX_COMMAND_BYTES)
+        qbl = AsyncQueryable(session, drone_ctl_key(ks), max_bytes=16384)
         pub_tel = telemetry_publisher(session, ks.telemetry_drone, encoding_of("DroneTelemetry"))
         pub_moc = telemetry_publisher(session, ks.mocap, encoding_of("MocapFrame"))
         token = declare_token(session, ks.liveliness("drone"))
@@ -295,7 +300,7 @@ class EmulatorRuntime:
                     frame = self.mocap.sample(tk, d.true_state)
                     if frame is not None and rc.mocap and not self.mocap_paused:
                         frame = replace(frame, t=frame.t + t0)
-                        self._put(pub_moc, lambda f=frame: encode_message(f), "mocap_out")
+                        self._put(pub_moc, lambda f=frame: self.mocap_seal.encode(f), "mocap_out")
                         if natnet is not None:
                             with contextlib.suppress(OSError):
                                 natnet.publish_mocap(frame)
@@ -305,7 +310,8 @@ class EmulatorRuntime:
                     d.catchup_ticks, d.skipped_ticks = caught, skipped
                     d.commands_in = st.commands_in
                     behind = 0.0
-                    self._put(pub_tel, lambda t=t: encode_message(d.telemetry(t)), "telemetry_out")
+                    self._put(pub_tel, lambda t=t: self.telemetry_seal.encode(d.telemetry(t)),
+                              "telemetry_out")
                 for q in qbl.drain():
                     self._answer(q, t)
                 st.ticks += n_run + 1

@@ -6,7 +6,7 @@ logic) with a :class:`VirtualAsyncClock` and a
 emulator's pure cores (:class:`drone_emulator.drone.Drone`,
 :class:`drone_emulator.mocap.MocapEmulator`) behind a lossy uplink
 (:class:`protocol.link.LinkModel`). Bytes cross between the two exactly as on the network:
-authenticated command packets down, msgpack mocap frames and drone telemetry up,
+authenticated command packets down, sealed mocap frames and drone telemetry up (``protocol.auth.SealCodec``),
 authenticated operator requests to the daemon's query handler.
 
 Time: the daemon's pacer awaits ``clock.sleep_until(deadline)``; the virtual clock then
@@ -32,10 +32,16 @@ from groundstation.config import StationConfig
 from groundstation.daemon import Daemon
 from groundstation.transport import MemoryQuery, MemoryStationTransport
 from mambo import paper
-from protocol.auth import OperatorCodec
+from protocol.auth import OperatorCodec, SealCodec
 from protocol.link import LinkConfig, LinkModel
-from protocol.messages import OperatorReply, OperatorRequest, StationTelemetry
-from protocol.wire import decode_message, encode_message
+from protocol.messages import (
+    DroneTelemetry,
+    MocapFrame,
+    OperatorReply,
+    OperatorRequest,
+    StationTelemetry,
+)
+from protocol.wire import decode_message
 
 
 class VirtualAsyncClock:
@@ -172,6 +178,8 @@ def fly_daemon(
     daemon = Daemon(scfg, clock=clock, transport=transport, wall_time=lambda: 1.7e9, handle_signals=False)
 
     drone_modes: list[tuple[float, str]] = []
+    mocap_seal = SealCodec(MocapFrame, did, drone.key)  # signed as the emulator runtime does
+    tel_seal = SealCodec(DroneTelemetry, did, drone.key)
 
     def drone_tick(t: float) -> None:
         drone.tick(t)
@@ -180,10 +188,10 @@ def fly_daemon(
             drone_modes.append((t, m))
         f = mocap.sample(t, drone.true_state)
         if f is not None:
-            transport.push_mocap(did, t, encode_message(f))
+            transport.push_mocap(did, t, mocap_seal.encode(f))
 
     def downlink(t: float) -> None:
-        transport.push_telemetry(did, t, encode_message(drone.telemetry(t)))
+        transport.push_telemetry(did, t, tel_seal.encode(drone.telemetry(t)))
 
     ops = OperatorCodec(did, station_key or drone.key)
     replies: list[tuple[float, str, OperatorReply]] = []

@@ -522,6 +522,10 @@ class Daemon:
             extra["publish_errors"] = self.publish_errors[node.id]
             extra["command_path"] = self.transport.command_path(node.id)
             extra["redundancy"] = node.station.codec.history
+        stats = getattr(self.transport, "input_stats", None)  # refused before queueing
+        node.upstream = stats(node.id) if stats is not None else {}
+        if extra is not None:
+            extra.update(node.upstream)
         return node.apply_request(now, req, scenario=scenario, stopping=self.stopping, status_extra=extra)
 
 

@@ -38,7 +38,7 @@ from groundstation.health import Health
 from groundstation.references import Scenario
 from groundstation.station import DroneStation, FspChoice, drone_line, station_line
 from mambo.errors import AuthError, ConfigError, MamboError, ProtocolError, SafetyError
-from protocol.auth import CommandCodec, OperatorCodec
+from protocol.auth import CommandCodec, OperatorCodec, SealCodec
 from protocol.messages import (
     DroneTelemetry,
     MocapFrame,
@@ -50,7 +50,7 @@ from protocol.vocab import Op
 
 if TYPE_CHECKING:
     from mambo.design.outer_lqr import OuterDesign
-from protocol.wire import decode_message, encode_message
+from protocol.wire import encode_message
 
 AUTO_START = 2
 """Redundancy of ``"auto"`` before the drone has reported any loss (42 B packets)."""
@@ -181,6 +181,13 @@ class StationNode:
             config, CommandCodec(config.id, key, redundancy), design, fsp, initial_seq=initial_seq, t0=t0
         )
         self.ops = OperatorCodec(config.id, key)
+        self.mocap_codec = SealCodec(MocapFrame, config.id, key)
+        self.telemetry_codec = SealCodec(DroneTelemetry, config.id, key)
+        """Sealed mocap / drone telemetry (authenticated, fresh counter): the only form
+        :meth:`on_mocap_payload` / :meth:`on_telemetry_payload` accept."""
+        self.upstream: Mapping[str, int] = {}
+        """What the shell's transport refused before queueing (``mocap_forged``,
+        ``telemetry_forged``, ...), set by the shell; counted in :meth:`auth_hint`."""
         self.health = Health(health, 1e3 * config.n_tau * period)
         self.telemetry_every = max(0, int(telemetry_every))
         self.record = record
@@ -194,13 +201,18 @@ class StationNode:
 
     # -- counters ----------------------------------------------------------------------------
 
+    def _upstream(self, kind: str) -> int:
+        u = self.upstream
+        return int(u.get(f"{kind}_forged", 0)) + int(u.get(f"{kind}_oversize", 0))
+
     @property
     def bad_mocap(self) -> int:
-        return self.bad["mocap"].total
+        """Refused mocap samples: here and (as of the last request) by the transport."""
+        return self.bad["mocap"].total + self._upstream("mocap")
 
     @property
     def bad_telemetry(self) -> int:
-        return self.bad["telemetry"].total
+        return self.bad["telemetry"].total + self._upstream("telemetry")
 
     @property
     def bad_requests(self) -> int:
@@ -228,7 +240,7 @@ class StationNode:
     def on_mocap_payload(self, t_rx: float, payload: bytes) -> bool:
         """A mocap sample as received (bytes); True when the gate accepted the frame."""
         try:
-            frame = decode_message(MocapFrame, payload)
+            frame = self.mocap_codec.decode(payload)
         except ProtocolError as exc:
             self._bad(t_rx, "mocap", str(exc))
             return False
@@ -250,7 +262,7 @@ class StationNode:
         """Drone telemetry as received; True when it was accepted (then the shell may
         forward the same bytes to observers)."""
         try:
-            tel = decode_message(DroneTelemetry, payload)
+            tel = self.telemetry_codec.decode(payload)
         except ProtocolError as exc:
             self._bad(t_rx, "telemetry", str(exc))
             return False
@@ -271,18 +283,34 @@ class StationNode:
 
     def open_request(self, now: float, payload: bytes) -> OperatorRequest | OperatorReply:
         """Authenticate and decode a request: the request, or the refusal to send back (a
-        fixed message: no decoder or exception text goes back to the sender)."""
+        fixed message: no decoder or exception text goes back to the sender). A refused
+        request is reported only through the throttled BadInput events (a flood of forged
+        queries writes one line per kind per BAD_INPUT_INTERVAL, not one per query)."""
         try:
             return self.ops.decode(payload)
         except AuthError as exc:
             self._bad(now, "request", str(exc))
-            return self._refusal(now, "?", "auth", "refused: authentication failed (wrong key, or a replayed request)")
+            return self._refusal(now, "?", "auth", "refused: authentication failed (wrong key, or a replayed request)",
+                                 event=False)
         except ProtocolError as exc:
             self._bad(now, "request", str(exc))
-            return self._refusal(now, "?", "bad_request", "malformed request")
+            return self._refusal(now, "?", "bad_request", "malformed request", event=False)
 
-    def _refusal(self, now: float, op: str, code: str, message: str) -> OperatorReply:
-        self._events.append(OperatorHandled(now, self.id, op, False, code, message))
+    def auth_hint(self) -> str:
+        """'' unless mocap or drone telemetry came with a bad MAC and none was ever
+        accepted: then what was refused and the likely cause (a key mismatch)."""
+        out = []
+        for kind, codec in (("mocap", self.mocap_codec), ("telemetry", self.telemetry_codec)):
+            n = codec.stats.bad_mac + int(self.upstream.get(f"{kind}_forged", 0))
+            if n and not codec.stats.accepted:
+                out.append(f"{n} {kind} samples")
+        if not out:
+            return ""
+        return f"{' and '.join(out)} refused for a bad MAC, none accepted (key mismatch?)"
+
+    def _refusal(self, now: float, op: str, code: str, message: str, *, event: bool = True) -> OperatorReply:
+        if event:
+            self._events.append(OperatorHandled(now, self.id, op, False, code, message))
         return OperatorReply(False, message[:256], {"by": "groundstation", "code": code})
 
     def apply_request(
@@ -304,7 +332,8 @@ class StationNode:
         try:
             message, data = self.station.operator(now, op, dict(req.args), scenario=scenario)
         except SafetyError as exc:
-            return self._refusal(now, op, "refused", str(exc))
+            hint = self.auth_hint()
+            return self._refusal(now, op, "refused", f"{exc}; {hint}" if hint else str(exc))
         except ConfigError as exc:
             return self._refusal(now, op, "bad_request", f"bad argument {exc}")
         except MamboError as exc:
@@ -316,6 +345,7 @@ class StationNode:
                 "bad_mocap": self.bad_mocap,
                 "bad_telemetry": self.bad_telemetry,
                 "bad_requests": self.bad_requests,
+                "auth": self.auth_hint() or "ok",
                 "errors": self.errors,
                 "warnings": "; ".join(self.health.active.values()) or "none",
             })

@@ -106,6 +106,10 @@ class _ZenohQuery:
         self._q.drop()
 
 
+QUERY_MAX_BYTES = 16384
+"""Operator queries with a longer payload are finalised unanswered, never queued."""
+
+
 class ZenohStationTransport:
     """The daemon's zenoh session: per drone a command publisher (best effort, express),
     telemetry publishers, bounded subscribers for mocap and drone telemetry, a liveliness
@@ -147,6 +151,8 @@ class ZenohStationTransport:
                 self.udp = udp
             except OSError as exc:  # e.g. the port is taken: commands over zenoh only
                 self.udp_error = f"{self.command_udp[0]}:{self.command_udp[1]}: {exc.strerror or exc}"
+        from protocol.auth import SEAL_MAX_BYTES, SealCodec
+        from protocol.messages import DroneTelemetry, MocapFrame
         from protocol.zenoh_transport import (
             AsyncQueryable,
             AsyncSubscriber,
@@ -168,11 +174,36 @@ class ZenohStationTransport:
                                                          encoding_of("StationTelemetry"))
             self._pubs[did, "fwd"] = telemetry_publisher(self.session, forwarded_key(ks),
                                                          encoding_of("DroneTelemetry"))
-            self._subs[did, "tel"] = AsyncSubscriber(self.session, ks.telemetry_drone, maxsize=64, loop=loop)
+            # flood resistance: oversize samples and forgeries never reach the queues
+            key = self.keys.get(did)
+            tel_ok = SealCodec(DroneTelemetry, did, key).verify if key else None
+            self._subs[did, "tel"] = AsyncSubscriber(
+                self.session, ks.telemetry_drone, maxsize=64, loop=loop,
+                max_bytes=SEAL_MAX_BYTES[DroneTelemetry], accept=tel_ok)
             if did in mocap:
-                self._subs[did, "mocap"] = AsyncSubscriber(self.session, ks.mocap, maxsize=256, loop=loop)
+                mocap_ok = SealCodec(MocapFrame, did, key).verify if key else None
+                self._subs[did, "mocap"] = AsyncSubscriber(
+                    self.session, ks.mocap, maxsize=256, loop=loop,
+                    max_bytes=SEAL_MAX_BYTES[MocapFrame], accept=mocap_ok)
             self._tokens.append(declare_token(self.session, ks.liveliness("ground")))
-        self._queryable = AsyncQueryable(self.session, f"{self.prefix}/*/ctl", loop=loop)
+        self._queryable = AsyncQueryable(self.session, f"{self.prefix}/*/ctl", loop=loop,
+                                         max_bytes=QUERY_MAX_BYTES)
+
+    def input_stats(self, drone: str) -> dict[str, int]:
+        """What the zenoh callbacks refused for ``drone`` before queueing (for status):
+        ``<input>_oversize``, ``<input>_forged`` (bad length or MAC), ``<input>_dropped``
+        (pushed out of the full queue)."""
+        out: dict[str, int] = {}
+        for (did, what), sub in self._subs.items():
+            if did == drone:
+                name = "telemetry" if what == "tel" else what
+                out[f"{name}_oversize"] = sub.oversize
+                out[f"{name}_forged"] = sub.refused
+                out[f"{name}_dropped"] = sub.dropped
+        if self._queryable is not None:
+            out["requests_oversize"] = self._queryable.oversize
+            out["requests_dropped"] = self._queryable.dropped
+        return out
 
     def _drain(self, drone: str, what: str) -> list[Sample]:
         sub = self._subs.get((drone, what))

@@ -29,6 +29,7 @@ import hashlib
 import hmac
 import math
 import secrets
+from typing import Generic, Literal, TypeVar
 
 import msgpack
 
@@ -36,7 +37,7 @@ from mambo import paper
 from mambo.errors import AuthError, ConfigError, ProtocolError
 
 from .ids import check_drone_id
-from .messages import SEQ_MAX, Command, OperatorRequest
+from .messages import SEQ_MAX, Command, DroneTelemetry, Message, MocapFrame, OperatorRequest
 from .vocab import FLAGS_ALL, CommandFlags
 from .wire import (
     MAX_MESSAGE_BYTES,
@@ -397,19 +398,28 @@ class OperatorCodec:
 
     DOMAIN = b"mambo-op-v1"
 
-    def __init__(self, drone_id: str, key: bytes, replay_window: int = 64) -> None:
+    DOMAIN_DRONE = b"mambo-opdrone-v1"
+    """Requests to the drone's own queryable ``<prefix>/<id>/ctl/drone``: another MAC
+    domain, so a request made for the station is worthless at the drone and vice versa."""
+
+    def __init__(self, drone_id: str, key: bytes, replay_window: int = 64, *,
+                 target: Literal["station", "drone"] = "station") -> None:
+        if target not in ("station", "drone"):
+            raise ConfigError("target", f"must be 'station' or 'drone', got {target!r}")
         self.drone_id = drone_id
+        self.target = target
         self._id = _drone_id_bytes(drone_id)
         self._key = _check_key(key)
+        self._domain = self.DOMAIN if target == "station" else self.DOMAIN_DRONE
         self.replay = ReplayWindow(replay_window)
         self.stats = CodecStats()
 
     def __repr__(self) -> str:
-        return f"OperatorCodec(drone_id={self.drone_id!r})"
+        return f"OperatorCodec(drone_id={self.drone_id!r}, target={self.target!r})"
 
     def encode(self, req: OperatorRequest) -> bytes:
         body = encode_message(req)
-        return body + mac(self._key, self.DOMAIN, self._id, body)
+        return body + mac(self._key, self._domain, self._id, body)
 
     def decode(self, data: bytes, *, check_replay: bool = True) -> OperatorRequest:
         try:
@@ -419,7 +429,7 @@ class OperatorCodec:
             if len(data) <= MAC_LEN or len(data) > MAX_MESSAGE_BYTES:
                 raise ProtocolError(f"request of {len(data)} bytes has a bad length")
             body, tag = data[:-MAC_LEN], data[-MAC_LEN:]
-            if not hmac.compare_digest(tag, mac(self._key, self.DOMAIN, self._id, body)):
+            if not hmac.compare_digest(tag, mac(self._key, self._domain, self._id, body)):
                 raise AuthError("bad MAC on operator request")
             req = decode_message(OperatorRequest, body)
         except AuthError:
@@ -436,3 +446,125 @@ class OperatorCodec:
             raise AuthError(f"replayed or too old operator request seq {req.seq}")
         self.stats.accepted += 1
         return req
+
+
+# ============================================================================================
+# sealed messages: mocap frames and drone telemetry (docs/protocol.md section 3a)
+# ============================================================================================
+
+_S = TypeVar("_S", bound=Message)
+
+COUNTER_LEN = 8
+"""Bytes of the sealed envelope's counter (uint64, big-endian)."""
+SEAL_LEN = COUNTER_LEN + MAC_LEN
+"""Bytes a seal adds to the plain message: counter + tag."""
+COUNTER_MAX = 2**64 - 1
+
+SEAL_DOMAINS: dict[type[object], bytes] = {
+    MocapFrame: b"mambo-mocap-v1",
+    DroneTelemetry: b"mambo-dtel-v1",
+}
+"""MAC personalisation of each sealed message type (one key domain per direction)."""
+
+SEAL_MAX_BYTES: dict[type[object], int] = {
+    MocapFrame: 512,
+    DroneTelemetry: 16384,
+}
+"""Largest sealed sample accepted per type (a mocap frame is ~116 B, drone telemetry ~1.5 kB);
+longer ones are refused before the MAC is computed."""
+
+
+def seal_counter0(wall_time: float) -> int:
+    """First counter of a sender started at Unix time ``wall_time`` (s): microseconds since
+    the epoch. +1 per message, so a restarted sender (at < 10^6 messages/s) continues above
+    every counter it used before, as long as its wall clock does not go back."""
+    return int(wall_time * 1e6) & COUNTER_MAX
+
+
+class SealCodec(Generic[_S]):
+    """Authenticated envelope of one message type from one drone's side (mocap emulator or
+    drone -> station): ``encode_message(msg) || counter (8 B, big-endian) || tag (8 B)``,
+    tag = BLAKE2b-64 keyed with the drone key, personalisation :data:`SEAL_DOMAINS` of the
+    type, over ``len(id) || id || body || counter``.
+
+    The encoder numbers its messages from ``counter0`` (use :func:`seal_counter0` of the
+    wall clock); the decoder checks, in this order: length (``max_bytes``), the counter
+    against the high-water mark (cheap, before any MAC), the MAC, then the message itself,
+    and only then moves the mark. ``replay_window=1`` (default): a strict high-water mark,
+    every counter must exceed the last accepted one (an older sample, reordered or held
+    back and replayed, is worthless for control anyway); a larger window
+    (:class:`ReplayWindow`) tolerates that much reordering. It raises only ProtocolError / AuthError and counts every rejection in
+    ``stats``. The key never appears in a repr or an error."""
+
+    def __init__(self, cls: type[_S], drone_id: str, key: bytes, *, counter0: int = 0,
+                 replay_window: int = 1, max_bytes: int | None = None) -> None:
+        if cls not in SEAL_DOMAINS:
+            raise ConfigError("cls", f"no sealed form for {getattr(cls, '__name__', cls)!r}")
+        self.cls = cls
+        self.drone_id = drone_id
+        self._id = _drone_id_bytes(drone_id)
+        self._key = _check_key(key)
+        self._domain = SEAL_DOMAINS[cls]
+        self.max_bytes = SEAL_MAX_BYTES[cls] if max_bytes is None else max_bytes
+        if type(counter0) is not int or not 0 <= counter0 <= COUNTER_MAX:
+            raise ConfigError("counter0", "must be an int in 0 .. 2^64-1")
+        self.counter = counter0
+        """Counter of the next encoded message."""
+        self.replay = ReplayWindow(replay_window)
+        self.stats = CodecStats()
+
+    def __repr__(self) -> str:
+        return f"SealCodec({self.cls.__name__}, drone_id={self.drone_id!r})"
+
+    def encode(self, msg: _S) -> bytes:
+        if type(msg) is not self.cls:
+            raise ProtocolError(f"expected {self.cls.__name__}, got {type(msg).__name__}")
+        ctr = self.counter.to_bytes(COUNTER_LEN, "big")
+        self.counter = (self.counter + 1) & COUNTER_MAX
+        signed = encode_message(msg) + ctr
+        return signed + mac(self._key, self._domain, self._id, signed)
+
+    def verify(self, data: bytes) -> bool:
+        """True when the length and the MAC are right (pure, no state: usable from another
+        thread to drop forgeries before they are queued)."""
+        if not isinstance(data, bytes) or not SEAL_LEN < len(data) <= self.max_bytes:
+            return False
+        signed, tag = data[:-MAC_LEN], data[-MAC_LEN:]
+        return hmac.compare_digest(tag, mac(self._key, self._domain, self._id, signed))
+
+    def decode(self, data: bytes, *, check_replay: bool = True) -> _S:
+        try:
+            if not isinstance(data, bytes | bytearray | memoryview):
+                raise ProtocolError(f"expected bytes, got {type(data).__name__}")
+            data = bytes(data)
+            if not SEAL_LEN < len(data) <= self.max_bytes:
+                raise ProtocolError(f"sealed {self.cls.__name__} of {len(data)} bytes has a bad length")
+            ctr = int.from_bytes(data[-SEAL_LEN:-MAC_LEN], "big")
+            if check_replay and not self.replay.check(ctr):
+                self.stats.replayed += 1
+                raise AuthError(f"stale or replayed {self.cls.__name__} (counter {ctr})")
+            signed, tag = data[:-MAC_LEN], data[-MAC_LEN:]
+            if not hmac.compare_digest(tag, mac(self._key, self._domain, self._id, signed)):
+                self.stats.bad_mac += 1
+                raise AuthError(f"bad MAC on {self.cls.__name__} (forged, or for another drone)")
+            msg = decode_message(self.cls, signed[:-COUNTER_LEN])
+        except AuthError:
+            raise
+        except ProtocolError:
+            self.stats.malformed += 1
+            raise
+        except Exception as e:  # noqa: BLE001 - remote input: nothing but ProtocolError escapes
+            self.stats.malformed += 1
+            raise unexpected(f"decode sealed {self.cls.__name__}", e) from None
+        if check_replay:
+            self.replay.accept(ctr)
+        self.stats.accepted += 1
+        return msg
+
+
+def sealed_body(data: bytes) -> bytes:
+    """The plain message inside a sealed envelope, **unverified** (for observers without the
+    key, e.g. the telemetry view): the bytes without counter and tag."""
+    if len(data) <= SEAL_LEN:
+        raise ProtocolError("too short for a sealed message")
+    return bytes(data[:-SEAL_LEN])

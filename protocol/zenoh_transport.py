@@ -17,7 +17,7 @@ import socket
 import threading
 import time
 from collections import deque
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Generic, Self, TypeVar
@@ -186,13 +186,14 @@ def open_session(
 MSGPACK = "application/msgpack"
 """The messages of :func:`protocol.wire.encode_message` are one plain msgpack array."""
 AUTHENTICATED = "application/octet-stream"
-"""Commands and operator requests are ``msgpack body || 8-byte MAC``: not plain msgpack."""
+"""Commands and operator requests are ``msgpack body || 8-byte MAC``, mocap frames and drone
+telemetry ``msgpack body || counter || MAC`` (sealed): not plain msgpack."""
 
 ENCODINGS: Mapping[str, str] = {
     "Command": f"{AUTHENTICATED};mambo.Command",
     "OperatorRequest": f"{AUTHENTICATED};mambo.OperatorRequest",
-    "MocapFrame": f"{MSGPACK};mambo.MocapFrame",
-    "DroneTelemetry": f"{MSGPACK};mambo.DroneTelemetry",
+    "MocapFrame": f"{AUTHENTICATED};mambo.MocapFrame",
+    "DroneTelemetry": f"{AUTHENTICATED};mambo.DroneTelemetry",
     "StationTelemetry": f"{MSGPACK};mambo.StationTelemetry",
     "OperatorReply": f"{MSGPACK};mambo.OperatorReply",
 }
@@ -302,6 +303,18 @@ class _Bridge(Generic[_T]):
         """Items discarded because the queue was full (oldest first)."""
         self.wakeups = 0
         """Wake-ups scheduled on the loop (``call_soon_threadsafe`` calls), <= received."""
+        self.oversize = 0
+        """Samples refused in the callback for their size (never queued, not in received)."""
+        self.refused = 0
+        """Samples refused in the callback by the subscriber's ``accept`` check (never
+        queued, not in received)."""
+
+    def _refuse(self, oversize: bool) -> None:  # zenoh thread
+        with self._lock:
+            if oversize:
+                self.oversize += 1
+            else:
+                self.refused += 1
 
     def _hand(self, item: _T) -> None:  # zenoh thread: never blocks, never calls zenoh
         with self._lock:
@@ -387,7 +400,13 @@ class _Bridge(Generic[_T]):
 
 class AsyncSubscriber(_Bridge[Received]):
     """Subscriber whose samples (:class:`Received`) are consumed from asyncio:
-    ``async for r in sub`` or ``await sub.get()``; bounded, drop-oldest (``dropped``)."""
+    ``async for r in sub`` or ``await sub.get()``; bounded, drop-oldest (``dropped``).
+
+    Flood resistance, in the callback, before anything is copied or queued: a sample longer
+    than ``max_bytes`` (0: no limit) is counted in ``oversize`` and dropped (its payload is
+    never copied out of zenoh); ``accept`` (optional, pure and thread-safe, e.g.
+    :meth:`protocol.auth.SealCodec.verify`) refuses forgeries (``refused``), so a flood of
+    garbage cannot push good samples out of the bounded queue."""
 
     def __init__(
         self,
@@ -395,13 +414,25 @@ class AsyncSubscriber(_Bridge[Received]):
         key: str,
         maxsize: int = 256,
         loop: asyncio.AbstractEventLoop | None = None,
+        *,
+        max_bytes: int = 0,
+        accept: Callable[[bytes], bool] | None = None,
     ) -> None:
         super().__init__(maxsize, loop)
         self.key = key
-        hand = self._hand
+        self.max_bytes = max_bytes
+        hand, refuse = self._hand, self._refuse
 
         def cb(sample: zenoh.Sample) -> None:
-            hand(Received(str(sample.key_expr), sample.payload.to_bytes(), time.monotonic()))
+            payload = sample.payload
+            if max_bytes and len(payload) > max_bytes:
+                refuse(True)
+                return
+            data = payload.to_bytes()
+            if accept is not None and not accept(data):
+                refuse(False)
+                return
+            hand(Received(str(sample.key_expr), data, time.monotonic()))
 
         self._sub = session.declare_subscriber(key, cb)
 
@@ -483,7 +514,9 @@ def declare_token(session: zenoh.Session, key: str) -> zenoh.LivelinessToken:
 class AsyncQueryable(_Bridge[zenoh.Query]):
     """Queryable whose queries (zenoh.Query) are consumed from asyncio; the loop replies with
     ``query.reply(query.key_expr, payload)`` and then ``query.drop()``. Queries dropped for a
-    full queue are finalised by zenoh (the querier sees no reply)."""
+    full queue are finalised by zenoh (the querier sees no reply); so are queries whose
+    payload is longer than ``max_bytes`` (0: no limit; counted in ``oversize``, never
+    queued)."""
 
     def __init__(
         self,
@@ -491,9 +524,20 @@ class AsyncQueryable(_Bridge[zenoh.Query]):
         key: str,
         maxsize: int = 64,
         loop: asyncio.AbstractEventLoop | None = None,
+        *,
+        max_bytes: int = 0,
     ) -> None:
         super().__init__(maxsize, loop)
-        self._qbl = session.declare_queryable(key, self._hand)
+        hand, refuse = self._hand, self._refuse
+
+        def cb(query: zenoh.Query) -> None:
+            p = query.payload
+            if max_bytes and p is not None and len(p) > max_bytes:
+                refuse(True)  # the Query goes out of scope here: zenoh finalises it
+                return
+            hand(query)
+
+        self._qbl = session.declare_queryable(key, cb if max_bytes else self._hand)
 
     def close(self) -> None:
         self._close()

@@ -78,8 +78,10 @@ def parse_sample(key: str, payload: bytes) -> dict[str, Any] | None:
     drone, src = parts[i - 1], parts[-1]
     if src == "station":
         return station_line(drone, decode_message(StationTelemetry, payload))
-    if src == "drone":
-        return drone_line(drone, decode_message(DroneTelemetry, payload))
+    if src == "drone":  # sealed by the drone; shown unverified (this view has no key)
+        from protocol.auth import sealed_body
+
+        return drone_line(drone, decode_message(DroneTelemetry, sealed_body(payload)))
     return None
 
 

@@ -23,7 +23,7 @@ from emulator_sim import report
 
 from drone_emulator.runtime import LateStats, drone_ctl_key
 from mambo.schedule import DeadlineSchedule
-from protocol.auth import CommandCodec, OperatorCodec, generate_key
+from protocol.auth import CommandCodec, OperatorCodec, SealCodec, generate_key
 from protocol.keys import KeySpace
 from protocol.messages import (
     Command,
@@ -89,14 +89,14 @@ def test_process_survives_network_garbage(emulator):
 
     def on_tel(sample):
         with lock:
-            tel.append(decode_message(DroneTelemetry, sample.payload.to_bytes()))
+            tel.append(SealCodec(DroneTelemetry, "t1", key).decode(sample.payload.to_bytes()))
 
     sub = session.declare_subscriber(ks.telemetry_drone, on_tel)
     frames: list[MocapFrame] = []
 
     def on_mocap(sample):
         with lock:
-            frames.append(decode_message(MocapFrame, sample.payload.to_bytes()))
+            frames.append(SealCodec(MocapFrame, "t1", key).decode(sample.payload.to_bytes()))
 
     sub_m = session.declare_subscriber(ks.mocap, on_mocap)
     try:
@@ -136,7 +136,9 @@ def test_process_survives_network_garbage(emulator):
         assert proc.poll() is None, proc.stderr.read()
 
         # now fly it properly: authenticated operator requests and commands
-        op = OperatorCodec("t1", key)
+        assert _query(session, ctl, OperatorCodec("t1", key).encode(  # made for the station
+            OperatorRequest(1, 0.0, "status")))[0].ok is False
+        op = OperatorCodec("t1", key, target="drone")
         assert _query(session, ctl, op.encode(OperatorRequest(1, 0.0, "status")))[0].ok
         assert _query(session, ctl, op.encode(OperatorRequest(2, 0.0, "arm")))[0].ok
         rep = _query(session, ctl, op.encode(OperatorRequest(3, 0.0, "takeoff", {"z": 0.5})))

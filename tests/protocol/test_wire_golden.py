@@ -13,7 +13,7 @@ from collections.abc import Iterator
 
 import pytest
 
-from protocol.auth import CommandCodec, OperatorCodec
+from protocol.auth import CommandCodec, OperatorCodec, SealCodec, mac
 from protocol.messages import (
     Command,
     DroneTelemetry,
@@ -55,6 +55,18 @@ GOLDEN = {
     "reply": "950106c3a26f6b84a46d6f6465a469646c65a561726d6564c2a17692cb3ff0000000000000cb4000000000000000a16e03",
     "reply_empty": "950106c2a080",
 }
+
+SEALED_GOLDEN = {
+    # mocap frame "mocap" above || counter 1.7e15 (uint64 BE) || BLAKE2b-64 "mambo-mocap-v1"
+    "sealed_mocap": "9c010207cb3ff4000000000000cb3fb999999999999acbbfc999999999999acb3ff0000000000000cb3feccccccccccccdcb3fb999999999999acb3fc999999999999acb3fd3333333333333c300060a24181e40001a4f1ea73a901044",
+    "sealed_mocap_next": "9c0102080100000101000000c300060a24181e400129223d3b37a814d6",
+    # drone telemetry "drone_tel_nan" || counter 2^64-1 || BLAKE2b-64 "mambo-dtel-v1", drone-7
+    "sealed_drone_tel": "dc00130103cb7ff8000000000000cb7ff8000000000000cb7ff8000000000000cb7ff8000000000000cb7ff8000000000000cb7ff8000000000000cb7ff8000000000000cb7ff0000000000000cbfff0000000000000cb0000000000000000cb0000000000000000cb0000000000000000cb0000000000000000cb0000000000000000a469646c658080ffffffffffffffff5af4aa71bde4721d",
+    # an operator request for the drone's own queryable: BLAKE2b-64 "mambo-opdrone-v1"
+    "op_drone_estop": "96010503cb0000000000000000a56573746f708017ea75f391014164",
+}
+"""The sealed envelopes (docs/protocol.md section 3a); the plain messages above are
+unchanged (``encode_message`` / ``decode_message`` for local use)."""
 
 
 def _commands() -> Iterator[tuple[str, bytes, str]]:
@@ -164,3 +176,44 @@ def test_message_bytes(name: str) -> None:
     assert type(out) is type(msg)
     if name != "mocap_int_fields":  # decoding turns the int fields into floats
         assert encode_message(out) == data
+
+
+def _sealed() -> Iterator[tuple[str, bytes, str, str]]:
+    m = SealCodec(MocapFrame, "d1", KEY, counter0=1_700_000_000_000_000)
+    yield "sealed_mocap", m.encode(MESSAGES["mocap"]), "d1", "mambo-mocap-v1"  # type: ignore[arg-type]
+    yield "sealed_mocap_next", m.encode(MESSAGES["mocap_int_fields"]), "d1", "mambo-mocap-v1"  # type: ignore[arg-type]
+    t = SealCodec(DroneTelemetry, "drone-7", KEY, counter0=2**64 - 1)
+    yield "sealed_drone_tel", t.encode(MESSAGES["drone_tel_nan"]), "drone-7", "mambo-dtel-v1"  # type: ignore[arg-type]
+    o = OperatorCodec("d1", KEY, target="drone")
+    yield "op_drone_estop", o.encode(OperatorRequest(3, 0.0, "estop")), "d1", "mambo-opdrone-v1"
+
+
+SEALED = {name: rest for name, *rest in _sealed()}
+
+
+def test_every_sealed_case_is_generated() -> None:
+    assert sorted(SEALED) == sorted(SEALED_GOLDEN)
+
+
+@pytest.mark.parametrize("name", list(SEALED))
+def test_sealed_bytes(name: str) -> None:
+    data, drone_id, domain = SEALED[name]
+    assert data.hex() == GOLDEN_ALL[name]
+    # the layout, independently of the codec: plain message || [counter] || tag
+    tag = data[-MAC_LEN:]
+    assert tag == mac(KEY, domain.encode(), drone_id.encode(), data[:-MAC_LEN])
+    if name.startswith("sealed_"):
+        plain = {"sealed_mocap": "mocap", "sealed_mocap_next": "mocap_int_fields",
+                 "sealed_drone_tel": "drone_tel_nan"}[name]
+        assert data[:-16].hex() == GOLDEN[plain]  # the plain bytes, unchanged
+        cls = type(MESSAGES[plain])
+        out = SealCodec(cls, drone_id, KEY).decode(data)  # type: ignore[type-var]
+        assert type(out) is cls
+    else:
+        req = OperatorCodec(drone_id, KEY, target="drone").decode(data)
+        assert req.op == "estop"
+        with pytest.raises(Exception, match="bad MAC"):  # worthless at the station
+            OperatorCodec(drone_id, KEY).decode(data)
+
+
+GOLDEN_ALL = {**GOLDEN, **SEALED_GOLDEN}

@@ -212,9 +212,9 @@ def test_every_sample_declares_its_encoding(stack: dict[str, Any]) -> None:
         sub = s.declare_subscriber("mambo/1/**", cb)
         want = {
             "mambo/1/telemetry/station": "application/msgpack;mambo.StationTelemetry",
-            "mambo/1/telemetry/drone": "application/msgpack;mambo.DroneTelemetry",
-            "mambo/1/telemetry/forwarded/drone": "application/msgpack;mambo.DroneTelemetry",
-            "mambo/1/mocap": "application/msgpack;mambo.MocapFrame",
+            "mambo/1/telemetry/drone": "application/octet-stream;mambo.DroneTelemetry",
+            "mambo/1/telemetry/forwarded/drone": "application/octet-stream;mambo.DroneTelemetry",
+            "mambo/1/mocap": "application/octet-stream;mambo.MocapFrame",
         }
         t_end = time.monotonic() + 20
         while time.monotonic() < t_end and not set(want) <= set(seen):
@@ -222,9 +222,10 @@ def test_every_sample_declares_its_encoding(stack: dict[str, Any]) -> None:
         with lock:
             assert {k: seen.get(k) for k in want} == want, seen
         sub.undeclare()
-        codec = OperatorCodec("1", bytes.fromhex(KEY))
-        for key, seq in (("mambo/1/ctl", int(time.time()) + 100), ("mambo/1/ctl/drone", 1)):
-            payload = codec.encode(OperatorRequest(seq, 0.0, "status", {}))
+        codecs = {t: OperatorCodec("1", bytes.fromhex(KEY), target=t) for t in ("station", "drone")}
+        for key, seq, target in (("mambo/1/ctl", int(time.time()) + 100, "station"),
+                                 ("mambo/1/ctl/drone", 1, "drone")):
+            payload = codecs[target].encode(OperatorRequest(seq, 0.0, "status", {}))
             replies = [r.ok for r in s.get(key, payload=payload, timeout=10.0) if r.ok is not None]
             assert replies, key
             assert str(replies[0].encoding) == "application/msgpack;mambo.OperatorReply", key

@@ -13,10 +13,11 @@ import websockets
 from groundstation.config import StationConfig
 from groundstation.daemon import Daemon
 from groundstation.transport import MemoryStationTransport
+from protocol.auth import SealCodec
 from protocol.messages import MocapFrame
-from protocol.wire import encode_message
 
 KEY = "ab" * 32
+seal = SealCodec(MocapFrame, "1", bytes.fromhex(KEY))
 
 
 def _free_port() -> int:
@@ -51,7 +52,7 @@ async def test_daemon_serves_live_station_samples_to_a_foxglove_client() -> None
             await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": cid}]}))
             t = d.clock.now()
             for k in range(10):  # mocap so that the samples carry a position
-                tr.push_mocap("1", t + 0.01 * k, encode_message(MocapFrame(k, t, 0.2, -0.1, 0.0, 1, 0, 0, 0)))
+                tr.push_mocap("1", t + 0.01 * k, seal.encode(MocapFrame(k, t, 0.2, -0.1, 0.0, 1, 0, 0, 0)))
             while len(got) < 3:
                 m = await asyncio.wait_for(ws.recv(), 20)
                 if isinstance(m, bytes) and m[0] == 1:

@@ -30,8 +30,10 @@ def test_daemon_isolates_a_failing_drone(monkeypatch, caplog, frame, fly):
     drone whose tick raises lands, is logged once, and the first one keeps flying."""
     from groundstation.daemon import Daemon
     from groundstation.transport import MemoryStationTransport
-    from protocol.wire import encode_message
+    from protocol.auth import SealCodec
+    from protocol.messages import MocapFrame
 
+    seals = {did: SealCodec(MocapFrame, did, KEY) for did in ("a", "b")}
     cfg = StationConfig.from_dict({"station": {"status_every": 0.0}, "drones": {
         "a": {"key": KEY.hex()}, "b": {"key": KEY.hex()}}})
     tr = MemoryStationTransport()
@@ -59,7 +61,7 @@ def test_daemon_isolates_a_failing_drone(monkeypatch, caplog, frame, fly):
     monkeypatch.setattr(b.station, "tick", lambda now, late=0.0: (_ for _ in ()).throw(RuntimeError("bug")))
     for i in range(12):  # good frames for both
         for did in ("a", "b"):
-            tr.push_mocap(did, t + i * T, encode_message(frame(1000 + i, t + i * T)))
+            tr.push_mocap(did, t + i * T, seals[did].encode(frame(1000 + i, t + i * T)))
     with caplog.at_level("ERROR", logger="groundstation"):
         for k in range(20):
             d.tick(t + k * T, 0.0)

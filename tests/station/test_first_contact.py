@@ -98,18 +98,17 @@ def test_unknown_drone_id_is_named_quickly(station):
 
 
 def test_key_mismatch_is_a_failed_takeoff_with_the_reason(station):
+    """The emulator seals its mocap and telemetry with another key: the station refuses them
+    (bad MAC) and the take-off is refused with the reason."""
     args = ["groundstation.cli", "takeoff", "--config", str(station["cfg"]), "--connect", station["ep"]]
     t_end = time.monotonic() + 60
-    while True:  # until the station has fresh mocap from the emulator
+    while True:  # until the station has seen the emulator's (refused) samples
         r, _dt = _run(args, station["env"])
-        if "no fresh mocap" not in r.stderr:
+        if "key mismatch?" in r.stderr:
             break
         assert time.monotonic() < t_end, r.stderr
         time.sleep(0.5)
-    assert r.returncode == 1, (r.stdout, r.stderr)
-    assert "taking off" in r.stdout  # accepted by the station ...
-    failed = [ln for ln in r.stderr.splitlines() if "take-off FAILED" in ln]
-    assert failed and "the drone rejects our commands" in failed[0] and "key mismatch?" in failed[0], r.stderr
+    assert r.returncode != 0 and "REFUSED" in r.stderr and "bad MAC" in r.stderr, (r.stdout, r.stderr)
     r, _ = _run(["groundstation.cli", "status", "--config", str(station["cfg"]), "--connect", station["ep"]],
                 station["env"])
-    assert r.returncode == 0 and "key mismatch?" in r.stdout and "drone_bad_mac" in r.stdout
+    assert r.returncode == 0 and "key mismatch?" in r.stdout and "mocap_forged" in r.stdout, r.stdout

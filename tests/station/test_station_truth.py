@@ -147,15 +147,14 @@ def test_node_warns_when_the_drone_refuses_commands(design):
 
 
 def test_key_mismatch_through_the_real_daemon():
-    """The emulator holds another key: the take-off request is accepted, then the station
-    sees the drone reject every command and says why, within the reject window."""
+    """The emulator holds another key: its sealed mocap and telemetry are refused (bad MAC),
+    so the take-off is refused at once, with the reason."""
     res = fly_daemon([Step(1.0, "takeoff"), Step(4.0, "status")], 6.0, seed=2, station_key=bytes(32))
-    st = res.replies[-1][2].data
-    assert res.replies[0][2].ok
-    assert st["mode"] == "idle" and "key mismatch?" in st["failure"], st
-    assert st["drone_accepted"] == 0 and st["drone_bad_mac"] > 40
+    rep, st = res.replies[0][2], res.replies[-1][2].data
+    assert not rep.ok and "key mismatch?" in rep.message and "bad MAC" in rep.message, rep
+    assert st["mode"] == "idle" and "key mismatch?" in st["auth"], st
+    assert st["bad_mocap"] > 100 and st["bad_telemetry"] > 40
     assert all(m in ("idle",) for _t, m in res.drone_modes)  # never left the ground
-    assert "bad MAC" in st["warnings"]
 
 
 def test_takeoff_is_refused_while_the_drone_lands_on_its_own(rig):
