@@ -11,6 +11,11 @@ the same key, so they all resolve it here, in this order:
    (default ``~/.config/mambo-gs/keys``), generated (32 random bytes, mode 0600) when
    ``create`` is true and it does not exist.
 
+Least exposure: the directories this module creates are mode 0700, the key files 0600;
+a key directory or key file of the store found more open (group or other bits, e.g. a
+0755 directory made by an older version or by hand) and owned by this user is tightened
+to 0700 / 0600 when it is used (:func:`secure_key_store`).
+
 Keys are 16..64 bytes. Errors are :class:`mambo.errors.ConfigError` naming the source
 (``<prefix>.key``, ``<prefix>.key_file``, the variable or the file). A key is never logged.
 """
@@ -32,6 +37,39 @@ def default_key_file(drone_id: str, env: dict[str, str] | None = None) -> Path:
     env = dict(os.environ) if env is None else env
     base = env.get("MAMBO_KEY_DIR") or str(Path.home() / ".config" / "mambo-gs" / "keys")
     return Path(base) / f"drone-{drone_id}.key"
+
+
+def _tighten(path: Path, mode: int) -> None:
+    """chmod ``path`` to ``mode`` when it has group/other bits and belongs to this user."""
+    try:
+        st = path.stat()
+        if st.st_mode & 0o077 and st.st_uid == os.getuid():
+            os.chmod(path, mode)
+    except OSError:
+        pass
+
+
+def _make_dirs(d: Path) -> None:
+    """Create ``d`` and its missing parents, each mode 0700 (the umask can only narrow it)."""
+    missing = []
+    p = d
+    while not p.exists():
+        missing.append(p)
+        if p.parent == p:
+            break
+        p = p.parent
+    for q in reversed(missing):
+        try:
+            q.mkdir(mode=0o700)
+        except FileExistsError:
+            pass
+
+
+def secure_key_store(key_file: Path) -> None:
+    """Key directory 0700 and key file 0600 (see the module docstring)."""
+    _tighten(key_file.parent, 0o700)
+    if key_file.exists():
+        _tighten(key_file, 0o600)
 
 
 def resolve_drone_key(drone_id: str, *, key: str = "", key_file: str = "", prefix: str,
@@ -59,7 +97,7 @@ def resolve_drone_key(drone_id: str, *, key: str = "", key_file: str = "", prefi
         kf = default_key_file(drone_id, env)
         try:
             if create and not kf.exists():
-                kf.parent.mkdir(parents=True, exist_ok=True)
+                _make_dirs(kf.parent)
                 try:
                     fd = os.open(kf, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
                     with os.fdopen(fd, "w") as fh:
@@ -67,6 +105,7 @@ def resolve_drone_key(drone_id: str, *, key: str = "", key_file: str = "", prefi
                 except FileExistsError:
                     pass
             if kf.exists():
+                secure_key_store(kf)
                 src, text = str(kf), kf.read_text().strip()
         except OSError:
             text = ""
