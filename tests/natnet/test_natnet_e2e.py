@@ -135,11 +135,11 @@ def test_rigid_body_by_id_poll_and_missing_bodies(server: ServerProc) -> None:
         "127.0.0.1", 7, command_port=server.command_port, frame_factory=factory,
         interface_ip="127.0.0.1",
     ) as src:  # fmt: skip
-        f = src.wait_frame(timeout=5.0)
+        f = src.wait_frame(timeout=30.0)  # returns at the first frame; generous for a loaded machine
         assert isinstance(f, factory)
         assert f is not None and src.body_name == "cf7"
         check_pose(f.x, f.y, f.z, f.qw, f.qx, f.qy, f.qz)
-        g = src.wait_frame(after_seq=f.seq + 10, timeout=5.0)
+        g = src.wait_frame(after_seq=f.seq + 10, timeout=30.0)
         assert g is not None and g.seq > f.seq + 10
 
 
