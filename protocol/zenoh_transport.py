@@ -28,6 +28,12 @@ from mambo.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
+MAX_MESSAGE_BYTES = 32768
+"""zenoh's defragmentation limit on our sessions (``transport/link/rx/max_message_size``,
+zenoh's default 1 GiB; a project default, so a config file may set its own): a larger sample
+is dropped by zenoh before it is reassembled (the largest message of ours, an operator
+request, is <= 16 KiB)."""
+
 DEFAULT_LEASE_MS = 1000
 """Transport lease (ms): a silent peer is declared gone after this; liveliness tokens of a
 killed process disappear within about one lease (keep-alives every lease/4)."""
@@ -144,6 +150,7 @@ def make_config(
             ours("scouting/gossip/enabled", False)
         ours("transport/link/tx/lease", lease_ms)
         ours("transport/link/tx/keep_alive", 4)
+        ours("transport/link/rx/max_message_size", MAX_MESSAGE_BYTES)
         for k, v in (extra or {}).items():
             conf.insert_json5(k, json.dumps(v))
     except zenoh.ZError as e:

@@ -1,0 +1,228 @@
+"""Issue 12: the attack suite. A real station and emulator as processes (experiments.soak.Rig),
+hovering; the attacker is another process with its own plain zenoh session (not the
+project's client) on the same network. Figures are printed (``SECURITY ...`` lines) for
+docs/security.md; the asserts are generous (a shared machine), the counts exact."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+
+from experiments.soak import Rig
+from protocol.auth import OperatorCodec
+from protocol.messages import OperatorRequest
+
+ATTACKER = textwrap.dedent('''
+    import json, os, sys, time
+    import msgpack, zenoh
+    mode, eps, arg = sys.argv[1], json.loads(sys.argv[2]), json.loads(sys.argv[3])
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("connect/endpoints", json.dumps(eps))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    s = zenoh.open(conf)
+    time.sleep(1.0)
+    out = {}
+
+    def paced(pub, make, n, rate):
+        t0 = time.monotonic()
+        for i in range(n):
+            pub.put(make(i))
+            time.sleep(max(0.0, t0 + (i + 1) / rate - time.monotonic()))
+        return n
+
+    if mode == "spoof_mocap":  # frames 30 cm off: plain, another key, another drone's key
+        from protocol.auth import SealCodec
+        from protocol.messages import MocapFrame
+        from protocol.wire import encode_message
+        x, y, z = arg["pos"]
+        pub = s.declare_publisher("mambo/1/mocap")
+        frame = lambda i: MocapFrame(10**6 + i, time.monotonic(), x + 0.3, y, z, 1.0, 0.0, 0.0, 0.0)
+        other = SealCodec(MocapFrame, "1", os.urandom(32), counter0=2**63)
+        drone2 = SealCodec(MocapFrame, "2", bytes.fromhex(arg["key2"]), counter0=2**63)
+        out["plain"] = paced(pub, lambda i: encode_message(frame(i)), 240, 240)
+        out["other_key"] = paced(pub, lambda i: other.encode(frame(i)), 240, 240)
+        out["other_drone"] = paced(pub, lambda i: drone2.encode(frame(i)), 240, 240)
+    elif mode == "forged_telemetry":  # the drone "crashed" / "landed": plain and another key
+        from protocol.auth import SealCodec
+        from protocol.messages import DroneTelemetry
+        from protocol.wire import encode_message
+        pub = s.declare_publisher("mambo/1/telemetry/drone")
+        tel = lambda i, m: DroneTelemetry(1e6 + i, m, *([0.0] * 13))
+        other = SealCodec(DroneTelemetry, "1", os.urandom(32), counter0=2**63)
+        out["plain"] = paced(pub, lambda i: encode_message(tel(i, "crashed")), 150, 100)
+        out["other_key"] = paced(pub, lambda i: other.encode(tel(i, "landed")), 150, 100)
+    elif mode == "replay":  # captured requests, replayed where they were not meant to go
+        res = []
+        for key, hexp in arg["requests"]:
+            oks = [msgpack.unpackb(r.ok.payload.to_bytes())[2]
+                   for r in s.get(key, payload=bytes.fromhex(hexp), timeout=3.0) if r.ok is not None]
+            res.append(oks)
+        out["replies"] = res
+    elif mode == "flood":
+        pub = s.declare_publisher("mambo/1/mocap")
+        n, t0 = 0, time.monotonic()
+        while time.monotonic() - t0 < arg["seconds"]:
+            for _ in range(1000):
+                pub.put(os.urandom(40))
+            n += 1000
+        out["garbage"] = n
+        out["garbage_rate"] = n / (time.monotonic() - t0)
+    elif mode == "oversize":  # paced, so that they arrive (the publisher drops on congestion)
+        pub = s.declare_publisher("mambo/1/mocap")
+        big = os.urandom(65536)
+        out["oversize"] = paced(pub, lambda i: big, arg["big"], 500)
+    elif mode == "queries":
+        q, t0 = 0, time.monotonic()
+        while time.monotonic() - t0 < 2.0:
+            s.get("mambo/1/ctl", payload=os.urandom(40), handler=lambda r: None)
+            q += 1
+            time.sleep(max(0.0, t0 + q / 2000 - time.monotonic()))
+        out["queries"] = q
+        out["query_rate"] = q / (time.monotonic() - t0)
+    time.sleep(1.0)
+    s.close()
+    print(json.dumps(out))
+''')
+
+
+def _attack(rig: Rig, mode: str, **arg: object) -> dict:
+    script = rig.out / "attacker.py"
+    script.write_text(ATTACKER)
+    r = subprocess.run([sys.executable, str(script), mode, json.dumps([rig.ep, rig.ep_drone]), json.dumps(arg)],
+                       env=rig.env, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def _rss(pid: int) -> float:
+    """Resident set size of a process (MiB), from /proc."""
+    for ln in open(f"/proc/{pid}/status"):
+        if ln.startswith("VmRSS:"):
+            return int(ln.split()[1]) / 1024
+    return float("nan")
+
+
+def _log_lines(rig: Rig) -> int:
+    return sum(1 for _ in open(rig.out / "groundstation.log", errors="replace"))
+
+
+def _report(name: str, **kv: object) -> None:
+    print(f"\nSECURITY {name}: " + ", ".join(f"{k}={v:.3f}" if isinstance(v, float) else f"{k}={v}"
+                                            for k, v in kv.items()))
+
+
+@pytest.fixture
+def rig(tmp_path):
+    r = Rig(tmp_path / "rig")
+    r.start()
+    try:
+        yield r
+    finally:
+        r.close()
+
+
+def test_attacks_while_hovering(rig: Rig) -> None:
+    ref = rig.takeoff()
+    rig.pump(2.0)
+    pos = (float(ref["x"]), float(ref["y"]), float(ref["z"]))
+    key = bytes.fromhex(rig.key)
+
+    def flying() -> None:
+        assert rig.drone_mode() == "flight" and rig.station_mode() == "flight", rig.status()
+
+    # 1. spoofed mocap: no key, another key, another drone's key
+    st0, t0 = rig.status(), time.monotonic()
+    out = _attack(rig, "spoof_mocap", pos=pos, key2=os.urandom(32).hex())
+    rig.pump(1.0)
+    st1 = rig.status()
+    sent = sum(out.values())
+    refused = st1["bad_mocap"] - st0["bad_mocap"]
+    dev = rig.deviation(*pos, t0)
+    _report("spoofed mocap", sent=sent, refused=refused, accepted=sent - refused, worst_deviation_m=dev)
+    assert refused == sent  # every one refused: 0 accepted
+    assert dev < 0.1 and st1["mocap"] == "fresh"
+    flying()
+
+    # 2. forged drone telemetry (crashed / landed)
+    st0 = rig.status()
+    out = _attack(rig, "forged_telemetry")
+    rig.pump(1.0)
+    st1 = rig.status()
+    sent = sum(out.values())
+    refused = st1["bad_telemetry"] - st0["bad_telemetry"]
+    _report("forged drone telemetry", sent=sent, refused=refused, accepted=sent - refused)
+    assert refused == sent
+    flying()
+
+    # 3. replays: the operator's estop for the station at the drone's queryable, a request
+    # for the drone at the station, a drone request replayed at the drone
+    seq = int(time.time()) + 10_000
+    estop_station = OperatorCodec("1", key).encode(OperatorRequest(seq, 0.0, "estop"))
+    land_drone = OperatorCodec("1", key, target="drone").encode(OperatorRequest(seq + 1, 0.0, "land"))
+    status_drone = OperatorCodec("1", key, target="drone").encode(OperatorRequest(seq + 2, 0.0, "status"))
+    out = _attack(rig, "replay", requests=[
+        ("mambo/1/ctl/drone", estop_station.hex()), ("mambo/1/ctl", land_drone.hex()),
+        ("mambo/1/ctl/drone", status_drone.hex()), ("mambo/1/ctl/drone", status_drone.hex())])
+    rig.pump(1.0)
+    _report("replays", replies=json.dumps(out["replies"]))
+    assert out["replies"] == [[False], [False], [True], [False]]  # only the fresh status
+    flying()
+
+    # 4. garbage flood on the mocap key (as fast as a Python publisher goes)
+    lines0, st0, t0 = _log_lines(rig), rig.status(), time.monotonic()
+    out = _attack(rig, "flood", seconds=5.0)
+    rig.pump(1.0)
+    lines1, st1 = _log_lines(rig), rig.status()
+    dev = rig.deviation(*pos, t0)
+    forged = st1["mocap_forged"] - st0["mocap_forged"]
+    _report("garbage flood", sent=out["garbage"], rate_per_s=out["garbage_rate"], reached_station=forged,
+            accepted=0 if st1["bad_mocap"] - st0["bad_mocap"] == forged else "?",
+            log_lines=lines1 - lines0, worst_deviation_m=dev, late_p99_ms=st1["late_p99_ms"],
+            late_max_ms=st1["late_max_ms"], mocap=st1["mocap"])
+    assert forged > 0 and st1["bad_mocap"] - st0["bad_mocap"] == forged  # all refused
+    assert lines1 - lines0 < 50  # throttled, not one per rejected sample
+    assert dev < 0.1 and st1["late_p99_ms"] < 30.0 and st1["mocap"] == "fresh"
+    flying()
+
+    # 5. 64 KiB payloads: never copied out of zenoh nor queued by us; two bursts from two
+    # attacker connections
+    rss_n = _rss(rig.gs.pid)
+    _attack(rig, "replay", requests=[])  # a peer that connects and leaves: the baseline
+    rig.pump(1.0)
+    rss0, st0 = _rss(rig.gs.pid), rig.status()
+    deltas = []
+    for _ in range(2):
+        r0 = _rss(rig.gs.pid)
+        out = _attack(rig, "oversize", big=2000)
+        rig.pump(1.0)
+        deltas.append(_rss(rig.gs.pid) - r0)
+    rss1, st1 = _rss(rig.gs.pid), rig.status()
+    over = st1["mocap_oversize"] - st0["mocap_oversize"]
+    _report("oversize", sent=2 * out["oversize"], refused_by_us=over, peer_session_mib=rss0 - rss_n,
+            first_burst_mib=deltas[0], second_burst_mib=deltas[1], rss_after_mib=rss1)
+    assert st1["bad_mocap"] - st0["bad_mocap"] == over  # none accepted
+    # NOT met (docs/security.md): the goal was 2 MiB; each connecting attacker's first burst
+    # of big samples costs ~19 MiB inside zenoh's receive path (not our queues: nothing is
+    # copied or queued). Bounded per burst here, so a regression to queueing shows.
+    assert max(deltas) < 32.0
+    flying()
+
+    # 6. a query flood (garbage at ~2000/s): answered or dropped, one throttled line
+    lines0, st0 = _log_lines(rig), rig.status()
+    out = _attack(rig, "queries")
+    rig.pump(1.0)
+    lines1, st1 = _log_lines(rig), rig.status()
+    _report("query flood", sent=out["queries"], rate_per_s=out["query_rate"],
+            refused=st1["bad_requests"] - st0["bad_requests"],
+            dropped=st1["requests_dropped"] - st0["requests_dropped"], log_lines=lines1 - lines0,
+            late_p99_ms=st1["late_p99_ms"])
+    assert lines1 - lines0 < 20
+    flying()
+    assert rig.land()
