@@ -332,6 +332,10 @@ DRONE_EXTRA: dict[str, dict[str, Any]] = {
     "cmd_t_send": _prop("number", "its send time (s, station session clock)"),
     "cmd_t_apply": _prop("number", "drone-clock time it took effect (s)"),
     "cmd_delay_ms": _prop("number", "its applied delay (ms)"),
+    "behind_ms": _prop("number", "how far behind its 5 ms schedule the emulator ran since the last sample (ms)"),
+    "catchup_ticks": _prop("integer", "missed 5 ms ticks run late to catch up"),
+    "skipped_ticks": _prop("integer", "missed 5 ms ticks skipped (beyond the catch-up bound)"),
+    "commands_in": _prop("integer", "command packets received"),
 }
 """The ``extra`` entries of the emulator's drone telemetry
 (:meth:`drone_emulator.drone.Drone.telemetry`)."""
