@@ -118,13 +118,14 @@ def test_stock_mcap_readers_read_everything_flushed_after_sigkill(tmp_path):
     try:
         while posts < 300 and time.monotonic() < deadline:
             line = proc.stdout.readline()
-            if not line:
+            if not line.endswith("\n"):
                 break
             lines.append(line.split())
             posts += line.startswith("post")
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(5)
-        lines += [ln.split() for ln in proc.stdout.read().splitlines()]  # printed before the kill
+        # printed before the kill; a last line cut by the kill (no newline) is not a report
+        lines += [ln.split() for ln in proc.stdout.read().split("\n")[:-1]]
     finally:
         proc.stdout.close()
     assert proc.returncode == -signal.SIGKILL
