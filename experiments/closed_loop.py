@@ -27,7 +27,7 @@ from drone_emulator.drone import Drone
 from drone_emulator.mocap import MocapEmulator
 from experiments.metrics import AxisMetrics, axis_metrics
 from experiments.variants import ATTITUDE_WEIGHT_SCALE, designs, get_variant
-from experiments.vtime import VirtualClock
+from experiments.vtime import VirtualClock, link_sender
 from groundstation.config import DroneConfig, HealthConfig
 from groundstation.node import StationNode
 from groundstation.references import Scenario
@@ -222,19 +222,7 @@ def run_case(case: Case) -> Result:
     t_stop = t_takeoff + case.t_end
     state = {"frame": None, "started": False}
 
-    armed: set[float] = set()
-
-    def arm() -> None:
-        due = link.next_due()
-        if due is not None and due not in armed:
-            armed.add(due)
-            clock.at(max(due, clock.now), deliver, priority=5)
-
-    def deliver(t: float) -> None:
-        armed.discard(t)
-        for data in link.poll(t):
-            drone.receive_command(t, data)
-        arm()
+    send = link_sender(clock, link, drone.receive_command)
 
     def downlink(t: float) -> None:  # drone telemetry, 50 Hz as the runtime publishes it
         node.on_telemetry(t, drone.telemetry(t))
@@ -267,12 +255,10 @@ def run_case(case: Case) -> Result:
         extra_delay = attack.extra_delay(t) if attack is not None else 0.0
         if data is not None and extra_delay > 0.0:
             def late_send(tt: float, data: bytes = data) -> None:
-                link.send(tt, data)
-                arm()
+                send(tt, data)
             clock.at(t + extra_delay, late_send, priority=6)
         elif data is not None:
-            link.send(t, data)
-            arm()
+            send(t, data)
         if state["started"]:
             s = drone.true_state
             tr.t.append(t - t_takeoff)

@@ -27,7 +27,7 @@ import numpy as np
 from drone_emulator.config import EmulatorConfig
 from drone_emulator.drone import Drone
 from drone_emulator.mocap import MocapEmulator
-from experiments.vtime import VirtualClock
+from experiments.vtime import VirtualClock, link_sender
 from groundstation.config import StationConfig
 from groundstation.daemon import Daemon
 from groundstation.transport import MemoryQuery, MemoryStationTransport
@@ -137,27 +137,14 @@ def fly_daemon(
 
     vclock = VirtualClock()
     clock = VirtualAsyncClock(vclock, gaps)
-    armed: set[float] = set()
-
-    def arm() -> None:
-        due = uplink.next_due()
-        if due is not None and due not in armed:
-            armed.add(due)
-            vclock.at(max(due, vclock.now), deliver, priority=5)
-
-    def deliver(t: float) -> None:
-        armed.discard(t)
-        for data in uplink.poll(t):
-            drone.receive_command(t, data)
-        arm()
+    send = link_sender(vclock, uplink, drone.receive_command)
 
     trace: dict[str, list[float]] = {k: [] for k in ("t", "x", "y", "z", "x_ref", "y_ref", "mode",
                                                      "phi_r", "theta_r", "x_pred", "y_pred")}
     mode_codes = {"idle": 0.0, "takeoff": 1.0, "flight": 2.0, "landing": 3.0, "estop": 4.0}
 
     def on_command(_did: str, data: bytes) -> None:
-        uplink.send(vclock.now, data)
-        arm()
+        send(vclock.now, data)
 
     def on_telemetry(_did: str, data: bytes) -> None:
         tel = decode_message(StationTelemetry, data)

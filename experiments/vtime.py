@@ -12,6 +12,7 @@ from __future__ import annotations
 import heapq
 from collections.abc import Callable
 from itertools import count
+from typing import Protocol
 
 from mambo.schedule import DeadlineSchedule
 
@@ -57,3 +58,40 @@ class VirtualClock:
         else:
             self.now = t_end
         return self.now
+
+
+class LinkScheduler(Protocol):
+    """What :func:`link_sender` needs of a link model (:class:`protocol.link.LinkModel`)."""
+
+    def send(self, now: float, data: bytes) -> None: ...
+
+    def poll(self, now: float) -> list[bytes]: ...
+
+    def next_due(self) -> float | None: ...
+
+
+def link_sender(clock: VirtualClock, link: LinkScheduler, receive: Callable[[float, bytes], None],
+                priority: int = 5) -> Callable[[float, bytes], None]:
+    """``send(t, data)`` into ``link``; every delivery is an event on ``clock`` at its arrival
+    time (``priority`` 5: a packet arriving at an inner-tick instant is received before that
+    tick), handed to ``receive(t, data)``; one event per due time, re-armed after each."""
+    armed: set[float] = set()
+
+    def arm() -> None:
+        due = link.next_due()
+        if due is not None and due not in armed:
+            armed.add(due)
+            clock.at(max(due, clock.now), deliver, priority=priority)
+
+    def deliver(t: float) -> None:
+        armed.discard(t)
+        for data in link.poll(t):
+            receive(t, data)
+        arm()
+
+    def send(t: float, data: bytes) -> None:
+        link.send(t, data)
+        arm()
+
+    return send
+

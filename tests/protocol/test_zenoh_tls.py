@@ -25,15 +25,14 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-
-from mambo.errors import ConfigError
-from protocol.zenoh_transport import free_tcp_port, open_session
-
-x509 = pytest.importorskip("cryptography.x509")
+from cryptography import x509  # noqa: E402 - a declared test dependency
 from cryptography.hazmat.primitives import hashes, serialization  # noqa: E402
 from cryptography.hazmat.primitives.asymmetric import ec  # noqa: E402
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID  # noqa: E402
 from test_zenoh_router import PY, ROOT, Proc, env_for, gs, start_router, station_toml  # noqa: E402
+
+from mambo.errors import ConfigError
+from protocol.zenoh_transport import free_tcp_port, open_session
 
 pytestmark = pytest.mark.timeout(180)
 DEPLOY = ROOT / "deploy" / "zenoh"
