@@ -1,0 +1,956 @@
+"""A fleet of emulated drones in one pure step object, batched over a fleet axis (issue 14.1).
+
+``Fleet(configs, rngs).tick(now)`` advances N drones by one inner tick (T_s^i = 5 ms of
+true time). Each member is a real :class:`drone_emulator.drone.Drone` (built with its own
+config and generator, so every init-time draw is the single-drone one); the fleet takes
+over its numerical parts and leaves it its discrete logic:
+
+- batched over the fleet axis (numpy arrays of shape (n, N), one column per drone): the
+  plant (motor lag, rotor drag, RK4 sub-steps of eq. (1), ground contact, crash checks),
+  the sensors (noise, biases, heating, delays, slow-sensor sampling), the steady-state
+  Kalman update of Sec. IV (mat-mat products with the same A_d, B_d, C_d, K_inf), and the
+  inner LQR (7) + mixer + saturation;
+- per drone, unchanged: ``Drone.tick`` itself runs for every member with views in place of
+  its plant, sensors, estimator and inner loop, so the link stage, the jitter buffer, the
+  command flags, the watchdog tiers, the velocity hold and the flight modes are the
+  single-drone code; so are ``receive_command``, ``operator`` and ``telemetry``.
+
+Random numbers: each drone's generators (spawned by ``Drone``) are drawn in the order the
+single-drone path draws them: the plant generator for the gusts (only while not crashed),
+the sensor generator for 12 normals per tick, then 3 uniforms at an ultrasound update,
+2 normals + 3 uniforms at an optical-flow update, one normal at a barometer update.
+
+Equivalence (tests/emulator/test_fleet.py): for the same seeds and the same inputs each
+member's true state and estimate equal the single-drone path's to 1e-9 every tick. The
+element-wise arithmetic is written in the scalar code's order (bit-identical per
+operation; numpy's float64 sin/cos here are libm's); only the mat-vec sums (Kalman, LQR)
+are summed by BLAS in another order, a last-bit difference.
+
+All members must share one configuration except ``drone.*`` (id, key) and the plant's
+start pose and flight volume (``plant.x0``, ``y0``, ``z0``, ``psi0``, ``x_range``,
+``y_range``). Views: ``fleet.drones[i]`` is the member; its ``plant``, ``sensors``,
+``estimator`` and ``inner`` attributes are views onto the batch (hot values direct, the
+rest synced into the member's own objects on first read of an attribute).
+
+Pure step object: explicit state, ``now`` passed in, generators passed in, no I/O, no clock.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from drone_emulator.config import EmulatorConfig
+from drone_emulator.drone import TICK, Drone, _designs
+from drone_emulator.estimator import IB, IPHI, IPSD, ITD, ITH, IXD, IXDD, IYD, IYDD, IZ, IZD, IZDD, IPD
+from drone_emulator.inner_loop import InnerLoop
+from drone_emulator.plant import Plant
+from drone_emulator.sensors import Sensors
+from mambo.errors import ConfigError
+from mambo.vehicle.rotors import SPIN, SX, SY, forces, mix
+from protocol.vocab import DroneMode
+
+Arr = npt.NDArray[np.float64]
+BArr = npt.NDArray[np.bool_]
+
+_PER_DRONE_PLANT = ("x0", "y0", "z0", "psi0", "x_range", "y_range")
+_GROUND = (DroneMode.IDLE, DroneMode.LANDED, DroneMode.CRASHED)
+_VARIANTS = ("full", "takeoff", "ground")
+_ZERO4 = (0.0, 0.0, 0.0, 0.0)
+
+
+def _shared_part(cfg: EmulatorConfig) -> dict[str, Any]:
+    d = cfg.model_dump()
+    d.pop("drone", None)
+    d.pop("seed", None)
+    d.pop("runtime", None)
+    d.pop("realtime", None)
+    d.pop("mocap", None)
+    for k in _PER_DRONE_PLANT:
+        d["plant"].pop(k, None)
+    return d
+
+
+class _DelayN:
+    """:class:`drone_emulator.sensors._Delay` over whole fleet samples (same semantics)."""
+
+    __slots__ = ("n", "q")
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self.q: deque[Any] = deque()
+
+    def __call__(self, v: Any) -> Any:
+        if self.n == 0:
+            return v
+        self.q.append(v)
+        if len(self.q) > self.n:
+            return self.q.popleft()
+        return self.q[0]
+
+
+# -- batched kernels (each mirrors a scalar function, same operation order) -----------------
+def _derivatives(S: Arr, a: Arr, fxm: Arr, fym: Arr, fzm: Arr, tx: Arr, ty: Arr, tz: Arr,
+                 g: float, Ix: float, Iy: float, Iz: float) -> Arr:
+    """:func:`mambo.vehicle.dynamics.derivatives` on (12, N) with ``a = U_coll/m`` and
+    ``f_ext/m`` precomputed (they are held over the call)."""
+    ang = S[3:6]
+    sn = np.sin(ang)
+    cs = np.cos(ang)
+    sf, st, sp = sn[0], sn[1], sn[2]
+    cf, ct, cp = cs[0], cs[1], cs[2]
+    phid, thetad, psid = S[9], S[10], S[11]
+    K = np.empty_like(S)
+    K[0:6] = S[6:12]
+    cfst = cf * st
+    cfct = cf * ct
+    sfct = sf * ct
+    K[6] = (cfst * cp + sf * sp) * a + fxm
+    K[7] = (cfst * sp - sf * cp) * a + fym
+    K[8] = -g + cfct * a + fzm
+    wx = phid - st * psid
+    wy = cf * thetad + sfct * psid
+    msf = -sf
+    wz = msf * thetad + cfct * psid
+    wxd = (tx - (Iz - Iy) * wy * wz) / Ix
+    wyd = (ty - (Ix - Iz) * wz * wx) / Iy
+    wzd = (tz - (Iy - Ix) * wx * wy) / Iz
+    c0 = -ct * thetad * psid
+    c1 = msf * phid * thetad + (cfct * phid - sf * st * thetad) * psid
+    c2 = -cf * phid * thetad + (-sfct * phid - cfst * thetad) * psid
+    r0, r1, r2 = wxd - c0, wyd - c1, wzd - c2
+    tt = st / ct
+    K[9] = r0 + sf * tt * r1 + cf * tt * r2
+    K[10] = cf * r1 - sf * r2
+    K[11] = (sf * r1 + cf * r2) / ct
+    return K
+
+
+def _rot(phi: Arr, theta: Arr, psi: Arr) -> tuple[Arr, ...]:
+    """R_WB unrolled as in :meth:`drone_emulator.plant.Plant._drag_force`."""
+    cf, sf = np.cos(phi), np.sin(phi)
+    ct, st = np.cos(theta), np.sin(theta)
+    cp, sp = np.cos(psi), np.sin(psi)
+    sfst = sf * st
+    cfst = cf * st
+    return (ct * cp, sfst * cp - cf * sp, cfst * cp + sf * sp,
+            ct * sp, sfst * sp + cf * cp, cfst * sp - sf * cp,
+            -st, sf * ct, cf * ct)
+
+
+class Fleet:
+    """N drones, one ``tick(now)`` for all (pure step object).
+
+    Parameters
+    ----------
+    configs : sequence of EmulatorConfig
+        One per drone (equal but for ``drone.*`` and the plant's start pose / volume).
+    rngs : sequence of numpy.random.Generator
+        One per drone, used exactly as ``Drone(config, rng)`` uses it.
+    clock_offsets, clock_drifts, keys : optional sequences, one entry per drone
+        As the arguments of the same name of :class:`Drone`.
+    """
+
+    def __init__(self, configs: Sequence[EmulatorConfig], rngs: Sequence[np.random.Generator], *,
+                 clock_offsets: Sequence[float] | None = None,
+                 clock_drifts: Sequence[float] | None = None,
+                 keys: Sequence[bytes | None] | None = None) -> None:
+        n = len(configs)
+        if n == 0:
+            raise ConfigError("fleet", "needs at least one drone")
+        if len(rngs) != n:
+            raise ConfigError("fleet", f"{n} configs but {len(rngs)} generators")
+        base = _shared_part(configs[0])
+        for i, c in enumerate(configs[1:], 1):
+            if _shared_part(c) != base:
+                diff = sorted(k for k in base if _shared_part(c).get(k) != base[k])
+                raise ConfigError("fleet", f"drone {i} differs from drone 0 in [{', '.join(diff)}]; "
+                                  "only drone.* and plant start pose / volume may differ")
+        ids = [c.drone.id for c in configs]
+        if len(set(ids)) != n:
+            raise ConfigError("fleet", "drone ids must be distinct")
+        offs = list(clock_offsets) if clock_offsets is not None else [0.0] * n
+        drifts = list(clock_drifts) if clock_drifts is not None else [0.0] * n
+        ks = list(keys) if keys is not None else [None] * n
+        self.n = n
+        self.config = configs[0]
+        self.drones = [Drone(c, r, clock_offset=o, clock_drift=dr, key=k)
+                       for c, r, o, dr, k in zip(configs, rngs, offs, drifts, ks, strict=True)]
+        self.t = 0.0
+        self._init_plant(configs)
+        self._init_sensors()
+        self._init_estimator()
+        self._init_inner()
+        # per-tick collections of the inner-loop views
+        self._ref_z = [0.0] * n
+        self._ref_phi = [0.0] * n
+        self._ref_theta = [0.0] * n
+        self._stepped = [False] * n
+        self._est_rows: list[list[float]] = self.E.T.tolist()
+        for i, d in enumerate(self.drones):
+            d.plant = _PlantView(self, i, d.plant)  # type: ignore[assignment]
+            d.sensors = _SensorsView(self, i, d.sensors)  # type: ignore[assignment]
+            d.estimator = _EstimatorView(self, i, d.estimator)  # type: ignore[assignment]
+            d.inner = _InnerView(self, i, d.inner)  # type: ignore[assignment]
+
+    # -- construction ----------------------------------------------------------------------
+    def _init_plant(self, configs: Sequence[EmulatorConfig]) -> None:
+        pls: list[Plant] = [d.plant for d in self.drones]
+        p0 = pls[0]
+        self.p = p0.p
+        self.S: Arr = np.array([pl.state for pl in pls], dtype=float).T.copy()
+        self.thrust: Arr = np.array([pl.thrust for pl in pls], dtype=float).T.copy()
+        self.u: Arr = np.array([pl.u for pl in pls], dtype=float).T.copy()
+        self.landed: BArr = np.array([pl.landed for pl in pls], dtype=bool)
+        self.crashed: BArr = np.zeros(self.n, dtype=bool)
+        self.gust: Arr = np.array([pl.gust for pl in pls], dtype=float).T.copy()
+        self.sforce: Arr = np.array([pl.specific_force for pl in pls], dtype=float).T.copy()
+        self.impact: Arr = np.zeros(self.n)
+        self.xr = np.array([c.plant.x_range for c in configs], dtype=float).T.copy()
+        self.yr = np.array([c.plant.y_range for c in configs], dtype=float).T.copy()
+        self.thrust_cmd: Arr = np.array([d.thrust_cmd for d in self.drones], dtype=float).T.copy()
+        self.u_prev: Arr = np.zeros((4, self.n))
+        self._prng = [pl.rng for pl in pls]
+        self._wind = p0.wind
+        self._gust_on = p0._gust_on
+        self._gust_sigma = np.array(p0._gust_sigma, dtype=float)
+        self._gust_tc = p0._gust_tc
+        self._ks = p0.cfg.uncertainty.thrust_scale
+
+    def _init_sensors(self) -> None:
+        ss: list[Sensors] = [d.sensors for d in self.drones]
+        s0 = ss[0]
+        self.s0 = s0
+        self._srng = [s.rng for s in ss]
+        self.acc_bias: Arr = np.array([s.acc_bias for s in ss], dtype=float).T.reshape(3, self.n)
+        self.gyro_bias0: Arr = np.array([s.gyro_bias0 for s in ss], dtype=float).T.reshape(3, self.n)
+        self.T: Arr = np.full(self.n, s0.T)
+        self.onset: Arr = np.zeros(self.n)
+        self.gwalk: Arr = np.zeros((3, self.n))
+        self.ba_walk: Arr = np.zeros(self.n)
+        self.us_val: Arr = np.zeros(self.n)
+        self.us_valid: BArr = np.zeros(self.n, dtype=bool)
+        self.fl_val: Arr = np.zeros((2, self.n))
+        self.fl_valid: BArr = np.zeros(self.n, dtype=bool)
+        self.ba_val: Arr = np.zeros(self.n)
+        self.us_next = s0.us_next
+        self.fl_next = s0.fl_next
+        self.ba_next = s0.ba_next
+        self.us_new = False
+        self.fl_new = False
+        self.d_acc = _DelayN(s0.d_acc.n)
+        self.d_gyro = _DelayN(s0.d_gyro.n)
+        self.d_us = _DelayN(s0.d_us.n)
+        self.d_fl = _DelayN(s0.d_fl.n)
+        self.d_ba = _DelayN(s0.d_ba.n)
+        self.accel: Arr = np.zeros((3, self.n))
+        self.gyro: Arr = np.zeros((3, self.n))
+        self.temp: Arr = np.zeros(self.n)
+        self.sampled = False
+
+    def _init_estimator(self) -> None:
+        es = [d.estimator for d in self.drones]
+        e0 = es[0]
+        c = self.config
+        _, full, to = _designs(c.vehicle, c.estimator.design, c.inner.attitude_weight_scale)
+        self._kf = [(np.asarray(d.A_d, float), np.asarray(d.B_d, float), np.asarray(d.C_d, float),
+                     np.asarray(d.K, float)) for d in (full, to if e0.f_to is not e0.f_full else full)]
+        self.ecfg = e0.cfg
+        self.eg = e0.g
+        self.Ts = e0.Ts
+        self.E: Arr = np.array([e.s for e in es], dtype=float).T.copy()
+        self.ex: Arr = np.array([e.x for e in es], dtype=float)
+        self.ey: Arr = np.array([e.y for e in es], dtype=float)
+        self.epsi: Arr = np.array([e.psi for e in es], dtype=float)
+        self.gyro_off: Arr = np.zeros((3, self.n))
+        self.cal_sum: Arr = np.zeros((3, self.n))
+        self.cal_n: Arr = np.zeros(self.n)
+        self.T0: Arr = np.full(self.n, np.nan)
+        self.spikes: list[int] = [0] * self.n
+        self.resyncs: list[int] = [0] * self.n
+        self.innov_z: Arr = np.zeros(self.n)
+        self.us_ok: BArr = np.zeros(self.n, dtype=bool)
+        self.rejected: list[list[float]] = [[] for _ in range(self.n)]
+        self.variant = np.full(self.n, 2, dtype=np.int8)
+
+    def _init_inner(self) -> None:
+        il: InnerLoop = self.drones[0].inner
+        self.K_i: Arr = np.asarray(il.K, dtype=float)
+        self.ip = il.p
+        self.tilt_max = il.tilt_max
+        self.tilt_comp = il.tilt_comp
+        self.n_sat = [0] * self.n
+        self.i_u: Arr = np.zeros((4, self.n))
+
+    # -- the tick --------------------------------------------------------------------------
+    def tick(self, now: float) -> None:
+        """Advance every drone to true time ``now`` (called every T_s^i)."""
+        drones = self.drones
+        mon = np.array([d.modes.motors_on for d in drones], dtype=bool)
+        self._advance(now, np.where(mon, self.thrust_cmd, 0.0))
+        newly = np.flatnonzero(self.crashed)
+        for i in newly.tolist():  # Drone.tick's crash check, before the batched sensors
+            d = drones[i]
+            if d.modes.mode != DroneMode.CRASHED:
+                d.modes.crash(now, d.plant._plant.crash_reason)  # type: ignore[attr-defined]
+        flags = [(m.mode, m.motors_on, m.t_takeoff) for m in (d.modes for d in drones)]
+        mon = np.array([f[1] for f in flags], dtype=bool)
+        ground = np.array([f[0] in _GROUND or not f[1] for f in flags], dtype=bool)
+        calib = np.array([f[0] == DroneMode.IDLE and f[2] is None and not f[1] for f in flags],
+                         dtype=bool)
+        taking_off = np.array([f[0] == DroneMode.TAKEOFF for f in flags], dtype=bool)
+        self._sample(now, mon)
+        self._estimate(ground, calib, taking_off)
+        self._est_rows = self.E.T.tolist()
+        st = self._stepped
+        for i in range(self.n):
+            st[i] = False
+        for d in drones:
+            d.tick(now)
+        self._inner()
+        self.t = now
+
+    # -- plant -----------------------------------------------------------------------------
+    def _drag(self, S: Arr) -> tuple[Arr, Arr, Arr]:
+        p = self.p
+        w = self._wind
+        G = self.gust
+        vx = S[6] - (w[0] + G[0])
+        vy = S[7] - (w[1] + G[1])
+        vz = S[8] - (w[2] + G[2])
+        dr, drz = p.drag, self._plant0_drag_z
+        if dr == 0.0 and drz == 0.0:
+            z = np.zeros_like(vx)
+            return z, z.copy(), z.copy()
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rot(S[3], S[4], S[5])
+        bx = r00 * vx + r10 * vy + r20 * vz
+        by = r01 * vx + r11 * vy + r21 * vz
+        bz = r02 * vx + r12 * vy + r22 * vz
+        fx, fy, fz = -dr * bx, -dr * by, -drz * bz
+        return (r00 * fx + r01 * fy + r02 * fz,
+                r10 * fx + r11 * fy + r12 * fz,
+                r20 * fx + r21 * fy + r22 * fz)
+
+    @property
+    def _plant0_drag_z(self) -> float:
+        return float(self.config.plant.drag_z)
+
+    def _crash(self, i: int, t: float, reason: str, S: Arr) -> None:
+        pl: Plant = self.drones[i].plant._plant  # type: ignore[attr-defined]
+        self.crashed[i] = True
+        pl.crashed = True
+        pl.crash_time = t
+        pl.crash_reason = reason
+        S[2, i] = max(0.0, float(S[2, i]))
+        S[6:12, i] = 0.0
+        self.thrust[:, i] = 0.0
+        self.u[:, i] = 0.0
+
+    def _advance(self, now: float, cmd: Arr) -> None:
+        """:meth:`drone_emulator.plant.Plant.advance` for every drone."""
+        dt_total = now - self.t
+        if dt_total <= 0.0:
+            return
+        p = self.p
+        cfgp = self.config.plant
+        act = ~self.crashed
+        if not act.any():
+            self.t = now
+            return
+        idx_act = np.flatnonzero(act).tolist()
+        if self._gust_on:
+            a = math.exp(-dt_total / self._gust_tc)
+            b = math.sqrt(max(0.0, 1.0 - a * a))
+            sgb = self._gust_sigma * b
+            G = self.gust
+            for i in idx_act:
+                nn = self._prng[i].standard_normal(3)
+                G[:, i] = a * G[:, i] + sgb * nn
+        ks = self._ks
+        lo, hi = p.T_min, p.T_max
+        tc = np.where(cmd > 0.0, np.minimum(hi, np.maximum(lo, ks * cmd)), 0.0)
+        nsub = max(1, math.ceil(dt_total / cfgp.dt - 1e-9))
+        h = dt_total / nsub
+        tau = p.tau_motor
+        if tau <= 0.0:
+            e, mf = 0.0, 0.0
+        else:
+            e = math.exp(-h / tau)
+            mf = (1.0 - e) * tau / h
+        t = self.t
+        S0 = self.S
+        S = S0.copy()
+        mg = p.m * p.g
+        impulse = np.zeros(self.n)
+        uc = forces((tc[0], tc[1], tc[2], tc[3]), p)
+        lag = tau > 0.0
+        if lag:
+            T = self.thrust
+            uk = forces((T[0], T[1], T[2], T[3]), p)
+        else:
+            uk = uc
+        landed = self.landed
+        zero = np.zeros(self.n)
+        if landed.any():
+            fx, fy, fz = self._drag(S)
+            fx = np.where(landed, 0.0, fx)
+            fy = np.where(landed, 0.0, fy)
+            fz = np.where(landed, 0.0, fz)
+        else:
+            fx, fy, fz = self._drag(S)
+        im = p.m
+        fxm, fym, fzm = fx / im, fy / im, fz / im
+        g, Ix, Iy, Iz = p.g, p.I_x, p.I_y, p.I_z
+        xr, yr, zmax, tilt, vcr = self.xr, self.yr, cfgp.z_max, cfgp.crash_tilt, cfgp.crash_speed
+        ucur = uc
+        for _ in range(nsub):
+            if lag:
+                ucur = (uc[0] + (uk[0] - uc[0]) * mf, uc[1] + (uk[1] - uc[1]) * mf,
+                        uc[2] + (uk[2] - uc[2]) * mf, uc[3] + (uk[3] - uc[3]) * mf)
+                uk = (uc[0] + (uk[0] - uc[0]) * e, uc[1] + (uk[1] - uc[1]) * e,
+                      uc[2] + (uk[2] - uc[2]) * e, uc[3] + (uk[3] - uc[3]) * e)
+            t += h
+            resting = landed & act
+            if resting.any():
+                lift = resting & (ucur[0] > mg)
+                if lift.any():
+                    landed &= ~lift
+                    resting &= ~lift
+                    dfx, dfy, dfz = self._drag(S)
+                    fxm = np.where(lift, dfx / im, fxm)
+                    fym = np.where(lift, dfy / im, fym)
+                    fzm = np.where(lift, dfz / im, fzm)
+                if resting.any():
+                    S[2] = np.where(resting, 0.0, S[2])
+                    S[3:5] = np.where(resting, 0.0, S[3:5])
+                    S[6:12] = np.where(resting, 0.0, S[6:12])
+            a = ucur[0] / im
+            tx, ty, tz = ucur[1], ucur[2], ucur[3]
+            k1 = _derivatives(S, a, fxm, fym, fzm, tx, ty, tz, g, Ix, Iy, Iz)
+            hh = 0.5 * h
+            k2 = _derivatives(S + hh * k1, a, fxm, fym, fzm, tx, ty, tz, g, Ix, Iy, Iz)
+            k3 = _derivatives(S + hh * k2, a, fxm, fym, fzm, tx, ty, tz, g, Ix, Iy, Iz)
+            k4 = _derivatives(S + h * k3, a, fxm, fym, fzm, tx, ty, tz, g, Ix, Iy, Iz)
+            h6 = h / 6.0
+            Sn = S + h6 * (k1 + 2.0 * (k2 + k3) + k4)
+            integ = act & ~resting
+            below = integ & (Sn[2] < 0.0)
+            tilted = integ & ~below & ((np.abs(Sn[3]) > tilt) | (np.abs(Sn[4]) > tilt))
+            out = integ & ~below & ~tilted & ~((xr[0] <= Sn[0]) & (Sn[0] <= xr[1]) & (yr[0] <= Sn[1])
+                                                & (Sn[1] <= yr[1]) & (Sn[2] <= zmax))
+            S = np.where(integ, Sn, S)
+            if below.any() or tilted.any() or out.any():
+                for i in np.flatnonzero(below).tolist():
+                    v_imp = -float(S[8, i])
+                    self.impact[i] = v_imp
+                    pl: Plant = self.drones[i].plant._plant  # type: ignore[attr-defined]
+                    pl.impact_speed = v_imp
+                    if v_imp > vcr:
+                        self._crash(i, t, f"hard impact at {v_imp:.2f} m/s > {vcr:.2f} m/s", S)
+                        act[i] = False
+                        continue
+                    pl.last_touchdown_speed = v_imp
+                    landed[i] = True
+                    impulse[i] += v_imp
+                    S[2:5, i] = 0.0
+                    S[6:12, i] = 0.0
+                for i in np.flatnonzero(tilted).tolist():
+                    th = max(abs(float(S[3, i])), abs(float(S[4, i])))
+                    self._crash(i, t, f"tilt {math.degrees(th):.0f} deg "
+                                      f"> {math.degrees(tilt):.0f} deg", S)
+                    act[i] = False
+                for i in np.flatnonzero(out).tolist():
+                    self._crash(i, t, f"left the flight volume at ({S[0, i]:.2f}, {S[1, i]:.2f}, "
+                                      f"{S[2, i]:.2f}) m", S)
+                    act[i] = False
+        # drones that crashed this tick are final; the rest finish the tick
+        fin = act
+        bad = fin & ~(np.isfinite(S[2]) & np.isfinite(S[3]) & np.isfinite(S[4])
+                      & np.isfinite(S[0]) & np.isfinite(S[1]))
+        if bad.any():
+            for i in np.flatnonzero(bad).tolist():
+                S[:, i] = S0[:, i]
+                self._crash(i, now, "numerical divergence (non-finite state)", S)
+            fin = fin & ~bad
+        self.S = S
+        self.u = np.where(fin, np.array(ucur), self.u)
+        if lag:
+            en = e ** nsub
+            T0 = self.thrust
+            self.thrust = np.where(fin, tc + (T0 - tc) * en, T0)
+        else:
+            self.thrust = np.where(fin, tc, self.thrust)
+        self.t = now
+        # body specific force, incl. drag
+        fw = self._drag(S)
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rot(S[3], S[4], S[5])
+        ims = 1.0 / p.m
+        fx2, fy2, fz2 = fw[0] * ims, fw[1] * ims, fw[2] * ims
+        air = (r00 * fx2 + r10 * fy2 + r20 * fz2,
+               r01 * fx2 + r11 * fy2 + r21 * fz2,
+               r02 * fx2 + r12 * fy2 + r22 * fz2 + self.u[0] * ims)
+        rest = (zero, zero, p.g + impulse / dt_total)
+        for j in range(3):
+            self.sforce[j] = np.where(fin, np.where(landed, rest[j], air[j]), self.sforce[j])
+
+    # -- sensors ---------------------------------------------------------------------------
+    def _sample(self, now: float, mon: BArr) -> None:
+        """:meth:`drone_emulator.sensors.Sensors.sample` for every drone."""
+        s0 = self.s0
+        us_new = now + 1e-9 >= self.us_next
+        if us_new:
+            self.us_next += s0.us_period
+            if self.us_next < now:
+                self.us_next = now + s0.us_period
+        fl_new = now + 1e-9 >= self.fl_next
+        if fl_new:
+            self.fl_next += s0.fl_period
+            if self.fl_next < now:
+                self.fl_next = now + s0.fl_period
+        ba_new = now + 1e-9 >= self.ba_next
+        if ba_new:
+            self.ba_next += s0.ba_period
+            if self.ba_next < now:
+                self.ba_next = now + s0.ba_period
+        # the draws, per drone in the single-drone order
+        n12 = []
+        uu = []
+        fr = []
+        fu = []
+        bn = []
+        for r in self._srng:
+            n12.append(r.standard_normal(12))
+            if us_new:
+                uu.append(r.random(3))
+            if fl_new:
+                fr.append(r.standard_normal(2))
+                fu.append(r.random(3))
+            if ba_new:
+                bn.append(r.standard_normal())
+        Nn = np.array(n12).T
+        S = self.S
+        e = np.where(mon, s0.e_heat, s0.e_cool)
+        target = np.where(mon, s0.T_amb + s0.T_rise, s0.T_amb)
+        self.T = target + (self.T - target) * e
+        ob = np.where(mon, 1.0, 0.0)
+        self.onset = ob + (self.onset - ob) * s0.e_onset
+        self.gwalk = self.gwalk + s0.gyro_walk_step * Nn[6:9]
+        self.ba_walk = self.ba_walk + s0.ba_walk_step * Nn[9]
+        f = self.d_acc(self.sforce.copy())
+        self.accel = f + self.acc_bias + s0.acc_noise * Nn[0:3]
+        phi, theta = S[3], S[4]
+        sf, cf, st, ct = np.sin(phi), np.cos(phi), np.sin(theta), np.cos(theta)
+        om = self.d_gyro(np.array([S[9] - st * S[11], cf * S[10] + sf * ct * S[11],
+                                   -sf * S[10] + cf * ct * S[11]]))
+        dT = self.T - s0.T_amb
+        b0, tcf, w = self.gyro_bias0, s0.gyro_tc, self.gwalk
+        gb = np.array([b0[0] + s0.roll_bias * self.onset + tcf[0] * dT + w[0],
+                       b0[1] + tcf[1] * dT + w[1], b0[2] + tcf[2] * dT + w[2]])
+        self.gyro = om + gb + s0.gyro_noise * Nn[3:6]
+        self.temp = self.T + s0.T_noise * Nn[10]
+        cc = cf * ct
+        big = cc > 0.1
+        slant = np.where(big, S[2] / np.where(big, cc, 1.0), 1e9)
+        slant_d = self.d_us(slant)
+        vel = self.d_fl((S[6].copy(), S[7].copy(), S[2].copy(), S[5].copy(),
+                         np.abs(S[9]) + np.abs(S[10]) + np.abs(S[11])))
+        z_d = self.d_ba(S[2].copy())
+        if us_new:
+            U = np.array(uu).T
+            us = s0.us
+            drop = U[0] < s0.us_drop
+            spike = ~drop & (U[1] < s0.us_spike)
+            inr = ~drop & ~spike & (us.min_range <= slant_d) & (slant_d <= us.max_range)
+            self.us_valid = spike | inr
+            self.us_val = np.where(spike, us.min_range + (us.max_range - us.min_range) * U[2],
+                                   np.where(inr, slant_d + s0.us_noise * Nn[11], self.us_val))
+        if fl_new:
+            R = np.array(fr).T
+            U = np.array(fu).T
+            vx, vy, zf, psi, rate = vel
+            cp, sp = np.cos(psi), np.sin(psi)
+            hx, hy = cp * vx + sp * vy, -sp * vx + cp * vy
+            fl = s0.fl
+            inval = (zf < fl.min_height) | (np.hypot(hx, hy) > fl.max_speed) | (rate > fl.max_rate)
+            outl = ~inval & (U[0] < s0.fl_out)
+            good = ~inval & ~outl
+            self.fl_valid = ~inval
+            k = s0.fl_scale
+            self.fl_val = np.array([
+                np.where(outl, (2 * U[1] - 1) * fl.max_speed,
+                         np.where(good, k * hx + s0.fl_noise * R[0], self.fl_val[0])),
+                np.where(outl, (2 * U[2] - 1) * fl.max_speed,
+                         np.where(good, k * hy + s0.fl_noise * R[1], self.fl_val[1]))])
+        if ba_new:
+            self.ba_val = z_d + self.ba_walk + s0.ba_noise * np.array(bn)
+        self.us_new = us_new
+        self.fl_new = fl_new
+        self.sampled = True
+
+    # -- estimator -------------------------------------------------------------------------
+    def _kf_step(self, k: int, U: Arr) -> tuple[Arr, Arr, Arr]:
+        A, B, C, _ = self._kf[k]
+        sp = A @ self.E + B @ U
+        return sp, C @ sp, self._kf[k][3]
+
+    def _estimate(self, ground: BArr, calib: BArr, taking_off: BArr) -> None:
+        """:meth:`drone_emulator.estimator.Estimator.step` for every drone."""
+        cfg = self.ecfg
+        gy = self.gyro
+        if calib.any():
+            self.cal_sum = np.where(calib, self.cal_sum + gy, self.cal_sum)
+            self.cal_n = np.where(calib, self.cal_n + 1.0, self.cal_n)
+            self.gyro_off = np.where(calib, self.cal_sum / np.where(calib, self.cal_n, 1.0),
+                                     self.gyro_off)
+            self.T0 = np.where(calib, self.temp, self.T0)
+        unset = np.isnan(self.T0)
+        if unset.any():
+            self.T0 = np.where(unset, self.temp, self.T0)
+        go = self.gyro_off
+        p = gy[0] - go[0]
+        q = gy[1] - go[1]
+        rr = gy[2] - go[2] - cfg.yaw_temp_coeff * (self.temp - self.T0)
+        E = self.E
+        use_to = taking_off & (E[IZ] < cfg.switch_height) if cfg.takeoff_variant \
+            else np.zeros(self.n, dtype=bool)
+        self.variant = np.where(ground, 2, np.where(use_to, 1, 0)).astype(np.int8)
+        U = self.u_prev
+        sp, yh, K = self._kf_step(0, U)
+        any_to = bool(use_to.any())
+        if any_to:
+            sp2, yh2, K2 = self._kf_step(1, U)
+            sp = np.where(use_to, sp2, sp)
+            yh = np.where(use_to, yh2, yh)
+        ax, ay, az = self.accel
+        cond = self.us_valid & ~ground & ~use_to
+        e = self.us_val - yh[0]
+        self.innov_z = np.where(cond, e, self.innov_z)
+        if self.us_new:
+            ok = np.abs(e) <= cfg.spike_threshold
+            for i in np.flatnonzero(cond & ~ok).tolist():
+                rej = self.rejected[i]
+                zus = float(self.us_val[i])
+                rej.append(zus)
+                nres = cfg.resync_updates
+                del rej[:-2 * nres]
+                tol = cfg.resync_tolerance
+                if sum(1 for v in rej if abs(v - zus) <= tol) >= nres:
+                    ok[i] = True
+                    self.resyncs[i] += 1
+                else:
+                    self.spikes[i] += 1
+            for i in np.flatnonzero(cond & ok).tolist():
+                if self.rejected[i]:
+                    self.rejected[i].clear()
+            self.us_ok = np.where(cond, ok, self.us_ok)
+        e_us = np.where(cond & self.us_ok, e, 0.0)
+        fc = self.fl_valid & ~ground
+        e_vx = np.where(fc, self.fl_val[0] - yh[1], 0.0)
+        e_vy = np.where(fc, self.fl_val[1] - yh[2], 0.0)
+        inn = np.array([e_us, e_vx, e_vy, p - yh[3], q - yh[4], rr - yh[5],
+                        ax - yh[6], ay - yh[7], az - self.eg - yh[8]])
+        ds = K @ inn
+        if any_to:
+            ds = np.where(use_to, K2 @ inn, ds)
+        s = sp + ds
+        if ground.any():
+            for j in (IZ, IZD, IZDD, IXD, IYD, IXDD, IYDD):
+                s[j] = np.where(ground, 0.0, s[j])
+        self.E = s
+        Ts = self.Ts
+        self.epsi = self.epsi + Ts * s[IPSD]
+        cps, sps = np.cos(self.epsi), np.sin(self.epsi)
+        self.ex = self.ex + Ts * (cps * s[IXD] - sps * s[IYD])
+        self.ey = self.ey + Ts * (sps * s[IXD] + cps * s[IYD])
+
+    # -- inner loop ------------------------------------------------------------------------
+    def _inner(self) -> None:
+        """:meth:`drone_emulator.inner_loop.InnerLoop.step` for the drones whose Drone.tick
+        called it this tick (motors on)."""
+        stepped = np.array(self._stepped, dtype=bool)
+        if not stepped.any():
+            self.thrust_cmd = np.zeros((4, self.n))
+            self.u_prev = np.zeros((4, self.n))
+            return
+        tm = self.tilt_max
+        zr = np.array(self._ref_z)
+        ph = np.minimum(tm, np.maximum(-tm, np.array(self._ref_phi)))
+        th = np.minimum(tm, np.maximum(-tm, np.array(self._ref_theta)))
+        E = self.E
+        err = np.array([E[IZ] - zr, E[IPHI] - ph, E[ITH] - th, self.epsi - 0.0,
+                        E[IZD], E[IPD], E[ITD], E[IPSD]])
+        v = -(self.K_i @ err)
+        p = self.ip
+        mg = p.m * p.g
+        ucoll = mg + v[0]
+        if self.tilt_comp:
+            c = np.cos(E[IPHI]) * np.cos(E[ITH])
+            ucoll = ucoll / np.maximum(c, 0.5)
+        T4 = mix(ucoll, v[1], v[2], v[3], p)
+        T = np.array(T4)
+        lo, hi = p.T_min, p.T_max
+        tmax, tmin = T.max(axis=0), T.min(axis=0)
+        sat = ~((tmin >= lo) & (tmax <= hi))
+        u = np.array([ucoll - mg, v[1], v[2], v[3]])
+        if sat.any():
+            shift = np.where(tmax - tmin <= hi - lo, np.where(tmax > hi, hi - tmax, lo - tmin), 0.0)
+            T = np.where(sat, np.minimum(hi, np.maximum(lo, T + shift)), T)
+            f = forces((T[0], T[1], T[2], T[3]), p)
+            u = np.where(sat, np.array([f[0] - mg, f[1], f[2], f[3]]), u)
+            for i in np.flatnonzero(sat & stepped).tolist():
+                self.n_sat[i] += 1
+        self.thrust_cmd = np.where(stepped, T, 0.0)
+        self.u_prev = np.where(stepped, u, 0.0)
+        self.i_u = np.where(stepped, u, self.i_u)
+        self._sat = sat
+        tl = self.thrust_cmd.T.tolist()
+        ul = self.u_prev.T.tolist()
+        for i, d in enumerate(self.drones):
+            if stepped[i]:
+                a, b, c2, e = tl[i]
+                d.thrust_cmd = (a, b, c2, e)
+                a, b, c2, e = ul[i]
+                d.u_prev = (a, b, c2, e)
+
+    # -- views -----------------------------------------------------------------------------
+    def true_state(self, i: int) -> tuple[float, ...]:
+        """True 12-state of drone ``i``."""
+        return tuple(self.S[:, i].tolist())
+
+    def estimate(self, i: int) -> tuple[float, ...]:
+        """Onboard estimate of drone ``i`` in the plant's 12-state order."""
+        s = self._est_rows[i]
+        return (float(self.ex[i]), float(self.ey[i]), s[IZ], s[IPHI], s[ITH], float(self.epsi[i]),
+                s[IXD], s[IYD], s[IZD], s[IPD], s[ITD], s[IPSD])
+
+    def true_states(self) -> Arr:
+        """(N, 12) copy of the true states."""
+        return self.S.T.copy()
+
+    def _sync_plant(self, i: int, pl: Plant) -> None:
+        pl.t = self.t
+        pl.state = tuple(self.S[:, i].tolist())  # type: ignore[assignment]
+        pl.thrust = tuple(self.thrust[:, i].tolist())  # type: ignore[assignment]
+        pl.u = tuple(self.u[:, i].tolist())  # type: ignore[assignment]
+        pl.landed = bool(self.landed[i])
+        pl.gust = tuple(self.gust[:, i].tolist())  # type: ignore[assignment]
+        pl.specific_force = tuple(self.sforce[:, i].tolist())  # type: ignore[assignment]
+
+    def _sync_estimator(self, i: int, es: Any) -> None:
+        es.s = tuple(self._est_rows[i])
+        es.x, es.y, es.psi = float(self.ex[i]), float(self.ey[i]), float(self.epsi[i])
+        es.variant = "ground" if self.variant[i] == 2 else _VARIANTS[int(self.variant[i])]
+        es.gyro_offset = tuple(self.gyro_off[:, i].tolist())
+        es._cal_sum = self.cal_sum[:, i].tolist()
+        es._cal_n = int(self.cal_n[i])
+        es.T0 = None if math.isnan(self.T0[i]) else float(self.T0[i])
+        es.spikes_rejected = self.spikes[i]
+        es.resyncs = self.resyncs[i]
+        es.last_innovation_z = float(self.innov_z[i])
+        es._us_ok = bool(self.us_ok[i])
+        es._rejected = list(self.rejected[i])
+
+    def _sync_sensors(self, i: int, se: Any) -> None:
+        se.T = float(self.T[i])
+        se.onset = float(self.onset[i])
+        se.gyro_walk = self.gwalk[:, i].tolist()
+        se.ba_walk = float(self.ba_walk[i])
+        se.us_val, se.us_valid = float(self.us_val[i]), bool(self.us_valid[i])
+        se.fl_val = (float(self.fl_val[0, i]), float(self.fl_val[1, i]))
+        se.fl_valid = bool(self.fl_valid[i])
+        se.ba_val = float(self.ba_val[i])
+        se.us_next, se.fl_next, se.ba_next = self.us_next, self.fl_next, self.ba_next
+
+
+class _PlantView:
+    """``drone.plant`` of a fleet member: ``advance`` is done by the fleet; crash facts live
+    in the member's own Plant (written by the fleet); the rest is synced on read."""
+
+    __slots__ = ("_fleet", "_i", "_plant")
+
+    def __init__(self, fleet: Fleet, i: int, plant: Plant) -> None:
+        self._fleet = fleet
+        self._i = i
+        self._plant = plant
+
+    def advance(self, now: float, thrust_cmd: object) -> None:
+        """Done by :meth:`Fleet.tick` for the whole fleet."""
+
+    @property
+    def crashed(self) -> bool:
+        return self._plant.crashed
+
+    @property
+    def crash_reason(self) -> str:
+        return self._plant.crash_reason
+
+    @property
+    def crash_time(self) -> float | None:
+        return self._plant.crash_time
+
+    @property
+    def state(self) -> tuple[float, ...]:
+        return self._fleet.true_state(self._i)
+
+    def __getattr__(self, name: str) -> Any:
+        self._fleet._sync_plant(self._i, self._plant)
+        return getattr(self._plant, name)
+
+
+class _ReadingsView:
+    """``drone.readings`` of a fleet member: the fleet's latest sample of drone i."""
+
+    __slots__ = ("_f", "_i")
+
+    def __init__(self, fleet: Fleet, i: int) -> None:
+        self._f = fleet
+        self._i = i
+
+    @property
+    def t(self) -> float:
+        return self._f.t
+
+    @property
+    def accel(self) -> tuple[float, ...]:
+        return tuple(self._f.accel[:, self._i].tolist())
+
+    @property
+    def gyro(self) -> tuple[float, ...]:
+        return tuple(self._f.gyro[:, self._i].tolist())
+
+    @property
+    def temperature(self) -> float:
+        return float(self._f.temp[self._i])
+
+    @property
+    def z_us(self) -> float:
+        return float(self._f.us_val[self._i])
+
+    @property
+    def us_valid(self) -> bool:
+        return bool(self._f.us_valid[self._i])
+
+    @property
+    def us_new(self) -> bool:
+        return self._f.us_new
+
+    @property
+    def vx_of(self) -> float:
+        return float(self._f.fl_val[0, self._i])
+
+    @property
+    def vy_of(self) -> float:
+        return float(self._f.fl_val[1, self._i])
+
+    @property
+    def flow_valid(self) -> bool:
+        return bool(self._f.fl_valid[self._i])
+
+    @property
+    def flow_new(self) -> bool:
+        return self._f.fl_new
+
+    @property
+    def baro(self) -> float:
+        return float(self._f.ba_val[self._i])
+
+
+class _SensorsView:
+    """``drone.sensors`` of a fleet member: ``sample`` returns the fleet's batched sample."""
+
+    __slots__ = ("_fleet", "_i", "_sensors", "_readings")
+
+    def __init__(self, fleet: Fleet, i: int, sensors: Sensors) -> None:
+        self._fleet = fleet
+        self._i = i
+        self._sensors = sensors
+        self._readings = _ReadingsView(fleet, i)
+
+    def sample(self, now: float, plant: object, motors_on: bool) -> _ReadingsView:
+        return self._readings
+
+    def __getattr__(self, name: str) -> Any:
+        self._fleet._sync_sensors(self._i, self._sensors)
+        return getattr(self._sensors, name)
+
+
+class _EstimatorView:
+    """``drone.estimator`` of a fleet member: ``step`` is done by the fleet; ``s`` is the
+    fleet's current estimate row; the rest is synced into the member's Estimator on read."""
+
+    __slots__ = ("_fleet", "_i", "_est")
+
+    def __init__(self, fleet: Fleet, i: int, est: Any) -> None:
+        self._fleet = fleet
+        self._i = i
+        self._est = est
+
+    def step(self, r: object, u_prev: object, *, on_ground: bool, calibrate: bool,
+             taking_off: bool) -> None:
+        """Done by :meth:`Fleet.tick` for the whole fleet."""
+
+    @property
+    def s(self) -> list[float]:
+        return self._fleet._est_rows[self._i]
+
+    @property
+    def inner(self) -> None:
+        return None
+
+    @property
+    def psi(self) -> float:
+        return float(self._fleet.epsi[self._i])
+
+    @property
+    def b(self) -> float:
+        return self._fleet._est_rows[self._i][IB]
+
+    @property
+    def state12(self) -> tuple[float, ...]:
+        return self._fleet.estimate(self._i)
+
+    def __getattr__(self, name: str) -> Any:
+        self._fleet._sync_estimator(self._i, self._est)
+        return getattr(self._est, name)
+
+
+class _InnerView:
+    """``drone.inner`` of a fleet member: ``step`` records the references; the fleet
+    computes every member's thrusts after all ``Drone.tick`` calls."""
+
+    __slots__ = ("_fleet", "_i", "_inner")
+
+    def __init__(self, fleet: Fleet, i: int, inner: InnerLoop) -> None:
+        self._fleet = fleet
+        self._i = i
+        self._inner = inner
+
+    def step(self, xi: object, z_r: float, phi_r: float, theta_r: float, psi_r: float = 0.0
+             ) -> tuple[float, float, float, float]:
+        f, i = self._fleet, self._i
+        f._ref_z[i] = z_r
+        f._ref_phi[i] = phi_r
+        f._ref_theta[i] = theta_r
+        f._stepped[i] = True
+        return _ZERO4
+
+    @property
+    def u(self) -> tuple[float, float, float, float]:
+        return _ZERO4
+
+    @property
+    def n_saturated(self) -> int:
+        return self._fleet.n_sat[self._i]
+
+    @property
+    def saturated(self) -> bool:
+        s = getattr(self._fleet, "_sat", None)
+        return bool(s[self._i]) if s is not None else False
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._inner, name)
