@@ -163,6 +163,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--natnet-up", choices=["y", "z"], default="z",
                    help="up axis of the NatNet stream: z = the project frame, y = Motive's usual "
                         "setting")
+    r.add_argument("--realtime", action="store_true",
+                   help="real-time scheduling at start-up as in the config's [realtime] section "
+                        "(SCHED_FIFO, memory locked; mambo.rt); what the host refuses is logged in "
+                        "one line and the emulator runs on (default: the config's realtime.enabled, off)")
     c = sub.add_parser("check", help="validate a configuration and print it as JSON",
                        description=CHECK_DESCRIPTION, epilog=CHECK_EPILOG)
     c.add_argument("--config", metavar="FILE", type=existing_file, help=CONFIG_HELP)
@@ -193,6 +197,9 @@ def main(argv: list[str] | None = None) -> int:
                           "up": args.natnet_up}
         if args.natnet_multicast:
             natnet_options["multicast"] = args.natnet_multicast
+        from mambo.rt import start as start_realtime
+
+        start_realtime(cfg.realtime, args.realtime)  # before the zenoh session: its threads inherit
         rt = EmulatorRuntime(cfg, key, natnet=args.natnet, natnet_options=natnet_options)
         stats = asyncio.run(rt.run(args.duration))
         print(json.dumps({"ticks": stats.ticks, "overruns": stats.overruns,

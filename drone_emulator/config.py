@@ -36,6 +36,7 @@ from typing import Annotated, Literal
 from pydantic import BeforeValidator, Field, field_validator, model_validator
 
 from mambo import paper
+from mambo.rt import RealtimeConfig
 from mambo.settings import (
     UNITS,
     Celsius,
@@ -466,6 +467,8 @@ class EmulatorConfig(Settings):
     mocap: MocapSection = Field(default_factory=MocapSection)
     link: LinkSection = Field(default_factory=LinkSection)
     runtime: RuntimeSection = Field(default_factory=RuntimeSection)
+    realtime: RealtimeConfig = Field(default_factory=RealtimeConfig)
+    """``[realtime]``: real-time scheduling of ``drone-emulator run`` (:mod:`mambo.rt`)."""
 
     @model_validator(mode="after")
     def _consistent(self) -> EmulatorConfig:

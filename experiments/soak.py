@@ -124,6 +124,9 @@ class Rig:
     gs: subprocess.Popen[bytes] | None = None
     em: subprocess.Popen[bytes] | None = None
     samples: deque[tuple[float, str, dict[str, Any]]] = field(default_factory=lambda: deque(maxlen=30_000))
+    realtime: bool = field(default_factory=lambda: os.environ.get("MAMBO_RIG_REALTIME", "") == "1")
+    """Run both processes with ``--realtime`` (their ``[realtime]`` defaults: SCHED_FIFO 50,
+    memory locked); default from the environment, ``MAMBO_RIG_REALTIME=1``."""
 
     def __post_init__(self) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
@@ -167,12 +170,13 @@ class Rig:
         return open(self.out / f"{name}.log", "a")  # noqa: SIM115 - kept by the process
 
     def start_station(self) -> None:
-        self.gs = subprocess.Popen([sys.executable, "-m", "groundstation.cli", "run", "--config", str(self.gs_cfg)],
+        self.gs = subprocess.Popen([sys.executable, "-m", "groundstation.cli", "run", "--config", str(self.gs_cfg),
+                                    *(["--realtime"] if self.realtime else [])],
                                    env=self.env, stdout=self._log("groundstation"), stderr=subprocess.STDOUT)
 
     def start_emulator(self) -> None:
         self.em = subprocess.Popen([sys.executable, "-m", "drone_emulator", "run", "--config", str(self.emu_cfg),
-                                    "--log-level", "WARNING"],
+                                    "--log-level", "WARNING", *(["--realtime"] if self.realtime else [])],
                                    env=self.env, stdout=self._log("emulator"), stderr=subprocess.STDOUT)
 
     def start(self) -> None:
@@ -472,6 +476,7 @@ def soak(out: Path, duration: float, *, link: dict[str, Any] | None = None, seed
                 f"{worst_track:.3f} m, rss gs {rss['gs'][-1][1] if rss['gs'] else 0:.0f} MB "
                 f"em {rss['em'][-1][1] if rss['em'] else 0:.0f} MB")
         link_stats = rig.relay.stats() if rig.relay is not None else {}
+        sched = {who: _policy_of(p) for who, p in (("gs", rig.gs), ("em", rig.em))}
         drone_link = dict(rig.latest.get("drone", {}).get("link", {}))
         extra = rig.latest.get("drone", {})
     elapsed = time.monotonic() - t_start
@@ -505,8 +510,22 @@ def soak(out: Path, duration: float, *, link: dict[str, Any] | None = None, seed
         ("drone balance (worst difference)", str(worst_balance_drone), "0"),
         ("drone jitter buffer lost / late", f"{drone_link.get('jb_lost')} / {drone_link.get('jb_late')}", ""),
         ("emulator catch-up / skipped ticks", f"{extra.get('catchup_ticks')} / {extra.get('skipped_ticks')}", ""),
+        ("scheduling station / emulator (main thread)", f"{sched['gs']} / {sched['em']}", ""),
     ]
     return SoakResult(elapsed, cycles, violations, rows, link)
+
+
+def _policy_of(p: subprocess.Popen[bytes] | None) -> str:
+    """``fifo:50``, ``rr:N`` or ``other`` of a process's main thread (``MAMBO_RIG_REALTIME``)."""
+    if p is None or p.poll() is not None:
+        return "gone"
+    try:
+        pol = os.sched_getscheduler(p.pid)
+        prio = os.sched_getparam(p.pid).sched_priority
+    except OSError:
+        return "?"
+    name = {os.SCHED_FIFO: "fifo", os.SCHED_RR: "rr"}.get(pol & ~os.SCHED_RESET_ON_FORK, "other")
+    return f"{name}:{prio}" if name != "other" else name
 
 
 def _rss_range(pts: list[tuple[float, float]]) -> str:

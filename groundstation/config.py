@@ -25,6 +25,7 @@ from pydantic import BeforeValidator, Field, model_validator
 
 from mambo import paper
 from mambo.errors import ConfigError
+from mambo.rt import RealtimeConfig
 from mambo.settings import (
     Expect,
     Hertz,
@@ -258,8 +259,8 @@ class StationConfig(Settings):
     ``[drones.<id>]``."""
 
     toml_prefix = "station"
-    toml_tables = ("health", "drones")
-    hidden_keys = ("health", "drones")
+    toml_tables = ("health", "drones", "realtime")
+    hidden_keys = ("health", "drones", "realtime")
 
     listen: Endpoints = DEFAULT_LISTEN
     connect: Endpoints = ()
@@ -310,6 +311,8 @@ class StationConfig(Settings):
     """On SIGINT/SIGTERM, keep ticking this long (s) for flying drones to land (the systemd
     unit allows 10 s)."""
     health: HealthConfig = Field(default_factory=HealthConfig)
+    realtime: RealtimeConfig = Field(default_factory=RealtimeConfig)
+    """``[realtime]``: real-time scheduling of ``groundstation run`` (:mod:`mambo.rt`)."""
     drones: Annotated[
         dict[DroneId, DroneConfig],
         BeforeValidator(_drone_sections),
@@ -342,8 +345,8 @@ class StationConfig(Settings):
         if not isinstance(data, Mapping):
             raise ConfigError("<root>", f"{show(data)} is {kind_of(data)}: expected a table")
         for k in data:
-            if k not in ("station", "health", "drones"):
-                raise unknown_key(str(k), str(k), ("station", "health", "drones"))
+            if k not in ("station", "health", "drones", "realtime"):
+                raise unknown_key(str(k), str(k), ("station", "health", "drones", "realtime"))
         st = data.get("station", {})
         if not isinstance(st, Mapping):
             raise ConfigError("station", f"{show(st)} is {kind_of(st)}: expected a table")
@@ -358,6 +361,8 @@ class StationConfig(Settings):
                 kw[rel] = str(base / sd)
         if "health" in data:
             kw["health"] = data["health"]
+        if "realtime" in data:
+            kw["realtime"] = data["realtime"]
         if "drones" in data:
             kw["drones"] = _relative_key_files(data["drones"], base)
         return cls.from_mapping(kw)

@@ -9,9 +9,13 @@ else starts) sets, as configured in the ``[realtime]`` section (:class:`Realtime
   executor) start as ``SCHED_OTHER``; with ``threads = "inherit"`` they get the same policy
   and priority (Linux: a new thread inherits its creator's policy);
 - the CPU affinity (``os.sched_setaffinity``; inherited by every thread created later);
-- memory locking (``mlockall(MCL_CURRENT | MCL_FUTURE)`` through ctypes): no page fault to
-  disk on the loop; refused up front when the RLIMIT_MEMLOCK is finite and the process lacks
-  CAP_IPC_LOCK (``MCL_FUTURE`` would otherwise make later allocations fail);
+- memory locking (``mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT)`` through ctypes): no
+  page of the process is ever paged out, so no fault to disk on the loop. ``MCL_ONFAULT``
+  (Linux >= 4.4; without it on older kernels) locks each page when first touched instead of
+  populating every mapping at once: the station's RSS stays 167 MB instead of 506 MB (the
+  reserved thread stacks and malloc arenas of the zenoh runtime; measured, docs/benchmarks.md).
+  Refused up front when RLIMIT_MEMLOCK is finite and the process lacks CAP_IPC_LOCK
+  (``MCL_FUTURE`` would otherwise make later allocations fail);
 - ``gc.freeze()``: the objects of start-up move to the permanent generation, so that the
   full collections on the loop do not walk them.
 
@@ -47,6 +51,7 @@ log = logging.getLogger("mambo.rt")
 
 MCL_CURRENT = 1
 MCL_FUTURE = 2
+MCL_ONFAULT = 4
 CAP_IPC_LOCK = 14
 CAP_SYS_NICE = 23
 
@@ -99,8 +104,8 @@ class RealtimeConfig(Settings):
     cpus: Cpus = ()
     """CPU affinity of the process (every thread created later inherits it); empty: leave it."""
     lock_memory: bool = True
-    """``mlockall(MCL_CURRENT | MCL_FUTURE)``: needs CAP_IPC_LOCK or an unlimited
-    RLIMIT_MEMLOCK (systemd ``LimitMEMLOCK=infinity``)."""
+    """``mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT)``: no page is ever swapped out;
+    needs CAP_IPC_LOCK or an unlimited RLIMIT_MEMLOCK (systemd ``LimitMEMLOCK=infinity``)."""
     gc_freeze: bool = True
     """``gc.freeze()`` after start-up: full collections skip the start-up objects."""
 
@@ -261,7 +266,9 @@ def apply(cfg: RealtimeConfig, host: Host | None = None, *, logger: logging.Logg
             refused.append(("lock_memory", f"RLIMIT_MEMLOCK {_limit(soft)} B and no CAP_IPC_LOCK "
                             "(set LimitMEMLOCK=infinity in the systemd unit)"))
         else:
-            rc = h.mlockall(MCL_CURRENT | MCL_FUTURE)
+            rc = h.mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT)
+            if rc == errno.EINVAL:  # a kernel before 4.4: no MCL_ONFAULT
+                rc = h.mlockall(MCL_CURRENT | MCL_FUTURE)
             if rc == 0:
                 locked = True
             else:
@@ -289,4 +296,13 @@ def describe_thread(tid: int = 0) -> str:
     pol = os.sched_getscheduler(tid) & ~os.SCHED_RESET_ON_FORK
     name = {os.SCHED_FIFO: "fifo", os.SCHED_RR: "rr"}.get(pol, "other")
     return f"{name}:{os.sched_getparam(tid).sched_priority}" if name != "other" else name
+
+
+
+def start(cfg: RealtimeConfig, force: bool = False, host: Host | None = None) -> RealtimeResult:
+    """The one call of ``groundstation run`` / ``drone-emulator run`` at start-up, before
+    the zenoh session opens: ``force`` (the ``--realtime`` flag) turns ``cfg`` on."""
+    if force and not cfg.enabled:
+        cfg = cfg.replace(enabled=True)
+    return apply(cfg, host)
 

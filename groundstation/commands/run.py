@@ -52,6 +52,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     add_zenoh_session(parser)
     parser.add_argument("--json-logs", action="store_true",
                         help="structured logs as JSON lines (default: key=value text)")
+    parser.add_argument("--realtime", action="store_true",
+                        help="real-time scheduling at start-up as in the config's [realtime] section "
+                        "(SCHED_FIFO, memory locked; mambo.rt); what the host refuses is logged in one "
+                        "line and the station runs on (default: the config's realtime.enabled, off)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -65,5 +69,7 @@ def run(args: argparse.Namespace) -> int:
         cfg = cfg.replace(foxglove_port=args.foxglove)
 
     from groundstation.daemon import run_daemon
+    from mambo.rt import start as start_realtime
 
+    start_realtime(cfg.realtime, args.realtime)  # before the zenoh session: its threads inherit
     return run_daemon(cfg)
