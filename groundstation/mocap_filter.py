@@ -19,6 +19,11 @@ the filter re-locks on them: the object really is there (e.g. the tracker swappe
 after a marker occlusion) or the mocap time base was reset (a restarted server, or a bogus
 far-future frame that had been accepted as the very first one).
 
+Bridge (:meth:`MocapFilter.bridged`): the position the outer loop controls on is the newest
+good frame carried on at its measured velocity for the part of its age beyond
+``bridge_after`` (25 ms), up to ``stale_hold``: a marker dropout while the drone moves
+neither freezes that position nor makes it jump when the frames return.
+
 Staleness tiers by age ``a`` of the newest good frame (arrival time)::
 
     none    no good frame yet                 -> never take off
@@ -36,6 +41,14 @@ from enum import StrEnum
 from typing import NamedTuple, Protocol
 
 from protocol.messages import MOCAP_POS_MAX
+
+BRIDGE_AFTER = 0.025
+"""Default age (s) of the newest good frame beyond which the outer loop's position is
+extrapolated (:meth:`MocapFilter.bridged`): three 120 Hz frames; a frame normally reaches
+the station 5-13 ms after capture."""
+VELOCITY_BASE = 0.03
+"""Time base (s) of the velocity used to bridge a gap (a longer base averages the mocap
+noise: 0.3 mm noise over 30 ms -> ~1.5 cm/s)."""
 
 
 class MocapTier(StrEnum):
@@ -89,6 +102,7 @@ class MocapFilter:
         "fresh_max", "stale_hold", "stale_land", "gate_speed", "gate_margin", "relock_frames",
         "rate_window", "last", "accepted", "rejected", "rejected_jump", "rejected_invalid",
         "rejected_old", "rejected_future", "relocks", "time_tolerance", "_cand", "_arrivals",
+        "bridge_after", "_recent",
     )
 
     def __init__(
@@ -102,6 +116,7 @@ class MocapFilter:
         relock_frames: int = 15,
         rate_window: float = 1.0,
         time_tolerance: float = 0.1,
+        bridge_after: float = BRIDGE_AFTER,
     ) -> None:
         self.fresh_max = fresh_max
         self.stale_hold = stale_hold
@@ -123,6 +138,10 @@ class MocapFilter:
         self.relocks = 0
         self._cand: list[tuple[Good, str]] = []
         self._arrivals: deque[float] = deque()
+        self.bridge_after = bridge_after
+        """Age (s) of the newest good frame beyond which :meth:`bridged` extrapolates it."""
+        self._recent: deque[Good] = deque()
+        """Good frames of the last VELOCITY_BASE + a little (for :meth:`velocity`)."""
 
     @classmethod
     def from_config(cls, d: GateConfig) -> MocapFilter:
@@ -198,13 +217,50 @@ class MocapFilter:
             self.rejected_jump += n
 
     def _accept(self, g: Good) -> bool:
+        if self.last is not None and g.t_frame < self.last.t_frame:
+            self._recent.clear()  # a re-lock onto an older time base: no velocity across it
         self.last = g
+        rec = self._recent
+        rec.append(g)
+        while len(rec) > 2 and rec[1].t_frame <= g.t_frame - VELOCITY_BASE:
+            rec.popleft()
         self.accepted += 1
         arr = self._arrivals
         arr.append(g.t_arrival)
         while arr and arr[0] < g.t_arrival - self.rate_window:
             arr.popleft()
         return True
+
+    def velocity(self) -> tuple[float, float]:
+        """Horizontal velocity (m/s) of the newest good frame: the difference to the newest
+        good frame at least :data:`VELOCITY_BASE` older (0 without one), bounded by the
+        gate speed."""
+        rec, last = self._recent, self.last
+        if last is None or len(rec) < 2 or rec[0].t_frame > last.t_frame - VELOCITY_BASE:
+            return 0.0, 0.0
+        a = rec[0]
+        dt = last.t_frame - a.t_frame
+        vx, vy = (last.x - a.x) / dt, (last.y - a.y) / dt
+        sp = math.hypot(vx, vy)
+        if sp > self.gate_speed:
+            vx, vy = vx * self.gate_speed / sp, vy * self.gate_speed / sp
+        return vx, vy
+
+    def bridged(self, now: float) -> tuple[float, float]:
+        """Horizontal position (m) to control on at ``now``: the newest good frame, carried
+        on at its velocity (:meth:`velocity`) for the part of its age beyond
+        ``bridge_after`` (at most up to ``stale_hold``). A marker dropout while the drone
+        moves then neither freezes the position the outer loop sees nor makes it jump when
+        the frames return (the jump would reach the controller's derivative term through
+        the predictor's filter: a saturated, wrong-sign transient)."""
+        g = self.last
+        if g is None:
+            return math.nan, math.nan
+        extra = min(now - g.t_arrival, self.stale_hold) - self.bridge_after
+        if extra <= 0.0:
+            return g.x, g.y
+        vx, vy = self.velocity()
+        return g.x + vx * extra, g.y + vy * extra
 
     def age(self, now: float) -> float:
         """Age (s) of the newest good frame; inf when none."""

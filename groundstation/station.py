@@ -18,7 +18,8 @@ Station modes (``mode``)::
     estop     ESTOP commands for estop_repeat s, then idle
 
 Mocap staleness (tier of :class:`MocapFilter`) while flying: ``fresh``/``hold`` -> outer loop
-on the last good position; ``level`` -> ARM|HOLD with phi_r = theta_r = 0 (level hover,
+on the last good position, carried on at its velocity over a dropout
+(:meth:`MocapFilter.bridged`); ``level`` -> ARM|HOLD with phi_r = theta_r = 0 (level hover,
 integrators frozen); ``land`` -> landing (reason recorded in ``events``).
 
 Every mode transition is one row of :data:`TRANSITIONS` (``(mode, input) -> mode``, in the
@@ -618,7 +619,8 @@ class DroneStation:
                 if self._resync:  # the first fresh frame after a gap of ours
                     self._resync = False
                     self.loop.resync(g.x, g.y)
-                out = self.loop.step(g.x, g.y, xr, yr, commit=False)
+                bx, by = f.bridged(now)  # carried over a marker dropout, not frozen
+                out = self.loop.step(bx, by, xr, yr, commit=False)
                 if det is not None and det.wm > 0.0:
                     wm = det.watermark()
                     tm = self.config.tilt_max
