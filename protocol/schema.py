@@ -17,8 +17,9 @@ from dataclasses import dataclass
 
 MAX_STR = 256
 """Longest string (characters) in any message field or mapping value."""
-MAX_MAP = 64
-"""Most entries of a mapping field."""
+MAX_MAP = 96
+"""Most entries of a mapping field (the station's ``status`` reply with a drone connected
+has ~68: its own, the loop's, the transport's refusal counters, the drone's link and epoch)."""
 MAX_KEY = 64
 """Longest mapping key (characters)."""
 MAX_LIST = 64
