@@ -46,13 +46,27 @@ import numpy as np
 import numpy.typing as npt
 
 from drone_emulator.config import EmulatorConfig
-from drone_emulator.drone import TICK, Drone, _designs
-from drone_emulator.estimator import IB, IPHI, IPSD, ITD, ITH, IXD, IXDD, IYD, IYDD, IZ, IZD, IZDD, IPD
+from drone_emulator.drone import Drone, _designs
+from drone_emulator.estimator import (
+    IB,
+    IPD,
+    IPHI,
+    IPSD,
+    ITD,
+    ITH,
+    IXD,
+    IXDD,
+    IYD,
+    IYDD,
+    IZ,
+    IZD,
+    IZDD,
+)
 from drone_emulator.inner_loop import InnerLoop
 from drone_emulator.plant import Plant
 from drone_emulator.sensors import Sensors
 from mambo.errors import ConfigError
-from mambo.vehicle.rotors import SPIN, SX, SY, forces, mix
+from mambo.vehicle.rotors import forces, mix
 from protocol.vocab import DroneMode
 
 Arr = npt.NDArray[np.float64]
@@ -62,6 +76,9 @@ _PER_DRONE_PLANT = ("x0", "y0", "z0", "psi0", "x_range", "y_range")
 _GROUND = (DroneMode.IDLE, DroneMode.LANDED, DroneMode.CRASHED)
 _VARIANTS = ("full", "takeoff", "ground")
 _ZERO4 = (0.0, 0.0, 0.0, 0.0)
+_MODE_CODE = {DroneMode.IDLE: 0, DroneMode.LANDED: 1, DroneMode.CRASHED: 2,
+              DroneMode.TAKEOFF: 3, DroneMode.FLIGHT: 4, DroneMode.LANDING: 5}
+"""Flight modes as small ints (<= 2: on the ground, as ``drone._ON_GROUND``)."""
 
 
 def _shared_part(cfg: EmulatorConfig) -> dict[str, Any]:
@@ -95,10 +112,17 @@ class _DelayN:
 
 
 # -- batched kernels (each mirrors a scalar function, same operation order) -----------------
-def _derivatives(S: Arr, a: Arr, fxm: Arr, fym: Arr, fzm: Arr, tx: Arr, ty: Arr, tz: Arr,
-                 g: float, Ix: float, Iy: float, Iz: float) -> Arr:
-    """:func:`mambo.vehicle.dynamics.derivatives` on (12, N) with ``a = U_coll/m`` and
-    ``f_ext/m`` precomputed (they are held over the call)."""
+_P1 = np.array([1, 2, 0])
+_P2 = np.array([2, 0, 1])
+
+
+def _derivatives(S: Arr, a: Arr, F: Arr, TAU: Arr, g0: Arr, icross: Arr, inert: Arr) -> Arr:
+    """:func:`mambo.vehicle.dynamics.derivatives` on (12, N) states, the same operations in
+    the same order, grouped into (3, N) blocks where the scalar formulas are alike.
+
+    ``a = U_coll / m`` (N,), ``F = f_ext / m`` (3, N) and the body torques ``TAU`` (3, N)
+    are held over the call; ``g0 = [0, 0, -g]``, ``icross = [I_z - I_y, I_x - I_z,
+    I_y - I_x]``, ``inert = [I_x, I_y, I_z]`` are (3, 1) columns."""
     ang = S[3:6]
     sn = np.sin(ang)
     cs = np.cos(ang)
@@ -110,24 +134,31 @@ def _derivatives(S: Arr, a: Arr, fxm: Arr, fym: Arr, fzm: Arr, tx: Arr, ty: Arr,
     cfst = cf * st
     cfct = cf * ct
     sfct = sf * ct
-    K[6] = (cfst * cp + sf * sp) * a + fxm
-    K[7] = (cfst * sp - sf * cp) * a + fym
-    K[8] = -g + cfct * a + fzm
-    wx = phid - st * psid
-    wy = cf * thetad + sfct * psid
+    # translation: R e_z U_coll/m - g e_z + f_ext/m
+    col = np.empty_like(F)
+    np.add(cfst * cp, sf * sp, out=col[0])
+    np.subtract(cfst * sp, sf * cp, out=col[1])
+    np.multiply(cfct, a, out=col[2])
+    col[0:2] *= a
+    np.add(col + g0, F, out=K[6:9])
+    # body rates nu = W eta_dot and Euler's equations
+    w = np.empty_like(F)
+    np.subtract(phid, st * psid, out=w[0])
+    np.add(cf * thetad, sfct * psid, out=w[1])
     msf = -sf
-    wz = msf * thetad + cfct * psid
-    wxd = (tx - (Iz - Iy) * wy * wz) / Ix
-    wyd = (ty - (Ix - Iz) * wz * wx) / Iy
-    wzd = (tz - (Iy - Ix) * wx * wy) / Iz
-    c0 = -ct * thetad * psid
-    c1 = msf * phid * thetad + (cfct * phid - sf * st * thetad) * psid
-    c2 = -cf * phid * thetad + (-sfct * phid - cfst * thetad) * psid
-    r0, r1, r2 = wxd - c0, wyd - c1, wzd - c2
+    np.add(msf * thetad, cfct * psid, out=w[2])
+    wd = (TAU - icross * w[_P1] * w[_P2]) / inert
+    # W_dot eta_dot
+    c = np.empty_like(F)
+    np.multiply(-ct * thetad, psid, out=c[0])
+    np.add(msf * phid * thetad, (cfct * phid - sf * st * thetad) * psid, out=c[1])
+    np.add(-cf * phid * thetad, (-sfct * phid - cfst * thetad) * psid, out=c[2])
+    r = wd - c
+    r0, r1, r2 = r[0], r[1], r[2]
     tt = st / ct
-    K[9] = r0 + sf * tt * r1 + cf * tt * r2
-    K[10] = cf * r1 - sf * r2
-    K[11] = (sf * r1 + cf * r2) / ct
+    np.add(r0 + sf * tt * r1, cf * tt * r2, out=K[9])
+    np.subtract(cf * r1, sf * r2, out=K[10])
+    np.divide(sf * r1 + cf * r2, ct, out=K[11])
     return K
 
 
@@ -182,6 +213,7 @@ class Fleet:
         self.drones = [Drone(c, r, clock_offset=o, clock_drift=dr, key=k)
                        for c, r, o, dr, k in zip(configs, rngs, offs, drifts, ks, strict=True)]
         self.t = 0.0
+        self._modes = [d.modes for d in self.drones]
         self._init_plant(configs)
         self._init_sensors()
         self._init_estimator()
@@ -291,19 +323,23 @@ class Fleet:
     def tick(self, now: float) -> None:
         """Advance every drone to true time ``now`` (called every T_s^i)."""
         drones = self.drones
-        mon = np.array([d.modes.motors_on for d in drones], dtype=bool)
+        ms = self._modes
+        n = self.n
+        mon = np.fromiter([m.motors_on for m in ms], bool, n)
+        code = np.fromiter([_MODE_CODE[m.mode] for m in ms], np.int8, n)
+        tnone = np.fromiter([m.t_takeoff is None for m in ms], bool, n)
         self._advance(now, np.where(mon, self.thrust_cmd, 0.0))
-        newly = np.flatnonzero(self.crashed)
-        for i in newly.tolist():  # Drone.tick's crash check, before the batched sensors
-            d = drones[i]
-            if d.modes.mode != DroneMode.CRASHED:
-                d.modes.crash(now, d.plant._plant.crash_reason)  # type: ignore[attr-defined]
-        flags = [(m.mode, m.motors_on, m.t_takeoff) for m in (d.modes for d in drones)]
-        mon = np.array([f[1] for f in flags], dtype=bool)
-        ground = np.array([f[0] in _GROUND or not f[1] for f in flags], dtype=bool)
-        calib = np.array([f[0] == DroneMode.IDLE and f[2] is None and not f[1] for f in flags],
-                         dtype=bool)
-        taking_off = np.array([f[0] == DroneMode.TAKEOFF for f in flags], dtype=bool)
+        crashed = self.crashed
+        if np.count_nonzero(crashed):
+            for i in np.flatnonzero(crashed).tolist():  # Drone.tick's crash check, before
+                m = ms[i]                               # the batched sensors
+                if m.mode != DroneMode.CRASHED:
+                    m.crash(now, drones[i].plant._plant.crash_reason)  # type: ignore[attr-defined]
+            mon &= ~crashed  # FlightModes.crash stops the motors
+            code[crashed] = _MODE_CODE[DroneMode.CRASHED]
+        ground = (code <= 2) | ~mon
+        calib = (code == 0) & tnone & ~mon
+        taking_off = code == _MODE_CODE[DroneMode.TAKEOFF]
         self._sample(now, mon)
         self._estimate(ground, calib, taking_off)
         self._est_rows = self.E.T.tolist()
@@ -404,47 +440,60 @@ class Fleet:
         else:
             fx, fy, fz = self._drag(S)
         im = p.m
-        fxm, fym, fzm = fx / im, fy / im, fz / im
-        g, Ix, Iy, Iz = p.g, p.I_x, p.I_y, p.I_z
+        F = np.array([fx / im, fy / im, fz / im])
+        g0 = np.array([[0.0], [0.0], [-p.g]])
+        icross = np.array([[p.I_z - p.I_y], [p.I_x - p.I_z], [p.I_y - p.I_x]])
+        inert = np.array([[p.I_x], [p.I_y], [p.I_z]])
         xr, yr, zmax, tilt, vcr = self.xr, self.yr, cfgp.z_max, cfgp.crash_tilt, cfgp.crash_speed
-        ucur = uc
+        UC = np.array(uc)
+        UK = np.array(uk)
+        ucur = UC
+        # fast path: every drone flying (no resting drone, no crash yet this tick)
+        simple = not np.count_nonzero(landed) and bool(act.all())
         for _ in range(nsub):
             if lag:
-                ucur = (uc[0] + (uk[0] - uc[0]) * mf, uc[1] + (uk[1] - uc[1]) * mf,
-                        uc[2] + (uk[2] - uc[2]) * mf, uc[3] + (uk[3] - uc[3]) * mf)
-                uk = (uc[0] + (uk[0] - uc[0]) * e, uc[1] + (uk[1] - uc[1]) * e,
-                      uc[2] + (uk[2] - uc[2]) * e, uc[3] + (uk[3] - uc[3]) * e)
+                D = UK - UC
+                ucur = UC + D * mf
+                UK = UC + D * e
             t += h
-            resting = landed & act
-            if resting.any():
-                lift = resting & (ucur[0] > mg)
-                if lift.any():
-                    landed &= ~lift
-                    resting &= ~lift
-                    dfx, dfy, dfz = self._drag(S)
-                    fxm = np.where(lift, dfx / im, fxm)
-                    fym = np.where(lift, dfy / im, fym)
-                    fzm = np.where(lift, dfz / im, fzm)
-                if resting.any():
-                    S[2] = np.where(resting, 0.0, S[2])
-                    S[3:5] = np.where(resting, 0.0, S[3:5])
-                    S[6:12] = np.where(resting, 0.0, S[6:12])
+            if simple:
+                integ = act
+            else:
+                resting = landed & act
+                if np.count_nonzero(resting):
+                    lift = resting & (ucur[0] > mg)
+                    if np.count_nonzero(lift):
+                        landed &= ~lift
+                        resting &= ~lift
+                        dfx, dfy, dfz = self._drag(S)
+                        F = np.where(lift, np.array([dfx / im, dfy / im, dfz / im]), F)
+                    if np.count_nonzero(resting):
+                        S[2] = np.where(resting, 0.0, S[2])
+                        S[3:5] = np.where(resting, 0.0, S[3:5])
+                        S[6:12] = np.where(resting, 0.0, S[6:12])
+                integ = act & ~resting
             a = ucur[0] / im
-            tx, ty, tz = ucur[1], ucur[2], ucur[3]
-            k1 = _derivatives(S, a, fxm, fym, fzm, tx, ty, tz, g, Ix, Iy, Iz)
+            TAU = ucur[1:4]
+            k1 = _derivatives(S, a, F, TAU, g0, icross, inert)
             hh = 0.5 * h
-            k2 = _derivatives(S + hh * k1, a, fxm, fym, fzm, tx, ty, tz, g, Ix, Iy, Iz)
-            k3 = _derivatives(S + hh * k2, a, fxm, fym, fzm, tx, ty, tz, g, Ix, Iy, Iz)
-            k4 = _derivatives(S + h * k3, a, fxm, fym, fzm, tx, ty, tz, g, Ix, Iy, Iz)
+            k2 = _derivatives(S + hh * k1, a, F, TAU, g0, icross, inert)
+            k3 = _derivatives(S + hh * k2, a, F, TAU, g0, icross, inert)
+            k4 = _derivatives(S + h * k3, a, F, TAU, g0, icross, inert)
             h6 = h / 6.0
             Sn = S + h6 * (k1 + 2.0 * (k2 + k3) + k4)
-            integ = act & ~resting
-            below = integ & (Sn[2] < 0.0)
-            tilted = integ & ~below & ((np.abs(Sn[3]) > tilt) | (np.abs(Sn[4]) > tilt))
-            out = integ & ~below & ~tilted & ~((xr[0] <= Sn[0]) & (Sn[0] <= xr[1]) & (yr[0] <= Sn[1])
-                                                & (Sn[1] <= yr[1]) & (Sn[2] <= zmax))
-            S = np.where(integ, Sn, S)
-            if below.any() or tilted.any() or out.any():
+            x_, y_, z_ = Sn[0], Sn[1], Sn[2]
+            ev = (z_ < 0.0) | (np.abs(Sn[3]) > tilt) | (np.abs(Sn[4]) > tilt) | ~(
+                (xr[0] <= x_) & (x_ <= xr[1]) & (yr[0] <= y_) & (y_ <= yr[1]) & (z_ <= zmax))
+            if simple:
+                S = Sn
+            else:
+                ev &= integ
+                S = np.where(integ, Sn, S)
+            if np.count_nonzero(ev):
+                simple = False
+                below = ev & (z_ < 0.0)
+                tilted = ev & ~below & ((np.abs(Sn[3]) > tilt) | (np.abs(Sn[4]) > tilt))
+                out = ev & ~below & ~tilted
                 for i in np.flatnonzero(below).tolist():
                     v_imp = -float(S[8, i])
                     self.impact[i] = v_imp
@@ -478,7 +527,7 @@ class Fleet:
                 self._crash(i, now, "numerical divergence (non-finite state)", S)
             fin = fin & ~bad
         self.S = S
-        self.u = np.where(fin, np.array(ucur), self.u)
+        self.u = np.where(fin, ucur, self.u)
         if lag:
             en = e ** nsub
             T0 = self.thrust
@@ -734,12 +783,12 @@ class Fleet:
 
     def _sync_plant(self, i: int, pl: Plant) -> None:
         pl.t = self.t
-        pl.state = tuple(self.S[:, i].tolist())  # type: ignore[assignment]
-        pl.thrust = tuple(self.thrust[:, i].tolist())  # type: ignore[assignment]
-        pl.u = tuple(self.u[:, i].tolist())  # type: ignore[assignment]
+        pl.state = tuple(self.S[:, i].tolist())
+        pl.thrust = tuple(self.thrust[:, i].tolist())
+        pl.u = tuple(self.u[:, i].tolist())
         pl.landed = bool(self.landed[i])
-        pl.gust = tuple(self.gust[:, i].tolist())  # type: ignore[assignment]
-        pl.specific_force = tuple(self.sforce[:, i].tolist())  # type: ignore[assignment]
+        pl.gust = tuple(self.gust[:, i].tolist())
+        pl.specific_force = tuple(self.sforce[:, i].tolist())
 
     def _sync_estimator(self, i: int, es: Any) -> None:
         es.s = tuple(self._est_rows[i])

@@ -1,0 +1,115 @@
+"""The batched fleet (drone_emulator.fleet) against the single-drone path (issue 14.1).
+
+Each member of a fleet, given the same seed and the same inputs as a lone ``Drone``, must
+follow the same trajectory (true state and onboard estimate, every tick, to 1e-9) through
+idle calibration, take-off, hover on authenticated commands, command loss (watchdog level,
+then failsafe landing) and touchdown, with gusts drawn from the plant generators; one
+member is emergency-stopped at altitude and crashes on impact while the others fly on.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from drone_emulator.config import EmulatorConfig
+from drone_emulator.drone import TICK, Drone
+from drone_emulator.fleet import Fleet
+from mambo.errors import ConfigError
+from protocol.auth import CommandCodec
+from protocol.messages import Command
+from protocol.vocab import DroneMode
+
+N = 3
+HOME = [(0.0, 0.0), (1.0, -0.5), (-0.8, 0.7)]
+TOL = 1e-9
+
+
+def _cfg(i: int, **extra: object) -> EmulatorConfig:
+    d: dict[str, object] = {
+        "drone": {"id": f"f{i}", "key": f"{i:02x}" * 32},
+        "plant": {"x0": HOME[i][0], "y0": HOME[i][1]},
+        "wind": {"mean": [0.1, -0.05, 0.0], "gust_sigma": [0.15, 0.15, 0.05]},
+    }
+    d.update(extra)
+    return EmulatorConfig.from_dict(d)
+
+
+def _max_abs(a: tuple[float, ...], b: tuple[float, ...]) -> float:
+    return max(abs(x - y) for x, y in zip(a, b, strict=True))
+
+
+def test_fleet_members_follow_the_single_drone_path() -> None:
+    cfgs = [_cfg(i) for i in range(N)]
+    seeds = [11, 12, 13]
+    singles = [Drone(c, np.random.default_rng(s)) for c, s in zip(cfgs, seeds, strict=True)]
+    fleet = Fleet(cfgs, [np.random.default_rng(s) for s in seeds])
+    members = fleet.drones
+    codecs = [CommandCodec(c.drone.id, bytes.fromhex(c.drone.key)) for c in cfgs]
+    t_takeoff, t_estop, t_cut, t_end = 1.0, 4.5, 6.0, 13.0
+    worst_state = worst_est = 0.0
+    seen: set[DroneMode] = set()
+    seq = 0
+    n_ticks = int(round(t_end / TICK))
+    for k in range(1, n_ticks + 1):
+        t = k * TICK
+        if k == int(round(t_takeoff / TICK)):
+            for a, b in zip(singles, members, strict=True):
+                for d in (a, b):
+                    assert d.operator(t, "arm").ok
+                    assert d.operator(t, "takeoff").ok
+        if k == int(round(t_estop / TICK)):  # drone 2: motors off at altitude -> hard impact
+            assert singles[2].operator(t, "estop").ok and members[2].operator(t, "estop").ok
+        for d in singles:
+            d.tick(t)
+        fleet.tick(t)
+        if k % 6 == 0 and t < t_cut:  # a weak position hold on the true state, 30 ms
+            seq += 1
+            for i in range(N):
+                s = singles[i].true_state
+                th = max(-0.3, min(0.3, -(0.1 * (s[0] - HOME[i][0]) + 0.15 * s[6])))
+                ph = max(-0.3, min(0.3, 0.1 * (s[1] - HOME[i][1]) + 0.15 * s[7]))
+                data = codecs[i].encode(Command(seq, t, ph, th))
+                assert singles[i].receive_command(t, data) == members[i].receive_command(t, data)
+        for i in range(N):
+            a, b = singles[i], members[i]
+            ds = _max_abs(a.true_state, b.true_state)
+            de = _max_abs(a.estimate, b.estimate)
+            assert ds <= TOL and de <= TOL, (
+                f"drone {i} diverged at t={t:.3f} s: state {ds:.3g}, estimate {de:.3g}")
+            assert a.mode == b.mode and a.failsafe == b.failsafe, (i, t, a.mode, b.mode)
+            worst_state, worst_est = max(worst_state, ds), max(worst_est, de)
+            seen.add(a.mode)
+    # the scenario went where it should
+    assert {DroneMode.TAKEOFF, DroneMode.FLIGHT, DroneMode.LANDING, DroneMode.LANDED} <= seen
+    assert [d.mode for d in members] == [DroneMode.LANDED, DroneMode.LANDED, DroneMode.CRASHED]
+    assert members[2].crash_time == singles[2].crash_time
+    assert members[2].plant.crash_reason == singles[2].plant.crash_reason
+    assert "hard impact" in members[2].plant.crash_reason
+    # the views: telemetry and the synced objects agree with the single drone
+    ta, tb = singles[0].telemetry(t_end), members[0].telemetry(t_end)
+    assert (ta.mode, ta.z_r) == (tb.mode, tb.z_r)
+    assert math.isclose(ta.x, tb.x, abs_tol=TOL) and math.isclose(ta.z_est, tb.z_est, abs_tol=TOL)
+    for key in ("b_est", "temperature", "baro", "u_coll", "saturated", "spikes_rejected"):
+        va, vb = ta.extra[key], tb.extra[key]
+        assert isinstance(va, (int, float)) and isinstance(vb, (int, float)), key
+        assert math.isclose(va, vb, rel_tol=0.0, abs_tol=TOL), (key, va, vb)
+    assert ta.link == tb.link
+    assert members[1].estimator.spikes_rejected == singles[1].estimator.spikes_rejected
+    assert members[1].sensors.T == pytest.approx(singles[1].sensors.T, abs=TOL)
+    print(f"\nfleet vs single drones over {t_end:.0f} s: worst |state| diff {worst_state:.2e}, "
+          f"worst |estimate| diff {worst_est:.2e}")
+
+
+def test_fleet_refuses_members_that_differ_beyond_id_and_pose() -> None:
+    a = _cfg(0)
+    b = _cfg(1, vehicle={"m": 0.07})
+    with pytest.raises(ConfigError) as e:
+        Fleet([a, b], [np.random.default_rng(1), np.random.default_rng(2)])
+    assert "vehicle" in str(e.value) and "drone 1" in str(e.value)
+    with pytest.raises(ConfigError, match="distinct"):
+        Fleet([a, _cfg(0)], [np.random.default_rng(1), np.random.default_rng(2)])
+    with pytest.raises(ConfigError, match="generators"):
+        Fleet([a], [])
