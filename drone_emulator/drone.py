@@ -82,7 +82,7 @@ class Drone:
     """
 
     def __init__(self, config: EmulatorConfig, rng: np.random.Generator, *, clock_offset: float = 0.0,
-                 clock_drift: float = 0.0, key: bytes | None = None) -> None:
+                 clock_drift: float = 0.0, key: bytes | None = None, boot: int = 0) -> None:
         self.config = config
         self.id = config.drone.id
         r_plant, r_sens, r_link, r_key = rng.spawn(4)
@@ -111,7 +111,9 @@ class Drone:
         """The velocity hold commands phi_r/theta_r this tick."""
         self._trim = (0.0, 0.0)
         lc = config.link
-        self.codec = CommandCodec(self.id, key, 0, lc.replay_window)
+        self.codec = CommandCodec(self.id, key, 0, lc.replay_window, boot=boot)
+        """Commands: MAC over the boot id ``boot`` (the shell draws it at random per start;
+        0 in the lab), the station epoch followed in ``codec.epoch`` (lower ones fenced)."""
         self.jitter = JitterBuffer(lc.tau, lc.period, lc.grace, d_min=lc.d_min)
         self.link = LinkModel(LinkConfig.profile(lc.profile), r_link) if lc.profile else None
         self.thrust_cmd: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
@@ -347,4 +349,5 @@ class Drone:
             t=self.drone_time(now), mode=m.mode, x=s[0], y=s[1], z=s[2], phi=s[3], theta=s[4],
             psi=s[5], z_est=e.s[0], phi_est=e.s[1], theta_est=e.s[2], psi_est=e.psi,
             phi_r=self.phi_r, theta_r=self.theta_r, z_r=m.z_r, link=link, extra=extra,
+            boot=self.codec.boot, epoch=self.codec.epoch,
         )

@@ -36,6 +36,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import secrets
 import signal
 import time
 from collections import deque
@@ -157,7 +158,9 @@ class EmulatorRuntime:
         r_drone, r_mocap = root.spawn(2)
         rc = config.runtime
         self.drone = Drone(config, r_drone, clock_offset=rc.clock_offset,
-                           clock_drift=rc.clock_drift, key=key)
+                           clock_drift=rc.clock_drift, key=key,
+                           boot=secrets.randbits(32))  # OS entropy, not the seed: unguessable
+        """Commands recorded before this start fail the MAC (it covers the boot id)."""
         self.mocap = MocapEmulator(config, r_mocap)
         self.ks = KeySpace(config.drone.id)
         self.op_codec = OperatorCodec(config.drone.id, key, target="drone")

@@ -52,6 +52,7 @@ from groundstation.events import (
     MocapTierChanged,
     ModeChanged,
     OperatorHandled,
+    SteppedDown,
     event_fields,
     event_name,
 )
@@ -61,7 +62,7 @@ from groundstation.pacing import Pacer
 from groundstation.scenarios import ScenarioError, ScenarioLibrary
 from groundstation.transport import Query, StationTransport, ZenohStationTransport, forwarded_key
 from mambo.clock import Clock, WallClock
-from protocol.auth import initial_seq
+from protocol.auth import initial_seq, station_epoch
 from protocol.messages import MocapFrame, OperatorReply, OperatorRequest
 from protocol.vocab import Op
 from protocol.wire import encode_message
@@ -152,6 +153,8 @@ def level_of(ev: Event) -> int:
         return logging.WARNING if ev.new in (MocapTier.LEVEL, MocapTier.LAND) else logging.INFO
     if isinstance(ev, OperatorHandled):
         return logging.INFO if ev.ok else logging.WARNING
+    if isinstance(ev, SteppedDown):
+        return logging.WARNING
     return logging.INFO
 
 
@@ -171,6 +174,12 @@ class Daemon:
         Outer LQR design shared by the nodes (default: designed for ``cfg.period``).
     handle_signals : bool
         Install SIGINT/SIGTERM handlers (wall-time daemon).
+    epoch : int, optional
+        This station's epoch, the fencing token in every command (uint32; default: the whole
+        seconds of ``wall_time()`` at start, :func:`protocol.auth.station_epoch`). A standby
+        taking over passes ``station_epoch(now, active=<the active's epoch>)`` or calls
+        :meth:`set_epoch`. A drone following a higher epoch makes this station step down
+        (``SteppedDown`` event, ``stepped_down`` in status).
     """
 
     def __init__(
@@ -183,6 +192,7 @@ class Daemon:
         transport: StationTransport | None = None,
         wall_time: Callable[[], float] = time.time,
         handle_signals: bool = True,
+        epoch: int | None = None,
     ) -> None:
         self.cfg = cfg
         self.prefix = prefix
@@ -223,11 +233,22 @@ class Daemon:
             ))
             self.publish_errors[did] = 0
         self.core = StationCore(nodes, cfg.health)
+        self.epoch = station_epoch(wall_time()) if epoch is None else int(epoch)
+        """This station's epoch (fencing token, uint32): :meth:`set_epoch` changes it."""
+        for n in nodes:
+            n.set_epoch(self.epoch)
         self.scenarios = ScenarioLibrary(cfg.scenario_dir or None)
 
     @property
     def nodes(self) -> dict[str, StationNode]:
         return self.core.nodes
+
+    def set_epoch(self, epoch: int) -> None:
+        """Use ``epoch`` (uint32) as this station's fencing token from the next command on (a
+        standby taking over: ``protocol.auth.station_epoch(now, active=...)``)."""
+        for n in self.nodes.values():
+            n.set_epoch(epoch)
+        self.epoch = int(epoch)
 
     # -- lifecycle --------------------------------------------------------------------------
 

@@ -130,9 +130,26 @@ class AttackDetected:
     """``drop``, ``hold`` or ``alert`` (``drones.<id>.on_attack``)."""
 
 
+@dataclass(frozen=True, slots=True)
+class SteppedDown:
+    """The drone follows a newer station (its sealed telemetry reports a higher epoch than
+    ours): this station stopped sending commands for it and refuses take-off (status field
+    ``stepped_down``) until its own epoch is set above that one."""
+
+    t: float
+    drone: str
+    epoch: int
+    """This station's epoch (uint32)."""
+    drone_epoch: int
+    """The higher epoch the drone follows."""
+    mode: str
+    """The station's mode when it stepped down (it is idle afterwards)."""
+
+
 Event = (
     ModeChanged | MocapTierChanged | CommandEncodeFailed | MocapIngestFailed | BadInput
     | HealthWarning | HealthCleared | OperatorHandled | InternalError | AttackDetected
+    | SteppedDown
 )
 
 
@@ -160,4 +177,5 @@ _NAMES: dict[type, str] = {
     OperatorHandled: "operator",
     InternalError: "drone_error",
     AttackDetected: "attack",
+    SteppedDown: "stepped_down",
 }

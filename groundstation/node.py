@@ -199,6 +199,12 @@ class StationNode:
         self._rej: deque[tuple[float, float, float]] = deque()
         self._loss: deque[tuple[float, float, float, float]] = deque()
 
+    # -- epoch (fencing token) ---------------------------------------------------------------
+
+    def set_epoch(self, epoch: int) -> None:
+        """This station's epoch in every command from now on (:attr:`DroneStation.epoch`)."""
+        self.station.epoch = epoch
+
     # -- counters ----------------------------------------------------------------------------
 
     def _upstream(self, kind: str) -> int:

@@ -48,6 +48,7 @@ from groundstation.events import (
     MocapIngestFailed,
     MocapTierChanged,
     ModeChanged,
+    SteppedDown,
 )
 from groundstation.mocap_filter import MocapFilter, MocapTier
 from groundstation.outer_loop import OuterLoop, OuterOutput
@@ -78,6 +79,8 @@ class StationInput(StrEnum):
     DRONE_LANDING = "drone_landing"
     ATTACK = "attack"
     """The attack detector fired with ``on_attack = "hold"`` (:mod:`groundstation.detector`)."""
+    FENCED = "fenced"
+    """The drone follows a newer station (a higher epoch): this one steps down."""
 
 
 _M, _I = StationMode, StationInput
@@ -110,6 +113,8 @@ TRANSITIONS: dict[tuple[StationMode, StationInput], StationMode] = {
     # the attack detector, on_attack = "hold": level hover, land on the drone's own estimate
     (_M.TAKEOFF, _I.ATTACK): _M.LANDING,
     (_M.FLIGHT, _I.ATTACK): _M.LANDING,
+    # a newer station (higher epoch) flies the drone: this one steps down, sends nothing more
+    **{(m, _I.FENCED): _M.IDLE for m in StationMode if m != _M.IDLE},
 }
 """Every station mode transition: ``(mode, input) -> new mode``; a pair not in the table
 leaves the mode unchanged (the caller checks :func:`allowed` first where that is a refusal)."""
@@ -212,10 +217,18 @@ class DroneStation:
         *,
         initial_seq: int = 0,
         t0: float = 0.0,
+        epoch: int = 0,
     ) -> None:
         self.config = config
         self.drone_id = config.id
         self.codec = codec
+        self._epoch = 0
+        self.stepped_down = 0
+        """0, or the higher epoch the drone was seen to follow: this station stepped down
+        (sends no command, refuses take-off) until its own epoch is set above it."""
+        self.drone_epoch = 0
+        """The station epoch the drone last reported following (its sealed telemetry)."""
+        self.epoch = epoch
         self.silent_timeout = config.drone_silent
         if design is None:
             from mambo.design.outer_lqr import design_outer
@@ -295,6 +308,30 @@ class DroneStation:
         self._gap_at = -math.inf
         self._resync = False
 
+    @property
+    def epoch(self) -> int:
+        """This station's epoch, the fencing token in every command (uint32). Settable (a
+        standby taking over: :func:`protocol.auth.station_epoch`); an epoch above the one
+        that made this station step down makes it active again."""
+        return self._epoch
+
+    @epoch.setter
+    def epoch(self, value: int) -> None:
+        if type(value) is not int or not 0 <= value <= 0xFFFFFFFF:
+            raise ValueError(f"epoch must be an int in 0 .. 2^32-1, got {value!r}")
+        self._epoch = value
+        if self.stepped_down and value > self.stepped_down:
+            self.stepped_down = 0
+
+    def _fenced(self, now: float, drone_epoch: int) -> None:
+        """The drone follows ``drone_epoch`` > ours: step down (once per higher epoch)."""
+        if drone_epoch <= self.stepped_down:
+            return
+        self.stepped_down = drone_epoch
+        was = self.mode
+        self._fire(now, StationInput.FENCED, f"drone follows a newer station (epoch {drone_epoch} > ours {self._epoch})")
+        self.events.append(SteppedDown(now, self.drone_id, self._epoch, drone_epoch, str(was)))
+
     # -- inputs ----------------------------------------------------------------------------
 
     def on_mocap(self, now: float, frame: MocapFrame) -> bool:
@@ -332,6 +369,11 @@ class DroneStation:
         if not isinstance(tel, DroneTelemetry):
             self.drone_rejected += 1
             return False
+        if tel.boot != self.codec.boot:  # the drone (re)started: our MACs must cover its boot id
+            self.codec.boot = tel.boot
+        self.drone_epoch = tel.epoch
+        if tel.epoch > self._epoch:
+            self._fenced(now, tel.epoch)
         self.drone_mode = tel.mode
         self.drone_t_rx = now
         self.drone_link = dict(tel.link)
@@ -373,6 +415,10 @@ class DroneStation:
                 raise SafetyError(f"take-off refused: z={z:g} m is outside the flight volume [{zlo:g}, {zhi:g}] m")
             if not allowed(self.mode, StationInput.TAKEOFF):
                 raise SafetyError(f"take-off refused: drone {self.drone_id} is already in {self.mode}")
+            if self.stepped_down:
+                raise SafetyError(
+                    f"take-off refused: drone {self.drone_id} follows a newer station (epoch "
+                    f"{self.stepped_down} > ours {self._epoch}); this station stepped down")
             if self.crashed or self.drone_mode == DroneMode.CRASHED:
                 raise SafetyError(
                     f"take-off refused: drone {self.drone_id} crashed ({self.crash_reason or 'reported by the drone'}); "
@@ -483,6 +529,10 @@ class DroneStation:
             "n_tau": self.config.n_tau,
             "seq": self.seq,
             "sent": self.sent,
+            "epoch": self._epoch,
+            "drone_epoch": self.drone_epoch,
+            "drone_boot": self.codec.boot,
+            "stepped_down": self.stepped_down or None,
             "crashed": self.crashed,
             "failure": self.failure or None,
             "stalls": self.gaps,
@@ -691,10 +741,14 @@ class DroneStation:
         return now - self._gap_at <= self.filter.stale_hold
 
     def _encode(self, now: float, phi: float, theta: float, zr: float | None, flags: CommandFlags) -> bytes | None:
-        """Encode the next command; seq and counters advance only when it succeeds."""
+        """Encode the next command; seq and counters advance only when it succeeds. Nothing
+        once this station stepped down (a newer one flies the drone)."""
+        if self.stepped_down:
+            return None
         seq = (self.seq + 1) & 0xFFFFFFFF
         try:
-            data = self.codec.encode(Command(seq, session_clock(now, self.t0), phi, theta, zr, flags))
+            data = self.codec.encode(Command(seq, session_clock(now, self.t0), phi, theta, zr, flags,
+                                             epoch=self._epoch))
         except ProtocolError as exc:  # never fatal: counted and reported
             self.encode_errors += 1
             self.events.append(CommandEncodeFailed(now, self.drone_id, str(exc)))

@@ -6,8 +6,11 @@ Pure: no clock, no I/O, no global mutable state. Decoding raises only
 replay), counts every rejection, and never logs or shows a key.
 
 Command wire form (``docs/protocol.md`` section 2): ``body || tag`` with ``body`` the msgpack
-array ``[VERSION, seq, t, phi, theta, z_or_nil, flags, h1_phi, h1_theta, h2_phi, ...]`` and
-``tag`` = BLAKE2b-64 keyed with the drone key over ``len(id) || id || body``. Fixed point:
+array ``[VERSION, seq, t, phi, theta, z_or_nil, flags, epoch?, h1_phi, h1_theta, h2_phi, ...]``
+(``epoch`` present, >= 1, exactly when the array length is even; absent = 0, the lab's) and ``tag`` = BLAKE2b-64 keyed with the drone key, personalisation ``mambo-cmd-v2``, over
+``len(id) || id || boot (4 B, big-endian) || body``: ``epoch`` is the station's fencing token
+(uint32 on the wire), ``boot`` the drone's boot id (never on the wire: a command made for
+another boot of the drone fails the MAC). Fixed point:
 
 ======== ================================================ =================================
 field    wire                                             range
@@ -19,6 +22,7 @@ phi_r    int in ANGLE_LSB (1e-4 rad)                      abs <= ANGLE_MAX (0.5 
 theta_r  int in ANGLE_LSB                                 abs <= ANGLE_MAX
 z_r      nil, or int in ALT_LSB (1 mm)                    Z_MIN .. Z_MAX (-5 .. 30 m)
 flags    uint (CommandFlags bits)                         0 .. FLAGS_ALL
+epoch    uint (station epoch, fencing token)              0 .. EPOCH_MAX
 history  pairs of int in ANGLE_LSB (phi, theta)           at most MAX_HISTORY pairs
 ======== ================================================ =================================
 """
@@ -105,6 +109,32 @@ def mac(key: bytes, domain: bytes, drone_id: bytes, body: bytes) -> bytes:
     h.update(drone_id)
     h.update(body)
     return h.digest()
+
+
+EPOCH_MAX = 2**32 - 1
+"""Largest station epoch (uint32)."""
+BOOT_MAX = 2**32 - 1
+"""Largest drone boot id (uint32)."""
+
+
+def station_epoch(wall_time: float, active: int | None = None) -> int:
+    """The epoch (fencing token) of a ground station started at Unix time ``wall_time`` (s):
+    its whole seconds, or, for a standby taking over from a station of epoch ``active``,
+    ``max(active + 1, whole seconds)``, so the new epoch is above every epoch the drone has
+    followed (as long as the wall clock does not go back by more than the gap between two
+    takeovers)."""
+    e = int(wall_time)
+    if active is not None:
+        e = max(int(active) + 1, e)
+    if not 0 <= e <= EPOCH_MAX:
+        raise ConfigError("epoch", f"{e} out of range 0 .. {EPOCH_MAX}")
+    return e
+
+
+def _boot_bytes(boot: int) -> bytes:
+    if type(boot) is not int or not 0 <= boot <= BOOT_MAX:
+        raise ConfigError("boot", f"must be an int in 0 .. {BOOT_MAX}")
+    return boot.to_bytes(4, "big")
 
 
 def session_clock(t: float, t0: float) -> float:
@@ -243,12 +273,20 @@ def quantize(cmd: Command) -> Command:
             (round(p / ANGLE_LSB) * ANGLE_LSB, round(t / ANGLE_LSB) * ANGLE_LSB)
             for p, t in cmd.history
         ),
+        cmd.epoch,
     )
 
 
 class CommandCodec:
     """Encoder/decoder of authenticated commands for one drone (layout: module docstring),
-    MAC personalisation ``b"mambo-cmd-v1"``.
+    MAC personalisation ``b"mambo-cmd-v2"``.
+
+    ``boot``: the drone's boot id covered by the MAC (the drone's own; the station's copy is
+    what the drone's authenticated telemetry last reported; 0 = none, the lab's default).
+    ``epoch`` (decoder side): the highest station epoch accepted since this codec was made
+    (one boot of the drone). ``decode`` refuses a command of a lower epoch (``fenced``,
+    counted in ``stats.fenced``); a higher one switches over (and starts a fresh replay
+    window: the new station numbers its own seqs).
 
     ``history`` is the number of past (phi_r, theta_r) pairs the encoder appends (kept from
     previous ``encode`` calls of consecutive seqs unless ``cmd.history`` is given).
@@ -257,12 +295,15 @@ class CommandCodec:
     rejection in ``stats``. The key is never logged or included in any repr or error.
     """
 
-    DOMAIN = b"mambo-cmd-v1"
+    DOMAIN = b"mambo-cmd-v2"
 
     def __init__(
-        self, drone_id: str, key: bytes, history: int = 0, replay_window: int = 64
+        self, drone_id: str, key: bytes, history: int = 0, replay_window: int = 64, *, boot: int = 0
     ) -> None:
         self.drone_id = drone_id
+        self._boot = _boot_bytes(boot)
+        self.epoch = 0
+        """Decoder: the highest station epoch accepted (commands of a lower one are fenced)."""
         self._id = _drone_id_bytes(drone_id)
         self._key = _check_key(key)
         if not 0 <= history <= MAX_HISTORY:
@@ -274,6 +315,18 @@ class CommandCodec:
 
     def __repr__(self) -> str:
         return f"CommandCodec(drone_id={self.drone_id!r}, history={self.history})"
+
+    @property
+    def boot(self) -> int:
+        """The drone boot id covered by the MAC (uint32)."""
+        return int.from_bytes(self._boot, "big")
+
+    @boot.setter
+    def boot(self, value: int) -> None:
+        self._boot = _boot_bytes(value)
+
+    def _tag(self, body: bytes) -> bytes:
+        return mac(self._key, self.DOMAIN, self._id, self._boot + body)
 
     # -- encode ------------------------------------------------------------------------------
     def body(self, cmd: Command) -> bytes:
@@ -299,6 +352,9 @@ class CommandCodec:
                 raise ProtocolError(f"z_r: {z} out of [{Z_MIN}, {Z_MAX}]")
             arr.append(round(z / ALT_LSB))
         arr.append(_q_flags(cmd.flags))
+        epoch = _int(cmd.epoch, "epoch", 0, EPOCH_MAX)
+        if epoch:  # epoch 0 (the lab) is sent as nothing: an odd array length
+            arr.append(epoch)
         hist: tuple[object, ...] = cmd.history
         if len(hist) > MAX_HISTORY:
             raise ProtocolError(f"history: more than {MAX_HISTORY} entries")
@@ -322,13 +378,14 @@ class CommandCodec:
                 hist.append(past[cmd.seq - i])
             if hist:
                 cmd = Command(
-                    cmd.seq, cmd.t_send, cmd.phi_r, cmd.theta_r, cmd.z_r, cmd.flags, tuple(hist)
+                    cmd.seq, cmd.t_send, cmd.phi_r, cmd.theta_r, cmd.z_r, cmd.flags, tuple(hist),
+                    cmd.epoch,
                 )
         body = self.body(cmd)
         if self.history:
             self._past.append((cmd.seq, cmd.phi_r, cmd.theta_r))
             del self._past[: -self.history]
-        return body + mac(self._key, self.DOMAIN, self._id, body)
+        return body + self._tag(body)
 
     # -- decode ------------------------------------------------------------------------------
     def decode(self, data: bytes, *, check_replay: bool = True) -> Command:
@@ -344,9 +401,16 @@ class CommandCodec:
         except Exception as e:  # noqa: BLE001 - remote input: nothing but ProtocolError escapes
             self.stats.malformed += 1
             raise unexpected("decode Command", e) from None
-        if check_replay and not self.replay.accept(cmd.seq):
-            self.stats.replayed += 1
-            raise AuthError(f"replayed or too old seq {cmd.seq}")
+        if check_replay:
+            if cmd.epoch < self.epoch:
+                self.stats.fenced += 1
+                raise AuthError(f"fenced: station epoch {cmd.epoch} below the followed {self.epoch}")
+            if cmd.epoch > self.epoch:  # a newer station takes over: its own seqs from now on
+                self.epoch = cmd.epoch
+                self.replay.reset()
+            if not self.replay.accept(cmd.seq):
+                self.stats.replayed += 1
+                raise AuthError(f"replayed or too old seq {cmd.seq}")
         self.stats.accepted += 1
         return cmd
 
@@ -359,10 +423,10 @@ class CommandCodec:
         if len(data) <= MAC_LEN:
             raise ProtocolError(f"command of {len(data)} bytes is too short")
         body, tag = data[:-MAC_LEN], data[-MAC_LEN:]
-        if not hmac.compare_digest(tag, mac(self._key, self.DOMAIN, self._id, body)):
-            raise AuthError("bad MAC (forged, tampered or for another drone)")
+        if not hmac.compare_digest(tag, self._tag(body)):
+            raise AuthError("bad MAC (forged, tampered, for another drone or another boot of it)")
         obj = unpack(body, MAX_COMMAND_BYTES)
-        if type(obj) is not list or not 7 <= len(obj) <= 7 + 2 * MAX_HISTORY or len(obj) % 2 == 0:
+        if type(obj) is not list or not 7 <= len(obj) <= 8 + 2 * MAX_HISTORY:
             raise ProtocolError("command: bad array length")
         if obj[0] != VERSION or type(obj[0]) is not int:
             raise ProtocolError(f"command: unsupported version {obj[0]!r}")
@@ -379,11 +443,13 @@ class CommandCodec:
         zw = obj[5]
         z = None if zw is None else _int(zw, "z_r", _Z_Q_MIN, _Z_Q_MAX) * ALT_LSB
         flags = _FLAGS[_int(obj[6], "flags", 0, _FLAGS_MAX)]
+        h0 = 7 + (len(obj) % 2 == 0)  # an even length carries the epoch at [7]
+        epoch = _int(obj[7], "epoch", 1, EPOCH_MAX) if h0 == 8 else 0
         hist = tuple(
             (_dq_angle(obj[i], "history.phi_r"), _dq_angle(obj[i + 1], "history.theta_r"))
-            for i in range(7, len(obj), 2)
+            for i in range(h0, len(obj), 2)
         )
-        return Command(seq, t, phi, theta, z, flags, hist)
+        return Command(seq, t, phi, theta, z, flags, hist, epoch)
 
 
 # ============================================================================================

@@ -15,6 +15,7 @@ validation from these declarations. Byte layouts: ``docs/protocol.md``.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Annotated, ClassVar, NoReturn, TypeVar, cast
@@ -125,6 +126,10 @@ class Command:
     only those bits is accepted by the encoder; decoded as CommandFlags)."""
     history: tuple[tuple[float, float], ...] = ()
     """Redundancy (RFC 2198 style): (phi_r, theta_r) of seq-1, seq-2, ... (rad)."""
+    epoch: int = 0
+    """The sending station's epoch, the fencing token (uint32, whole seconds of its start
+    Unix time, :func:`protocol.auth.station_epoch`; 0 in the lab): the drone follows the
+    highest epoch it has accepted in its current boot and refuses lower ones."""
 
 
 # ============================================================================================
@@ -203,6 +208,11 @@ class DroneTelemetry:
     """Jitter-buffer / link statistics, str -> number (counts, s; read-only FrozenDict)."""
     extra: Annotated[Mapping[str, Scalar], Map(MapValues.SCALARS)] = field(default_factory=dict)
     """Free-form scalars, str -> number | str | bool | None (read-only FrozenDict)."""
+    boot: U32 = 0
+    """The drone's boot id (uint32, random per start of the drone; 0 in the lab): command MACs
+    cover it, so the station must use the one its authenticated telemetry reports."""
+    epoch: U32 = 0
+    """The station epoch the drone follows (uint32; 0: none accepted yet in this boot)."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "link", _ro(self.link))
@@ -265,6 +275,13 @@ class OperatorRequest:
     )
     """Arguments, str -> finite number | str | bool | None | list of finite numbers.
     E.g. goto: {"x": m, "y": m, "z": m}; takeoff: {"z": m}; scenario: {"name": str}."""
+    bind: U32 = 0
+    """The instance the request is for (uint32): the station's epoch (``ctl``) or the drone's
+    boot id (``ctl/drone``), as the target's ``status`` reply reports it (``epoch`` /
+    ``boot``); 0 = unbound, served for ``status`` only."""
+    expires: Unknowable = math.inf
+    """Expiry (s) on the target's clock (the ``now`` its ``status`` reply reports): refused
+    after it, or if more than ``protocol.auth.REQUEST_TTL_MAX`` ahead (NaN/inf: unbound)."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "args", _ro(self.args))

@@ -490,6 +490,9 @@ class CodecStats:
     """MAC mismatch: forged, tampered, or addressed to another drone."""
     replayed: int = 0
     """Valid MAC but rejected by the replay window (replay or duplicate)."""
+    fenced: int = 0
+    """Valid MAC but from a lower station epoch than the one followed (a fenced-off, older
+    station; commands only, :class:`protocol.auth.CommandCodec`)."""
 
     def as_dict(self) -> dict[str, int]:
         return {
@@ -497,6 +500,7 @@ class CodecStats:
             "malformed": self.malformed,
             "bad_mac": self.bad_mac,
             "replayed": self.replayed,
+            **({"fenced": self.fenced} if self.fenced else {}),  # commands only; the lab's JSON unchanged
         }
 
 

@@ -32,13 +32,13 @@ def test_wire_order_and_counts_are_those_of_docs_protocol_md():
     assert names[MocapFrame] == ("seq", "t", "x", "y", "z", "qw", "qx", "qy", "qz", "valid")
     assert names[DroneTelemetry] == (
         "t", "x", "y", "z", "phi", "theta", "psi", "z_est", "phi_est", "theta_est", "psi_est",
-        "phi_r", "theta_r", "z_r", "mode", "link", "extra",
+        "phi_r", "theta_r", "z_r", "mode", "link", "extra", "boot", "epoch",
     )  # fmt: skip
     assert names[StationTelemetry] == (
         "t", "x", "y", "z", "x_ref", "y_ref", "z_ref", "x_pred", "y_pred", "phi_r", "theta_r",
         "seq", "late_ms", "mode", "extra",
     )  # fmt: skip
-    assert names[OperatorRequest] == ("seq", "t", "op", "args")
+    assert names[OperatorRequest] == ("seq", "t", "op", "args", "bind", "expires")
     assert names[OperatorReply] == ("ok", "message", "data")
     assert {cls: wire.TYPE_IDS[cls] for cls in names} == {
         MocapFrame: 2, DroneTelemetry: 3, StationTelemetry: 4, OperatorRequest: 5, OperatorReply: 6,

@@ -4,6 +4,12 @@ The hex strings were produced by the code before the split of ``protocol/message
 ``messages`` / ``wire`` / ``auth``; any change of the wire format (field order, integer or
 float encoding, fixed-point scaling, MAC) makes this test fail. Never regenerate them to make
 a refactoring pass: a mismatch here is a protocol change, which needs a new ``VERSION``.
+
+Changed deliberately once, for issue 12 (replay protection across restarts): the command MAC
+is now ``mambo-cmd-v2`` over the drone's boot id too (every command tag changed; the bodies
+of epoch-0 commands did not), ``DroneTelemetry`` gained ``boot`` and ``epoch`` and
+``OperatorRequest`` ``bind`` and ``expires`` (two more array elements each: an old peer
+refuses them by the array length, so ``VERSION`` stays 1).
 """
 
 from __future__ import annotations
@@ -29,30 +35,34 @@ NAN, INF = math.nan, math.inf
 MAC_LEN = 8
 
 GOLDEN = {
-    "cmd_min": "970100000000c00048b2542ebb7a7e20",
-    "cmd_no_z": "9701cd04d2ce0001e208cd01f4d1ff38c0011961ba895d4c0a33",
-    "cmd_z": "9701cd04d3ce0001e334d1ec78cd1388cd733c3f89ed8473367f6f60",
-    "cmd_z_neg": "9701ceffffffffceffb43480cd04d2d1ef1fd1ec780bd8e1a132ba74abb5",
-    "cmd_history": "9d014dcd5a3c64ccc8cd03e8216ed088d1ec78cd138800cd09c458eac3b5a533e0f8",
-    "cmd_t_float": "970163cb412a5e003f359ff5cd07d0d1f830cd05dc0346394b515d5b498d",
-    "cmd_t_edge": "970164ceffffffff0000c000bb1a8787b3e13642",
-    "cmd_codec_history_0": "9701cd01f4ce000249f00000cd03e803bb7dd18fdff3e3c8",
-    "cmd_codec_history_1": "9901cd01f5ce00024b1c64d09ccd03e8030000364ceed836d25226",
-    "cmd_codec_history_2": "9b01cd01f6ce00024c48ccc8d1ff38cd03e80364d09c0000d7b22dd880e3768b",
-    "cmd_codec_history_3": "9b01cd01f7ce00024d74cd012cd1fed4cd03e803ccc8d1ff3864d09c7a8d5238f4699066",
-    "op_status": "96010501cb0000000000000000a673746174757380db84f7bfb5f2e07f",
-    "op_goto": "96010502cb4029000000000000a4676f746f83a178cb3ff0000000000000a179cbbfe0000000000000a17a01b482e50bf1a70531",
-    "op_scenario": "96010503cb402a000000000000a87363656e6172696f84a46e616d65a57061706572a46c6f6f70c2a176c0a370747392cb3ff0000000000000cb4004000000000000d65857f5d54516c5",
-    "op_estop_other_id": "960105ceffffffffcb412e848000000000a56573746f7080ddfcfcea4586ff44",
+    "cmd_min": "970100000000c000db94baf796d47072",
+    "cmd_no_z": "9701cd04d2ce0001e208cd01f4d1ff38c0016fd8bd59c0c46492",
+    "cmd_z": "9701cd04d3ce0001e334d1ec78cd1388cd733c3f9b8d690472ba2613",
+    "cmd_z_neg": "9701ceffffffffceffb43480cd04d2d1ef1fd1ec780b9c57e38b657c0563",
+    "cmd_history": "9d014dcd5a3c64ccc8cd03e8216ed088d1ec78cd138800cd09c41eee9f3b2e161896",
+    "cmd_t_float": "970163cb412a5e003f359ff5cd07d0d1f830cd05dc03b72694151217b6c7",
+    "cmd_t_edge": "970164ceffffffff0000c0002562ff68261886ca",
+    "cmd_codec_history_0": "9701cd01f4ce000249f00000cd03e80327a639cc71c7d173",
+    "cmd_codec_history_1": "9901cd01f5ce00024b1c64d09ccd03e80300006e0b73897986554c",
+    "cmd_codec_history_2": "9b01cd01f6ce00024c48ccc8d1ff38cd03e80364d09c0000c1268fbf21a63520",
+    "cmd_codec_history_3": "9b01cd01f7ce00024d74cd012cd1fed4cd03e803ccc8d1ff3864d09cfe58ce3bf41ff33f",
+    "op_status": "98010501cb0000000000000000a67374617475738000cb7ff000000000000087c2d87e4f2eaff4",
+    "op_goto": "98010502cb4029000000000000a4676f746f83a178cb3ff0000000000000a179cbbfe0000000000000a17a0100cb7ff0000000000000dedf373b5f3f928d",
+    "op_scenario": "98010503cb402a000000000000a87363656e6172696f84a46e616d65a57061706572a46c6f6f70c2a176c0a370747392cb3ff0000000000000cb400400000000000000cb7ff0000000000000418bba3bde1cc05e",
+    "op_estop_other_id": "980105ceffffffffcb412e848000000000a56573746f708000cb7ff0000000000000a4077f9424ea22df",
     "mocap": "9c010207cb3ff4000000000000cb3fb999999999999acbbfc999999999999acb3ff0000000000000cb3feccccccccccccdcb3fb999999999999acb3fc999999999999acb3fd3333333333333c3",
     "mocap_int_fields": "9c0102080100000101000000c3",
     "mocap_invalid": "9c010209cb3ff4cccccccccccdcb7ff8000000000000cb7ff8000000000000cb7ff8000000000000cb7ff8000000000000cb7ff8000000000000cb7ff8000000000000cb7ff8000000000000c2",
-    "drone_tel": "dc00130103cb400c000000000000cb3fb999999999999acb3fc999999999999acb3ff0000000000000cb3f847ae147ae147bcbbf947ae147ae147bcb3f9eb851eb851eb8cb3fefae147ae147aecb3f86872b020c49bacbbf95810624dd2f1bcb3f9fbe76c8b43958cb3fa999999999999acbbfa999999999999acb3ff0000000000000a6666c6967687484ab6a625f7265636569766564cb4028000000000000ae636f6465635f61636365707465640ca872656a656374656400a66a6974746572cb7ff800000000000086a561726d6564c3a86661696c73616665a0aa63726173685f74696d65c0a5625f657374cb3fe0000000000000a16efda3626967cf0000010000000000",
-    "drone_tel_nan": "dc00130103cb7ff8000000000000cb7ff8000000000000cb7ff8000000000000cb7ff8000000000000cb7ff8000000000000cb7ff8000000000000cb7ff8000000000000cb7ff0000000000000cbfff0000000000000cb0000000000000000cb0000000000000000cb0000000000000000cb0000000000000000cb0000000000000000a469646c658080",
+    "drone_tel": "dc00150103cb400c000000000000cb3fb999999999999acb3fc999999999999acb3ff0000000000000cb3f847ae147ae147bcbbf947ae147ae147bcb3f9eb851eb851eb8cb3fefae147ae147aecb3f86872b020c49bacbbf95810624dd2f1bcb3f9fbe76c8b43958cb3fa999999999999acbbfa999999999999acb3ff0000000000000a6666c6967687484ab6a625f7265636569766564cb4028000000000000ae636f6465635f61636365707465640ca872656a656374656400a66a6974746572cb7ff800000000000086a561726d6564c3a86661696c73616665a0aa63726173685f74696d65c0a5625f657374cb3fe0000000000000a16efda3626967cf00000100000000000000",
+    "drone_tel_nan": "dc00150103cb7ff8000000000000cb7ff8000000000000cb7ff8000000000000cb7ff8000000000000cb7ff8000000000000cb7ff8000000000000cb7ff8000000000000cb7ff0000000000000cbfff0000000000000cb0000000000000000cb0000000000000000cb0000000000000000cb0000000000000000cb0000000000000000a469646c6580800000",
     "station_tel": "dc00110104cb4010000000000000cb3fb999999999999acb3fc999999999999acb3ff0000000000000cb0000000000000000cb0000000000000000cb3ff0000000000000cb3fbc28f5c28f5c29cb3fcae147ae147ae1cb3f847ae147ae147bcbbf847ae147ae147bce0001e240cb3fd0000000000000a6666c6967687483a56d6f636170a56672657368a564726f6e65a131a3616765cb3f70624dd2f1a9fc",
     "station_tel_nan": "dc00110104cb7ff8000000000000cb7ff8000000000000cb7ff8000000000000cb7ff8000000000000cb7ff8000000000000cb7ff8000000000000cb7ff8000000000000cb7ff8000000000000cb7ff8000000000000cb7ff8000000000000cb7ff800000000000000cb7ff8000000000000a469646c6580",
-    "request_plain": "96010505cb4000000000000000a774616b656f666681a17acb3fe999999999999a",
+    "request_plain": "98010505cb4000000000000000a774616b656f666681a17acb3fe999999999999a00cb7ff0000000000000",
     "reply": "950106c3a26f6b84a46d6f6465a469646c65a561726d6564c2a17692cb3ff0000000000000cb4000000000000000a16e03",
+    "cmd_epoch_boot": "980107cd3a9864d09ccd03e801ce693f8310ae88ad3f06e419b0",
+    "cmd_epoch_history": "9a0108cd3bc40000c001ce693f831064d09c133bd608a489bdab",
+    "op_bound": "98010504cb4008000000000000a46c616e6480ce693f8310cb404540000000000050fc41597e0e6bf7",
+    "drone_tel_boot_epoch": "dc00150103cb3ff0000000000000cb0000000000000000cb0000000000000000cb0000000000000000cb0000000000000000cb0000000000000000cb0000000000000000cb0000000000000000cb0000000000000000cb0000000000000000cb0000000000000000cb0000000000000000cb0000000000000000cb0000000000000000a6666c696768748080cedeadbeefce693f8310",
     "reply_empty": "950106c2a080",
 }
 
@@ -61,9 +71,9 @@ SEALED_GOLDEN = {
     "sealed_mocap": "9c010207cb3ff4000000000000cb3fb999999999999acbbfc999999999999acb3ff0000000000000cb3feccccccccccccdcb3fb999999999999acb3fc999999999999acb3fd3333333333333c300060a24181e40001a4f1ea73a901044",
     "sealed_mocap_next": "9c0102080100000101000000c300060a24181e400129223d3b37a814d6",
     # drone telemetry "drone_tel_nan" || counter 2^64-1 || BLAKE2b-64 "mambo-dtel-v1", drone-7
-    "sealed_drone_tel": "dc00130103cb7ff8000000000000cb7ff8000000000000cb7ff8000000000000cb7ff8000000000000cb7ff8000000000000cb7ff8000000000000cb7ff8000000000000cb7ff0000000000000cbfff0000000000000cb0000000000000000cb0000000000000000cb0000000000000000cb0000000000000000cb0000000000000000a469646c658080ffffffffffffffff5af4aa71bde4721d",
+    "sealed_drone_tel": "dc00150103cb7ff8000000000000cb7ff8000000000000cb7ff8000000000000cb7ff8000000000000cb7ff8000000000000cb7ff8000000000000cb7ff8000000000000cb7ff0000000000000cbfff0000000000000cb0000000000000000cb0000000000000000cb0000000000000000cb0000000000000000cb0000000000000000a469646c6580800000ffffffffffffffff8ad156ec4adec2b9",
     # an operator request for the drone's own queryable: BLAKE2b-64 "mambo-opdrone-v1"
-    "op_drone_estop": "96010503cb0000000000000000a56573746f708017ea75f391014164",
+    "op_drone_estop": "98010503cb0000000000000000a56573746f708000cb7ff0000000000000e87130e777101cbc",
 }
 """The sealed envelopes (docs/protocol.md section 3a); the plain messages above are
 unchanged (``encode_message`` / ``decode_message`` for local use)."""
@@ -89,6 +99,12 @@ def _commands() -> Iterator[tuple[str, bytes, str]]:
     for k in range(4):
         cmd = Command(500 + k, 15.0 + 0.03 * k, 0.01 * k, -0.01 * k, 1.0, 0x03)
         yield f"cmd_codec_history_{k}", h.encode(cmd), "drone-7"
+    # issue 12: a station epoch (uint32 at [7], the array length turns even) and a boot id
+    # (in the MAC only: the same bytes but the tag)
+    b = CommandCodec("d1", KEY, boot=0xDEADBEEF)
+    yield "cmd_epoch_boot", b.encode(Command(7, 1.5, 0.01, -0.01, 1.0, 0x01, epoch=1_765_770_000)), "d1"
+    yield "cmd_epoch_history", b.encode(
+        Command(8, 1.53, 0.0, 0.0, None, 0x01, ((0.01, -0.01),), epoch=1_765_770_000)), "d1"
 
 
 def _operator_requests() -> Iterator[tuple[str, bytes, str]]:
@@ -99,6 +115,8 @@ def _operator_requests() -> Iterator[tuple[str, bytes, str]]:
     yield "op_scenario", o.encode(OperatorRequest(3, 13.0, "scenario", args)), "d1"
     o7 = OperatorCodec("drone-7", KEY)
     yield "op_estop_other_id", o7.encode(OperatorRequest(2**32 - 1, 1e6, "estop", {})), "drone-7"
+    # issue 12: bound to a station epoch, expiring at 42.5 s of the station's clock
+    yield "op_bound", o.encode(OperatorRequest(4, 3.0, "land", {}, 1_765_770_000, 42.5)), "d1"
 
 
 def _messages() -> Iterator[tuple[str, object]]:
@@ -113,6 +131,8 @@ def _messages() -> Iterator[tuple[str, object]]:
                "big": 2**40},
     )  # fmt: skip
     yield "drone_tel_nan", DroneTelemetry(NAN, "idle", *([NAN] * 6), INF, -INF, *([0.0] * 5))
+    yield "drone_tel_boot_epoch", DroneTelemetry(
+        1.0, "flight", *([0.0] * 13), boot=0xDEADBEEF, epoch=1_765_770_000)
     yield (
         "station_tel",
         StationTelemetry(
@@ -155,8 +175,14 @@ def test_every_golden_case_is_generated() -> None:
 def test_command_bytes(name: str) -> None:
     data, drone_id = COMMANDS[name]
     assert data.hex() == GOLDEN[name]
-    cmd = CommandCodec(drone_id, KEY).decode(bytes.fromhex(GOLDEN[name]))
+    boot = 0xDEADBEEF if name.startswith("cmd_epoch") else 0
+    cmd = CommandCodec(drone_id, KEY, boot=boot).decode(bytes.fromhex(GOLDEN[name]))
     assert CommandCodec(drone_id, KEY).body(cmd) == data[:-MAC_LEN]  # decodes to the same body
+    # the tag: BLAKE2b-64 "mambo-cmd-v2" over len(id) || id || boot (4 B) || body
+    assert data[-MAC_LEN:] == mac(KEY, b"mambo-cmd-v2", drone_id.encode(), boot.to_bytes(4, "big") + data[:-MAC_LEN])
+    if boot:  # a command for another boot of the drone is worthless
+        with pytest.raises(Exception, match="bad MAC"):
+            CommandCodec(drone_id, KEY).decode(data)
 
 
 @pytest.mark.parametrize("name", list(REQUESTS))
