@@ -229,6 +229,7 @@ class Fleet:
             d.sensors = _SensorsView(self, i, d.sensors)  # type: ignore[assignment]
             d.estimator = _EstimatorView(self, i, d.estimator)  # type: ignore[assignment]
             d.inner = _InnerView(self, i, d.inner)  # type: ignore[assignment]
+        self._eviews: list[_EstimatorView] = [d.estimator for d in self.drones]  # type: ignore[misc]
 
     # -- construction ----------------------------------------------------------------------
     def _init_plant(self, configs: Sequence[EmulatorConfig]) -> None:
@@ -342,7 +343,9 @@ class Fleet:
         taking_off = code == _MODE_CODE[DroneMode.TAKEOFF]
         self._sample(now, mon)
         self._estimate(ground, calib, taking_off)
-        self._est_rows = self.E.T.tolist()
+        rows = self._est_rows = self.E.T.tolist()
+        for v, row in zip(self._eviews, rows, strict=True):
+            v.s = row
         st = self._stepped
         for i in range(self.n):
             st[i] = False
@@ -377,11 +380,12 @@ class Fleet:
         return float(self.config.plant.drag_z)
 
     def _crash(self, i: int, t: float, reason: str, S: Arr) -> None:
-        pl: Plant = self.drones[i].plant._plant  # type: ignore[attr-defined]
+        view = self.drones[i].plant
+        pl: Plant = view._plant  # type: ignore[attr-defined]
         self.crashed[i] = True
-        pl.crashed = True
-        pl.crash_time = t
-        pl.crash_reason = reason
+        pl.crashed = view.crashed = True
+        pl.crash_time = view.crash_time = t
+        pl.crash_reason = view.crash_reason = reason
         S[2, i] = max(0.0, float(S[2, i]))
         S[6:12, i] = 0.0
         self.thrust[:, i] = 0.0
@@ -817,30 +821,22 @@ class Fleet:
 
 
 class _PlantView:
-    """``drone.plant`` of a fleet member: ``advance`` is done by the fleet; crash facts live
-    in the member's own Plant (written by the fleet); the rest is synced on read."""
+    """``drone.plant`` of a fleet member: ``advance`` is done by the fleet; the crash facts
+    are plain attributes (set by the fleet when it happens, also in the member's own Plant);
+    the rest is synced into the member's Plant on read."""
 
-    __slots__ = ("_fleet", "_i", "_plant")
+    __slots__ = ("_fleet", "_i", "_plant", "crashed", "crash_reason", "crash_time")
 
     def __init__(self, fleet: Fleet, i: int, plant: Plant) -> None:
         self._fleet = fleet
         self._i = i
         self._plant = plant
+        self.crashed = plant.crashed
+        self.crash_reason = plant.crash_reason
+        self.crash_time = plant.crash_time
 
     def advance(self, now: float, thrust_cmd: object) -> None:
         """Done by :meth:`Fleet.tick` for the whole fleet."""
-
-    @property
-    def crashed(self) -> bool:
-        return self._plant.crashed
-
-    @property
-    def crash_reason(self) -> str:
-        return self._plant.crash_reason
-
-    @property
-    def crash_time(self) -> float | None:
-        return self._plant.crash_time
 
     @property
     def state(self) -> tuple[float, ...]:
@@ -930,26 +926,22 @@ class _SensorsView:
 
 class _EstimatorView:
     """``drone.estimator`` of a fleet member: ``step`` is done by the fleet; ``s`` is the
-    fleet's current estimate row; the rest is synced into the member's Estimator on read."""
+    fleet's current estimate row (a plain attribute the fleet sets every tick); the rest is
+    synced into the member's Estimator on read."""
 
-    __slots__ = ("_fleet", "_i", "_est")
+    __slots__ = ("_fleet", "_i", "_est", "s", "inner")
 
     def __init__(self, fleet: Fleet, i: int, est: Any) -> None:
         self._fleet = fleet
         self._i = i
         self._est = est
+        self.s: list[float] = fleet._est_rows[i]
+        self.inner = None
+        """Not used: the fleet's inner loop reads the batched estimate."""
 
     def step(self, r: object, u_prev: object, *, on_ground: bool, calibrate: bool,
              taking_off: bool) -> None:
         """Done by :meth:`Fleet.tick` for the whole fleet."""
-
-    @property
-    def s(self) -> list[float]:
-        return self._fleet._est_rows[self._i]
-
-    @property
-    def inner(self) -> None:
-        return None
 
     @property
     def psi(self) -> float:
@@ -972,12 +964,14 @@ class _InnerView:
     """``drone.inner`` of a fleet member: ``step`` records the references; the fleet
     computes every member's thrusts after all ``Drone.tick`` calls."""
 
-    __slots__ = ("_fleet", "_i", "_inner")
+    __slots__ = ("_fleet", "_i", "_inner", "u")
 
     def __init__(self, fleet: Fleet, i: int, inner: InnerLoop) -> None:
         self._fleet = fleet
         self._i = i
         self._inner = inner
+        self.u = _ZERO4
+        """Placeholder read by Drone.tick; the fleet then writes the member's ``u_prev``."""
 
     def step(self, xi: object, z_r: float, phi_r: float, theta_r: float, psi_r: float = 0.0
              ) -> tuple[float, float, float, float]:
@@ -986,10 +980,6 @@ class _InnerView:
         f._ref_phi[i] = phi_r
         f._ref_theta[i] = theta_r
         f._stepped[i] = True
-        return _ZERO4
-
-    @property
-    def u(self) -> tuple[float, float, float, float]:
         return _ZERO4
 
     @property
