@@ -96,7 +96,7 @@ def bench_single(ticks: int, repeats: int) -> dict[str, float]:
 
 def bench_fleet(n: int, ticks: int, repeats: int) -> dict[str, float]:
     cfgs = [_cfg(i) for i in range(n)]
-    f = Fleet(cfgs, [np.random.default_rng(i) for i in range(n)])
+    f = Fleet(cfgs, [np.random.default_rng(i) for i in range(n)], batch=True)
     cmds = _Commands(cfgs)
 
     def deliver(k: int) -> None:

@@ -167,6 +167,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="real-time scheduling at start-up as in the config's [realtime] section "
                         "(SCHED_FIFO, memory locked; mambo.rt); what the host refuses is logged in "
                         "one line and the emulator runs on (default: the config's realtime.enabled, off)")
+    r.add_argument("--fleet", type=int_in(1, 1000), metavar="N",
+                   help="emulate N drones in this process (drone_emulator.fleet_runtime): ids "
+                        "<id>-000 .. <id>-<N-1>, homes on a grid around plant.x0/y0 (default: one "
+                        "drone)")
+    r.add_argument("--fleet-spacing", type=positive_float, default=1.0, metavar="M",
+                   help="grid spacing of the fleet's home positions (m)")
+    r.add_argument("--fleet-key-file", type=existing_file, metavar="FILE",
+                   help="hex fleet key; each member's key is derived from it "
+                        "(fleet_runtime.member_key; default: the config's drone.key / key_file "
+                        "as the fleet key, else each member's own key by the usual rule)")
     c = sub.add_parser("check", help="validate a configuration and print it as JSON",
                        description=CHECK_DESCRIPTION, epilog=CHECK_EPILOG)
     c.add_argument("--config", metavar="FILE", type=existing_file, help=CONFIG_HELP)
@@ -191,6 +201,8 @@ def main(argv: list[str] | None = None) -> int:
             d["drone"]["key"] = "***" if d["drone"]["key"] else ""
             print(json.dumps(d, indent=1, default=str))
             return 0
+        if getattr(args, "fleet", None):
+            return _run_fleet(cfg, args)
         key = resolve_key(cfg)
         from drone_emulator.runtime import EmulatorRuntime
         natnet_options = {"bind": args.natnet_bind, "version": args.natnet_version,
@@ -223,6 +235,33 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     except KeyboardInterrupt:
         return 130
+
+
+def _run_fleet(cfg: EmulatorConfig, args: argparse.Namespace) -> int:
+    """``run --fleet N``: the fleet shell; one JSON line of statistics at the end."""
+    from drone_emulator.fleet_runtime import FleetRuntime, read_fleet_key
+    from mambo.rt import start as start_realtime
+
+    fleet_key = read_fleet_key(args.fleet_key_file) if args.fleet_key_file else None
+    start_realtime(cfg.realtime, args.realtime)
+    rt = FleetRuntime(cfg, args.fleet, fleet_key=fleet_key, spacing=args.fleet_spacing)
+    stats = asyncio.run(rt.run(args.duration))
+    modes: dict[str, int] = {}
+    for d in rt.drones:
+        modes[d.mode] = modes.get(d.mode, 0) + 1
+    print(json.dumps({"fleet": len(rt.drones), "ticks": stats.ticks, "overruns": stats.overruns,
+                      "skipped_ticks": stats.skipped_ticks,
+                      "max_late_ms": round(stats.max_late_ms, 3),
+                      "mean_late_ms": round(stats.mean_late_ms, 3),
+                      "commands_in": stats.commands_in,
+                      "commands_rejected": sum(d.rejected for d in rt.drones),
+                      "unknown_in": stats.extra.get("unknown_in", 0),
+                      "operator_in": stats.operator_in,
+                      "operator_rejected": stats.operator_rejected,
+                      "telemetry_out": stats.telemetry_out, "mocap_out": stats.mocap_out,
+                      "publish_errors": stats.publish_errors, "tick_errors": stats.tick_errors,
+                      "modes": modes}), flush=True)
+    return 0
 
 
 if __name__ == "__main__":

@@ -76,6 +76,9 @@ _PER_DRONE_PLANT = ("x0", "y0", "z0", "psi0", "x_range", "y_range")
 _GROUND = (DroneMode.IDLE, DroneMode.LANDED, DroneMode.CRASHED)
 _VARIANTS = ("full", "takeoff", "ground")
 _ZERO4 = (0.0, 0.0, 0.0, 0.0)
+BATCH_MIN = 16
+"""Fleets from this size on batch their numerics by default (bench/bench_fleet.py: below,
+N lone ticks cost less than one batched tick)."""
 _MODE_CODE = {DroneMode.IDLE: 0, DroneMode.LANDED: 1, DroneMode.CRASHED: 2,
               DroneMode.TAKEOFF: 3, DroneMode.FLIGHT: 4, DroneMode.LANDING: 5}
 """Flight modes as small ints (<= 2: on the ground, as ``drone._ON_GROUND``)."""
@@ -183,14 +186,18 @@ class Fleet:
         One per drone (equal but for ``drone.*`` and the plant's start pose / volume).
     rngs : sequence of numpy.random.Generator
         One per drone, used exactly as ``Drone(config, rng)`` uses it.
-    clock_offsets, clock_drifts, keys : optional sequences, one entry per drone
-        As the arguments of the same name of :class:`Drone`.
+    clock_offsets, clock_drifts, keys, boots : optional sequences, one entry per drone
+        As the arguments ``clock_offset``, ``clock_drift``, ``key``, ``boot`` of :class:`Drone`.
+    batch : bool, optional
+        Batch the numerics (default: from ``BATCH_MIN`` drones on; below, each member ticks
+        on its own, which costs less for a few drones: bench/bench_fleet.py).
     """
 
     def __init__(self, configs: Sequence[EmulatorConfig], rngs: Sequence[np.random.Generator], *,
                  clock_offsets: Sequence[float] | None = None,
                  clock_drifts: Sequence[float] | None = None,
-                 keys: Sequence[bytes | None] | None = None) -> None:
+                 keys: Sequence[bytes | None] | None = None,
+                 boots: Sequence[int] | None = None, batch: bool | None = None) -> None:
         n = len(configs)
         if n == 0:
             raise ConfigError("fleet", "needs at least one drone")
@@ -208,11 +215,18 @@ class Fleet:
         offs = list(clock_offsets) if clock_offsets is not None else [0.0] * n
         drifts = list(clock_drifts) if clock_drifts is not None else [0.0] * n
         ks = list(keys) if keys is not None else [None] * n
+        bts = list(boots) if boots is not None else [0] * n
+        for name, seq in (("clock_offsets", offs), ("clock_drifts", drifts), ("keys", ks),
+                          ("boots", bts)):
+            if len(seq) != n:
+                raise ConfigError("fleet", f"{n} configs but {len(seq)} {name}")
         self.n = n
         self.config = configs[0]
-        self.drones = [Drone(c, r, clock_offset=o, clock_drift=dr, key=k)
-                       for c, r, o, dr, k in zip(configs, rngs, offs, drifts, ks, strict=True)]
+        self.drones = [Drone(c, r, clock_offset=o, clock_drift=dr, key=k, boot=b)
+                       for c, r, o, dr, k, b in zip(configs, rngs, offs, drifts, ks, bts, strict=True)]
         self.t = 0.0
+        self.batched = n >= BATCH_MIN if batch is None else bool(batch)
+        """False: every member ticks its own plant, sensors, estimator and inner loop."""
         self._modes = [d.modes for d in self.drones]
         self._init_plant(configs)
         self._init_sensors()
@@ -224,12 +238,15 @@ class Fleet:
         self._ref_theta = [0.0] * n
         self._stepped = [False] * n
         self._est_rows: list[list[float]] = self.E.T.tolist()
+        self._eviews: list[_EstimatorView] = []
+        if not self.batched:
+            return
         for i, d in enumerate(self.drones):
             d.plant = _PlantView(self, i, d.plant)  # type: ignore[assignment]
             d.sensors = _SensorsView(self, i, d.sensors)  # type: ignore[assignment]
             d.estimator = _EstimatorView(self, i, d.estimator)  # type: ignore[assignment]
             d.inner = _InnerView(self, i, d.inner)  # type: ignore[assignment]
-        self._eviews: list[_EstimatorView] = [d.estimator for d in self.drones]  # type: ignore[misc]
+        self._eviews = [d.estimator for d in self.drones]  # type: ignore[misc]
 
     # -- construction ----------------------------------------------------------------------
     def _init_plant(self, configs: Sequence[EmulatorConfig]) -> None:
@@ -324,6 +341,11 @@ class Fleet:
     def tick(self, now: float) -> None:
         """Advance every drone to true time ``now`` (called every T_s^i)."""
         drones = self.drones
+        if not self.batched:
+            for d in drones:
+                d.tick(now)
+            self.t = now
+            return
         ms = self._modes
         n = self.n
         mon = np.fromiter([m.motors_on for m in ms], bool, n)
@@ -773,16 +795,22 @@ class Fleet:
     # -- views -----------------------------------------------------------------------------
     def true_state(self, i: int) -> tuple[float, ...]:
         """True 12-state of drone ``i``."""
+        if not self.batched:
+            return self.drones[i].true_state
         return tuple(self.S[:, i].tolist())
 
     def estimate(self, i: int) -> tuple[float, ...]:
         """Onboard estimate of drone ``i`` in the plant's 12-state order."""
+        if not self.batched:
+            return self.drones[i].estimate
         s = self._est_rows[i]
         return (float(self.ex[i]), float(self.ey[i]), s[IZ], s[IPHI], s[ITH], float(self.epsi[i]),
                 s[IXD], s[IYD], s[IZD], s[IPD], s[ITD], s[IPSD])
 
     def true_states(self) -> Arr:
         """(N, 12) copy of the true states."""
+        if not self.batched:
+            return np.array([d.true_state for d in self.drones], dtype=float)
         return self.S.T.copy()
 
     def _sync_plant(self, i: int, pl: Plant) -> None:

@@ -45,7 +45,8 @@ def test_fleet_members_follow_the_single_drone_path() -> None:
     cfgs = [_cfg(i) for i in range(N)]
     seeds = [11, 12, 13]
     singles = [Drone(c, np.random.default_rng(s)) for c, s in zip(cfgs, seeds, strict=True)]
-    fleet = Fleet(cfgs, [np.random.default_rng(s) for s in seeds])
+    fleet = Fleet(cfgs, [np.random.default_rng(s) for s in seeds], batch=True)
+    assert fleet.batched
     members = fleet.drones
     codecs = [CommandCodec(c.drone.id, bytes.fromhex(c.drone.key)) for c in cfgs]
     t_takeoff, t_estop, t_cut, t_end = 1.0, 4.5, 6.0, 13.0
@@ -113,3 +114,118 @@ def test_fleet_refuses_members_that_differ_beyond_id_and_pose() -> None:
         Fleet([a, _cfg(0)], [np.random.default_rng(1), np.random.default_rng(2)])
     with pytest.raises(ConfigError, match="generators"):
         Fleet([a], [])
+
+
+def test_fleet_process_flies_one_member_and_keeps_the_others_apart(tmp_path) -> None:
+    """``drone-emulator run --fleet 3`` as a real process over zenoh on loopback: sealed
+    telemetry of every member under its own derived key; one member armed, taken off and
+    commanded while the others stay idle; a command made with another member's key is refused."""
+    import json
+    import os
+    import signal
+    import subprocess
+    import sys
+    import threading
+    import time
+    from pathlib import Path
+
+    from drone_emulator.fleet_runtime import member_key
+    from drone_emulator.runtime import drone_ctl_key
+    from protocol.auth import OperatorCodec, SealCodec, generate_key
+    from protocol.keys import KeySpace
+    from protocol.messages import DroneTelemetry, OperatorReply, OperatorRequest
+    from protocol.wire import decode_message
+    from protocol.zenoh_transport import free_tcp_port, open_session
+
+    root = Path(__file__).resolve().parents[2]
+    fleet_key = generate_key()
+    kf = tmp_path / "fleet.key"
+    kf.write_text(fleet_key.hex())
+    port = free_tcp_port()
+    env = dict(os.environ, MAMBO_KEY_DIR=str(tmp_path),
+               PYTHONPATH=str(root) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env.pop("MAMBO_DRONE_KEY", None)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "drone_emulator", "run", "--fleet", "3", "--id", "fl",
+         "--fleet-key-file", str(kf), "--seed", "5", "--listen", f"tcp/127.0.0.1:{port}",
+         "--log-level", "WARNING"],
+        cwd=root, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    ids = ["fl-000", "fl-001", "fl-002"]
+    keys = {i: member_key(fleet_key, i) for i in ids}
+    session = open_session(connect=[f"tcp/127.0.0.1:{port}"])
+    tel: dict[str, list[DroneTelemetry]] = {i: [] for i in ids}
+    lock = threading.Lock()
+    subs = []
+
+    def on_tel(i: str):
+        codec = SealCodec(DroneTelemetry, i, keys[i])
+
+        def cb(sample) -> None:
+            with lock:
+                tel[i].append(codec.decode(sample.payload.to_bytes()))
+        return cb
+
+    def query(key: str, payload: bytes) -> OperatorReply:
+        for r in session.get(key, payload=payload, timeout=3.0):
+            if r.ok is not None:
+                return decode_message(OperatorReply, r.ok.payload.to_bytes())
+        raise AssertionError(f"no reply from {key}")
+
+    try:
+        for i in ids:
+            subs.append(session.declare_subscriber(KeySpace(i).telemetry_drone, on_tel(i)))
+        t_end = time.monotonic() + 30.0
+        while time.monotonic() < t_end:
+            assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
+            with lock:
+                if all(tel[i] for i in ids):
+                    break
+            time.sleep(0.05)
+        with lock:
+            assert all(tel[i] for i in ids), {i: len(v) for i, v in tel.items()}
+            boots = {i: tel[i][-1].boot for i in ids}
+            homes = {i: (tel[i][-1].x, tel[i][-1].y) for i in ids}
+        assert len({homes[i] for i in ids}) == 3  # a grid, not one spot
+        fly = "fl-001"
+        ctl = drone_ctl_key(KeySpace(fly))
+        op = OperatorCodec(fly, keys[fly], target="drone")
+        st = query(ctl, op.encode(OperatorRequest(1, 0.0, "status")))
+        assert st.ok and st.data["boot"] == boots[fly]
+        exp = float(st.data["now"]) + 10.0
+        assert query(ctl, op.encode(OperatorRequest(2, 0.0, "arm", {}, boots[fly], exp))).ok
+        rep = query(ctl, op.encode(OperatorRequest(3, 0.0, "takeoff", {"z": 0.6}, boots[fly], exp)))
+        assert rep.ok, rep.message
+        # another member's key does not open fl-000's queryable
+        wrong = OperatorCodec("fl-000", keys[fly], target="drone")
+        assert not query(drone_ctl_key(KeySpace("fl-000")),
+                         wrong.encode(OperatorRequest(1, 0.0, "status"))).ok
+        good = CommandCodec(fly, keys[fly], boot=boots[fly])
+        forged = CommandCodec("fl-000", keys[fly], boot=boots["fl-000"])
+        pub = session.declare_publisher(KeySpace(fly).cmd)
+        pub0 = session.declare_publisher(KeySpace("fl-000").cmd)
+        t0 = time.monotonic()
+        for s in range(80):
+            t = time.monotonic() - t0 + 1.0
+            pub.put(good.encode(Command(s + 1, t, 0.0, 0.0)))
+            pub0.put(forged.encode(Command(s + 1, t, 0.0, 0.0)))
+            time.sleep(0.03)
+        with lock:
+            last = {i: tel[i][-1] for i in ids}
+        assert last[fly].mode in ("takeoff", "flight") and last[fly].z > 0.2, last[fly]
+        assert last["fl-000"].mode == "idle" and last["fl-002"].mode == "idle"
+        assert last[fly].link["codec_accepted"] >= 30
+        assert last["fl-000"].link["codec_accepted"] == 0
+        assert last["fl-000"].link["rejected"] >= 30
+    finally:
+        for s in subs:
+            s.undeclare()
+        session.close()
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err
+    stats = json.loads(out.strip().splitlines()[-1])
+    print(f"\nfleet process stats: {stats}")
+    assert stats["fleet"] == 3 and stats["tick_errors"] == 0 and stats["publish_errors"] == 0
+    assert stats["commands_in"] >= 150
+    assert stats["modes"].get("idle") == 2

@@ -1,0 +1,344 @@
+"""Real-time shell of a fleet: N emulated drones in one process (``drone-emulator run --fleet N``).
+
+The pure :class:`drone_emulator.fleet.Fleet` on the 5 ms schedule of the single-drone shell
+(:mod:`drone_emulator.runtime`: the same :class:`mambo.schedule.DeadlineSchedule`,
+:class:`~drone_emulator.runtime.LateStats`, catch-up of at most ``CATCHUP_MAX`` of missed
+ticks in order, the rest skipped), over one zenoh session:
+
+- **Ids**: ``<id>-000`` .. ``<id>-<N-1>`` (``drone.id`` of the config as the base); home
+  positions on a square grid of ``spacing`` (m) centred on the config's ``plant.x0, y0``,
+  each member's flight volume the config's shifted by its home offset.
+- **Keys**: with a fleet key (``--fleet-key-file``, or the config's ``drone.key`` /
+  ``drone.key_file``), each member's key is :func:`member_key` (BLAKE2b keyed by the fleet
+  key, personalised, over the member id); without one, each member's key comes by the one
+  rule of :mod:`protocol.auth_keys` for its own id (environment ``MAMBO_DRONE_KEY_<ID>``,
+  else the per-user key file ``drone-<id>.key``, created if absent: the file the ground
+  station reads for that id).
+- **Commands**: one wildcard subscriber (``<prefix>/<id>-$*/cmd``, or ``link/cmd``), drained
+  once per tick and dispatched by key to the member's ``Drone.receive_command``; samples for
+  unknown ids are counted (``unknown_in``). No UDP command path and no NatNet server in the
+  fleet shell (yet).
+- **Telemetry**: each member's sealed ``DroneTelemetry`` at ``runtime.telemetry_rate``,
+  staggered over the ticks of one period (member i on ticks with ``(k + i) % every == 0``)
+  so the encoding load is spread; emulated mocap per member (``runtime.mocap``), 120 Hz.
+- **Operator**: one wildcard queryable ``<prefix>/<id>-$*/ctl/drone``, each request checked
+  by the member's own ``OperatorCodec(target="drone")`` and bound to its boot id.
+- **Liveliness**: one token per member.
+
+SIGINT/SIGTERM (or :meth:`FleetRuntime.stop`) stop the loop within one tick.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import hashlib
+import logging
+import math
+import secrets
+import signal
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from drone_emulator.config import EmulatorConfig
+from drone_emulator.drone import Drone
+from drone_emulator.fleet import Fleet
+from drone_emulator.mocap import MocapEmulator
+from drone_emulator.runtime import CATCHUP_MAX, LateStats, RuntimeStats, drone_ctl_key
+from mambo import paper
+from mambo.clock import Clock, WallClock
+from mambo.errors import ConfigError, MamboError
+from mambo.schedule import DeadlineSchedule
+from protocol.auth import (
+    MAX_COMMAND_BYTES,
+    OperatorCodec,
+    SealCodec,
+    request_refusal,
+    seal_counter0,
+)
+from protocol.auth_keys import resolve_drone_key
+from protocol.ids import check_drone_id
+from protocol.keys import KeySpace
+from protocol.messages import DroneTelemetry, MocapFrame, OperatorReply
+from protocol.wire import encode_message
+from protocol.zenoh_transport import (
+    AsyncQueryable,
+    AsyncSubscriber,
+    declare_token,
+    encoding_of,
+    open_session,
+    telemetry_publisher,
+)
+
+log = logging.getLogger("drone_emulator.fleet")
+
+FLEET_MAX = 1000
+"""Largest fleet one process accepts (ids ``<id>-000`` .. ``<id>-999``)."""
+
+_PERSON = b"mambo-fleet-v1"
+
+
+def member_ids(base: str, n: int) -> list[str]:
+    """``<base>-000`` .. ``<base>-<n-1>`` (each checked by the drone-id rule)."""
+    if not 1 <= n <= FLEET_MAX:
+        raise ConfigError("fleet", f"size {n} outside [1, {FLEET_MAX}]")
+    ids = [f"{base}-{i:03d}" for i in range(n)]
+    check_drone_id(ids[-1], "fleet")
+    return ids
+
+
+def member_key(fleet_key: bytes, drone_id: str) -> bytes:
+    """Per-member 32-byte key: BLAKE2b-256 keyed by the fleet key (16..64 bytes),
+    personalised ``mambo-fleet-v1``, over the member id (UTF-8)."""
+    if not 16 <= len(fleet_key) <= 64:
+        raise ConfigError("fleet key", f"must be 16 to 64 bytes, got {len(fleet_key)}")
+    return hashlib.blake2b(drone_id.encode(), key=fleet_key, digest_size=32, person=_PERSON).digest()
+
+
+def read_fleet_key(path: str | Path) -> bytes:
+    """The hex fleet key in ``path`` (one line); errors name the file, never the key."""
+    p = Path(path)
+    try:
+        text = p.read_text().strip()
+    except OSError as e:
+        raise ConfigError("--fleet-key-file", f"{p}: {e.strerror or e}") from None
+    try:
+        key = bytes.fromhex(text)
+    except ValueError:
+        raise ConfigError("--fleet-key-file", f"{p}: not a hex key") from None
+    if not 16 <= len(key) <= 64:
+        raise ConfigError("--fleet-key-file", f"{p}: key must be 16 to 64 bytes, got {len(key)}")
+    return key
+
+
+def member_keys(cfg: EmulatorConfig, ids: list[str], fleet_key: bytes | None = None,
+                env: dict[str, str] | None = None) -> list[bytes]:
+    """Members' keys: derived from ``fleet_key`` (or the config's ``drone.key`` /
+    ``drone.key_file`` taken as the fleet key), else each by the one key rule for its id."""
+    d = cfg.drone
+    if fleet_key is None and (d.key or d.key_file):
+        fleet_key = resolve_drone_key(d.id, key=d.key, key_file=d.key_file, prefix="drone", env=env)
+    if fleet_key is not None:
+        return [member_key(fleet_key, i) for i in ids]
+    return [resolve_drone_key(i, prefix=f"fleet.{i}", env=env, create=True) for i in ids]
+
+
+def member_configs(cfg: EmulatorConfig, n: int, spacing: float = 1.0) -> list[EmulatorConfig]:
+    """The members' configurations: ids, home positions on a grid of ``spacing`` m around
+    the config's start position, each flight volume shifted with its home."""
+    if not (math.isfinite(spacing) and spacing > 0.0):
+        raise ConfigError("--fleet-spacing", f"must be a length > 0 m, got {spacing!r}")
+    ids = member_ids(cfg.drone.id, n)
+    cols = math.ceil(math.sqrt(n))
+    rows = math.ceil(n / cols)
+    pc = cfg.plant
+    out = []
+    for i, drone_id in enumerate(ids):
+        dx = (i % cols - (cols - 1) / 2.0) * spacing
+        dy = (i // cols - (rows - 1) / 2.0) * spacing
+        plant = pc.replace(x0=pc.x0 + dx, y0=pc.y0 + dy,
+                           x_range=(pc.x_range[0] + dx, pc.x_range[1] + dx),
+                           y_range=(pc.y_range[0] + dy, pc.y_range[1] + dy))
+        out.append(cfg.replace(drone=cfg.drone.replace(id=drone_id, key="", key_file=""),
+                               plant=plant))
+    return out
+
+
+class FleetRuntime:
+    """N emulated drones in real time over one zenoh session."""
+
+    def __init__(self, config: EmulatorConfig, n: int, *, keys: list[bytes] | None = None,
+                 fleet_key: bytes | None = None, spacing: float = 1.0, seed: int | None = None,
+                 clock: Clock | None = None) -> None:
+        self.cfg = config
+        self.configs = member_configs(config, n, spacing)
+        self.ids = [c.drone.id for c in self.configs]
+        self.keys = keys if keys is not None else member_keys(config, self.ids, fleet_key)
+        if len(self.keys) != n:
+            raise ConfigError("fleet", f"{n} members but {len(self.keys)} keys")
+        self.clock: Clock = clock if clock is not None else WallClock(spin=0.0)
+        seed = config.seed if seed is None else seed
+        r_drones, r_mocaps = [], []
+        for r in np.random.default_rng(seed).spawn(n):  # member i: as EmulatorRuntime's root
+            a, b = r.spawn(2)
+            r_drones.append(a)
+            r_mocaps.append(b)
+        rc = config.runtime
+        self.fleet = Fleet(self.configs, r_drones, clock_offsets=[rc.clock_offset] * n,
+                           clock_drifts=[rc.clock_drift] * n, keys=list(self.keys),
+                           boots=[secrets.randbits(32) for _ in range(n)])
+        self.drones: list[Drone] = self.fleet.drones
+        self.mocaps = [MocapEmulator(c, r) for c, r in zip(self.configs, r_mocaps, strict=True)]
+        self.ks = [KeySpace(i) for i in self.ids]
+        self.op_codecs = [OperatorCodec(i, k, target="drone") for i, k in zip(self.ids, self.keys, strict=True)]
+        c0 = seal_counter0(time.time())
+        self.mocap_seals = [SealCodec(MocapFrame, i, k, counter0=c0) for i, k in zip(self.ids, self.keys, strict=True)]
+        self.tel_seals = [SealCodec(DroneTelemetry, i, k, counter0=c0)
+                          for i, k in zip(self.ids, self.keys, strict=True)]
+        self.stats = RuntimeStats()
+        self.stats.extra.update(unknown_in=0, members=n)
+        self._stop = asyncio.Event()
+        # key -> member index (commands and operator requests)
+        cmd_sfx = "cmd" if rc.command_key == "cmd" else "link/cmd"
+        self._cmd_of = {f"{ks.root}/{cmd_sfx}": i for i, ks in enumerate(self.ks)}
+        self._ctl_of = {drone_ctl_key(ks): i for i, ks in enumerate(self.ks)}
+        prefix = self.ks[0].root.rsplit("/", 1)[0]
+        base = config.drone.id
+        self.cmd_key = f"{prefix}/{base}-$*/{cmd_sfx}"
+        self.ctl_key = f"{prefix}/{base}-$*/ctl/drone"
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    async def run(self, duration: float | None = None) -> RuntimeStats:
+        rc = self.cfg.runtime
+        n = len(self.drones)
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            with contextlib.suppress(NotImplementedError, RuntimeError):
+                loop.add_signal_handler(sig, self._stop.set)
+        session = open_session(listen=list(rc.listen), connect=list(rc.connect),
+                               mode=rc.zenoh_mode, config_file=rc.zenoh_config or None)
+        sub = AsyncSubscriber(session, self.cmd_key, maxsize=64 * n, max_bytes=MAX_COMMAND_BYTES)
+        qbl = AsyncQueryable(session, self.ctl_key, max_bytes=16384)
+        pub_tel = [telemetry_publisher(session, ks.telemetry_drone, encoding_of("DroneTelemetry"))
+                   for ks in self.ks]
+        pub_moc = [telemetry_publisher(session, ks.mocap, encoding_of("MocapFrame")) for ks in self.ks]
+        tokens = [declare_token(session, ks.liveliness("drone")) for ks in self.ks]
+        log.info("fleet of %d drones (%s .. %s) running: cmd %s, ctl %s", n, self.ids[0],
+                 self.ids[-1], self.cmd_key, self.ctl_key)
+        T = paper.T_s_i
+        every = max(1, round(1.0 / (rc.telemetry_rate * T)))
+        clock = self.clock
+        t0 = clock.now()
+        sch = DeadlineSchedule(T, t0)
+        lat = LateStats()
+        st = self.stats
+        f = self.fleet
+        drones = self.drones
+        catchup_n = round(CATCHUP_MAX / T)
+        behind = [0.0] * n
+        caught = skipped = 0
+        cmd_of = self._cmd_of
+        try:
+            while not self._stop.is_set():
+                await clock.sleep_until(sch.next_deadline())
+                if self._stop.is_set():
+                    break
+                w = sch.wake(clock.now())
+                lat.add(w, T)
+                t = w.k * T
+                if duration is not None and t >= duration:
+                    break
+                late = w.late + w.missed * T
+                n_run = min(w.missed, catchup_n)
+                if w.missed > n_run:
+                    skipped += w.missed - n_run
+                    log.warning("fleet %.0f ms behind: ran the last %d missed ticks, skipped %d",
+                                1e3 * late, n_run, w.missed - n_run)
+                caught += n_run
+                cmds: list[tuple[float, int, bytes]] = []
+                for r in sub.drain():
+                    i = cmd_of.get(r.key)
+                    if i is None:
+                        st.extra["unknown_in"] += 1
+                        continue
+                    cmds.append((r.t_rx - t0, i, r.payload))
+                st.commands_in += len(cmds)
+                for k in range(w.k - n_run, w.k + 1):
+                    tk = k * T
+                    last = k == w.k
+                    while cmds and (last or cmds[0][0] <= tk):
+                        t_rx, i, payload = cmds.pop(0)
+                        drones[i].receive_command(max(0.0, min(tk, t_rx)), payload)
+                    try:
+                        f.tick(tk)
+                    except Exception as e:  # noqa: BLE001 - a bug must be loud but not fatal
+                        if not st.tick_errors:
+                            log.exception("fleet tick failed: %s", e)
+                        st.tick_errors += 1
+                    if rc.mocap:
+                        for i, mc in enumerate(self.mocaps):
+                            frame = mc.sample(tk, f.true_state(i))
+                            if frame is not None:
+                                frame = replace(frame, t=frame.t + t0)
+                                self._put(pub_moc[i], lambda fr=frame, i=i: self.mocap_seals[i].encode(
+                                    fr, floor=seal_counter0(time.time())), "mocap_out")
+                    for i in range(n):
+                        if late > behind[i]:
+                            behind[i] = late
+                    for i in range((-k) % every, n, every):  # staggered telemetry
+                        d = drones[i]
+                        d.behind_ms = round(1e3 * behind[i], 2)
+                        d.catchup_ticks, d.skipped_ticks = caught, skipped
+                        behind[i] = 0.0
+                        self._put(pub_tel[i], lambda d=d, i=i, tk=tk: self.tel_seals[i].encode(
+                            d.telemetry(tk), floor=seal_counter0(time.time())), "telemetry_out")
+                for q in qbl.drain():
+                    self._answer(q, t)
+                st.ticks += n_run + 1
+        finally:
+            st.overruns, st.skipped_ticks = lat.overruns, skipped
+            st.extra["caught_up_ticks"] = caught
+            st.max_late_ms = lat.max_late * 1e3
+            st.mean_late_ms = lat.mean_late * 1e3
+            closers: list[Any] = [sub.close, qbl.close]
+            closers += [tk.undeclare for tk in tokens]
+            closers += [p.undeclare for p in pub_tel + pub_moc]
+            closers.append(session.close)
+            for closer in closers:
+                with contextlib.suppress(Exception):
+                    closer()
+            log.info("fleet stopped: %d ticks, %d overruns (%d skipped), max late %.2f ms, "
+                     "%d commands in, %d rejected", st.ticks, st.overruns, st.skipped_ticks,
+                     st.max_late_ms, st.commands_in, sum(d.rejected for d in drones))
+        return st
+
+    def _put(self, pub: Any, make: Any, counter: str) -> None:
+        """Encode and publish; a failure is counted and logged once, never fatal."""
+        try:
+            pub.put(make())
+            setattr(self.stats, counter, getattr(self.stats, counter) + 1)
+        except Exception as e:  # noqa: BLE001 - a publish failure must not stop the fleet
+            if not self.stats.publish_errors:
+                log.error("publish failed (%s): %s", counter, e)
+            self.stats.publish_errors += 1
+
+    def _answer(self, query: Any, t: float) -> None:
+        """One operator query to one member; bad input yields a refusal, never an exception."""
+        st = self.stats
+        st.operator_in += 1
+        try:
+            i = self._ctl_of.get(str(query.key_expr))
+            if i is None:
+                raise MamboError("unknown drone")
+            payload = query.payload
+            data = payload.to_bytes() if payload is not None else b""
+            req = self.op_codecs[i].decode(data)
+            d = self.drones[i]
+            boot = d.codec.boot
+            why = request_refusal(req, boot, t)
+            if why is not None:
+                st.operator_rejected += 1
+                reply = OperatorReply(False, why[1], {"code": why[0], "boot": boot, "now": t})
+            else:
+                reply = d.operator(t, req.op, **dict(req.args))
+                if req.op == "status":
+                    reply = OperatorReply(reply.ok, reply.message, {**reply.data, "boot": boot, "now": t})
+        except MamboError as e:
+            st.operator_rejected += 1
+            reply = OperatorReply(False, f"rejected: {type(e).__name__}")
+        except Exception:  # noqa: BLE001 - network input must never kill the fleet
+            st.operator_rejected += 1
+            reply = OperatorReply(False, "rejected: bad request")
+        try:
+            query.reply(query.key_expr, encode_message(reply), encoding=encoding_of("OperatorReply"))
+        except Exception:  # noqa: BLE001
+            st.publish_errors += 1
+        finally:
+            with contextlib.suppress(Exception):
+                query.drop()
