@@ -79,7 +79,7 @@ def _cpus(v: object) -> object:
 
 
 Cpus = Annotated[
-    tuple[Annotated[int, Field(ge=0, le=4095)], ...],
+    tuple[Annotated[int, Field(ge=0, le=4095), Expect("a CPU number")], ...],
     BeforeValidator(_cpus),
     Expect("a list of CPU numbers like [1] (empty: leave the affinity)"),
 ]
@@ -94,7 +94,7 @@ class RealtimeConfig(Settings):
     policy: Literal["fifo", "rr"] = "fifo"
     """``"fifo"`` (SCHED_FIFO: runs until it blocks) or ``"rr"`` (SCHED_RR: round robin
     among equal priorities, 100 ms slices)."""
-    priority: Annotated[int, Field(ge=1, le=99), Expect("a real-time priority in 1..99")] = 50
+    priority: Annotated[int, Field(ge=1, le=99), Expect("a real-time priority")] = 50
     """Real-time priority 1..99 (needs RLIMIT_RTPRIO >= it or CAP_SYS_NICE); above the
     kernel's threaded IRQ handlers (50) is not advised."""
     threads: Literal["inherit", "main"] = "inherit"

@@ -41,6 +41,7 @@ CASES: list[tuple[str, str, list[str], int, str]] = [
     ("gs-telemetry-config-missing", "gs", ["telemetry", "--config", "{missing}"], 2, "argument --config:"),
     ("gs-run-record-dir", "gs", ["run", "--record", "{dir}"], 2, "argument --record: {dir} is a directory"),
     ("gs-run-foxglove-0", "gs", ["run", "--foxglove", "0"], 2, "argument --foxglove: must be a whole number >= 1"),
+    ("gs-run-realtime-value", "gs", ["run", "--realtime=yes"], 2, "argument --realtime: ignored explicit argument 'yes'"),
     ("gs-router-listen-bogus", "gs", ["router", "--listen", "bogus"], 2, "argument --listen: must look like"),
     ("gs-status-mode-bogus", "gs", ["status", "--mode", "router"], 2, "argument --mode: invalid choice: 'router'"),
     ("gs-telemetry-zenoh-config-missing", "gs", ["telemetry", "--zenoh-config", "{missing}"], 2,
@@ -125,6 +126,7 @@ CASES: list[tuple[str, str, list[str], int, str]] = [
     ("emu-run-connect-no-port", "emu", ["run", "--connect", "tcp/127.0.0.1"], 2, "argument --connect:"),
     ("emu-run-natnet-version-4.0", "emu", ["run", "--natnet", "1510", "--natnet-version", "4.0"], 2, "argument --natnet-version: invalid choice: '4.0'"),
     ("emu-run-natnet-up-x", "emu", ["run", "--natnet-up", "x"], 2, "argument --natnet-up: invalid choice: 'x'"),
+    ("emu-run-realtime-value", "emu", ["run", "--realtime=1"], 2, "argument --realtime: ignored explicit argument '1'"),
     # drone-emulator: the command line itself
     ("emu-log-level-bogus", "emu", ["--log-level", "bogus", "check"], 2, "argument --log-level: invalid choice: 'BOGUS'"),
     ("emu-run-log-level-bogus", "emu", ["run", "--log-level", "bogus"], 2, "drone-emulator run: error: argument --log-level: invalid choice"),

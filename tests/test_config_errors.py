@@ -103,6 +103,14 @@ CASES: list[Case] = [
          "bad.toml: cannot read: not UTF-8 text (byte 0)"),
     Case(S, "a directory", None, "bad.toml: is a directory, not a TOML file", "dir"),
     Case(S, "a missing file", None, "bad.toml: no such file", "missing"),
+    Case(S, "realtime: priority out of range", "[realtime]\npriority = 100\n",
+         "realtime.priority: 100 is out of range: expected a real-time priority in [1, 99]"),
+    Case(S, "realtime: policy not offered", '[realtime]\npolicy = "deadline"\n',
+         'realtime.policy: "deadline" is not allowed: expected one of "fifo", "rr"'),
+    Case(S, "realtime: threads not a choice", '[realtime]\nthreads = "all"\n',
+         'realtime.threads: "all" is not allowed: expected one of "inherit", "main"'),
+    Case(S, "realtime: a CPU as a string", '[realtime]\ncpus = ["1"]\n',
+         'realtime.cpus[0]: "1" is a string: expected a CPU number in [0, 4095]'),
     # --- drone emulator --------------------------------------------------------------------
     Case(E, "watchdog time in ms (bare number)", "[modes]\nt_level = 500\n",
          'modes.t_level: 500 is out of range: expected a time in seconds in (0, 60] (did you mean "500 ms"?)'),
@@ -158,6 +166,12 @@ CASES: list[Case] = [
          "bad.toml: not valid TOML: Expected ']' at the end of a table declaration (at line 1, column 7)"),
     Case(E, "a directory", None, "bad.toml: is a directory, not a TOML file", "dir"),
     Case(E, "a missing file", None, "bad.toml: no such file", "missing"),
+    Case(E, "realtime: string for a boolean", '[realtime]\nenabled = "yes"\n',
+         'realtime.enabled: "yes" is a string: expected true or false'),
+    Case(E, "realtime: negative CPU", "[realtime]\ncpus = [-1]\n",
+         "realtime.cpus[0]: -1 is out of range: expected a CPU number in [0, 4095]"),
+    Case(E, "realtime: unknown key, with a suggestion", "[realtime]\nprio = 50\n",
+         "realtime.prio: unknown key (did you mean priority?)"),
 ]
 
 LOADERS = {S: StationConfig.from_toml, E: EmulatorConfig.from_toml}

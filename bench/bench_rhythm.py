@@ -1,0 +1,275 @@
+"""Rhythm under load: the station's 30 ms wake-up lateness with a CPU hog on every core.
+
+Each case runs in its own process (``--child``) for ``--duration`` s: a 30 ms loop doing
+the station's real per-tick work for one drone (120 Hz sealed mocap frames decoded into the
+gate, ``StationNode.tick``: outer LQR, filtered Smith predictor, command encoding + MAC,
+health, telemetry encoding; the command and telemetry published on zenoh), while a feeder
+process publishes 120 Hz mocap-sized samples to it over loopback zenoh (the receive path:
+zenoh runtime threads -> ``call_soon_threadsafe`` -> the loop). Cases:
+
+- ``asyncio``: stock ``await asyncio.sleep(deadline - now)`` on absolute deadlines;
+- ``pacer``: the project's :class:`groundstation.pacing.Pacer` on :class:`mambo.clock.WallClock`
+  (asyncio sleep until 1.5 ms before the deadline, then a ``sleep(0)`` spin);
+
+each without real-time scheduling and with :func:`mambo.rt.apply` (SCHED_FIFO 50, memory
+locked, gc frozen; ``threads = "inherit"``: the zenoh threads too, or ``"main"``: the loop
+thread only), and one case without ``gc.freeze``. The hog: one ``sh -c 'while :; do :; done'``
+per CPU, started before the first case and killed after the last (``--no-hog``: none).
+
+Prints a markdown table (lateness p50/p99/p99.9/max, overruns, the receive latency of the
+zenoh samples p50/p99/max, the longest gc pause) and with ``--json`` one JSON object per
+case. A benchmark, not a test: the figures depend on the machine and its other load.
+
+    python bench/bench_rhythm.py                       # all cases, 90 s each, hog on
+    python bench/bench_rhythm.py --duration 20 --cases pacer,pacer-rt --json
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import gc
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+CASES: dict[str, dict[str, object]] = {
+    "asyncio": {"sleeper": "asyncio", "rt": None},
+    "pacer": {"sleeper": "pacer", "rt": None},
+    "asyncio-rt": {"sleeper": "asyncio", "rt": {"threads": "inherit"}},
+    "pacer-rt-main": {"sleeper": "pacer", "rt": {"threads": "main"}},
+    "pacer-rt": {"sleeper": "pacer", "rt": {"threads": "inherit"}},
+    "pacer-rt-nogcfreeze": {"sleeper": "pacer", "rt": {"threads": "inherit", "gc_freeze": False}},
+}
+"""Case name -> how the child runs (``rt``: the [realtime] settings applied, None: none)."""
+
+
+def _q(xs: list[float], p: float) -> float:
+    """Nearest-rank p-quantile of sorted ``xs`` (nan when empty)."""
+    if not xs:
+        return math.nan
+    return xs[min(len(xs) - 1, max(0, math.ceil(p * len(xs)) - 1))]
+
+
+# -- the child: one case ---------------------------------------------------------------------
+
+
+async def _child(case: dict[str, object], duration: float, feed_ep: str) -> dict[str, object]:
+    from groundstation.config import DroneConfig, HealthConfig, StationConfig
+    from groundstation.node import StationNode
+    from groundstation.pacing import Pacer
+    from mambo.clock import WallClock
+    from mambo.design.outer_lqr import design_outer
+    from protocol.auth import SealCodec
+    from protocol.keys import KeySpace
+    from protocol.messages import MocapFrame
+    from protocol.zenoh_transport import command_publisher, open_session, telemetry_publisher
+
+    cfg = StationConfig()
+    period = cfg.period
+    design = design_outer(Ts=period)
+    key = os.urandom(32)
+    node = StationNode(DroneConfig(id="1", n_tau=4), key, design, HealthConfig(), period=period)
+    seal = SealCodec(MocapFrame, "1", key)
+    loop = asyncio.get_running_loop()
+    rx: list[float] = []
+
+    def on_loop(t_sent: float) -> None:
+        rx.append(time.monotonic() - t_sent)
+
+    def cb(sample: object) -> None:  # zenoh thread: hand over only
+        t_sent = float.fromhex(bytes(sample.payload.to_bytes()[:24]).decode().strip())  # type: ignore[attr-defined]
+        loop.call_soon_threadsafe(on_loop, t_sent)
+
+    rt_line = "off"
+    rt = case.get("rt")
+    if isinstance(rt, dict):  # before the session, as the shells do: its threads inherit
+        from mambo.rt import RealtimeConfig, apply
+
+        rt_line = apply(RealtimeConfig(enabled=True, **rt)).line()
+    session = open_session(connect=[feed_ep])
+    sub = session.declare_subscriber("bench/rhythm/mocap", cb)
+    ks = KeySpace("1")
+    pub_cmd = command_publisher(session, ks.cmd)
+    pub_tel = telemetry_publisher(session, ks.telemetry_station)
+    # the pauses of the collector (a full collection walks every live object)
+    gc_pause = [0.0, 0.0]  # start, max
+    gc_n = [0]
+
+    def gc_cb(phase: str, info: dict[str, int]) -> None:
+        if phase == "start":
+            gc_pause[0] = time.perf_counter()
+        else:
+            gc_n[0] += 1
+            gc_pause[1] = max(gc_pause[1], time.perf_counter() - gc_pause[0])
+
+    gc.callbacks.append(gc_cb)
+
+    t_start = time.monotonic()
+    for k in range(12):
+        t = t_start - 0.1 + k / 120
+        node.on_mocap(t, MocapFrame(k, t, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0))
+    node.station.operator(t_start, "takeoff")
+    late: list[float] = []
+    worst = [0.0, 0.0]  # the latest wake-up (s) and when (s after the first deadline)
+    overruns = 0
+    seq = 0
+    t_mocap = t_start
+    pacer = Pacer(period, WallClock(cfg.spin, cfg.spin_yield))
+    k = 0
+    await asyncio.sleep(0.5)  # the subscription settles
+    t0 = time.monotonic()
+    while True:
+        if case["sleeper"] == "pacer":
+            now, lt = await pacer.wait()
+        else:
+            k += 1
+            deadline = t0 + k * period
+            await asyncio.sleep(max(0.0, deadline - time.monotonic()))
+            now = time.monotonic()
+            lt = now - deadline
+            if lt >= period:  # skip the missed deadlines, as the pacer does
+                missed = int(lt // period)
+                overruns += missed
+                k += missed
+        late.append(lt if case["sleeper"] == "asyncio" else lt + (pacer.wake.missed if pacer.wake else 0) * period)
+        if late[-1] > worst[0]:
+            worst[:] = [late[-1], now - t0]
+        if now - t0 >= duration:
+            break
+        while t_mocap <= now:
+            seq += 1
+            x, y = 0.3 * math.cos(0.5 * t_mocap), 0.3 * math.sin(0.5 * t_mocap)
+            node.on_mocap_payload(t_mocap, seal.encode(MocapFrame(seq, t_mocap, x, y, 1.0, 1.0, 0.0, 0.0, 0.0)))
+            t_mocap += 1 / 120
+        out = node.tick(now, lt)
+        if out.command is not None:
+            pub_cmd.put(out.command)
+        if out.telemetry_payload is not None:
+            pub_tel.put(out.telemetry_payload)
+    if case["sleeper"] == "pacer":
+        overruns = pacer.overruns
+    gc.callbacks.remove(gc_cb)
+    sub.undeclare()
+    session.close()
+    late.sort()
+    rx.sort()
+    return {
+        "ticks": len(late), "overruns": overruns,
+        "late_p50_ms": 1e3 * _q(late, 0.5), "late_p99_ms": 1e3 * _q(late, 0.99),
+        "late_p999_ms": 1e3 * _q(late, 0.999), "late_max_ms": 1e3 * (late[-1] if late else math.nan),
+        "late_max_at_s": worst[1], "late_over_2ms": sum(1 for v in late if v > 2e-3),
+        "rx_n": len(rx), "rx_p50_ms": 1e3 * _q(rx, 0.5), "rx_p99_ms": 1e3 * _q(rx, 0.99),
+        "rx_max_ms": 1e3 * (rx[-1] if rx else math.nan),
+        "gc_collections": gc_n[0], "gc_pause_max_ms": 1e3 * gc_pause[1], "realtime": rt_line,
+    }
+
+
+# -- the feeder: 120 Hz samples stamped with their send time --------------------------------
+
+
+def _feeder(listen: str) -> None:
+    from mambo.rt import RealtimeConfig, apply
+    from protocol.zenoh_transport import command_publisher, open_session
+
+    # the same for every case: SCHED_FIFO 40 (below the station's 50) so that its own delay
+    # under the hog does not count in the receive latency of the case
+    apply(RealtimeConfig(enabled=True, priority=40, lock_memory=False))
+    session = open_session(listen=[listen])
+    pub = command_publisher(session, "bench/rhythm/mocap")
+    t_next = time.monotonic()
+    pad = b" " * 40  # ~64 B, a sealed mocap frame's size
+    with contextlib.suppress(KeyboardInterrupt):
+        while True:
+            t_next += 1 / 120
+            dt = t_next - time.monotonic()
+            if dt > 0:
+                time.sleep(dt)
+            pub.put(time.monotonic().hex().ljust(24).encode() + pad)
+
+
+# -- the parent --------------------------------------------------------------------------------
+
+
+def _hogs(n: int) -> list[subprocess.Popen[bytes]]:
+    return [subprocess.Popen(["sh", "-c", "while :; do :; done"], start_new_session=True) for _ in range(n)]
+
+
+def _stop(procs: list[subprocess.Popen[bytes]]) -> None:
+    for p in procs:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(p.pid, signal.SIGKILL)
+        p.wait(10)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--duration", type=float, default=90.0, help="seconds per case (default 90)")
+    p.add_argument("--cases", default=",".join(CASES), help=f"comma-separated, of {', '.join(CASES)}")
+    p.add_argument("--no-hog", action="store_true", help="no CPU hog")
+    p.add_argument("--json", action="store_true", help="one JSON object per case")
+    p.add_argument("--child", help=argparse.SUPPRESS)
+    p.add_argument("--feeder", help=argparse.SUPPRESS)
+    p.add_argument("--feed", help=argparse.SUPPRESS)
+    a = p.parse_args(argv)
+    if a.feeder:
+        _feeder(a.feeder)
+        return 0
+    if a.child:
+        print(json.dumps(asyncio.run(_child(CASES[a.child], a.duration, a.feed))), flush=True)
+        return 0
+    names = [c for c in a.cases.split(",") if c]
+    bad = [c for c in names if c not in CASES]
+    if bad or a.duration <= 0:
+        p.error(f"unknown case {bad[0]!r} (choose from {', '.join(CASES)})" if bad else "need --duration > 0")
+    from protocol.zenoh_transport import free_tcp_port
+
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    me = [sys.executable, str(Path(__file__).resolve())]
+    feeder = subprocess.Popen([*me, "--feeder", ep], start_new_session=True)
+    hogs = [] if a.no_hog else _hogs(os.cpu_count() or 1)
+    rows = []
+    try:
+        time.sleep(1.0)
+        for name in names:
+            load0 = os.getloadavg()[0]
+            r = subprocess.run([*me, "--child", name, "--duration", str(a.duration), "--feed", ep],
+                               capture_output=True, text=True, timeout=a.duration + 120)
+            if r.returncode != 0:
+                print(f"case {name} failed (rc {r.returncode}): {r.stderr.strip()[-400:]}", file=sys.stderr)
+                continue
+            res = json.loads(r.stdout.strip().splitlines()[-1])
+            res.update(case=name, hog=not a.no_hog, load1=round(load0, 2), duration_s=a.duration)
+            rows.append(res)
+            if a.json:
+                print(json.dumps(res), flush=True)
+    finally:
+        _stop(hogs)
+        _stop([feeder])
+    if not a.json:
+        print(f"hog: {'one busy loop per CPU' if not a.no_hog else 'none'}, {os.cpu_count()} CPUs, "
+              f"{a.duration:g} s per case\n")
+        print("| case | ticks | late p50 / p99 / p99.9 / max (ms) | overruns | zenoh rx p50 / p99 / max (ms) "
+              "| gc max pause (ms) | load1 |")
+        print("|---|---|---|---|---|---|---|")
+        for r in rows:
+            print(f"| {r['case']} | {r['ticks']} | {r['late_p50_ms']:.3f} / {r['late_p99_ms']:.3f} / "
+                  f"{r['late_p999_ms']:.3f} / {r['late_max_ms']:.3f} | {r['overruns']} | "
+                  f"{r['rx_p50_ms']:.3f} / {r['rx_p99_ms']:.3f} / {r['rx_max_ms']:.3f} | "
+                  f"{r['gc_pause_max_ms']:.2f} | {r['load1']} |")
+        for r in rows:
+            print(f"\n{r['case']}: {r['realtime']}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
