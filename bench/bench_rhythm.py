@@ -16,9 +16,11 @@ locked, gc frozen; ``threads = "inherit"``: the zenoh threads too, or ``"main"``
 thread only), and one case without ``gc.freeze``. The hog: one ``sh -c 'while :; do :; done'``
 per CPU, started before the first case and killed after the last (``--no-hog``: none).
 
-Prints a markdown table (lateness p50/p99/p99.9/max, overruns, the receive latency of the
-zenoh samples p50/p99/max, the longest gc pause) and with ``--json`` one JSON object per
-case. A benchmark, not a test: the figures depend on the machine and its other load.
+Prints a markdown table (lateness p50/p99/p99.9/max, the wake-ups more than 2 ms late and
+how many of them saw the host's steal counter advance (``/proc/stat``: the hypervisor ran
+something else), overruns, the receive latency of the zenoh samples p50/p99/max, the
+longest gc pause, the host's steal time during the case) and with ``--json`` one JSON object
+per case. A benchmark, not a test: the figures depend on the machine and its other load.
 
     python bench/bench_rhythm.py                       # all cases, 90 s each, hog on
     python bench/bench_rhythm.py --duration 20 --cases pacer,pacer-rt --json
@@ -51,6 +53,16 @@ CASES: dict[str, dict[str, object]] = {
     "pacer-rt-nogcfreeze": {"sleeper": "pacer", "rt": {"threads": "inherit", "gc_freeze": False}},
 }
 """Case name -> how the child runs (``rt``: the [realtime] settings applied, None: none)."""
+
+
+def steal_ticks() -> int:
+    """Steal time of the host's CPUs (USER_HZ ticks, /proc/stat): time the hypervisor ran
+    something else while this guest's vCPUs wanted to run; 0 when not available."""
+    try:
+        with open("/proc/stat") as f:
+            return int(f.readline().split()[8])
+    except (OSError, IndexError, ValueError):
+        return 0
 
 
 def _q(xs: list[float], p: float) -> float:
@@ -121,6 +133,8 @@ async def _child(case: dict[str, object], duration: float, feed_ep: str) -> dict
     node.station.operator(t_start, "takeoff")
     late: list[float] = []
     worst = [0.0, 0.0]  # the latest wake-up (s) and when (s after the first deadline)
+    late_steal = [0, 0]  # wake-ups > 2 ms late: with the host's steal counter advancing meanwhile, without
+    st_prev = steal_ticks()
     overruns = 0
     seq = 0
     t_mocap = t_start
@@ -144,6 +158,10 @@ async def _child(case: dict[str, object], duration: float, feed_ep: str) -> dict
         late.append(lt if case["sleeper"] == "asyncio" else lt + (pacer.wake.missed if pacer.wake else 0) * period)
         if late[-1] > worst[0]:
             worst[:] = [late[-1], now - t0]
+        st = steal_ticks()
+        if late[-1] > 2e-3:
+            late_steal[0 if st > st_prev else 1] += 1
+        st_prev = st
         if now - t0 >= duration:
             break
         while t_mocap <= now:
@@ -168,6 +186,7 @@ async def _child(case: dict[str, object], duration: float, feed_ep: str) -> dict
         "late_p50_ms": 1e3 * _q(late, 0.5), "late_p99_ms": 1e3 * _q(late, 0.99),
         "late_p999_ms": 1e3 * _q(late, 0.999), "late_max_ms": 1e3 * (late[-1] if late else math.nan),
         "late_max_at_s": worst[1], "late_over_2ms": sum(1 for v in late if v > 2e-3),
+        "late_over_2ms_with_steal": late_steal[0], "late_over_2ms_without_steal": late_steal[1],
         "rx_n": len(rx), "rx_p50_ms": 1e3 * _q(rx, 0.5), "rx_p99_ms": 1e3 * _q(rx, 0.99),
         "rx_max_ms": 1e3 * (rx[-1] if rx else math.nan),
         "gc_collections": gc_n[0], "gc_pause_max_ms": 1e3 * gc_pause[1], "realtime": rt_line,
@@ -242,13 +261,15 @@ def main(argv: list[str] | None = None) -> int:
         time.sleep(1.0)
         for name in names:
             load0 = os.getloadavg()[0]
+            steal0 = steal_ticks()
             r = subprocess.run([*me, "--child", name, "--duration", str(a.duration), "--feed", ep],
                                capture_output=True, text=True, timeout=a.duration + 120)
             if r.returncode != 0:
                 print(f"case {name} failed (rc {r.returncode}): {r.stderr.strip()[-400:]}", file=sys.stderr)
                 continue
             res = json.loads(r.stdout.strip().splitlines()[-1])
-            res.update(case=name, hog=not a.no_hog, load1=round(load0, 2), duration_s=a.duration)
+            res.update(case=name, hog=not a.no_hog, load1=round(load0, 2), duration_s=a.duration,
+                       steal_ms=10 * (steal_ticks() - steal0))
             rows.append(res)
             if a.json:
                 print(json.dumps(res), flush=True)
@@ -258,14 +279,15 @@ def main(argv: list[str] | None = None) -> int:
     if not a.json:
         print(f"hog: {'one busy loop per CPU' if not a.no_hog else 'none'}, {os.cpu_count()} CPUs, "
               f"{a.duration:g} s per case\n")
-        print("| case | ticks | late p50 / p99 / p99.9 / max (ms) | overruns | zenoh rx p50 / p99 / max (ms) "
-              "| gc max pause (ms) | load1 |")
-        print("|---|---|---|---|---|---|---|")
+        print("| case | ticks | late p50 / p99 / p99.9 / max (ms) | > 2 ms late (steal / none) | overruns "
+              "| zenoh rx p50 / p99 / max (ms) | gc max pause (ms) | host steal (ms) | load1 |")
+        print("|---|---|---|---|---|---|---|---|---|")
         for r in rows:
             print(f"| {r['case']} | {r['ticks']} | {r['late_p50_ms']:.3f} / {r['late_p99_ms']:.3f} / "
-                  f"{r['late_p999_ms']:.3f} / {r['late_max_ms']:.3f} | {r['overruns']} | "
+                  f"{r['late_p999_ms']:.3f} / {r['late_max_ms']:.3f} | {r['late_over_2ms']} "
+                  f"({r['late_over_2ms_with_steal']} / {r['late_over_2ms_without_steal']}) | {r['overruns']} | "
                   f"{r['rx_p50_ms']:.3f} / {r['rx_p99_ms']:.3f} / {r['rx_max_ms']:.3f} | "
-                  f"{r['gc_pause_max_ms']:.2f} | {r['load1']} |")
+                  f"{r['gc_pause_max_ms']:.2f} | {r['steal_ms']} | {r['load1']} |")
         for r in rows:
             print(f"\n{r['case']}: {r['realtime']}")
     return 0

@@ -17,7 +17,12 @@ else starts) sets, as configured in the ``[realtime]`` section (:class:`Realtime
   Refused up front when RLIMIT_MEMLOCK is finite and the process lacks CAP_IPC_LOCK
   (``MCL_FUTURE`` would otherwise make later allocations fail);
 - ``gc.freeze()``: the objects of start-up move to the permanent generation, so that the
-  full collections on the loop do not walk them.
+  full collections on the loop do not walk them: once at the call, and again at the first
+  iteration of the next asyncio loop (an event-loop policy that removes itself), that is
+  after the shell built its objects (``Daemon(cfg)`` imports scipy and python-control:
+  96,000 more tracked objects, a full collection of 85-215 ms on this loaded machine when
+  forced; the station's own full collections measured 54 and 92 ms without the second
+  freeze, 17 and 0.9 ms with it; docs/benchmarks.md).
 
 Nothing is fatal: every step the host refuses is reported with the reason (EPERM with
 RLIMIT_RTPRIO and CAP_SYS_NICE named, a container, an RT cgroup without runtime), and the
@@ -30,6 +35,7 @@ tested without root.
 
 from __future__ import annotations
 
+import asyncio
 import ctypes
 import ctypes.util
 import enum
@@ -277,6 +283,7 @@ def apply(cfg: RealtimeConfig, host: Host | None = None, *, logger: logging.Logg
     frozen = False
     if cfg.gc_freeze:
         h.gc_freeze()
+        freeze_when_the_loop_starts(h.gc_freeze)
         frozen = True
     pol = h.sched_getscheduler(0) & ~os.SCHED_RESET_ON_FORK
     name = {os.SCHED_FIFO: "fifo", os.SCHED_RR: "rr"}.get(pol, "other")
@@ -289,6 +296,30 @@ def apply(cfg: RealtimeConfig, host: Host | None = None, *, logger: logging.Logg
     )
     lg.log(logging.WARNING if refused else logging.INFO, res.line())
     return res
+
+
+class _FreezeAtLoopStart(asyncio.DefaultEventLoopPolicy):
+    """Event-loop policy for one loop: its first iteration calls ``freeze``; then the policy
+    that was in place is restored."""
+
+    def __init__(self, freeze: Callable[[], None], previous: asyncio.AbstractEventLoopPolicy | None) -> None:
+        super().__init__()
+        self._freeze = freeze
+        self._previous = previous
+
+    def new_event_loop(self) -> asyncio.AbstractEventLoop:
+        loop = super().new_event_loop()
+        loop.call_soon(self._freeze)
+        asyncio.set_event_loop_policy(self._previous)
+        return loop
+
+
+def freeze_when_the_loop_starts(freeze: Callable[[], None] = gc.freeze) -> None:
+    """Call ``freeze`` at the first iteration of the next asyncio loop created with
+    ``asyncio.run`` / ``new_event_loop`` (after the shell's start-up), once."""
+    current = asyncio.get_event_loop_policy()
+    previous = current._previous if isinstance(current, _FreezeAtLoopStart) else current
+    asyncio.set_event_loop_policy(_FreezeAtLoopStart(freeze, previous))
 
 
 def describe_thread(tid: int = 0) -> str:

@@ -14,6 +14,7 @@ import os
 import resource
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -25,6 +26,16 @@ from mambo.errors import ConfigError
 from mambo.rt import CAP_IPC_LOCK, CAP_SYS_NICE, Host, RealtimeConfig, RealtimeResult, apply, start
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(autouse=True)
+def _restore_loop_policy() -> Iterator[None]:
+    """apply() with gc_freeze installs a one-shot event-loop policy: never leak it."""
+    import asyncio
+
+    before = asyncio.get_event_loop_policy()
+    yield
+    asyncio.set_event_loop_policy(before)
 
 
 CALLS: list[tuple[str, object]] = []
@@ -235,3 +246,22 @@ def test_systemd_units_grant_what_realtime_needs() -> None:
         assert int(keys["LimitRTPRIO"]) >= RealtimeConfig().priority, unit
         assert keys["LimitMEMLOCK"] == "infinity", unit
         assert "CPUSchedulingPolicy" not in keys, unit  # one place decides: the config's [realtime]
+
+
+def test_gc_freeze_again_when_the_loop_starts() -> None:
+    """gc.freeze at the call and at the first iteration of the next asyncio loop (after the
+    shell built its objects); the policy removes itself."""
+    import asyncio
+
+    frozen: list[str] = []
+    before = asyncio.get_event_loop_policy()
+    res = apply(RealtimeConfig(enabled=True), _host(gc_freeze=lambda: frozen.append("x")))
+    assert res.gc_frozen and frozen == ["x"]
+
+    async def main() -> int:
+        await asyncio.sleep(0)
+        return len(frozen)
+
+    assert asyncio.run(main()) == 2  # frozen before the shell's first await returned
+    assert asyncio.run(main()) == 2  # once only
+    assert type(asyncio.get_event_loop_policy()) is type(before)
