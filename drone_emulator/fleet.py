@@ -807,6 +807,13 @@ class Fleet:
         return (float(self.ex[i]), float(self.ey[i]), s[IZ], s[IPHI], s[ITH], float(self.epsi[i]),
                 s[IXD], s[IYD], s[IZD], s[IPD], s[ITD], s[IPSD])
 
+    def true_state_rows(self) -> list[list[float]]:
+        """Every drone's true 12-state as a list of floats (one conversion per tick)."""
+        if not self.batched:
+            return [list(d.true_state) for d in self.drones]
+        rows: list[list[float]] = self.S.T.tolist()
+        return rows
+
     def true_states(self) -> Arr:
         """(N, 12) copy of the true states."""
         if not self.batched:

@@ -262,8 +262,9 @@ class FleetRuntime:
                             log.exception("fleet tick failed: %s", e)
                         st.tick_errors += 1
                     if rc.mocap:
+                        states = f.true_state_rows()
                         for i, mc in enumerate(self.mocaps):
-                            frame = mc.sample(tk, f.true_state(i))
+                            frame = mc.sample(tk, states[i])
                             if frame is not None:
                                 frame = replace(frame, t=frame.t + t0)
                                 self._put(pub_moc[i], lambda fr=frame, i=i: self.mocap_seals[i].encode(
