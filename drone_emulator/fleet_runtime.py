@@ -8,12 +8,13 @@ ticks in order, the rest skipped), over one zenoh session:
 - **Ids**: ``<id>-000`` .. ``<id>-<N-1>`` (``drone.id`` of the config as the base); home
   positions on a square grid of ``spacing`` (m) centred on the config's ``plant.x0, y0``,
   each member's flight volume the config's shifted by its home offset.
-- **Keys**: with a fleet key (``--fleet-key-file``, or the config's ``drone.key`` /
-  ``drone.key_file``), each member's key is :func:`member_key` (BLAKE2b keyed by the fleet
-  key, personalised, over the member id); without one, each member's key comes by the one
-  rule of :mod:`protocol.auth_keys` for its own id (environment ``MAMBO_DRONE_KEY_<ID>``,
-  else the per-user key file ``drone-<id>.key``, created if absent: the file the ground
-  station reads for that id).
+- **Keys**: with a fleet key (``--fleet-key-file``, else the config's ``drone.key`` /
+  ``drone.key_file``, else ``MAMBO_DRONE_KEY_<ID>`` / ``MAMBO_DRONE_KEY`` for the base id),
+  each member's key is :func:`member_key` (BLAKE2b keyed by the fleet key, personalised,
+  over the member id: a station needs the same derivation, or the members' keys); without
+  one, each member's key comes by the one rule of :mod:`protocol.auth_keys` for its own id
+  (``MAMBO_DRONE_KEY_<MEMBER>``, else the per-user key file ``drone-<member>.key``, created
+  if absent: the file the ground station reads for that id).
 - **Commands**: one wildcard subscriber (``<prefix>/<id>-$*/cmd``, or ``link/cmd``), drained
   once per tick and dispatched by key to the member's ``Drone.receive_command``; samples for
   unknown ids are counted (``unknown_in``). No UDP command path and no NatNet server in the
@@ -35,6 +36,7 @@ import contextlib
 import hashlib
 import logging
 import math
+import os
 import secrets
 import signal
 import time
@@ -117,13 +119,19 @@ def read_fleet_key(path: str | Path) -> bytes:
 
 def member_keys(cfg: EmulatorConfig, ids: list[str], fleet_key: bytes | None = None,
                 env: dict[str, str] | None = None) -> list[bytes]:
-    """Members' keys: derived from ``fleet_key`` (or the config's ``drone.key`` /
-    ``drone.key_file`` taken as the fleet key), else each by the one key rule for its id."""
+    """Members' keys: derived (:func:`member_key`) from ``fleet_key``, else from the fleet
+    key the config or the environment gives for the base id (``drone.key``,
+    ``drone.key_file``, ``MAMBO_DRONE_KEY_<ID>``, ``MAMBO_DRONE_KEY``); with none of those,
+    each member's own key by the one rule of :mod:`protocol.auth_keys` for its id
+    (``MAMBO_DRONE_KEY_<MEMBER>``, else its per-user key file, created if absent)."""
+    env = dict(os.environ) if env is None else dict(env)
     d = cfg.drone
-    if fleet_key is None and (d.key or d.key_file):
+    base_env = f"MAMBO_DRONE_KEY_{d.id.upper().replace('-', '_')}"
+    if fleet_key is None and (d.key or d.key_file or env.get(base_env) or env.get("MAMBO_DRONE_KEY")):
         fleet_key = resolve_drone_key(d.id, key=d.key, key_file=d.key_file, prefix="drone", env=env)
     if fleet_key is not None:
         return [member_key(fleet_key, i) for i in ids]
+    env.pop("MAMBO_DRONE_KEY", None)
     return [resolve_drone_key(i, prefix=f"fleet.{i}", env=env, create=True) for i in ids]
 
 

@@ -229,3 +229,29 @@ def test_fleet_process_flies_one_member_and_keeps_the_others_apart(tmp_path) -> 
     assert stats["fleet"] == 3 and stats["tick_errors"] == 0 and stats["publish_errors"] == 0
     assert stats["commands_in"] >= 150
     assert stats["modes"].get("idle") == 2
+
+
+def test_fleet_member_ids_keys_and_homes(tmp_path) -> None:
+    from drone_emulator.fleet_runtime import member_configs, member_ids, member_key, member_keys
+
+    base = EmulatorConfig.from_dict({"drone": {"id": "sw"}})
+    ids = member_ids("sw", 5)
+    assert ids == ["sw-000", "sw-001", "sw-002", "sw-003", "sw-004"]
+    with pytest.raises(ConfigError, match="outside"):
+        member_ids("sw", 0)
+    fk = bytes(range(32))
+    derived = member_keys(base, ids, fk, env={})
+    assert len(set(derived)) == 5 and derived[1] == member_key(fk, "sw-001")
+    # the generic environment key is a fleet key, never one key shared by every member
+    env = {"MAMBO_DRONE_KEY": fk.hex(), "MAMBO_KEY_DIR": str(tmp_path)}
+    assert member_keys(base, ids, env=env) == derived
+    # no fleet key anywhere: each member's own key file (created 0600), distinct
+    own = member_keys(base, ids, env={"MAMBO_KEY_DIR": str(tmp_path)})
+    assert len(set(own)) == 5
+    assert (tmp_path / "drone-sw-003.key").read_text().strip() == own[3].hex()
+    cfgs = member_configs(base, 5, spacing=2.0)
+    homes = {(c.plant.x0, c.plant.y0) for c in cfgs}
+    assert len(homes) == 5 and all(c.drone.key == "" for c in cfgs)
+    for c in cfgs:  # each flight volume moves with its home
+        assert c.plant.x_range[0] < c.plant.x0 < c.plant.x_range[1]
+        assert c.plant.x_range[1] - c.plant.x_range[0] == 8.0
