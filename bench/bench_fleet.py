@@ -9,7 +9,9 @@ the jitter buffer is streaming as in flight. Timed: one ``Fleet.tick`` (all N dr
 gives the fleet tick's median and p99 (wall clock, ``time.perf_counter``) pooled over the
 repeats, the spread of the per-repeat medians, the median CPU time of the thread
 (``time.thread_time``, which a loaded machine inflates less), the share of the 5 ms budget,
-and the ratio to N x the lone drone's median tick measured in the same run.
+and the ratio to N x the lone drone's median tick measured in the same run, on wall time
+and on CPU time (on a loaded machine a long fleet tick is preempted far more often than a
+75 us lone tick, so the wall ratio then understates the fleet).
 
 Not a test: figures depend on the machine and its load; the suite keeps no timing bound.
 """
@@ -120,7 +122,7 @@ def bench_fleet(n: int, ticks: int, repeats: int) -> dict[str, float]:
     wall.sort()
     return {"median_us": 1e6 * statistics.median(wall), "p99_us": 1e6 * wall[int(0.99 * len(wall))],
             "spread_lo": 1e6 * min(medians), "spread_hi": 1e6 * max(medians),
-            "cpu_us": 1e6 * statistics.median(cpu)}
+            "cpu_us": 1e6 * statistics.median(cpu), "cpu_p10_us": 1e6 * sorted(cpu)[len(cpu) // 10]}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -135,16 +137,17 @@ def main(argv: list[str] | None = None) -> int:
           f"load {os.getloadavg()[0]:.2f}; python {platform.python_version()}, numpy {np.__version__}")
     print(f"lone Drone.tick (hover, commands streaming): median {single['median_us']:.1f} us wall, "
           f"{single['cpu_us']:.1f} us cpu\n")
-    print("| N | fleet tick median (ms) | p99 (ms) | repeat medians (ms) | cpu median (ms) "
-          "| per drone (us) | of 5 ms | N x Drone.tick (ms) | speed-up |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("| N | fleet tick median (ms) | p99 (ms) | repeat medians (ms) | cpu median / p10 (ms) "
+          "| per drone (us) | of 5 ms | N x Drone.tick (ms) | speed-up | speed-up (cpu) |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for n in sizes:
         r = bench_fleet(n, a.ticks, a.repeats)
         solo = n * single["median_us"]
         print(f"| {n} | {r['median_us'] / 1e3:.3f} | {r['p99_us'] / 1e3:.3f} | "
-              f"{r['spread_lo'] / 1e3:.3f}-{r['spread_hi'] / 1e3:.3f} | {r['cpu_us'] / 1e3:.3f} | "
+              f"{r['spread_lo'] / 1e3:.3f}-{r['spread_hi'] / 1e3:.3f} | {r['cpu_us'] / 1e3:.3f} / {r['cpu_p10_us'] / 1e3:.3f} | "
               f"{r['median_us'] / n:.1f} | {100 * r['median_us'] / (TICK * 1e6):.0f} % | "
-              f"{solo / 1e3:.3f} | {solo / r['median_us']:.2f}x |", flush=True)
+              f"{solo / 1e3:.3f} | {solo / r['median_us']:.2f}x | "
+              f"{n * single['cpu_us'] / r['cpu_us']:.2f}x |", flush=True)
     print(f"\nload at the end {os.getloadavg()[0]:.2f}")
     return 0
 
