@@ -25,7 +25,7 @@ import numpy as np
 from drone_emulator.config import EmulatorConfig
 from drone_emulator.drone import Drone
 from drone_emulator.mocap import MocapEmulator
-from experiments.variants import designs, get_variant
+from experiments.variants import ATTITUDE_WEIGHT_SCALE, designs, get_variant
 from experiments.vtime import VirtualClock, link_sender
 from groundstation.config import DroneConfig, HealthConfig
 from groundstation.formation import FleetPlan, FleetScenario, Limits, check_plan, grid, plan
@@ -150,6 +150,7 @@ def run_fleet(case: FleetCase) -> FleetResult:
     for i, did in enumerate(ids):
         r_drone, r_link = (np.random.default_rng(s) for s in children[i].spawn(2))
         cfg = EmulatorConfig.from_dict({
+            **({"inner": {"attitude_weight_scale": ATTITUDE_WEIGHT_SCALE}} if variant.separated else {}),
             "drone": {"id": did},
             "plant": {"x0": float(homes[i, 0]), "y0": float(homes[i, 1]),
                       "x_range": [-HALF_SIZE - 1, HALF_SIZE + 1],
@@ -159,8 +160,13 @@ def run_fleet(case: FleetCase) -> FleetResult:
         d = Drone(cfg, r_drone)
         drones.append(d)
         mocaps.append(MocapEmulator(cfg, r_drone.spawn(1)[0]))
+        extra: dict[str, object] = {}
+        if variant.uio:
+            extra = {"uio": True, "inner_attitude_weight_scale":
+                     ATTITUDE_WEIGHT_SCALE if variant.separated else 1.0}
         scfg = DroneConfig(id=did, n_tau=case.delay, fsp=True, tilt_max=0.2,
-                           volume={"x": [-HALF_SIZE, HALF_SIZE], "y": [-HALF_SIZE, HALF_SIZE]})
+                           volume={"x": [-HALF_SIZE, HALF_SIZE], "y": [-HALF_SIZE, HALF_SIZE]},
+                           **extra)
         nodes.append(StationNode(scfg, d.key, outer, HealthConfig(), period=paper.T_s_o, fsp=fsp,
                                  redundancy=0, telemetry_every=0))
         sends.append(link_sender(clock, LinkModel(lc, r_link), d.receive_command))
@@ -232,12 +238,19 @@ def run_fleet(case: FleetCase) -> FleetResult:
         min_dist[0], t_end, wall, [str(d.mode) for d in drones])
 
 
-def _scenario_of(fp: FleetPlan, i: int, dt: float = 0.1) -> Scenario:
-    """Drone ``i``'s minimum-jerk trajectory as a dense linear scenario (``dt`` s apart: the
-    linear interpolation is within ~1 mm of the law for the default limits)."""
-    ts = np.arange(0.0, fp.end + dt, dt)
-    pts = tuple((float(t), *(float(v) for v in fp.at(float(t))[i])) for t in ts)
-    return Scenario(pts, kind="linear", name=f"formation-{i}")  # type: ignore[arg-type]
+def _scenario_of(fp: FleetPlan, i: int) -> Scenario:
+    """Drone ``i``'s part of the plan as a ``minjerk`` scenario: the points are the starts
+    and ends of its transitions, so the scenario is the plan's own law (same s(t)), with
+    its velocity and acceleration."""
+    pts: list[tuple[float, float, float, float]] = []
+    for tr in fp.transitions:
+        for t, p in ((tr.t0, tr.start[i]), (tr.t0 + tr.duration, tr.goal[i])):
+            q = (float(t), float(p[0]), float(p[1]), float(p[2]))
+            if not pts:
+                pts.append(q)
+            elif q[0] > pts[-1][0] + 1e-9:
+                pts.append(q)
+    return Scenario(tuple(pts), kind="minjerk", name=f"formation-{i}")
 
 
 def fleet_figures(res: FleetResult, prefix: str) -> list[str]:

@@ -3,7 +3,11 @@ live go-to targets.
 
 A :class:`Scenario` is a piecewise sequence of points ``(t, x_r, y_r, z_r)`` (t in s from the
 scenario start, positions in m). ``kind="step"`` holds each point until the next one (the
-paper's Sec. VI references); ``kind="linear"`` interpolates between points (waypoints).
+paper's Sec. VI references); ``kind="linear"`` interpolates between points (waypoints);
+``kind="minjerk"`` joins consecutive points by rest-to-rest minimum-jerk segments
+(``s = 10 u^3 - 15 u^4 + 6 u^5``, :mod:`groundstation.formation`), so the reference has a
+continuous velocity and acceleration, which :meth:`Scenario.derivatives` gives for the
+outer loop's feed-forward (step and linear scenarios give none: zero).
 After the last point the last reference is held.
 
 Files:
@@ -11,7 +15,7 @@ Files:
 - CSV, header optional: ``t,x,y[,z]`` one row per point (``#`` comments allowed).
 - TOML::
 
-      kind = "step"          # or "linear"
+      kind = "step"          # or "linear", "minjerk"
       z = 1.0                # default altitude (optional)
       [[point]]
       t = 0.0
@@ -36,6 +40,8 @@ from typing import Protocol
 from mambo import paper as _paper
 from mambo.errors import ConfigError
 
+KINDS = ("step", "linear", "minjerk")
+"""Interpolations between the points of a :class:`Scenario`."""
 MAX_FILE_BYTES = 1_000_000
 """Scenario files larger than this (1 MB) are refused."""
 
@@ -71,8 +77,8 @@ class Scenario:
     def __post_init__(self) -> None:
         if not self.points:
             raise ConfigError("scenario", "needs at least one point")
-        if self.kind not in ("step", "linear"):
-            raise ConfigError("scenario.kind", f"must be 'step' or 'linear', got {self.kind!r}")
+        if self.kind not in KINDS:
+            raise ConfigError("scenario.kind", f"must be one of {', '.join(KINDS)}, got {self.kind!r}")
         ts = [p[0] for p in self.points]
         if ts[0] < 0 or any(b <= a for a, b in zip(ts, ts[1:], strict=False)):
             raise ConfigError("scenario.t", "times must be >= 0 and strictly increasing")
@@ -97,7 +103,29 @@ class Scenario:
             return p[1], p[2], p[3]
         q = pts[i + 1]
         a = (t - p[0]) / (q[0] - p[0])
+        if self.kind == "minjerk":
+            a = a * a * a * (10.0 + a * (-15.0 + 6.0 * a))
         return (p[1] + a * (q[1] - p[1]), p[2] + a * (q[2] - p[2]), p[3] + a * (q[3] - p[3]))
+
+    @property
+    def smooth(self) -> bool:
+        """The reference has a velocity and an acceleration (``minjerk``)."""
+        return self.kind == "minjerk"
+
+    def derivatives(self, t: float) -> tuple[float, float, float, float]:
+        """(vx_r, vy_r, ax_r, ay_r) at ``t`` (m/s, m/s^2): those of a ``minjerk`` segment,
+        zero for the other kinds and outside the points."""
+        pts = self.points
+        if self.kind != "minjerk" or t <= pts[0][0] or t >= pts[-1][0]:
+            return 0.0, 0.0, 0.0, 0.0
+        i = bisect.bisect_right(self._ts, t) - 1
+        p, q = pts[i], pts[i + 1]
+        T = q[0] - p[0]
+        u = (t - p[0]) / T
+        ds = 30.0 * u * u * (1.0 - u) ** 2 / T
+        dds = 60.0 * u * (1.0 - u) * (1.0 - 2.0 * u) / (T * T)
+        dx, dy = q[1] - p[1], q[2] - p[2]
+        return ds * dx, ds * dy, dds * dx, dds * dy
 
     def check_volume(self, volume: Volume) -> None:
         """Raise ConfigError naming the first point outside ``volume`` (a config.Volume)."""
@@ -243,3 +271,8 @@ class References:
 
     def at(self, now: float) -> tuple[float, float, float]:
         return self._scenario.at(now - self._t0)
+
+    def derivatives(self, now: float) -> tuple[float, float, float, float]:
+        """(vx_r, vy_r, ax_r, ay_r) of the playing scenario at ``now`` (zero unless it is
+        smooth, :attr:`Scenario.smooth`)."""
+        return self._scenario.derivatives(now - self._t0)

@@ -6,7 +6,7 @@ A ``scenario`` operator request names its scenario in one of three ways:
 * ``{"name": "<name>"}``: a file ``<name>.toml`` / ``<name>.csv`` (or ``<name>`` itself) in
   the station's scenario directory (``station.scenario_dir``); a name is a plain file
   name, never a path, so a remote caller cannot make the station read anything else;
-* ``{"points": [t0, x0, y0, z0, t1, ...], "kind": "step" | "linear", "name": label}``: the
+* ``{"points": [t0, x0, y0, z0, t1, ...], "kind": "step" | "linear" | "minjerk", "name": label}``: the
   points travel in the request (the CLI sends a local file this way).
 
 A failure is a :class:`ScenarioError` with a reason code and a fixed message for the remote
@@ -19,7 +19,7 @@ import re
 from pathlib import Path
 from typing import Any
 
-from groundstation.references import Scenario
+from groundstation.references import KINDS, Scenario
 from mambo.errors import ConfigError
 
 _NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}$")
@@ -95,8 +95,8 @@ class ScenarioLibrary:
                                 f"of at most {MAX_INLINE_POINTS} points")
         kind = args.get("kind", "step")
         label = args.get("name") or "inline"
-        if kind not in ("step", "linear") or not isinstance(label, str):
-            raise ScenarioError("bad_request", "kind must be 'step' or 'linear' and name a string")
+        if kind not in KINDS or not isinstance(label, str):
+            raise ScenarioError("bad_request", f"kind must be one of {', '.join(KINDS)} and name a string")
         try:
             quads = tuple(
                 (float(pts[i]), float(pts[i + 1]), float(pts[i + 2]), float(pts[i + 3]))

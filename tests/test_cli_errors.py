@@ -89,7 +89,12 @@ CASES: list[tuple[str, str, list[str], int, str]] = [
     ("lab-sweep-only-bogus", "lab", ["experiment", "sweep", "--only", "bogus"], 2, "argument --only: invalid choice: 'bogus'"),
     ("lab-sweep-seed-neg", "lab", ["experiment", "sweep", "--seed", "-1"], 2, "argument --seed:"),
     ("lab-sweep-out-file", "lab", ["experiment", "sweep", "--out", "{file}"], 2, "argument --out:"),
-    ("lab-experiment-which-missing", "lab", ["experiment"], 2, "the following arguments are required: {{paper,sweep,attacks}}"),
+    ("lab-experiment-which-missing", "lab", ["experiment"], 2, "the following arguments are required: {{paper,sweep,attacks,fleet}}"),
+    # mambo-lab experiment fleet
+    ("lab-fleet-drones-0", "lab", ["experiment", "fleet", "--drones", "0"], 2, "argument --drones: must be a whole number >= 1, got '0'"),
+    ("lab-fleet-drones-201", "lab", ["experiment", "fleet", "--drones", "201"], 2, "argument --drones: must be a whole number <= 200, got '201'"),
+    ("lab-fleet-spacing-small", "lab", ["experiment", "fleet", "--spacing", "0.1"], 2, "argument --spacing: must be a number in [0.3, 5], got '0.1'"),
+    ("lab-fleet-dwell-short", "lab", ["experiment", "fleet", "--dwell", "1"], 2, "argument --dwell: must be a number in [5, 120], got '1'"),
     # mambo-lab demo
     ("lab-demo-t-end-0", "lab", ["demo", "--t-end", "0"], 2, "argument --t-end: must be a number >= 1"),
     ("lab-demo-t-end-neg", "lab", ["demo", "--t-end", "-1"], 2, "argument --t-end:"),
@@ -185,7 +190,7 @@ def test_cases_cover_every_subcommand() -> None:
     lab = {" ".join(argv[:2]) if argv[0] == "experiment" else argv[0] for _, cli, argv, _, _ in CASES if cli == "lab"}
     assert set(GS_COMMANDS) <= gs
     assert set(LAB_COMMANDS) - {"experiment"} <= lab
-    assert {"experiment paper", "experiment sweep"} <= lab
+    assert {"experiment paper", "experiment sweep", "experiment fleet"} <= lab
     emu = {argv[0] for _, cli, argv, _, _ in CASES if cli == "emu" and argv}
     assert {"run", "check"} <= emu
 

@@ -85,15 +85,60 @@ examples:
   mambo-lab experiment sweep --variant separated --json > sweeps.json"""
 
 
+FLEET_MAX = 200
+"""Largest fleet of ``mambo-lab experiment fleet``."""
+
+FLEET_DESCRIPTION = """\
+Fly N drones in virtual time, each with the real station node and the real emulator core: all
+take off from a grid, hover, fly the formation tour grid -> circle -> line -> grid (minimum-jerk
+moves within 0.5 m/s and 0.4 m/s^2, the plan checked for 0.3 m separation before anything
+flies), land. Prints each drone's worst formation error and the closest approach; writes a
+top-down figure and an error-vs-time figure under --out."""
+
+FLEET_EXAMPLES = """\
+examples:
+  mambo-lab experiment fleet                   # 9 drones
+  mambo-lab experiment fleet --drones 25 --json"""
+
+
+def _fleet(args: argparse.Namespace) -> int:
+    from experiments.fleet import FleetCase, fleet_figures, run_fleet
+
+    case = FleetCase(n=args.drones, seed=args.seed, spacing=args.spacing, dwell=args.dwell,
+                     variant=args.variant)
+    print(f"flying {case.n} drones in virtual time ...", file=sys.stderr, flush=True)
+    try:
+        res = run_fleet(case)
+    except ValueError as exc:
+        print(f"mambo-lab experiment fleet: {exc}", file=sys.stderr)
+        return 1
+    args.out.mkdir(parents=True, exist_ok=True)
+    figs = fleet_figures(res, str(args.out / f"fleet{case.n}"))
+    summ = res.summary()
+    if args.json:
+        json.dump(summ, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        print("| drones | worst formation error (m) | worst drone | RMS (m) | closest approach (m) | "
+              "crashed | speed (x real time) |")
+        print("|---|---|---|---|---|---|---|")
+        print(f"| {case.n} | {summ['formation_error_max_m']:.3f} | {summ['formation_error_max_drone']} | "
+              f"{summ['formation_error_rms_m']:.3f} | {summ['min_distance_m']:.3f} | "
+              f"{len(res.crashed)} | {summ['speed_x']:.1f} |")
+        print(f"\nfigures: {', '.join(figs)}")
+    return 0 if not res.crashed else 1
+
+
 def configure(parser: argparse.ArgumentParser) -> None:
     from experiments.sweeps import SWEEPS
 
     parser.description = ("Reproduce the paper's experiment through the whole stack in virtual "
                           "time:\n'paper' the Sec. VI scenario (six cases, under a minute), "
-                          "'sweep' the robustness sweeps.")
+                          "'sweep' the robustness sweeps, 'attacks' attack detection, 'fleet' a "
+                          "formation flight of N drones.")
     parser.epilog = ("examples:\n  mambo-lab experiment paper\n  mambo-lab experiment sweep --only loss\n"
                      "  mambo-lab experiment paper --help")
-    sub = parser.add_subparsers(dest="which", metavar="{paper,sweep,attacks}", required=True)
+    sub = parser.add_subparsers(dest="which", metavar="{paper,sweep,attacks,fleet}", required=True)
     p = sub.add_parser("paper", help="the Sec. VI step scenario (Figs. 4-6)",
                        description=PAPER_DESCRIPTION, epilog=PAPER_EXAMPLES)
     p.add_argument("--delay", type=int_in(0, DELAY_MAX), action="append", metavar="N",
@@ -119,6 +164,22 @@ def configure(parser: argparse.ArgumentParser) -> None:
     add_case_options(a, out="out/attacks")
     a.add_argument("--clean-hours", type=float_in(0.0), default=10.0, metavar="H",
                    help="clean simulated hours for the false-alarm rate (default 10)")
+    f = sub.add_parser("fleet", help="a fleet flying the formation tour (grid, circle, line, grid)",
+                       description=FLEET_DESCRIPTION, epilog=FLEET_EXAMPLES)
+    f.add_argument("--drones", type=int_in(1, FLEET_MAX), default=9, metavar="N",
+                   help=f"drones in the fleet, 1 to {FLEET_MAX} (default 9)")
+    from experiments.variants import RECOMMENDED, variant_names
+
+    f.add_argument("--variant", default=RECOMMENDED, choices=variant_names(), metavar="NAME",
+                   help=variant_help(RECOMMENDED))
+    f.add_argument("--seed", type=non_negative_int, default=1, metavar="N", help="random seed, >= 0")
+    f.add_argument("--spacing", type=float_in(0.3, 5.0), default=0.8, metavar="M",
+                   help="grid and line spacing in m, 0.3 to 5 (default 0.8)")
+    f.add_argument("--dwell", type=float_in(5.0, 120.0), default=15.0, metavar="S",
+                   help="seconds between formations, 5 to 120 (default 15)")
+    f.add_argument("--out", type=output_dir, default=Path("out/fleet"), metavar="DIR",
+                   help="output folder for the figures, created if missing")
+    f.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -136,6 +197,8 @@ def run(args: argparse.Namespace) -> int:
             sys.stdout.write(metrics_markdown(doc["cases"]))
             print(f"\nfigures and metrics written to {args.out}/")
         return 0
+    if args.which == "fleet":
+        return _fleet(args)
     if args.which == "attacks":
         from experiments.attacks import run_attacks
 

@@ -136,3 +136,28 @@ def test_fleet_scenario_toml(tmp_path) -> None:  # type: ignore[no-untyped-def]
     f.write_text('[[step]]\nt = 0\nformation = "grid"\nspeed = 3\n')
     with pytest.raises(ConfigError, match=r"step\[0\]\.speed: unknown key"):
         FleetScenario.from_file(f)
+
+
+def test_minjerk_scenario_gives_consistent_derivatives() -> None:
+    from groundstation.references import References, Scenario
+
+    sc = Scenario(((0.0, 0.0, 0.0, 1.0), (4.0, 1.0, -0.5, 1.0), (6.0, 1.0, -0.5, 1.0)), "minjerk", "mj")
+    assert sc.smooth and not Scenario.paper().smooth
+    h = 1e-5
+    for t in (0.3, 1.0, 2.0, 3.7):
+        x0, y0, _ = sc.at(t - h)
+        x1, y1, _ = sc.at(t + h)
+        vx, vy, ax, ay = sc.derivatives(t)
+        assert vx == pytest.approx((x1 - x0) / (2 * h), rel=1e-5)
+        assert vy == pytest.approx((y1 - y0) / (2 * h), rel=1e-5)
+        vxa, vya, _, _ = sc.derivatives(t + h)
+        vxb, vyb, _, _ = sc.derivatives(t - h)
+        assert ax == pytest.approx((vxa - vxb) / (2 * h), rel=1e-4, abs=1e-9)
+        assert ay == pytest.approx((vya - vyb) / (2 * h), rel=1e-4, abs=1e-9)
+    assert sc.at(2.0)[:2] == pytest.approx((0.5, -0.25))  # half way at half time
+    assert sc.derivatives(5.0) == (0.0, 0.0, 0.0, 0.0)  # holding
+    # step scenarios have no derivatives (the paper's references are unchanged)
+    assert Scenario.paper().derivatives(10.0) == (0.0, 0.0, 0.0, 0.0)
+    r = References()
+    r.play(sc, 10.0)
+    assert r.derivatives(12.0) == sc.derivatives(2.0)
