@@ -113,7 +113,9 @@ class Rig:
 
     ``out``: a folder for the configs and logs; ``link``: a LinkConfig mapping for the UDP
     command path (None: straight); ``record``: the daemon records to ``out/flight.mcap`` (or
-    ``record_path``); ``station``: extra ``[station]`` lines."""
+    ``record_path``); ``station``: extra ``[station]`` lines; ``standby``: a standby station
+    too (``sb``: ``groundstation run --standby``, the same config with its own listen endpoint,
+    connected to the active one and to the emulator)."""
 
     out: Path
     link: dict[str, Any] | None = None
@@ -123,6 +125,8 @@ class Rig:
     seed: int = 1
     gs: subprocess.Popen[bytes] | None = None
     em: subprocess.Popen[bytes] | None = None
+    standby: bool = False
+    sb: subprocess.Popen[bytes] | None = None
     samples: deque[tuple[float, str, dict[str, Any]]] = field(default_factory=lambda: deque(maxlen=30_000))
     realtime: bool = field(default_factory=lambda: os.environ.get("MAMBO_RIG_REALTIME", "") == "1")
     """Run both processes with ``--realtime`` (their ``[realtime]`` defaults: SCHED_FIFO 50,
@@ -134,6 +138,8 @@ class Rig:
         port = _free_port()
         self.ep = f"tcp/127.0.0.1:{port}"
         self.ep_drone = f"tcp/127.0.0.1:{_free_port()}"
+        self.ep_sb = f"tcp/127.0.0.1:{_free_port()}"
+        """The standby station listens here (operator requests reach it after a takeover)."""
         """The emulator also listens here: the rig sees its telemetry even while the station
         is stopped (peers do not route for each other)."""
         self.relay: _Relay | None = None
@@ -157,7 +163,7 @@ class Rig:
         root = Path(groundstation.__file__).resolve().parents[1]
         env["PYTHONPATH"] = str(root) + os.pathsep + env.get("PYTHONPATH", "")
         self.env = env
-        self.restarts = {"gs": 0, "em": 0}
+        self.restarts = {"gs": 0, "em": 0, "sb": 0}
         self._q: queue.SimpleQueue[tuple[str, bytes, float]] = queue.SimpleQueue()
         self.session: Any = None
         self._sub: Any = None
@@ -179,22 +185,34 @@ class Rig:
                                     "--log-level", "WARNING", *(["--realtime"] if self.realtime else [])],
                                    env=self.env, stdout=self._log("emulator"), stderr=subprocess.STDOUT)
 
+    def start_standby(self) -> None:
+        rec = ["--record", str(self.out / "standby.mcap")] if self.record else []
+        self.sb = subprocess.Popen([sys.executable, "-m", "groundstation.cli", "run", "--config", str(self.gs_cfg),
+                                    "--standby", "--listen", self.ep_sb, "--connect", self.ep,
+                                    "--connect", self.ep_drone, *rec],
+                                   env=self.env, stdout=self._log("standby"), stderr=subprocess.STDOUT)
+
     def start(self) -> None:
         self.start_station()
+        if self.standby:
+            self.start_standby()
         self.start_emulator()
         from groundstation.config import load
         from protocol.zenoh_transport import open_session
 
         self._cfg = load(self.gs_cfg)
-        self.session = open_session(connect=[self.ep, self.ep_drone])
+        self.session = open_session(connect=[self.ep, self.ep_drone, *([self.ep_sb] if self.standby else [])])
 
         def cb(sample: Any) -> None:  # zenoh thread: hand over only
             self._q.put((str(sample.key_expr), sample.payload.to_bytes(), time.monotonic()))
 
         self._sub = self.session.declare_subscriber("mambo/1/telemetry/**", cb)
 
+    def _proc(self, who: str) -> subprocess.Popen[bytes] | None:
+        return {"gs": self.gs, "em": self.em, "sb": self.sb}[who]
+
     def signal(self, who: str, sig: int) -> None:
-        p = self.gs if who == "gs" else self.em
+        p = self._proc(who)
         assert p is not None
         p.send_signal(sig)
 
@@ -207,18 +225,21 @@ class Rig:
             self.signal(who, signal.SIGCONT)
 
     def kill(self, who: str) -> None:
-        p = self.gs if who == "gs" else self.em
+        p = self._proc(who)
         assert p is not None
         p.kill()
         p.wait(10)
 
     def restart(self, who: str) -> None:
-        (self.start_station if who == "gs" else self.start_emulator)()
+        {"gs": self.start_station, "em": self.start_emulator, "sb": self.start_standby}[who]()
         self.restarts[who] += 1
 
     def alive(self) -> dict[str, bool]:
-        return {"gs": self.gs is not None and self.gs.poll() is None,
-                "em": self.em is not None and self.em.poll() is None}
+        out = {"gs": self.gs is not None and self.gs.poll() is None,
+               "em": self.em is not None and self.em.poll() is None}
+        if self.standby:
+            out["sb"] = self.sb is not None and self.sb.poll() is None
+        return out
 
     def close(self) -> None:
         with contextlib.suppress(Exception):
@@ -226,7 +247,7 @@ class Rig:
                 self._sub.undeclare()
             if self.session is not None:
                 self.session.close()
-        for p in (self.gs, self.em):  # the daemon first: with nothing flying it exits at once
+        for p in (self.gs, self.sb, self.em):  # the daemons first: with nothing flying they exit at once
             if p is not None and p.poll() is None:
                 with contextlib.suppress(ProcessLookupError):
                     p.send_signal(signal.SIGCONT)
@@ -268,6 +289,8 @@ class Rig:
                 continue
             if line is None:
                 continue
+            if line["source"] == "drone":  # the station epoch the drone follows (fencing)
+                line["epoch"] = _drone_epoch(payload)
             self.latest[line["source"]] = line
             self.samples.append((t_rx, line["source"], line))
 
@@ -349,6 +372,58 @@ class Rig:
             if math.dist((x, y, z), (float(d["x"]), float(d["y"]), float(d["z"]))) > band:
                 last_out = t
         return last_out - t0
+
+
+    def recovered(self, x: float, y: float, z: float, t0: float, band: float = 0.02,
+                  t1: float = math.inf) -> float:
+        """Seconds from ``t0`` until the true position is back within ``band`` of (x, y, z)
+        after its worst deviation (the first drone sample after the peak inside the band;
+        0 when it never left it; nan when it is not back by ``t1`` or without samples)."""
+        w = [(t, math.dist((x, y, z), (float(d["x"]), float(d["y"]), float(d["z"]))))
+             for t, src, d in self.samples if src == "drone" and t0 <= t <= t1]
+        if not w:
+            return math.nan
+        i_peak = max(range(len(w)), key=lambda i: w[i][1])
+        if w[i_peak][1] <= band:
+            return 0.0
+        return next((t - t0 for t, e in w[i_peak:] if e <= band), math.nan)
+
+    def log_events(self, name: str, event: str) -> list[str]:
+        """Lines of ``<name>.log`` (groundstation, standby, emulator) with ``event``."""
+        try:
+            text = (self.out / f"{name}.log").read_text(errors="replace")
+        except OSError:
+            return []
+        return [ln for ln in text.splitlines() if event in ln]
+
+    def takeover(self, x: float, y: float, z: float, t0: float, *, settle: float = 3.0,
+                 band: float = 0.02) -> dict[str, float]:
+        """After the active station stopped at ``t0`` (monotonic): seconds until the drone
+        followed a new epoch (its telemetry, received here), the worst 3-D deviation from
+        (x, y, z) over ``settle`` s after t0, the time until it is back within ``band``,
+        the epochs before/after. nan where not seen."""
+        before = [ln for t, src, ln in self.samples if src == "drone" and t < t0]
+        e0 = int(before[-1].get("epoch") or 0) if before else 0
+        self.wait(lambda: int(self.latest.get("drone", {}).get("epoch") or 0) > e0, 5.0, 0.02)
+        self.pump(max(0.0, t0 + settle - time.monotonic()))
+        t_new = next((t for t, src, ln in self.samples
+                      if src == "drone" and t >= t0 and int(ln.get("epoch") or 0) > e0), math.nan)
+        e1 = int(self.latest.get("drone", {}).get("epoch") or 0)
+        return {"takeover_s": t_new - t0, "deviation_m": self.deviation(x, y, z, t0, t0 + settle),
+                "recovered_s": self.recovered(x, y, z, t0, band, t0 + settle), "epoch_before": float(e0),
+                "epoch_after": float(e1)}
+
+
+def _drone_epoch(payload: bytes) -> int | None:
+    """The ``epoch`` of a sealed drone telemetry sample, unverified (the rig's view)."""
+    from protocol.auth import sealed_body
+    from protocol.messages import DroneTelemetry
+    from protocol.wire import decode_message
+
+    try:
+        return int(decode_message(DroneTelemetry, sealed_body(payload)).epoch)
+    except Exception:  # noqa: BLE001 - shown as unknown
+        return None
 
 
 # ------------------------------------------------------------------------------------------

@@ -310,6 +310,14 @@ class StationConfig(Settings):
     shutdown_timeout: Annotated[Seconds, Field(gt=0.0, le=600.0)] = 8.0
     """On SIGINT/SIGTERM, keep ticking this long (s) for flying drones to land (the systemd
     unit allows 10 s)."""
+    mirror: bool = True
+    """Publish every drone's control state (integrators, predictor, references, mode, seq,
+    epoch) each tick on ``<prefix>/<id>/station/state``, sealed with the drone key (key domain
+    ``mambo-gsst-v1``), for a standby station (``groundstation run --standby``,
+    :mod:`groundstation.standby`)."""
+    takeover_after: Annotated[Seconds, Field(ge=0.03, le=0.4)] = 0.1
+    """A standby takes over once the active station's state samples have been missing this
+    long (s); below the drone's 0.5 s command watchdog."""
     health: HealthConfig = Field(default_factory=HealthConfig)
     realtime: RealtimeConfig = Field(default_factory=RealtimeConfig)
     """``[realtime]``: real-time scheduling of ``groundstation run`` (:mod:`mambo.rt`)."""

@@ -36,6 +36,7 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import secrets
 import signal
 import time
 from collections.abc import Callable
@@ -193,6 +194,7 @@ class Daemon:
         wall_time: Callable[[], float] = time.time,
         handle_signals: bool = True,
         epoch: int | None = None,
+        standby: bool = False,
     ) -> None:
         self.cfg = cfg
         self.prefix = prefix
@@ -238,6 +240,7 @@ class Daemon:
         for n in nodes:
             n.set_epoch(self.epoch)
         self.scenarios = ScenarioLibrary(cfg.scenario_dir or None)
+        self._init_standby(standby)
 
     @property
     def nodes(self) -> dict[str, StationNode]:
@@ -279,6 +282,7 @@ class Daemon:
             self._open_recorder()
         if self.cfg.foxglove_port:
             self._open_live()
+        self._open_mirror()
 
     def _open_recorder(self) -> None:
         from pathlib import Path
@@ -356,7 +360,7 @@ class Daemon:
             logging.INFO, "started", drones=",".join(self.nodes), listen=",".join(self.cfg.listen),
             connect=",".join(self.cfg.connect) or "-", period_ms=1e3 * self.cfg.period,
         )
-        tasks = [asyncio.create_task(self._serve_queries(), name="queries")]
+        tasks = self._tasks = [asyncio.create_task(self._serve_queries(), name="queries")]
         for node in self.nodes.values():
             if node.config.mocap == "natnet":
                 tasks.append(asyncio.create_task(self._start_natnet(node), name=f"natnet-{node.id}"))
@@ -446,6 +450,8 @@ class Daemon:
 
     def tick(self, now: float, late: float) -> list[TickOutput]:
         """One tick: drain the transport into the nodes, tick the core, send, record, log."""
+        if self.mirror is not None and self._mirror_in(now):
+            return []  # a standby: ingest only, the active station flies
         tr = self.transport
         self._ingest()
         outs, loop_events = self.core.tick(now, late)
@@ -463,6 +469,8 @@ class Daemon:
                     live.write(r.topic, r.t, r.data)
             self._log_events(out.events)
         self._log_events(loop_events)
+        if self.mirror is not None:
+            self._mirror_out(now)
         return outs
 
     def _put(self, did: str, put: Callable[[str, bytes], None], data: bytes) -> None:
@@ -543,16 +551,135 @@ class Daemon:
             extra["publish_errors"] = self.publish_errors[node.id]
             extra["command_path"] = self.transport.command_path(node.id)
             extra["redundancy"] = node.station.codec.history
+            extra["role"] = self.role if not self.takeovers else f"{self.role} (takeovers: {self.takeovers})"
         stats = getattr(self.transport, "input_stats", None)  # refused before queueing
         node.upstream = stats(node.id) if stats is not None else {}
         if extra is not None:
             extra.update(node.upstream)
         return node.apply_request(now, req, scenario=scenario, stopping=self.stopping, status_extra=extra)
 
+    # -- standby and mirrored state (groundstation.standby) ---------------------------------
 
-def run_daemon(cfg: StationConfig) -> int:
-    """Build and run the daemon in a fresh asyncio loop."""
+    def _init_standby(self, standby: bool) -> None:
+        from groundstation.standby import Follower
+
+        self.role = "standby" if standby else "active"
+        """'active' (ticks, sends, serves requests) or 'standby' (follows the active station's
+        mirrored state and takes over when it stops)."""
+        self.station_id = secrets.token_hex(4)
+        """Random id of this process in its state samples."""
+        self.mirror: Any = None
+        self.follower = Follower(self.station_id, self.cfg.takeover_after)
+        self.takeovers = 0
+        self._tasks: list[asyncio.Task[None]] = []
+
+    def _open_mirror(self) -> None:
+        session = getattr(self.transport, "session", None)
+        if session is None or not (self.cfg.mirror or self.role == "standby"):
+            if self.role == "standby":
+                log_event(logging.ERROR, "standby_unavailable", reason="no zenoh session: running as active")
+                self.role = "active"
+            return
+        from groundstation.standby import Mirror, withdraw
+
+        self.mirror = Mirror(session, self.prefix, self._keys, asyncio.get_running_loop(),
+                             wall_time=self.wall_time())
+        if self.role == "standby":
+            withdraw(self.transport)
+            log_event(logging.INFO, "standby", station=self.station_id,
+                      takeover_after_ms=round(1e3 * self.cfg.takeover_after, 1))
+
+    def _mirror_in(self, now: float) -> bool:
+        """Before a tick: the state samples of other stations. Active: one of a higher epoch
+        makes this station step down. Standby: follow them, ingest inputs without ticking,
+        take over once they stopped. True when this tick is a standby's (nothing to tick)."""
+        states = self.mirror.drain()
+        if self.role == "active":
+            for _t, st in states:
+                if st.station != self.station_id and st.drone in self.nodes and st.epoch > self.epoch:
+                    self._step_down(now, f"station {st.station} flies with epoch {st.epoch} > ours {self.epoch}",
+                                    st.epoch)
+                    break
+            if self.role == "active":
+                return False
+        for t_rx, st in states:
+            self.follower.on_state(t_rx, st)
+        self._ingest()
+        rec = self.recorder
+        for node in self.nodes.values():
+            records, events = node.shadow()
+            if rec is not None:
+                for r in records:
+                    rec.write(r.topic, r.t, r.data)
+            # a standby sees the drone follow the active station's epoch: expected, not news
+            self._log_events([e for e in events if not isinstance(e, SteppedDown)])
+        if self.follower.due(now):
+            self._take_over(now)
+            return False
+        return True
+
+    def _mirror_out(self, now: float) -> None:
+        """After an active tick: publish every drone's state; step down if a drone follows a
+        newer station (its telemetry reported a higher epoch)."""
+        if self.role != "active":
+            return
+        fenced = [n for n in self.nodes.values() if n.station.stepped_down]
+        if fenced:
+            st = fenced[0].station
+            self._step_down(now, f"drone {st.drone_id} follows epoch {st.stepped_down} > ours {st.epoch}",
+                            st.stepped_down)
+            return
+        for node in self.nodes.values():
+            self.mirror.publish(node.snapshot(now, self.station_id, node.station.epoch))
+
+    def _step_down(self, now: float, reason: str, epoch: int) -> None:
+        """A newer station flies: stop sending (every drone fenced), serve no request, follow it."""
+        from groundstation.standby import withdraw
+
+        for node in self.nodes.values():
+            node.station._fenced(now, epoch)
+            self._log_events(node.take_events() + node.station.take_events())
+        self.role = "standby"
+        self.follower.reset()
+        withdraw(self.transport)
+        log_event(logging.WARNING, "stepped_down", reason=reason, station=self.station_id,
+                  note="standby now: follows the newer station")
+
+    def _take_over(self, now: float) -> None:
+        """The active station's state samples stopped: restore every drone from its last
+        mirrored state, a higher epoch, serve requests, fly on."""
+        from groundstation.standby import SEQ_JUMP, reinstate
+
+        f = self.follower
+        silent = f.silent(now)
+        epoch = station_epoch(self.wall_time(), f.epoch())
+        done = []
+        for did, st in f.latest.items():
+            node = self.nodes.get(did)
+            if node is None:
+                continue
+            try:
+                node.restore(now, st, now - f.t_rx[did], seq_jump=SEQ_JUMP)
+                done.append(f"{did}:{st.mode}")
+            except ValueError as exc:  # another configuration: that drone stays idle here
+                log_event(logging.ERROR, "takeover_restore_failed", drone=did, error=str(exc)[:200])
+        self.set_epoch(epoch)
+        for codec in self.mirror.codecs.values():
+            codec.continue_above()
+        src = ",".join(sorted({st.station for st in f.latest.values()}))
+        f.reset()
+        self.role = "active"
+        self.takeovers += 1
+        reinstate(self.transport, list(self.nodes), asyncio.get_running_loop())
+        self._tasks.append(asyncio.create_task(self._serve_queries(), name=f"queries-{self.takeovers}"))
+        log_event(logging.WARNING, "takeover", epoch=epoch, silent_ms=round(1e3 * silent, 1),
+                  from_station=src, station=self.station_id, drones=",".join(done) or "-")
+
+
+
+def run_daemon(cfg: StationConfig, *, standby: bool = False) -> int:
+    """Build and run the daemon in a fresh asyncio loop (``standby``: groundstation.standby)."""
     if cfg.log_format == "json":
         use_json_logs()
-    d = Daemon(cfg)
+    d = Daemon(cfg, standby=standby)
     return asyncio.run(d.run())

@@ -49,6 +49,7 @@ from protocol.messages import (
 from protocol.vocab import Op
 
 if TYPE_CHECKING:
+    from groundstation.standby import StationState
     from mambo.design.outer_lqr import OuterDesign
 from protocol.wire import encode_message
 
@@ -455,6 +456,28 @@ class StationNode:
             out.append(HealthWarning(now, self.id, k, msg))
         for k in cleared:
             out.append(HealthCleared(now, self.id, k))
+
+    # -- mirrored state (a standby station, groundstation.standby) ---------------------------
+
+    def snapshot(self, now: float, station: str, epoch: int = 0) -> StationState:
+        """This drone's control state (see :meth:`DroneStation.snapshot`)."""
+        return self.station.snapshot(now, station, epoch)
+
+    def restore(self, now: float, st: StationState, age: float = 0.0, *, seq_jump: int = 0) -> None:
+        """Fly on from another station's snapshot (:meth:`DroneStation.restore`); ValueError
+        when it does not fit. The "auto" redundancy goes on adapting from the drone's reports."""
+        self.station.restore(now, st, age, seq_jump=seq_jump)
+        self._events.extend(self.station.take_events())
+
+    def shadow(self) -> tuple[tuple[Record, ...], tuple[Event, ...]]:
+        """A standby's turn instead of :meth:`tick`: the recording items and events of the
+        ingest since the last call (taken, so nothing piles up), no command."""
+        records = tuple(self._records)
+        self._records.clear()
+        events = self._events
+        events.extend(self.station.take_events())
+        self._events = []
+        return records, tuple(events)
 
 
 class StationCore:

@@ -38,6 +38,7 @@ from typing import TYPE_CHECKING, NamedTuple, Protocol
 from mambo import paper
 
 if TYPE_CHECKING:
+    from groundstation.standby import LoopState
     from mambo.design.smith_predictor import FSPDesign
     from mambo.design.uio import UIOChannel, UIODesign
 
@@ -369,3 +370,52 @@ class OuterLoop:
         out = OuterOutput(phi_r, theta_r, px, py)
         self.last = out
         return out
+
+    # -- mirrored state (a standby station, groundstation.standby) ------------------------
+
+    def snapshot(self) -> LoopState:
+        """The loop's memory as typed, immutable state (pure)."""
+        from groundstation.standby import FilterState, LoopState, ObserverState
+
+        def filt(p: _Predictor | None) -> FilterState | None:
+            if p is None:
+                return None
+            ch = p._ch
+            return FilterState(tuple(ch._fr.zs), tuple(ch._s.zs), p._u)
+
+        def obs(o: UIOChannel | None) -> ObserverState | None:
+            if o is None:
+                return None
+            return ObserverState(tuple(o.x), tuple(o._u), o._i, o.innovation, o.predicted)
+
+        return LoopState(self._eix, self._eiy, self._first, self._px, self._py,
+                         filt(self._fx), filt(self._fy), obs(self._ox), obs(self._oy), self._comp)
+
+    def restore(self, s: LoopState) -> None:
+        """Continue from ``s`` (a snapshot of a loop of the same design); ValueError naming
+        the mismatch otherwise (nothing is changed then)."""
+        pairs = ((self._fx, s.fx, "predictor x"), (self._fy, s.fy, "predictor y"))
+        for p, f, name in pairs:
+            if (p is None) != (f is None):
+                raise ValueError(f"mirrored {name}: {'absent' if f is None else 'present'} in the state, "
+                                 f"{'absent' if p is None else 'present'} here (another configuration?)")
+            if p is not None and f is not None and (len(f.fr) != len(p._ch._fr.zs) or len(f.s) != len(p._ch._s.zs)):
+                raise ValueError(f"mirrored {name}: filter orders differ (another n_tau or model?)")
+        for o, ob, name in ((self._ox, s.ox, "observer x"), (self._oy, s.oy, "observer y")):
+            if (o is None) != (ob is None):
+                raise ValueError(f"mirrored {name}: present on one side only (another uio setting?)")
+            if o is not None and ob is not None and (len(ob.x) != len(o.x) or len(ob.u) != len(o._u)
+                                                     or not 0 <= ob.i < len(o._u)):
+                raise ValueError(f"mirrored {name}: sizes differ (another design?)")
+        self._eix, self._eiy = s.eix, s.eiy
+        self._first, self._px, self._py = s.first, s.px, s.py
+        for p, f, _ in pairs:
+            if p is not None and f is not None:
+                p._ch._fr.zs = list(f.fr)
+                p._ch._s.zs = list(f.s)
+                p._u = f.u
+        for o, ob in ((self._ox, s.ox), (self._oy, s.oy)):
+            if o is not None and ob is not None:
+                o.x, o._u, o._i = list(ob.x), list(ob.u), ob.i
+                o.innovation, o.predicted = ob.innovation, ob.predicted
+        self._comp = s.comp

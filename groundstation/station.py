@@ -131,6 +131,7 @@ DRONE_GROUND_MODES = frozenset({DroneMode.IDLE, DroneMode.LANDED, DroneMode.CRAS
 NAN = math.nan
 if TYPE_CHECKING:
     from groundstation.detector import Alarm, AttackDetector
+    from groundstation.standby import StationState
     from mambo.design.inner_lqr import InnerDesign
     from mambo.design.outer_lqr import OuterDesign
     from mambo.design.smith_predictor import FSPDesign
@@ -820,6 +821,52 @@ class DroneStation:
         """The drone refused our take-off commands and accepted none of them."""
         refused = sum(self._since_takeoff(k) for k in self.REJECT_COUNTERS)
         return refused >= 5 and self._since_takeoff("codec_accepted") == 0
+
+    # -- mirrored state (a standby station, groundstation.standby) ---------------------------
+
+    def snapshot(self, now: float, station: str, epoch: int = 0) -> StationState:
+        """This drone's control state at ``now`` as typed, immutable state (pure)."""
+        from groundstation.standby import MAX_POINTS, RefState, StationState
+
+        sc = self.refs.scenario
+        pts = sc.points if len(sc.points) <= MAX_POINTS else ((0.0, *self.refs.at(now)),)
+        refs = RefState(sc.name if len(sc.points) <= MAX_POINTS else "hold", sc.kind, pts,
+                        self.refs.elapsed(now) if len(sc.points) <= MAX_POINTS else 0.0)
+        return StationState(
+            drone=self.drone_id, station=station, epoch=int(epoch), seq=self.seq,
+            t_send=session_clock(now, self.t0), mode=self.mode, mode_age=now - self.mode_since,
+            reason=self.reason[:256], failure=self.failure[:256], refs=refs, loop=self.loop.snapshot(),
+            attack_hold=self.attack_hold, crashed=self.crashed, crash_reason=self.crash_reason[:256],
+            redundancy=int(self.codec.history), link0=tuple(sorted(self._link0.items()))[:64],
+        )
+
+    def restore(self, now: float, st: StationState, age: float = 0.0, *, seq_jump: int = 0) -> None:
+        """Fly on from ``st`` (another station's snapshot, ``age`` s old at ``now``): mode and
+        its timer, references and scenario progress, the outer loop's memory, the seq (plus
+        ``seq_jump``) and the session clock of ``t_send`` continue; the live inputs (mocap
+        filter, the drone's view) are this station's own. A snapshot older than the stall
+        bound (``gap_periods``) restarts the predictor and the derivative memory from the
+        first fresh mocap frame, as after a stall of our own (integrators kept). ValueError
+        (nothing changed) when the state does not fit this station's configuration."""
+        if st.drone != self.drone_id:
+            raise ValueError(f"state of drone {st.drone!r} restored into drone {self.drone_id!r}")
+        sc = Scenario(st.refs.points, st.refs.kind, st.refs.name)  # ConfigError is a ValueError
+        self.loop.restore(st.loop)
+        age = max(0.0, float(age))
+        self.refs.play(sc, now - (st.refs.elapsed + age))
+        if self.mode != st.mode:
+            self.events.append(ModeChanged(now, self.drone_id, self.mode, st.mode, "taken over", False))
+        self.mode = st.mode
+        self.mode_since = now - (st.mode_age + age)
+        self.reason, self.failure = st.reason, st.failure
+        self.seq = (st.seq + int(seq_jump)) & 0xFFFFFFFF
+        self.t0 = now - (st.t_send + age)
+        self.attack_hold, self.crashed, self.crash_reason = st.attack_hold, st.crashed, st.crash_reason
+        self.codec.history = st.redundancy
+        self._link0 = dict(st.link0)
+        self._low_since = None
+        self._last_tick = None
+        self._resync = self.mode in FLYING and age > self.gap_periods * self.period
 
 
 def fsp_designs(config: DroneConfig, Ts: float) -> tuple[FSPDesign, FSPDesign] | None:

@@ -42,6 +42,7 @@ CASES: list[tuple[str, str, list[str], int, str]] = [
     ("gs-run-record-dir", "gs", ["run", "--record", "{dir}"], 2, "argument --record: {dir} is a directory"),
     ("gs-run-foxglove-0", "gs", ["run", "--foxglove", "0"], 2, "argument --foxglove: must be a whole number >= 1"),
     ("gs-run-realtime-value", "gs", ["run", "--realtime=yes"], 2, "argument --realtime: ignored explicit argument 'yes'"),
+    ("gs-run-standby-value", "gs", ["run", "--standby=yes"], 2, "argument --standby: ignored explicit argument 'yes'"),
     ("gs-router-listen-bogus", "gs", ["router", "--listen", "bogus"], 2, "argument --listen: must look like"),
     ("gs-status-mode-bogus", "gs", ["status", "--mode", "router"], 2, "argument --mode: invalid choice: 'router'"),
     ("gs-telemetry-zenoh-config-missing", "gs", ["telemetry", "--zenoh-config", "{missing}"], 2,

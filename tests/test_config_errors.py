@@ -172,6 +172,10 @@ CASES: list[Case] = [
          "realtime.cpus[0]: -1 is out of range: expected a CPU number in [0, 4095]"),
     Case(E, "realtime: unknown key, with a suggestion", "[realtime]\nprio = 50\n",
          "realtime.prio: unknown key (did you mean priority?)"),
+    Case(S, "standby: takeover beyond the drone's watchdog", "[station]\ntakeover_after = 1.0\n",
+         "station.takeover_after: 1.0 is out of range: expected a time in seconds in [0.03, 0.4]"),
+    Case(S, "standby: mirror not a boolean", '[station]\nmirror = "yes"\n',
+         'station.mirror: "yes" is a string: expected true or false'),
 ]
 
 LOADERS = {S: StationConfig.from_toml, E: EmulatorConfig.from_toml}

@@ -18,7 +18,8 @@ examples:
   groundstation run                                   # defaults: drone 1, tcp/127.0.0.1:7447
   groundstation run --config deploy/groundstation.toml --record flight.mcap
   groundstation run --listen tcp/0.0.0.0:7447 --json-logs
-  groundstation run --foxglove 8765                   # then open ws://127.0.0.1:8765 in Foxglove"""
+  groundstation run --foxglove 8765                   # then open ws://127.0.0.1:8765 in Foxglove
+  groundstation run --standby --listen tcp/127.0.0.1:7457 --connect tcp/127.0.0.1:7447   # a standby station"""
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -52,6 +53,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     add_zenoh_session(parser)
     parser.add_argument("--json-logs", action="store_true",
                         help="structured logs as JSON lines (default: key=value text)")
+    parser.add_argument("--standby", action="store_true",
+                        help="run as a standby station (same config): mirror the active station's state "
+                        "and take over when it stops (groundstation.standby, docs/faults.md)")
     parser.add_argument("--realtime", action="store_true",
                         help="real-time scheduling at start-up as in the config's [realtime] section "
                         "(SCHED_FIFO, memory locked; mambo.rt); what the host refuses is logged in one "
@@ -72,4 +76,4 @@ def run(args: argparse.Namespace) -> int:
     from mambo.rt import start as start_realtime
 
     start_realtime(cfg.realtime, args.realtime)  # before the zenoh session: its threads inherit
-    return run_daemon(cfg)
+    return run_daemon(cfg, standby=args.standby)

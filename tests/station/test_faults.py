@@ -142,22 +142,33 @@ def rig(tmp_path):
         r.close()
 
 
+STALLS = (("gs", 0.4, 0.15), ("gs", 1.2, 0.15), ("gs", 2.0, 0.15), ("em", 0.4, 0.15), ("em", 1.0, 1.0))
+"""(who, seconds of SIGSTOP, worst deviation allowed (m)): the station for 0.4 / 1.2 / 2 s
+(its drone's watchdog levels from 0.5 s), the emulator within its 0.5 s catch-up bound and
+beyond it (1 s: the first 0.5 s integrated open-loop on the motor command held, the last
+0.5 s caught up tick by tick; its mocap and telemetry stop too: it drifts tens of cm, the
+bound says it is neither down nor crashed nor gone)."""
+
+
 def test_stalls_and_blackouts_in_one_flight(rig):
-    """SIGSTOP of the station (2 s) and of the emulator (0.4 s), mocap blackouts of 0.2 and
-    1 s mid-hover: the drone flies on near its hover point and the station never lands it;
-    then a 5 s blackout: the station lands it (mocap lost). The recording could not be
-    opened (a full/unusable disk): the station flies anyway and says so."""
+    """SIGSTOP of the station (0.4, 1.2, 2 s) and of the emulator (0.4, 1 s), mocap
+    blackouts of 0.2 and 1 s mid-hover: the drone flies on near its hover point and the
+    station never lands it; then a 5 s blackout: the station lands it (mocap lost). The
+    recording could not be opened (a full/unusable disk): the station flies anyway and says
+    so. Recovered: seconds from the fault until the true position is back within 2 cm of the
+    hover point after its worst deviation (figures for docs/faults.md, not asserted)."""
     x, y, z = _hover(rig)
     st = rig.status()
     assert st["mode"] == "flight" and st.get("recording_error"), st
-    for who, secs, dev_max in (("gs", 2.0, 0.15), ("em", 0.4, 0.15)):
+    for who, secs, dev_max in STALLS:
         t0 = time.monotonic()
         rig.stall(who, secs)
         rig.pump(4.0)
         dev = rig.deviation(x, y, z, t0)
         att = rig.attitude_error(t0)
-        rec = rig.recovery_time(x, y, z, t0)
-        _report(f"SIGSTOP {who} {secs} s", worst_deviation_m=dev, attitude_est_error_deg=att, recovered_s=rec)
+        rec = rig.recovered(x, y, z, t0, 0.02)
+        _report(f"SIGSTOP {who} {secs} s", worst_deviation_m=dev, attitude_est_error_deg=att, recovered_s=rec,
+                skipped_ticks=rig.latest.get("drone", {}).get("skipped_ticks"))
         assert rig.alive() == {"gs": True, "em": True}
         assert rig.drone_mode() == "flight" and rig.station_mode() == "flight", (who, rig.status())
         assert dev < dev_max, (who, dev)
@@ -171,7 +182,7 @@ def test_stalls_and_blackouts_in_one_flight(rig):
         rig.signal("em", signal.SIGUSR2)
         rig.pump(3.0)
         dev = rig.deviation(x, y, z, t0)
-        _report(f"mocap blackout {secs} s", worst_deviation_m=dev, recovered_s=rig.recovery_time(x, y, z, t0))
+        _report(f"mocap blackout {secs} s", worst_deviation_m=dev, recovered_s=rig.recovered(x, y, z, t0, 0.02))
         assert rig.station_mode() == "flight" and rig.drone_mode() == "flight", secs
         assert dev < dev_max, (secs, dev)
     t0 = time.monotonic()

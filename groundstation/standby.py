@@ -1,0 +1,501 @@
+"""A standby ground station: the active station's control state mirrored over zenoh, and the
+takeover when the active one stops (``groundstation run --standby``, docs/faults.md).
+
+Every tick the active daemon publishes, per drone, a :class:`StationState` (the outer loop's
+integrators, derivative memory and Smith-predictor / observer filter states, the references
+and the scenario's progress, the station mode, the command seq and session clock, the epoch)
+on ``<prefix>/<id>/station/state``, sealed with the drone key in its own key domain
+(:data:`STATE_DOMAIN`: a command, mocap frame or telemetry sample is worthless here and vice
+versa) with a strictly increasing counter (:class:`StateCodec`; forgeries are refused in the
+zenoh callback, before queueing, replays by the high-water mark). An unauthenticated state
+sample is never looked at.
+
+A standby daemon runs the same configuration: it ingests mocap and drone telemetry into its
+own nodes (their mocap filters and drone views are live) but never ticks them, sends no
+command, declares no operator queryable and no liveliness token; it follows the state samples
+(:class:`Follower`). When they have been missing for ``station.takeover_after`` (100 ms by
+default: kill -9, SIGSTOP, host or link loss) it takes over: each node is restored from the
+last mirrored state (:meth:`groundstation.node.StationNode.restore`; the snapshot's age is
+accounted for: mode timers, scenario progress and the session clock of ``t_send`` continue
+where the active one would be), the command seq jumps :data:`SEQ_JUMP` ahead, the epoch is
+one above the highest mirrored one, and it declares the queryable and the token and flies
+on. The predictor is restarted from fresh mocap at the first tick (the snapshot is older
+than the stall bound of :attr:`groundstation.station.DroneStation.gap_periods`: the designed
+stall path, integrators kept).
+
+Split brain: the drone refuses commands of a lower epoch than the one it follows (counted as
+``codec_fenced``; :class:`protocol.auth.CommandCodec`) and, further below, seqs more than its
+replay window behind; an active station that hears an authenticated state sample of a higher
+epoch from another station, or whose drone reports following a higher epoch, steps down and
+becomes a standby itself.
+
+The dataclasses and :class:`StateCodec`, :class:`Follower` are pure; :class:`Mirror` and
+:func:`withdraw` / :func:`reinstate` are the daemon's zenoh side.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import hmac
+import json
+import math
+import time
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from mambo.errors import AuthError, ProtocolError
+from protocol.auth import MAC_LEN, _check_key, _drone_id_bytes, mac, seal_counter0
+from protocol.keys import KeySpace
+from protocol.vocab import StationMode
+from protocol.wire import CodecStats
+
+STATE_DOMAIN = b"mambo-gsst-v1"
+"""MAC personalisation of the mirrored station state (its own key domain, derived from the
+drone key like every other one)."""
+STATE_MAX_BYTES = 16384
+"""Longest state sample accepted (a hover state is ~0.9 kB; a scenario's points travel too)."""
+MAX_POINTS = 400
+"""Scenario points carried in a state sample (the built-in paper scenario has 9)."""
+SEQ_JUMP = 1000
+"""Seqs a station skips when it takes over (30 s of ticks): the old station, if it resumes,
+is then far below the drone's replay window as well as below its epoch."""
+COUNTER_LEN = 8
+
+
+def state_key(prefix: str, drone: str) -> str:
+    """``<prefix>/<id>/station/state``."""
+    return f"{KeySpace(drone, prefix).root}/station/state"
+
+
+# ------------------------------------------------------------------------------------------
+# the state (pure, typed)
+# ------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class FilterState:
+    """One Smith-predictor channel (:class:`mambo.design.smith_predictor.FSPChannel`)."""
+
+    fr: tuple[float, ...]
+    """State of the F_r(z) filter (direct form II transposed; m)."""
+    s: tuple[float, ...]
+    """State of the z S(z) filter (m)."""
+    u: float
+    """Command sent at the last tick, the filter's next input (rad)."""
+
+
+@dataclass(frozen=True, slots=True)
+class ObserverState:
+    """One unknown-input observer channel (:class:`mambo.design.uio.UIOChannel`)."""
+
+    x: tuple[float, ...]
+    """Observer state (its model's units: m, m/s, m/s^2)."""
+    u: tuple[float, ...]
+    """Commands in flight (rad), a ring of d + 1."""
+    i: int
+    """Ring index."""
+    innovation: float
+    """Last innovation (m)."""
+    predicted: float
+    """Last predicted position (m)."""
+
+
+@dataclass(frozen=True, slots=True)
+class LoopState:
+    """The outer loop's memory (:class:`groundstation.outer_loop.OuterLoop`)."""
+
+    eix: float
+    """x integrator e_ix (m s)."""
+    eiy: float
+    """y integrator e_iy (m s)."""
+    first: bool
+    """No derivative memory yet (the next velocity is 0)."""
+    px: float
+    """Predicted x at the last tick (m), the derivative memory."""
+    py: float
+    """Predicted y at the last tick (m)."""
+    fx: FilterState | None
+    fy: FilterState | None
+    ox: ObserverState | None
+    oy: ObserverState | None
+    comp: tuple[float, float]
+    """(theta_r, phi_r) observer compensation of the last tick (rad)."""
+
+
+@dataclass(frozen=True, slots=True)
+class RefState:
+    """The live references (:class:`groundstation.references.References`)."""
+
+    name: str
+    """Scenario name ('hold' for a go-to target)."""
+    kind: str
+    """'step' or 'linear'."""
+    points: tuple[tuple[float, float, float, float], ...]
+    """(t s, x m, y m, z m) of the scenario."""
+    elapsed: float
+    """Seconds of the scenario played at the snapshot."""
+
+
+@dataclass(frozen=True, slots=True)
+class StationState:
+    """One drone's control state at one tick of the active station: what a standby needs to
+    fly on (:meth:`groundstation.node.StationNode.snapshot` / ``restore``)."""
+
+    drone: str
+    station: str
+    """Random id of the publishing station process (a station ignores its own samples)."""
+    epoch: int
+    """Epoch (fencing token) of the publishing station."""
+    seq: int
+    """Seq of the last command sent."""
+    t_send: float
+    """The session clock of the commands (``Command.t_send``) at the snapshot (s)."""
+    mode: StationMode
+    mode_age: float
+    """Seconds in ``mode`` at the snapshot."""
+    reason: str
+    failure: str
+    refs: RefState
+    loop: LoopState
+    attack_hold: bool
+    crashed: bool
+    crash_reason: str
+    redundancy: int
+    """Past commands per packet at the snapshot."""
+    link0: tuple[tuple[str, float], ...] = ()
+    """The drone's link counters when the take-off started."""
+
+
+def _f(v: object) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise ValueError("not a finite number")
+    return float(v)
+
+
+def _i(v: object, lo: int, hi: int) -> int:
+    if type(v) is not int or not lo <= v <= hi:
+        raise ValueError("not an integer in range")
+    return v
+
+
+def _s(v: object, n: int = 256) -> str:
+    if not isinstance(v, str) or len(v) > n:
+        raise ValueError("not a short string")
+    return v
+
+
+def _b(v: object) -> bool:
+    if type(v) is not bool:
+        raise ValueError("not a boolean")
+    return v
+
+
+def _floats(v: object, n: int = 64) -> tuple[float, ...]:
+    if not isinstance(v, list) or len(v) > n:
+        raise ValueError("not a list of numbers")
+    return tuple(_f(x) for x in v)
+
+
+def _filter(d: object) -> FilterState | None:
+    if d is None:
+        return None
+    if not isinstance(d, dict):
+        raise ValueError("filter state")
+    return FilterState(_floats(d["fr"]), _floats(d["s"]), _f(d["u"]))
+
+
+def _observer(d: object) -> ObserverState | None:
+    if d is None:
+        return None
+    if not isinstance(d, dict):
+        raise ValueError("observer state")
+    return ObserverState(_floats(d["x"]), _floats(d["u"]), _i(d["i"], 0, 1000), _f(d["innovation"]),
+                         _f(d["predicted"]))
+
+
+def state_to_dict(st: StationState) -> dict[str, Any]:
+    """JSON-able form (pure)."""
+    lp = st.loop
+
+    def filt(x: FilterState | None) -> dict[str, Any] | None:
+        return None if x is None else {"fr": list(x.fr), "s": list(x.s), "u": x.u}
+
+    def obs(x: ObserverState | None) -> dict[str, Any] | None:
+        return None if x is None else {"x": list(x.x), "u": list(x.u), "i": x.i,
+                                       "innovation": x.innovation, "predicted": x.predicted}
+
+    return {
+        "v": 1, "drone": st.drone, "station": st.station, "epoch": st.epoch, "seq": st.seq,
+        "t_send": st.t_send, "mode": str(st.mode), "mode_age": st.mode_age, "reason": st.reason,
+        "failure": st.failure,
+        "refs": {"name": st.refs.name, "kind": st.refs.kind, "points": [list(p) for p in st.refs.points],
+                 "elapsed": st.refs.elapsed},
+        "loop": {"eix": lp.eix, "eiy": lp.eiy, "first": lp.first, "px": lp.px, "py": lp.py,
+                 "fx": filt(lp.fx), "fy": filt(lp.fy), "ox": obs(lp.ox), "oy": obs(lp.oy),
+                 "comp": list(lp.comp)},
+        "attack_hold": st.attack_hold, "crashed": st.crashed, "crash_reason": st.crash_reason,
+        "redundancy": st.redundancy, "link0": [[k, v] for k, v in st.link0],
+    }
+
+
+def state_from_dict(d: Mapping[str, Any]) -> StationState:
+    """The typed state from its JSON form; ProtocolError naming what is wrong (pure)."""
+    try:
+        if d.get("v") != 1:
+            raise ValueError("unknown version")
+        r = d["refs"]
+        pts = r["points"]
+        if not isinstance(pts, list) or not 1 <= len(pts) <= MAX_POINTS:
+            raise ValueError("scenario points")
+        points = tuple(tuple(_floats(p, 4)) for p in pts)
+        if any(len(p) != 4 for p in points):
+            raise ValueError("scenario points")
+        lp = d["loop"]
+        comp = _floats(lp["comp"], 2)
+        if len(comp) != 2:
+            raise ValueError("comp")
+        link0 = d.get("link0", [])
+        if not isinstance(link0, list) or len(link0) > 64:
+            raise ValueError("link0")
+        return StationState(
+            drone=_s(d["drone"], 32), station=_s(d["station"], 32), epoch=_i(d["epoch"], 0, 2**32 - 1),
+            seq=_i(d["seq"], 0, 2**32 - 1), t_send=_f(d["t_send"]), mode=StationMode(_s(d["mode"])),
+            mode_age=_f(d["mode_age"]), reason=_s(d["reason"]), failure=_s(d["failure"]),
+            refs=RefState(_s(r["name"], 128), _s(r["kind"], 16), points,  # type: ignore[arg-type]
+                          _f(r["elapsed"])),
+            loop=LoopState(_f(lp["eix"]), _f(lp["eiy"]), _b(lp["first"]), _f(lp["px"]), _f(lp["py"]),
+                           _filter(lp["fx"]), _filter(lp["fy"]), _observer(lp["ox"]), _observer(lp["oy"]),
+                           (comp[0], comp[1])),
+            attack_hold=_b(d["attack_hold"]), crashed=_b(d["crashed"]), crash_reason=_s(d["crash_reason"]),
+            redundancy=_i(d["redundancy"], 0, 64),
+            link0=tuple((_s(k, 64), _f(v)) for k, v in link0),
+        )
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise ProtocolError(f"malformed station state ({type(exc).__name__})") from None
+
+
+# ------------------------------------------------------------------------------------------
+# the sealed wire form (pure)
+# ------------------------------------------------------------------------------------------
+
+
+class StateCodec:
+    """``json(state) || counter (8 B) || BLAKE2b-64 tag`` keyed with the drone key,
+    personalisation :data:`STATE_DOMAIN`, over ``len(id) || id || body || counter``; a strict
+    high-water mark on the counter (checked before the MAC, moved only on acceptance). The
+    encoder numbers from ``counter0`` (:func:`protocol.auth.seal_counter0` of the wall clock:
+    a restarted station continues above); a station taking over continues above the counters
+    it accepted (:meth:`continue_above`). Raises only ProtocolError / AuthError, counted in
+    ``stats``."""
+
+    def __init__(self, drone_id: str, key: bytes, *, counter0: int = 0) -> None:
+        self.drone_id = drone_id
+        self._id = _drone_id_bytes(drone_id)
+        self._key = _check_key(key)
+        self.counter = int(counter0)
+        self._mark = -1
+        """Highest counter accepted (-1: none yet)."""
+        self.stats = CodecStats()
+
+    def __repr__(self) -> str:
+        return f"StateCodec(drone_id={self.drone_id!r})"
+
+    def continue_above(self) -> None:
+        """Number the next sample above every counter accepted so far."""
+        self.counter = max(self.counter, self._mark + 1) & (2**64 - 1)
+
+    def encode(self, st: StationState) -> bytes:
+        body = json.dumps(state_to_dict(st), separators=(",", ":"), allow_nan=False).encode()
+        signed = body + self.counter.to_bytes(COUNTER_LEN, "big")
+        self.counter = (self.counter + 1) & (2**64 - 1)
+        return signed + mac(self._key, STATE_DOMAIN, self._id, signed)
+
+    def verify(self, data: bytes) -> bool:
+        """Length and MAC right (pure, stateless: for the zenoh callback)."""
+        if not isinstance(data, bytes) or not COUNTER_LEN + MAC_LEN < len(data) <= STATE_MAX_BYTES:
+            return False
+        signed, tag = data[:-MAC_LEN], data[-MAC_LEN:]
+        return hmac.compare_digest(tag, mac(self._key, STATE_DOMAIN, self._id, signed))
+
+    def decode(self, data: bytes) -> StationState:
+        try:
+            if not isinstance(data, bytes | bytearray | memoryview):
+                raise ProtocolError(f"expected bytes, got {type(data).__name__}")
+            data = bytes(data)
+            if not COUNTER_LEN + MAC_LEN < len(data) <= STATE_MAX_BYTES:
+                raise ProtocolError(f"station state of {len(data)} bytes has a bad length")
+            ctr = int.from_bytes(data[-MAC_LEN - COUNTER_LEN:-MAC_LEN], "big")
+            if ctr <= self._mark:
+                self.stats.replayed += 1
+                raise AuthError(f"stale or replayed station state (counter {ctr})")
+            signed, tag = data[:-MAC_LEN], data[-MAC_LEN:]
+            if not hmac.compare_digest(tag, mac(self._key, STATE_DOMAIN, self._id, signed)):
+                self.stats.bad_mac += 1
+                raise AuthError("bad MAC on a station state (forged, or for another drone)")
+            raw = json.loads(signed[:-COUNTER_LEN])
+            if not isinstance(raw, dict):
+                raise ProtocolError("malformed station state (not an object)")
+            st = state_from_dict(raw)
+            if st.drone != self.drone_id:
+                raise ProtocolError("station state for another drone")
+        except AuthError:
+            raise
+        except ProtocolError:
+            self.stats.malformed += 1
+            raise
+        except Exception:  # noqa: BLE001 - remote input: nothing but ProtocolError escapes
+            self.stats.malformed += 1
+            raise ProtocolError("malformed station state") from None
+        self._mark = ctr
+        self.stats.accepted += 1
+        return st
+
+
+# ------------------------------------------------------------------------------------------
+# following the active station (pure)
+# ------------------------------------------------------------------------------------------
+
+
+@dataclass(slots=True)
+class Follower:
+    """What a standby knows of the active station: the newest state per drone and when it
+    came (s, the daemon's clock). ``due(now)`` once the samples stopped for
+    ``takeover_after`` s (only after at least one was seen: a standby never starts flying a
+    drone nobody was flying)."""
+
+    me: str
+    takeover_after: float
+    latest: dict[str, StationState] = field(default_factory=dict)
+    t_rx: dict[str, float] = field(default_factory=dict)
+    ignored_own: int = 0
+
+    def on_state(self, t_rx: float, st: StationState) -> bool:
+        """Record a state sample (authenticated already); False for our own."""
+        if st.station == self.me:
+            self.ignored_own += 1
+            return False
+        self.latest[st.drone] = st
+        self.t_rx[st.drone] = t_rx
+        return True
+
+    def last_rx(self) -> float:
+        return max(self.t_rx.values(), default=-math.inf)
+
+    def silent(self, now: float) -> float:
+        """Seconds since the newest state sample (inf before any)."""
+        return now - self.last_rx()
+
+    def due(self, now: float) -> bool:
+        return bool(self.t_rx) and self.silent(now) > self.takeover_after
+
+    def epoch(self) -> int:
+        """Highest epoch mirrored (0 before any)."""
+        return max((s.epoch for s in self.latest.values()), default=0)
+
+    def reset(self) -> None:
+        self.latest.clear()
+        self.t_rx.clear()
+
+
+# ------------------------------------------------------------------------------------------
+# the daemon's zenoh side
+# ------------------------------------------------------------------------------------------
+
+
+class Mirror:
+    """Per drone a state publisher (best effort, express, real-time priority: a stale state
+    is worthless) and a bounded subscriber whose callback drops anything but an authentic
+    sample before queueing (:meth:`StateCodec.verify`). ``codecs`` decode on the loop
+    thread."""
+
+    def __init__(self, session: Any, prefix: str, keys: Mapping[str, bytes],
+                 loop: asyncio.AbstractEventLoop, *, wall_time: float | None = None) -> None:
+        from protocol.zenoh_transport import AsyncSubscriber, command_publisher
+
+        c0 = seal_counter0(time.time() if wall_time is None else wall_time)
+        self.codecs = {did: StateCodec(did, k, counter0=c0) for did, k in keys.items()}
+        self.pubs: dict[str, Any] = {}
+        self.subs: dict[str, Any] = {}
+        self.published = 0
+        self.publish_errors = 0
+        for did, codec in self.codecs.items():
+            key = state_key(prefix, did)
+            self.pubs[did] = command_publisher(session, key, None)
+            self.subs[did] = AsyncSubscriber(session, key, maxsize=64, loop=loop,
+                                             max_bytes=STATE_MAX_BYTES, accept=codec.verify)
+
+    def publish(self, st: StationState) -> None:
+        codec = self.codecs.get(st.drone)
+        if codec is None:
+            return
+        try:
+            self.pubs[st.drone].put(codec.encode(st))
+            self.published += 1
+        except Exception:  # noqa: BLE001 - a failed put is counted, never fatal
+            self.publish_errors += 1
+
+    def drain(self) -> list[tuple[float, StationState]]:
+        """The authentic, fresh state samples received since the last call (decoded here)."""
+        out: list[tuple[float, StationState]] = []
+        for did, sub in self.subs.items():
+            codec = self.codecs[did]
+            for r in sub.drain():
+                try:
+                    out.append((r.t_rx, codec.decode(r.payload)))
+                except ProtocolError:
+                    pass  # counted in codec.stats
+        return out
+
+    def refused(self) -> dict[str, int]:
+        """What was refused, summed over drones (callback + decoder)."""
+        out = {"state_forged": 0, "state_oversize": 0, "state_replayed": 0, "state_malformed": 0}
+        for did, sub in self.subs.items():
+            out["state_forged"] += sub.refused
+            out["state_oversize"] += sub.oversize
+            st = self.codecs[did].stats
+            out["state_replayed"] += st.replayed
+            out["state_malformed"] += st.malformed
+        return out
+
+    def close(self) -> None:
+        for sub in self.subs.values():
+            sub.close()
+        for p in self.pubs.values():
+            try:
+                p.undeclare()
+            except Exception:  # noqa: BLE001 - closing anyway
+                pass
+        self.subs.clear()
+        self.pubs.clear()
+
+
+def withdraw(transport: Any) -> None:
+    """A standby serves no operator request and shows no liveliness token: undeclare both
+    on a :class:`groundstation.transport.ZenohStationTransport` (its pending ``next_query``
+    then returns None)."""
+    q = getattr(transport, "_queryable", None)
+    if q is not None:
+        q.close()
+        transport._queryable = None
+    for tok in getattr(transport, "_tokens", []):
+        try:
+            tok.undeclare()
+        except Exception:  # noqa: BLE001 - withdrawing anyway
+            pass
+    if hasattr(transport, "_tokens"):
+        transport._tokens.clear()
+
+
+def reinstate(transport: Any, drones: Iterable[str], loop: asyncio.AbstractEventLoop) -> None:
+    """The active station's queryable and liveliness tokens, declared again (a takeover)."""
+    from groundstation.transport import QUERY_MAX_BYTES
+    from protocol.zenoh_transport import AsyncQueryable, declare_token
+
+    session = getattr(transport, "session", None)
+    if session is None or getattr(transport, "_queryable", None) is not None:
+        return
+    prefix = transport.prefix
+    for did in drones:
+        transport._tokens.append(declare_token(session, KeySpace(did, prefix).liveliness("ground")))
+    transport._queryable = AsyncQueryable(session, f"{prefix}/*/ctl", loop=loop, max_bytes=QUERY_MAX_BYTES)

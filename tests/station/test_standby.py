@@ -1,0 +1,281 @@
+"""The standby station (groundstation.standby): the mirrored state, its sealed wire form, the
+restore, and the takeover with real processes (a SIGSTOPped active station, then resumed:
+refused by the drone's epoch fence and stepping down)."""
+
+from __future__ import annotations
+
+import math
+import signal
+import time
+
+import pytest
+
+from groundstation.config import DroneConfig
+from groundstation.references import Scenario
+from groundstation.standby import (
+    SEQ_JUMP,
+    Follower,
+    StateCodec,
+    state_from_dict,
+    state_to_dict,
+)
+from groundstation.station import DroneStation
+from mambo import paper
+from mambo.errors import AuthError, ProtocolError
+from protocol.auth import CommandCodec
+from protocol.messages import Command, DroneTelemetry, MocapFrame
+
+KEY = bytes(range(32))
+OTHER = bytes(range(1, 33))
+T = paper.T_s_o
+
+
+def _tel(mode: str, epoch: int = 0) -> DroneTelemetry:
+    n = math.nan
+    return DroneTelemetry(0.0, mode, 0.0, 0.0, 1.0, 0, 0, 0, n, n, n, n, 0, 0, 1.0,
+                          {"codec_accepted": 100}, {}, epoch=epoch)
+
+
+class _Sim:
+    """Mocap of a drone that moves as a smooth, deterministic curve (the same frames go to
+    every station fed with it)."""
+
+    def __init__(self) -> None:
+        self.seq = 0
+
+    def frame(self, t: float) -> MocapFrame:
+        self.seq += 1
+        return MocapFrame(self.seq, t, 0.05 * math.sin(0.7 * t), 0.03 * math.cos(0.9 * t), 1.0,
+                          1.0, 0.0, 0.0, 0.0)
+
+
+def _flying(design, epoch: int = 7) -> tuple[DroneStation, _Sim, float]:
+    s = DroneStation(DroneConfig(), CommandCodec("1", KEY, 2), design, epoch=epoch)
+    sim = _Sim()
+    t = 0.0
+    for _ in range(40):
+        t += T
+        s.on_mocap(t, sim.frame(t))
+        s.on_drone_telemetry(t, _tel("idle"))
+        s.tick(t)
+    s.operator(t, "takeoff")
+    for _ in range(60):
+        t += T
+        s.on_mocap(t, sim.frame(t))
+        s.on_drone_telemetry(t, _tel("flight"))
+        s.tick(t)
+    assert s.mode == "flight"
+    s.operator(t, "scenario", scenario=Scenario.paper(1.0))
+    for _ in range(100):  # 3 s into the scenario: integrators and predictor are non-trivial
+        t += T
+        s.on_mocap(t, sim.frame(t))
+        s.on_drone_telemetry(t, _tel("flight"))
+        s.tick(t)
+    return s, sim, t
+
+
+def test_a_restored_station_flies_on_exactly_as_the_original(design):
+    """Snapshot -> sealed bytes -> decoded -> restored into a fresh station: fed the same
+    inputs, it sends the same commands as the original would (bit for bit), with its seq
+    SEQ_JUMP ahead and the same session clock; integrators, predictor and scenario progress
+    really were carried (a station that was not restored commands something else)."""
+    a, sim, t = _flying(design)
+    st = a.snapshot(t, "aaaa", a.epoch)
+    enc, dec = StateCodec("1", KEY, counter0=5), StateCodec("1", KEY)
+    st2 = dec.decode(enc.encode(st))
+    assert st2 == st and state_from_dict(state_to_dict(st)) == st
+    b = DroneStation(DroneConfig(), CommandCodec("1", KEY, 2), design)
+    fresh = DroneStation(DroneConfig(), CommandCodec("1", KEY, 2), design)
+    for s in (b, fresh):
+        s.on_mocap(t, sim.frame(t) if s is b else MocapFrame(sim.seq, t, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0))
+        s.on_drone_telemetry(t, _tel("flight"))
+    b.restore(t, st2, 0.0, seq_jump=SEQ_JUMP)
+    assert b.mode == "flight" and b.refs.playing == "paper" and b.seq == a.seq + SEQ_JUMP
+    assert b.loop.integrators == a.loop.integrators != (0.0, 0.0)
+    diffs = []
+    for _ in range(60):
+        t += T
+        f = sim.frame(t)
+        for s in (a, b):
+            s.on_mocap(t, f)
+            s.on_drone_telemetry(t, _tel("flight"))
+        da, _ = a.tick(t)
+        db, _ = b.tick(t)
+        assert da is not None and db is not None
+        assert (a.out.phi_r, a.out.theta_r, a.out.x_pred, a.refs.at(t)) == (b.out.phi_r, b.out.theta_r,
+                                                                          b.out.x_pred, b.refs.at(t))
+        diffs.append(abs(a.out.theta_r) + abs(a.out.phi_r))
+    assert b.seq == a.seq + SEQ_JUMP
+    assert math.isclose(b.t0, a.t0, abs_tol=1e-9)
+    assert max(diffs) > 0.0
+
+
+def test_an_old_snapshot_restarts_the_predictor_from_fresh_mocap(design):
+    """A snapshot older than the stall bound (a takeover 100+ ms after the last sample): the
+    mode timer and scenario progress include its age, the predictor restarts at the fresh
+    measurement (no jump), integrators kept."""
+    a, sim, t = _flying(design)
+    st = a.snapshot(t, "aaaa", a.epoch)
+    b = DroneStation(DroneConfig(), CommandCodec("1", KEY, 2), design)
+    t += 0.15
+    f = sim.frame(t)
+    b.on_mocap(t, f)
+    b.on_drone_telemetry(t, _tel("flight"))
+    b.restore(t, st, 0.15, seq_jump=SEQ_JUMP)
+    assert math.isclose(b.refs.elapsed(t), a.refs.elapsed(t), abs_tol=1e-9)
+    assert math.isclose(t - b.mode_since, t - a.mode_since, abs_tol=1e-9)
+    b.tick(t)
+    assert abs(b.out.x_pred - f.x) < 1e-9 and abs(b.out.y_pred - f.y) < 1e-9
+    assert b.loop.integrators != (0.0, 0.0)
+
+
+def test_a_state_that_does_not_fit_is_refused_and_changes_nothing(design):
+    a, _sim, t = _flying(design)
+    st = a.snapshot(t, "aaaa", a.epoch)
+    no_fsp = DroneStation(DroneConfig(n_tau=0), CommandCodec("1", KEY), design)
+    with pytest.raises(ValueError, match="predictor x"):
+        no_fsp.restore(t, st)
+    assert no_fsp.mode == "idle" and no_fsp.seq == 0
+    other = DroneStation(DroneConfig(id="2"), CommandCodec("2", KEY), design)
+    with pytest.raises(ValueError, match="drone '1'"):
+        other.restore(t, st)
+
+
+def test_state_samples_are_authenticated_fresh_and_counted(design):
+    """Only a sample sealed with this drone's key, in the state domain, newer than the last:
+    another key, another drone, a replay, a flipped bit, garbage are refused and counted."""
+    a, _sim, t = _flying(design)
+    st = a.snapshot(t, "aaaa", a.epoch)
+    good = StateCodec("1", KEY, counter0=100)
+    dec = StateCodec("1", KEY)
+    p1 = good.encode(st)
+    assert dec.verify(p1) and dec.decode(p1) == st
+    with pytest.raises(AuthError, match="replayed"):
+        dec.decode(p1)
+    forged = StateCodec("1", OTHER, counter0=500).encode(st)
+    assert not dec.verify(forged)
+    with pytest.raises(AuthError, match="bad MAC"):
+        dec.decode(forged)
+    p2 = bytearray(good.encode(st))
+    p2[10] ^= 0x01
+    with pytest.raises(AuthError, match="bad MAC"):
+        dec.decode(bytes(p2))
+    with pytest.raises(AuthError, match="bad MAC"):  # drone 2's codec, same key: the id is in the MAC
+        StateCodec("2", KEY).decode(good.encode(st))
+    for junk in (b"", b"x" * 5, b"\xff" * 20_000):
+        with pytest.raises(ProtocolError):
+            dec.decode(junk)
+    # a command or a sealed telemetry sample is worthless here (other key domains)
+    cmd = CommandCodec("1", KEY).encode(Command(1, 0.0, 0.0, 0.0, 1.0, 0))
+    assert not dec.verify(cmd)
+    s = dec.stats
+    assert (s.accepted, s.replayed, s.bad_mac, s.malformed) == (1, 1, 2, 3)
+    dec.decode(good.encode(st))  # a newer one after all that is accepted
+    assert dec.stats.accepted == 2
+
+
+def test_the_follower_takes_over_only_after_silence_and_never_for_its_own_samples(design):
+    a, _sim, t = _flying(design)
+    f = Follower("me", 0.1)
+    assert not f.due(100.0)  # nobody flying: never
+    assert not f.on_state(1.0, a.snapshot(t, "me", 3))
+    assert not f.due(100.0) and f.ignored_own == 1
+    assert f.on_state(1.0, a.snapshot(t, "them", 3))
+    assert not f.due(1.09) and f.due(1.11) and f.epoch() == 3
+
+
+def test_the_old_station_is_fenced_by_the_drone_and_steps_down(design):
+    """Split brain in the cores: the restored station (a higher epoch) and the old one both
+    send; the drone's decoder follows the higher epoch and refuses every command of the old
+    one (counted as fenced); the old station, told by the drone's telemetry, steps down and
+    sends nothing more."""
+    a, sim, t = _flying(design, epoch=7)
+    st = a.snapshot(t, "aaaa", a.epoch)
+    b = DroneStation(DroneConfig(), CommandCodec("1", KEY, 2), design)
+    b.on_mocap(t, sim.frame(t))
+    b.on_drone_telemetry(t, _tel("flight"))
+    b.restore(t, st, 0.0, seq_jump=SEQ_JUMP)
+    b.epoch = 8
+    drone = CommandCodec("1", KEY)
+    accepted_new = refused_old = 0
+    for i in range(30):
+        t += T
+        f = sim.frame(t)
+        for s in (a, b):
+            s.on_mocap(t, f)
+            s.on_drone_telemetry(t, _tel("flight", epoch=drone.epoch if i > 5 else 7))
+        for s, data in ((b, b.tick(t)[0]), (a, a.tick(t)[0])):
+            if data is None:
+                continue
+            try:
+                drone.decode(data)
+                accepted_new += s is b
+            except AuthError:
+                refused_old += s is a
+    assert drone.epoch == 8 and accepted_new == 30
+    assert refused_old >= 5 and drone.stats.fenced == refused_old
+    assert a.stepped_down == 8 and a.mode == "idle"
+
+
+# -- real processes ---------------------------------------------------------------------------
+
+from experiments.soak import Rig  # noqa: E402
+
+
+def _report(name: str, **kv: object) -> None:
+    print(f"\nSTANDBY {name}: " + ", ".join(f"{k}={v:.3f}" if isinstance(v, float) else f"{k}={v}"
+                                           for k, v in kv.items()))
+
+
+def test_standby_takes_over_a_stalled_station_and_the_old_one_steps_down(tmp_path):
+    """Active station, standby, emulator as processes; hover. SIGSTOP the active one: the
+    standby takes over (the drone follows its higher epoch) before the drone's 0.5 s
+    watchdog, the drone flies on near its hover point, never in the watchdog's landing.
+    SIGCONT the old one: it steps down (its log), the drone stays on the new epoch; operator
+    requests now reach the new active station. Then kill -9 of that one: the old station,
+    a standby since it stepped down, takes over in turn."""
+    with Rig(tmp_path / "rig", standby=True) as rig:
+        ref = rig.takeoff()
+        x, y, z = float(ref["x"]), float(ref["y"]), float(ref["z"])
+        rig.pump(2.0)
+        assert rig.log_events("standby", " standby ") or rig.log_events("standby", "standby station="), \
+            "the standby did not start as a standby"
+        t0 = time.monotonic()
+        rig.signal("gs", signal.SIGSTOP)
+        try:
+            fig = rig.takeover(x, y, z, t0, settle=3.0)
+            took = rig.log_events("standby", "takeover")
+            modes = [ln.get("mode") for t, src, ln in rig.samples if src == "drone" and t >= t0]
+        finally:
+            rig.signal("gs", signal.SIGCONT)
+        _report("SIGSTOP of the active station", **fig)
+        assert took, "no takeover logged"
+        assert fig["epoch_after"] > fig["epoch_before"] > 0, fig
+        assert fig["takeover_s"] < 0.45, fig  # the goal is < 0.3 s; a loaded machine adds latency
+        assert fig["deviation_m"] < 0.10, fig  # the goal is < 3 cm (figures in docs/faults.md)
+        assert modes and all(m == "flight" for m in modes), sorted(set(modes))
+        # the old station resumes: it steps down, the drone stays with the new one
+        assert rig.wait(lambda: bool(rig.log_events("groundstation", "stepped_down")), 10.0), \
+            "the old station did not step down"
+        rig.pump(2.0)
+        d = rig.latest["drone"]
+        assert d["mode"] == "flight" and int(d["epoch"]) == int(fig["epoch_after"]), d
+        # operator requests reach the new active station only (the old one, stepped down and
+        # idle, withdrew its queryable; it would refuse a go-to as not flying)
+        code, rep = rig.ask("goto", {"x": x, "y": y, "z": z})
+        assert code == 0, rep
+        _report("old station resumed", fenced=d["link"].get("codec_fenced"),
+                replayed=d["link"].get("codec_replayed"), stepped_down=len(rig.log_events("groundstation",
+                                                                                        "stepped_down")))
+        assert rig.alive() == {"gs": True, "em": True, "sb": True}
+        # the old station is a standby now: kill -9 the new active one, it takes over again
+        rig.pump(1.0)
+        t1 = time.monotonic()
+        rig.kill("sb")
+        fig2 = rig.takeover(x, y, z, t1, settle=3.0)
+        _report("kill -9 of the active station (the first standby)", **fig2)
+        assert fig2["epoch_after"] > fig["epoch_after"], fig2
+        assert fig2["takeover_s"] < 0.45 and fig2["deviation_m"] < 0.10, fig2
+        assert len(rig.log_events("groundstation", "takeover")) == 1
+        assert rig.drone_mode() == "flight" and rig.station_mode() == "flight"
+        assert rig.land()
