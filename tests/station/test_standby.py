@@ -237,13 +237,13 @@ def test_standby_takes_over_a_stalled_station_and_the_old_one_steps_down(tmp_pat
     with Rig(tmp_path / "rig", standby=True) as rig:
         ref = rig.takeoff()
         x, y, z = float(ref["x"]), float(ref["y"]), float(ref["z"])
-        rig.pump(2.0)
+        rig.pump(1.5)
         assert rig.log_events("standby", " standby ") or rig.log_events("standby", "standby station="), \
             "the standby did not start as a standby"
         t0 = time.monotonic()
         rig.signal("gs", signal.SIGSTOP)
         try:
-            fig = rig.takeover(x, y, z, t0, settle=3.0)
+            fig = rig.takeover(x, y, z, t0, settle=2.5)
             took = rig.log_events("standby", "takeover")
             modes = [ln.get("mode") for t, src, ln in rig.samples if src == "drone" and t >= t0]
         finally:
@@ -257,22 +257,22 @@ def test_standby_takes_over_a_stalled_station_and_the_old_one_steps_down(tmp_pat
         # the old station resumes: it steps down, the drone stays with the new one
         assert rig.wait(lambda: bool(rig.log_events("groundstation", "stepped_down")), 10.0), \
             "the old station did not step down"
-        rig.pump(2.0)
+        rig.pump(1.0)
         d = rig.latest["drone"]
         assert d["mode"] == "flight" and int(d["epoch"]) == int(fig["epoch_after"]), d
         # operator requests reach the new active station only (the old one, stepped down and
         # idle, withdrew its queryable; it would refuse a go-to as not flying)
         code, rep = rig.ask("goto", {"x": x, "y": y, "z": z})
         assert code == 0, rep
-        _report("old station resumed", fenced=d["link"].get("codec_fenced"),
+        _report("old station resumed", fenced=d["link"].get("codec_fenced", 0),
                 replayed=d["link"].get("codec_replayed"), stepped_down=len(rig.log_events("groundstation",
                                                                                         "stepped_down")))
         assert rig.alive() == {"gs": True, "em": True, "sb": True}
         # the old station is a standby now: kill -9 the new active one, it takes over again
-        rig.pump(1.0)
+        rig.pump(0.5)
         t1 = time.monotonic()
         rig.kill("sb")
-        fig2 = rig.takeover(x, y, z, t1, settle=3.0)
+        fig2 = rig.takeover(x, y, z, t1, settle=2.5)
         _report("kill -9 of the active station (the first standby)", **fig2)
         assert fig2["epoch_after"] > fig["epoch_after"], fig2
         assert fig2["takeover_s"] < 0.45 and fig2["deviation_m"] < 0.10, fig2
