@@ -228,6 +228,8 @@ class Fleet:
         self.batched = n >= BATCH_MIN if batch is None else bool(batch)
         """False: every member ticks its own plant, sensors, estimator and inner loop."""
         self._modes = [d.modes for d in self.drones]
+        self.tick_errors = [0] * n
+        """Per member: exceptions its ``Drone.tick`` raised (counted; the others fly on)."""
         self._init_plant(configs)
         self._init_sensors()
         self._init_estimator()
@@ -342,8 +344,11 @@ class Fleet:
         """Advance every drone to true time ``now`` (called every T_s^i)."""
         drones = self.drones
         if not self.batched:
-            for d in drones:
-                d.tick(now)
+            for i, d in enumerate(drones):
+                try:
+                    d.tick(now)
+                except Exception:  # noqa: BLE001 - one member's bug must not stop the others
+                    self.tick_errors[i] += 1
             self.t = now
             return
         ms = self._modes
@@ -371,8 +376,11 @@ class Fleet:
         st = self._stepped
         for i in range(self.n):
             st[i] = False
-        for d in drones:
-            d.tick(now)
+        for i, d in enumerate(drones):
+            try:
+                d.tick(now)
+            except Exception:  # noqa: BLE001 - one member's bug must not stop the others
+                self.tick_errors[i] += 1
         self._inner()
         self.t = now
 

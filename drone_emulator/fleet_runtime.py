@@ -290,6 +290,12 @@ class FleetRuntime:
                 for q in qbl.drain():
                     self._answer(q, t)
                 st.ticks += n_run + 1
+                errs = sum(f.tick_errors)
+                if errs > st.tick_errors:
+                    if not st.tick_errors:
+                        log.error("a fleet member's tick failed (members: %s)",
+                                  [self.ids[i] for i, e in enumerate(f.tick_errors) if e][:10])
+                    st.tick_errors = errs
         finally:
             st.overruns, st.skipped_ticks = lat.overruns, skipped
             st.extra["caught_up_ticks"] = caught

@@ -255,3 +255,22 @@ def test_fleet_member_ids_keys_and_homes(tmp_path) -> None:
     for c in cfgs:  # each flight volume moves with its home
         assert c.plant.x_range[0] < c.plant.x0 < c.plant.x_range[1]
         assert c.plant.x_range[1] - c.plant.x_range[0] == 8.0
+
+
+def test_a_failing_member_does_not_stop_the_others() -> None:
+    cfgs = [_cfg(i) for i in range(N)]
+    f = Fleet(cfgs, [np.random.default_rng(i) for i in range(N)], batch=True)
+    for k in range(1, 201):
+        f.tick(k * TICK)
+    for d in f.drones:
+        d.operator(200 * TICK, "arm")
+        d.operator(200 * TICK, "takeoff")
+
+    def broken(now: float) -> None:
+        raise RuntimeError("member bug")
+
+    f.drones[1].modes.update = broken  # type: ignore[method-assign, assignment]
+    for k in range(201, 601):
+        f.tick(k * TICK)
+    assert f.tick_errors == [0, 400, 0]
+    assert f.drones[0].true_state[2] > 0.5 and f.drones[2].true_state[2] > 0.5
