@@ -342,6 +342,11 @@ class Drone:
             "behind_ms": self.behind_ms, "catchup_ticks": self.catchup_ticks,
             "skipped_ticks": self.skipped_ticks, "commands_in": self.commands_in,
         }
+        # the onboard (optical-flow aided) horizontal velocity estimate, world frame: an
+        # independent check of the mocap stream at the station (groundstation.detector)
+        cps, sps = math.cos(e.psi), math.sin(e.psi)
+        extra["vx_est"] = cps * e.s[3] - sps * e.s[4]
+        extra["vy_est"] = sps * e.s[3] + cps * e.s[4]
         f = self.jitter.in_force
         if f is not None:  # the command in force: seq, its send time (station clock), apply time
             extra.update(cmd_seq=f[0], cmd_t_send=f[1], cmd_t_apply=f[2], cmd_delay_ms=round(f[3], 3))

@@ -17,6 +17,7 @@ figures under ``out``.
 from __future__ import annotations
 
 import json
+import math
 from collections import deque
 from dataclasses import replace
 from pathlib import Path
@@ -24,14 +25,22 @@ from typing import Any
 
 from experiments.closed_loop import Case, Result
 from experiments.paper_experiment import run_many
+from mambo import paper
 from protocol.messages import MocapFrame
 
 ATTACK_T = 50.0
 """Attack start (s after take-off)."""
 ATTACK_RUN = 15.0
 """How long the attacked flight goes on after ATTACK_T (s)."""
-WATERMARK = 0.004
-"""Default watermark std (rad) of the attack runs (see the cost-vs-delay curve)."""
+WATERMARK = 0.015
+"""Default watermark std (rad) of the attack runs (see the cost-vs-delay curve): the
+smallest of the curve whose replay detection *by the watermark alone* is within 3 s."""
+CLEAN_RUN = 118.0
+"""One clean flight (s after take-off): the emulated battery lands the drone at 120 s of
+flight (``modes.flight_time_limit``, the Mambo's ~2 min), so a clean hour is ~31 flights,
+each with its take-off and the paper's steps (where the tests' statistics peak)."""
+CLEAN_GUSTS = ((0.0, 0.0), (0.25, 0.3))
+"""(Dryden rms, mean wind) of the clean flights, alternating: calm and a light draught."""
 
 ATTACKS: dict[str, dict[str, object]] = {
     "bias 2 cm": {"kind": "bias", "size": 0.02},
@@ -42,7 +51,7 @@ ATTACKS: dict[str, dict[str, object]] = {
     "freeze": {"kind": "freeze"},
     "replay last 10 s": {"kind": "replay", "size": 10.0},
     "second source (+30 cm)": {"kind": "spoof", "size": 0.30},
-    "delay +90 ms past tau": {"kind": "delay", "size": 0.09},
+    "delay +150 ms (past tau)": {"kind": "delay", "size": 0.15},
 }
 """The attack table (name -> make_attack parameters; ``t`` defaults to ATTACK_T)."""
 
@@ -123,29 +132,62 @@ def attack_case(name: str, *, on_attack: str = "alert", seed: int = 1, variant: 
 
 
 def detection(r: Result) -> dict[str, Any]:
-    """Detection delay (s, None if missed), kinds, worst deviation (m) of an attacked run."""
+    """Detection delay (s, None if missed), by the watermark alone, kinds, worst deviation
+    (m) of an attacked run."""
     a = r.stats["attack"]
-    t_att = dict(r.case.attack).get("t", ATTACK_T)
-    after = [(t, k) for t, k in a["alarms"] if t >= float(t_att) - 1e-9]  # type: ignore[arg-type]
-    before = [(t, k) for t, k in a["alarms"] if t < float(t_att) - 1e-9]  # type: ignore[arg-type]
-    return {"delay_s": (after[0][0] - float(t_att)) if after else None,  # type: ignore[arg-type]
+    t_att = float(dict(r.case.attack).get("t", ATTACK_T))  # type: ignore[arg-type]
+    after = [(t, k) for t, k in a["alarms"] if t >= t_att - 1e-9]
+    before = [(t, k) for t, k in a["alarms"] if t < t_att - 1e-9]
+    wm = [t for t, k in after if k == "replay"]
+    return {"delay_s": (after[0][0] - t_att) if after else None,
+            "watermark_delay_s": (wm[0] - t_att) if wm else None,
             "kinds": sorted({k for _, k in after}), "false_before": len(before),
             "max_deviation_m": a["max_deviation"], "crashed": r.crashed,
             "station_mode": a["station_mode"], "drone_mode": a["drone_mode"]}
 
 
+def clean_cases(hours: float, *, seed0: int, variant: str = "inner-model", watermark: float = WATERMARK,
+                run_s: float = CLEAN_RUN) -> list[Case]:
+    """Clean flights (no attack) of ``run_s`` each, alternating :data:`CLEAN_GUSTS`, seeds
+    ``seed0, seed0 + 1, ...``, enough for ``hours`` of armed flight (~95 % of run_s)."""
+    n = max(1, math.ceil(hours * 3600.0 / (0.95 * run_s))) if hours > 0 else 0
+    out = []
+    for i in range(n):
+        g, w = CLEAN_GUSTS[i % len(CLEAN_GUSTS)]
+        out.append(Case(delay=4, variant=variant, seed=seed0 + i, t_end=run_s, detector=True,
+                        watermark=watermark, gust=g, wind=(w, 0.0, 0.0)))
+    return out
+
+
+def false_alarms(runs: list[Result]) -> dict[str, Any]:
+    """False alarms per armed flight hour of clean runs, and the statistics' extremes."""
+    hours = sum(r.stats["attack"].get("flight_ticks", 0) for r in runs) * paper.T_s_o / 3600.0
+    alarms = [(r.case.seed, t, k) for r in runs for t, k in r.stats["attack"]["alarms"]]
+
+    def ext(key: str, f: Any) -> float | None:
+        v = [r.stats["attack"].get(key) for r in runs]
+        v = [x for x in v if x is not None]
+        return f(v) if v else None
+
+    return {"flights": len(runs), "hours": hours, "alarms": alarms,
+            "per_hour": len(alarms) / hours if hours else None,
+            "by_kind": {k: sum(1 for *_, kk in alarms if kk == k) for k in sorted({a[2] for a in alarms})},
+            "max_chi2": ext("max_chi2", max), "max_cusum": ext("max_cusum", max),
+            "min_z": ext("min_z", min), "max_flow": ext("max_flow", max), "max_age_ms": ext("max_age_ms", max)}
+
+
 def run_attacks(*, seed: int, out: Path, workers: int | None = None, clean_hours: float = 10.0,
-                clean_run_s: float = 3600.0, curve: tuple[float, ...] = (0.0, 0.002, 0.004, 0.006, 0.01),
-                variant: str = "inner-model") -> dict[str, Any]:
-    """The attack table, false alarms per hour over ``clean_hours``, the watermark curve."""
+                curve: tuple[float, ...] = (0.0, 0.005, 0.01, 0.015, 0.02, 0.03),
+                variant: str = "inner-model", clean_seed0: int = 10_000) -> dict[str, Any]:
+    """The attack table, false alarms per hour over ``clean_hours`` of clean flights (seeds
+    from ``clean_seed0``: not the calibration seeds of docs/resilience.md), the watermark
+    cost-vs-delay curve."""
     names = list(ATTACKS)
     cases = [attack_case(n, on_attack=resp, seed=seed, variant=variant) for n in names for resp in ("alert", "hold")]
-    n_clean = max(1, round(clean_hours * 3600.0 / clean_run_s)) if clean_hours > 0 else 0
-    clean = [Case(delay=4, variant=variant, seed=seed + 100 + i, t_end=clean_run_s, detector=True,
-                  watermark=WATERMARK, gust=0.25, wind=(0.3, 0.0, 0.0)) for i in range(n_clean)]
+    clean = clean_cases(clean_hours, seed0=clean_seed0, variant=variant)
     # watermark curve: IAE of the paper scenario (no attack) and replay detection delay
     wm_iae = [Case(delay=4, variant=variant, seed=seed, detector=True, watermark=w) for w in curve]
-    wm_rep = [attack_case("replay last 10 s", seed=seed, variant=variant, watermark=w, run=20.0) for w in curve if w > 0]
+    wm_rep = [attack_case("replay last 10 s", seed=seed, variant=variant, watermark=w, run=10.0) for w in curve if w > 0]
     allc = cases + wm_iae + wm_rep + clean
     res = run_many(allc, workers=workers, label="attacks")
     i = 0
@@ -154,23 +196,19 @@ def run_attacks(*, seed: int, out: Path, workers: int | None = None, clean_hours
         ra, rh = res[i], res[i + 1]
         i += 2
         da, dh = detection(ra), detection(rh)
-        rows.append({"attack": n, "detected_in_s": da["delay_s"], "kinds": da["kinds"],
-                     "max_dev_alert_m": da["max_deviation_m"], "max_dev_hold_m": dh["max_deviation_m"],
+        rows.append({"attack": n, "detected_in_s": da["delay_s"], "watermark_in_s": da["watermark_delay_s"],
+                     "kinds": da["kinds"], "max_dev_alert_m": da["max_deviation_m"],
+                     "max_dev_hold_m": dh["max_deviation_m"],
                      "hold_end": f"{dh['station_mode']}/{dh['drone_mode']}", "crashed": da["crashed"] or dh["crashed"]})
     iae = [r.metrics_x.iae + r.metrics_y.iae for r in res[i:i + len(wm_iae)]]
     i += len(wm_iae)
-    rep = [detection(r)["delay_s"] for r in res[i:i + len(wm_rep)]]
+    rep = [detection(r)["watermark_delay_s"] for r in res[i:i + len(wm_rep)]]
     i += len(wm_rep)
-    fa_runs = res[i:]
-    hours = sum(r.case.t_end for r in fa_runs) / 3600.0
-    fa_alarms = [(r.case.seed, t, k) for r in fa_runs for t, k in r.stats["attack"]["alarms"]]
+    fa = false_alarms(res[i:])
     iae0 = iae[0] if curve and curve[0] == 0.0 else None
     wm_pos = [w for w in curve if w > 0]
     doc: dict[str, Any] = {
-        "seed": seed, "variant": variant, "watermark": WATERMARK, "attacks": rows,
-        "false_alarms": {"hours": hours, "alarms": fa_alarms, "per_hour": len(fa_alarms) / hours if hours else None,
-                         "max_chi2": max((r.stats["attack"]["max_chi2"] or 0.0) for r in fa_runs) if fa_runs else None,
-                         "max_z": max((r.stats["attack"]["max_z"] or 0.0) for r in fa_runs) if fa_runs else None},
+        "seed": seed, "variant": variant, "watermark": WATERMARK, "attacks": rows, "false_alarms": fa,
         "watermark_curve": [{"watermark": w, "iae": a, "iae_increase_pct": (100.0 * (a / iae0 - 1.0)) if iae0 else None,
                              "replay_delay_s": (rep[wm_pos.index(w)] if w in wm_pos else None)}
                             for w, a in zip(curve, iae, strict=True)],
@@ -188,16 +226,19 @@ def _f(v: object, fmt: str = "{:.2f}") -> str:
 
 
 def attacks_markdown(doc: dict[str, Any]) -> str:
-    md = ["| attack | detected after (s) | by | worst deviation, alert only (m) | worst deviation, hold (m) | hold ends |",
-          "|---|---|---|---|---|---|"]
+    md = ["| attack | detected after (s) | by the watermark alone (s) | by | worst deviation, alert only (m) "
+          "| worst deviation, hold (m) | hold ends |",
+          "|---|---|---|---|---|---|---|"]
     for r in doc["attacks"]:
-        md.append(f"| {r['attack']} | {_f(r['detected_in_s'])} | {', '.join(r['kinds']) or '-'} | "
+        md.append(f"| {r['attack']} | {_f(r['detected_in_s'])} | {_f(r['watermark_in_s'], '{:.2f}') if r['watermark_in_s'] is not None else '-'} | "
+                  f"{', '.join(r['kinds']) or '-'} | "
                   f"{r['max_dev_alert_m']:.3f} | {r['max_dev_hold_m']:.3f} | {r['hold_end']} |")
     fa = doc["false_alarms"]
     md.append("")
-    md.append(f"False alarms: {len(fa['alarms'])} in {fa['hours']:.1f} clean hours "
-              f"({_f(fa['per_hour'], '{:.2f}')} per hour); max chi2 {_f(fa['max_chi2'], '{:.1f}')}, max watermark Z "
-              f"{_f(fa['max_z'], '{:.2f}')}.")
+    md.append(f"False alarms: {len(fa['alarms'])} in {fa['hours']:.2f} armed clean flight hours "
+              f"({fa['flights']} flights; {_f(fa['per_hour'], '{:.2f}')} per hour; by kind {fa['by_kind'] or '-'}); "
+              f"max chi2 {_f(fa['max_chi2'], '{:.0f}')}, min watermark Z {_f(fa['min_z'], '{:.2f}')}, "
+              f"max flow CUSUM {_f(fa['max_flow'], '{:.3f}')} m/s, max command age {_f(fa['max_age_ms'], '{:.0f}')} ms.")
     md.append("")
     md.append("| watermark std (rad) | IAE x+y | IAE increase % | replay detected after (s) |")
     md.append("|---|---|---|---|")
@@ -224,6 +265,58 @@ def _curve_figure(path: Path, curve: list[dict[str, Any]]) -> None:
     ax.set_ylabel("replay detection delay (s)")
     ax.set_title("physical watermark: cost vs replay detection delay (n_tau = 4)")
     ax.grid(True, alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+GUST = (1.0, 0.3)
+"""(Dryden rms, mean wind, m/s) of the gust table (issue 15's goal)."""
+
+
+def run_gusts(*, out: Path, seeds: tuple[int, ...] = (1, 2, 3), delays: tuple[int, ...] = (0, 4, 8),
+              variant: str = "inner-model", workers: int | None = None) -> dict[str, Any]:
+    """IAE x+y of the paper scenario calm and in gusts, with and without the observer
+    (``<variant>+uio``), same seeds; ``resilience-gusts.png`` under ``out``."""
+    cases = [Case(delay=d, variant=v, seed=s, gust=g, wind=(w, 0.0, 0.0))
+             for d in delays for v in (variant, variant + "+uio") for g, w in ((0.0, 0.0), GUST) for s in seeds]
+    res = run_many(cases, workers=workers, label="gusts")
+    rows = []
+    for c, r in zip(cases, res, strict=True):
+        rows.append({"delay": c.delay, "uio": c.variant.endswith("+uio"), "gust": c.gust, "seed": c.seed,
+                     "iae": r.metrics_x.iae + r.metrics_y.iae, "crashed": r.crashed})
+    calm_off = {(r["delay"], r["seed"]): r["iae"] for r in rows if not r["uio"] and r["gust"] == 0.0}
+    for r in rows:
+        r["vs_calm_off"] = r["iae"] / calm_off[(r["delay"], r["seed"])]
+    doc = {"variant": variant, "seeds": list(seeds), "gust": list(GUST), "rows": rows}
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "gusts.json").write_text(json.dumps(doc, indent=2))
+    _gust_figure(out / "resilience-gusts.png", doc)
+    return doc
+
+
+def _gust_figure(path: Path, doc: dict[str, Any]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = doc["rows"]
+    delays = sorted({r["delay"] for r in rows})
+    fig, ax = plt.subplots(figsize=(7, 4))
+    w = 0.2
+    for j, (uio, g, lab) in enumerate(((False, 0.0, "calm, observer off"), (True, 0.0, "calm, observer on"),
+                                       (False, GUST[0], "gusts, observer off"), (True, GUST[0], "gusts, observer on"))):
+        for i, d in enumerate(delays):
+            v = [r["vs_calm_off"] for r in rows if r["delay"] == d and r["uio"] == uio and r["gust"] == g]
+            ax.bar(i + (j - 1.5) * w, sum(v) / len(v), w, color=f"C{j}", label=lab if i == 0 else None)
+            ax.plot([i + (j - 1.5) * w] * len(v), v, "k.", ms=3)
+    ax.axhline(1.3, color="r", ls="--", lw=1, label="goal 1.3x calm")
+    ax.set_xticks(range(len(delays)), [f"n_tau = {d}" for d in delays])
+    ax.set_ylabel("IAE x+y / calm IAE without observer")
+    ax.set_title(f"{doc['variant']}: Dryden {GUST[0]:g} m/s rms + {GUST[1]:g} m/s wind, seeds {doc['seeds']}")
+    ax.legend(fontsize=8)
+    ax.grid(True, axis="y", alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -301,6 +301,8 @@ def run_case(case: Case) -> Result:
         stats["attack"] = {"alarms": alarms, "max_deviation": dev["max"],
                            "station_mode": str(node.station.mode), "drone_mode": str(drone.mode),
                            "max_chi2": det.max_chi2 if det else None, "max_z": det.max_z if det else None}
+        if det is not None:
+            stats["attack"].update(det.stats())
     return Result(case, tr, mx, my, max(tr.tilt) if tr.tilt else 0.0, crashed, crash_time,
                   reason, _jsonable(stats))
 

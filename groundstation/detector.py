@@ -16,15 +16,35 @@ What it watches (docs/resilience.md):
   makes an exact repeat impossible while flying);
 * **sequence**: a frame number that goes back or repeats with other values (two sources);
 * **replay (physical watermark, Mo & Sinopoli)**: a secret zero-mean Gaussian signal e[k]
-  (std ``watermark``) is added to phi_r, theta_r. Its expected signature in the innovation
-  is ``s[k] = C (A xi[k-1] + B e[k-1-d])`` with ``xi[k] = (I - L C)(A xi[k-1] + B e[k-1-d])``
-  (the part of the observer's prediction driven by e). A live measurement contains the
-  response to e, so r is independent of s; a replayed one does not, so r contains -s. The
-  test statistic over a window of M ticks is ``Z = -sum r s / (sigma sqrt(sum s^2))``,
-  ~N(0, 1) without replay; alarm ``Z > z_threshold``;
+  (std ``watermark``) is added to phi_r, theta_r. The test looks for its signature in the
+  *attitude* of the mocap frames (the tracked body's quaternion), where the inner loop makes
+  it appear within a few ticks (in the position it is double-integrated and buried under
+  the loop's own motion: docs/resilience.md). Per axis, the measured angle follows an ARX
+  model of the closed attitude loop (identified from clean flights, ``wm_arx_x/y``)::
+
+      ang[k] = sum_i a_i ang[k-i] + sum_j b_j u[k-1-d-j] + c + n[k]       (n ~ white)
+
+  With u = u_c + e (the controller's part and the watermark),
+  ``r[k] = ang[k] - sum a_i ang[k-i] - sum b_j u_c[k-1-d-j] - c`` equals the signature
+  ``s[k] = sum b_j e[k-1-d-j]`` plus white noise on a live stream, and contains no e at all
+  on a replayed one. Over the last M ticks (both axes)
+  ``Z = sum r s / sqrt(sum s^2 * mean (r - s)^2)`` is ~N(sqrt(sum s^2 / var n), 1) live and
+  ~N(0, 1) under replay: alarm ``Z < wm_z_min`` (the signature is missing);
+* **optical flow** (independent of mocap): the drone's own velocity estimate (telemetry
+  ``vx_est, vy_est``) against the observer's mocap velocity, 1-s means; a CUSUM on
+  ``|dv| - flow_k`` catches a slow bias ramp, which the mocap innovations cannot see (a
+  ramp of mocap looks like a steady wind to any model of the position loop);
 * **command link**: the drone's telemetry (``cmd_delay_ms`` of the command in force, its
   jitter-buffer ``jb_late`` and codec ``codec_bad_mac`` counters): a delay above tau +
-  ``delay_margin_ms`` or late commands climbing (a delay attack), bad MACs climbing (forgery).
+  ``delay_margin_ms`` or late commands climbing (a delay attack), bad MACs climbing
+  (forgery); and the **age** of the command in force on the station's own clock,
+  ``now - cmd_t_send`` at the receipt of the telemetry: its minimum over ``age_window``
+  exceeds tau + ``age_margin_ms`` when the uplink is delayed beyond tau (the drone's clock
+  estimator absorbs a constant extra delay as a clock offset and then reports tau).
+
+After a tick without a fresh frame (a dropout: the station sends level commands and the
+drone holds on its own estimate, so the model's input is unknown) the residual, CUSUM and
+watermark tests pause for ``gap_rearm`` fresh ticks.
 
 An alarm latches until :meth:`reset` (a new take-off): the station's response
 (``drones.<id>.on_attack``) is applied by :class:`groundstation.station.DroneStation`.
@@ -44,25 +64,51 @@ if TYPE_CHECKING:
     from mambo.design.uio import UIODesign
 
 
+ARX_X = (0.18299, 0.19554, 0.16566, 0.2015, 0.00343, 0.04986, 0.07386, 0.06823, 0.0415, 0.01634, 0.0003)
+"""theta_r -> mocap pitch ARX (a_1..a_4, b_0..b_5, c) of the nominal drone at n_tau = 4:
+least squares on a clean 118-s flight (seed 202, calm, watermark 4 mrad); residual 2.2 mrad,
+white (lag-1 autocorrelation -0.03), the same in 0.25 and 1 m/s rms gusts."""
+ARX_Y = (0.38305, 0.23916, 0.17159, 0.04112, 0.00835, 0.04887, 0.06796, 0.04006, 0.01524, -0.0125, -0.00086)
+"""phi_r -> mocap roll ARX (same flight): residual 2.5 mrad."""
+
+
 @dataclass(frozen=True, slots=True)
 class DetectorConfig:
-    """Thresholds (designed in docs/resilience.md, false-alarm rate measured there)."""
+    """Thresholds, designed from the measured distributions of clean flights
+    (docs/resilience.md, section 2: calibration seeds, then measured on other seeds)."""
 
     window: int = 4
     """N of the windowed chi-square (ticks)."""
     chi2_threshold: float = 400.0
-    """chi^2(2N = 8) exceeds 60 with probability 1e-9 per check for Gaussian innovations of
-    the design sigma; the measured innovations are not that: during the step responses of
-    the paper scenario (saturated tilt, nonlinear plant) chi2 reaches 70 in calm air and
-    ~280 with 1 m/s rms gusts, hence 400 (docs/resilience.md)."""
+    """On the chi-square of the normalized innovations over N ticks (docs/resilience.md)."""
     cusum_k: float = 3.0
-    cusum_h: float = 80.0
-    """Measured CUSUM maxima on clean flights: ~40 (calm and 1 m/s rms gusts)."""
+    cusum_h: float = math.inf
+    """CUSUM on |nu| - k per axis: off by default (its statistic is still computed). Its
+    tail on clean flights is heavy (max 246 in 24 calibration flights, from the scenario's
+    saturated steps): any finite threshold that catches what the chi-square misses costs
+    more than the false-alarm budget; slow drifts go to the optical-flow test."""
     freeze_ticks: int = 4
+    gap_rearm: int = 15
+    """Fresh ticks after a dropout before the residual tests count again."""
     wm_window: int = 100
     """M of the watermark test (ticks, 3 s)."""
-    z_threshold: float = 5.0
-    """One-sided N(0, 1): 2.9e-7 per check."""
+    wm_z_min: float = 2.0
+    """Alarm when the watermark statistic Z falls below this (its live mean is
+    sqrt(sum s^2 / var n), ~6-8 at 15 mrad)."""
+    wm_arx_x: tuple[float, ...] = ARX_X
+    wm_arx_y: tuple[float, ...] = ARX_Y
+    flow_window: float = 2.0
+    """Averaging window (s) of the optical-flow check."""
+    flow_k: float = 0.01
+    """Drift of the signed CUSUMs (m/s per window, per axis): half the 2 cm/s ramp to catch;
+    the hover difference of 2-s means has a std of ~9 mm/s and a mean within 2 mm/s."""
+    flow_h: float = 0.05
+    """CUSUM threshold (m/s windows) of the optical-flow check."""
+    flow_scale: float = 0.1
+    """Extra tolerance per m/s of speed on that axis (the flow sensor's scale error is 5 %)."""
+    age_margin_ms: float = 40.0
+    """Command-age check: min over ``age_window`` of now - cmd_t_send above tau + this."""
+    age_window: float = 1.0
     delay_margin_ms: float = 15.0
     late_max: int = 5
     """Late commands (jitter buffer) within ``link_window`` s: a delay attack."""
@@ -79,47 +125,73 @@ class Alarm:
 
     t: float
     kind: str
-    """``residual``, ``drift``, ``frozen``, ``sequence``, ``replay``, ``delay``, ``mac``."""
+    """``residual``, ``drift``, ``frozen``, ``sequence``, ``replay``, ``flow``, ``delay``, ``mac``."""
     statistic: float
     threshold: float
     detail: str
 
 
 class _Chan:
-    """One axis: the observer runtime plus the watermark-signature filter."""
+    """One axis: the observer runtime plus the watermark's ARX residual."""
 
-    __slots__ = ("obs", "A", "B", "C2", "IL", "xi", "e_q", "e_i", "sigma", "g")
+    __slots__ = ("obs", "sigma", "g", "a", "b", "c", "ang", "u", "e", "d")
 
-    def __init__(self, design: UIODesign) -> None:
+    def __init__(self, design: UIODesign, arx: tuple[float, ...]) -> None:
         from mambo.design.uio import UIOChannel
 
+        if len(arx) != 11 or not all(math.isfinite(float(v)) for v in arx):
+            raise ValueError(f"wm_arx_{design.axis} must be 11 finite numbers (a1..a4, b0..b5, c)")
         self.obs = UIOChannel(design)
-        self.A = [[float(a) for a in row] for row in design.A]
-        self.B = [float(b) for b in design.B]
-        L = [float(x) for x in design.L]
-        self.IL = [[(1.0 if i == j else 0.0) - (L[i] if j == 2 else 0.0) for j in range(5)] for i in range(5)]
-        self.xi = [0.0] * 5
-        self.e_q = [0.0] * (design.d + 1)
-        self.e_i = 0
         self.sigma = design.sigma
         self.g = 0.0
+        self.a = tuple(float(v) for v in arx[:4])
+        self.b = tuple(float(v) for v in arx[4:10])
+        self.c = float(arx[10])
+        self.d = design.d
+        self.ang: deque[float] = deque(maxlen=4)
+        """Measured angles of the last fresh ticks, newest last."""
+        self.u: deque[float] = deque([0.0] * (design.d + 6), maxlen=design.d + 6)
+        """Commands sent (total), newest last."""
+        self.e: deque[float] = deque([0.0] * (design.d + 6), maxlen=design.d + 6)
+        """Their watermark part."""
 
-    def signature(self) -> float:
-        """Advance xi with the watermark that reaches the plant now; return s[k]."""
-        e = self.e_q[self.e_i]
-        A, B, xi = self.A, self.B, self.xi
-        pr = [sum(A[i][j] * xi[j] for j in range(5)) + B[i] * e for i in range(5)]
-        IL = self.IL
-        self.xi = [sum(IL[i][j] * pr[j] for j in range(5)) for i in range(5)]
-        return pr[2]
+    def clear(self) -> None:
+        self.g = 0.0
+        self.ang.clear()
 
-    def sent_watermark(self, e: float) -> None:
-        self.e_q[self.e_i] = e
-        self.e_i = (self.e_i + 1) % len(self.e_q)
+    def wm_residual(self, ang: float) -> tuple[float, float] | None:
+        """(r, s) of the watermark test at this tick (module docstring), None until four
+        angles are known; then records ``ang``."""
+        out = None
+        h = self.ang
+        if len(h) == 4:
+            u, e, b, d = self.u, self.e, self.b, self.d
+            n = len(u)
+            r = ang - self.c
+            sig = 0.0
+            for i in range(4):
+                r -= self.a[i] * h[3 - i]
+            for j in range(6):
+                k = n - 1 - d - j  # u[k-1-d-j], the newest being u[k-1]
+                r -= b[j] * (u[k] - e[k])
+                sig += b[j] * e[k]
+            out = (r, sig)
+        h.append(ang)
+        return out
+
+
+def _euler(q: tuple[float, float, float, float]) -> tuple[float, float]:
+    """(roll, pitch) of a unit quaternion (w, x, y, z), Hamilton, R_WB (ZYX Euler)."""
+    qw, qx, qy, qz = q
+    phi = math.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
+    sp = 2.0 * (qw * qy - qz * qx)
+    theta = math.asin(1.0 if sp > 1.0 else (-1.0 if sp < -1.0 else sp))
+    return phi, theta
 
 
 class AttackDetector:
-    """Residual, freeze, sequence, watermark and link tests for one drone (module docstring).
+    """Residual, freeze, sequence, watermark, optical-flow and link tests for one drone
+    (module docstring).
 
     Parameters
     ----------
@@ -137,8 +209,8 @@ class AttackDetector:
     def __init__(self, uio: tuple[UIODesign, UIODesign], rng: np.random.Generator, *, tau_ms: float,
                  watermark: float = 0.0, config: DetectorConfig | None = None) -> None:
         self.cfg = config or DetectorConfig()
-        self._cx = _Chan(uio[0])
-        self._cy = _Chan(uio[1])
+        self._cx = _Chan(uio[0], self.cfg.wm_arx_x)
+        self._cy = _Chan(uio[1], self.cfg.wm_arx_y)
         self.rng = rng
         self.tau_ms = float(tau_ms)
         self.wm = float(watermark)
@@ -146,41 +218,78 @@ class AttackDetector:
         """Every alarm since the last reset (the first of each kind)."""
         self.kinds: set[str] = set()
         self._q: deque[float] = deque(maxlen=self.cfg.window)
-        self._wm: deque[tuple[float, float]] = deque(maxlen=self.cfg.wm_window)
+        self._wm: deque[tuple[float, float, float, int]] = deque(maxlen=self.cfg.wm_window)
+        self._wm_sum = [0.0, 0.0, 0.0, 0]
         self._last_xyz: tuple[float, float, float] | None = None
         self._same = 0
         self._seq: int | None = None
         self._seq_xyz: tuple[float, float, float] | None = None
         self._link: deque[tuple[float, float, float]] = deque()
+        self._age: deque[tuple[float, float]] = deque()
+        self._age_seq: object = None
+        """Start (s) of the current command-age window."""
+        self._flow: deque[tuple[float, float, float, float, float]] = deque()
+        self._flow_t0: float | None = None
+        self._flow_g = [0.0, 0.0, 0.0, 0.0]
+        self.dv = (0.0, 0.0, 0.0)
+        """The last optical-flow window: mocap minus onboard mean velocity (x, y) and the
+        mocap speed (m/s)."""
         self._delay_bad = 0
         self._ticks = 0
+        self._quiet = 0
         self._tick_seq: int | None = None
-        self.last_wm = (0.0, 0.0)
+        self.flight_ticks = 0
+        """Fresh ticks flown with the tests armed (for the false-alarm rate)."""
         self.chi2 = 0.0
-        self.z = 0.0
+        self.z = math.nan
         self.max_chi2 = 0.0
-        self.max_z = -math.inf
+        self.max_cusum = 0.0
+        self.min_z = math.inf
+        """Smallest watermark Z seen on a full window (live: well above wm_z_min)."""
+        self.max_flow = 0.0
+        self.max_age_ms = 0.0
+        """Largest windowed-minimum command age (ms)."""
 
     @property
     def attacked(self) -> bool:
         return bool(self.kinds)
+
+    @property
+    def max_z(self) -> float:
+        """Compatibility: the smallest watermark Z (the statistic is one-sided, low = alarm)."""
+        return self.min_z
+
+    def stats(self) -> dict[str, float | None]:
+        """The test statistics' extremes since construction (calibration, docs/resilience.md)
+        and the armed flight time (s, at 33.3 ticks/s of fresh frames)."""
+        def f(v: float) -> float | None:
+            return v if math.isfinite(v) else None
+        return {"flight_ticks": self.flight_ticks, "max_cusum": self.max_cusum, "min_z": f(self.min_z),
+                "max_flow": self.max_flow, "max_age_ms": self.max_age_ms}
 
     def reset(self, x: float, y: float) -> None:
         """A new flight from rest at (x, y): forget history and alarms."""
         self._cx.obs.reset(x)
         self._cy.obs.reset(y)
         for c in (self._cx, self._cy):
-            c.xi = [0.0] * 5
-            c.e_q = [0.0] * len(c.e_q)
-            c.g = 0.0
+            c.clear()
         self.alarms = []
         self.kinds = set()
         self._q.clear()
-        self._wm.clear()
+        self._wm_clear()
         self._same = 0
         self._ticks = 0
+        self._quiet = 0
         self._delay_bad = 0
         self._link.clear()
+        self._age.clear()
+        self._flow.clear()
+        self._flow_t0 = None
+        self._flow_g = [0.0, 0.0, 0.0, 0.0]
+
+    def _wm_clear(self) -> None:
+        self._wm.clear()
+        self._wm_sum = [0.0, 0.0, 0.0, 0]
 
     def _raise(self, now: float, kind: str, stat: float, thr: float, detail: str) -> Alarm | None:
         if kind in self.kinds:
@@ -207,25 +316,30 @@ class AttackDetector:
         return out
 
     def step(self, now: float, xyz: tuple[float, float, float] | None, flying: bool,
-             seq: int | None = None) -> list[Alarm]:
-        """One station tick with the newest raw frame's position and number (None: no frame
-        yet). The observer always runs; the tests count only while ``flying``."""
+             seq: int | None = None, q: tuple[float, float, float, float] | None = None) -> list[Alarm]:
+        """One station tick with the newest raw frame's position, number and attitude
+        quaternion (None: no frame yet / no attitude). The observer always runs; the tests
+        count only while ``flying``."""
         out: list[Alarm] = []
         cx, cy = self._cx, self._cy
         new = xyz is not None and seq != self._tick_seq
         self._tick_seq = seq
         rx = cx.obs.step(xyz[0], new) if xyz is not None else cx.obs.step(math.nan, False)
         ry = cy.obs.step(xyz[1], new) if xyz is not None else cy.obs.step(math.nan, False)
-        sx, sy = cx.signature(), cy.signature()
+        cfg = self.cfg
         if not flying:
             self._ticks = 0
             self._same = 0
             return out
-        if not new:  # no new frame this tick (a dropout): nothing to test
+        if not new:  # no new frame this tick (a dropout): nothing to test, re-arm after it
+            self._quiet = cfg.gap_rearm
+            self._q.clear()
+            cx.clear()
+            cy.clear()
+            self._wm_clear()
             return out
         assert xyz is not None
         self._ticks += 1
-        cfg = self.cfg
         armed = self._ticks > cfg.arm_ticks
         # frozen stream: new frame numbers, the same pose
         if xyz == self._last_xyz:
@@ -238,43 +352,79 @@ class AttackDetector:
         else:
             self._same = 0
         self._last_xyz = xyz
+        quiet = self._quiet > 0
+        if quiet:
+            self._quiet -= 1
+        if armed and not quiet:
+            self.flight_ticks += 1
+        if self.wm > 0.0 and q is not None:
+            try:
+                phi, theta = _euler(q)
+            except (TypeError, ValueError):
+                phi = theta = math.nan
+            if math.isfinite(phi) and math.isfinite(theta):
+                self._watermark_test(now, cx.wm_residual(theta), cy.wm_residual(phi), armed and not quiet, out)
         if not (math.isfinite(rx) and math.isfinite(ry)):
             return out
         nx, ny = rx / cx.sigma, ry / cy.sigma
         self._q.append(nx * nx + ny * ny)
-        q = sum(self._q)
-        self.chi2 = q
+        qs = sum(self._q)
+        self.chi2 = qs
         for c, nu in ((cx, nx), (cy, ny)):
             c.g = max(0.0, c.g + abs(nu) - cfg.cusum_k)
-        if armed:
-            self.max_chi2 = max(self.max_chi2, q)
-            if q > cfg.chi2_threshold:
-                a = self._raise(now, "residual", q, cfg.chi2_threshold,
-                                f"mocap innovation chi2 {q:.0f} over {len(self._q)} ticks "
+        if armed and not quiet:
+            self.max_chi2 = max(self.max_chi2, qs)
+            if qs > cfg.chi2_threshold:
+                a = self._raise(now, "residual", qs, cfg.chi2_threshold,
+                                f"mocap innovation chi2 {qs:.0f} over {len(self._q)} ticks "
                                 f"(r = {rx * 1e3:.1f}, {ry * 1e3:.1f} mm)")
                 if a:
                     out.append(a)
             g = max(cx.g, cy.g)
+            self.max_cusum = max(self.max_cusum, g)
             if g > cfg.cusum_h:
                 a = self._raise(now, "drift", g, cfg.cusum_h, "mocap innovation CUSUM")
                 if a:
                     out.append(a)
-        if self.wm > 0.0:
-            # -r s: positive mean under replay (r lacks the response to e)
-            self._wm.append((-(rx * sx) / (cx.sigma * cx.sigma) - (ry * sy) / (cy.sigma * cy.sigma),
-                             (sx * sx) / (cx.sigma * cx.sigma) + (sy * sy) / (cy.sigma * cy.sigma)))
-            if len(self._wm) == cfg.wm_window and armed:
-                num = sum(a for a, _ in self._wm)
-                den = sum(b for _, b in self._wm)
-                z = num / math.sqrt(den) if den > 0 else 0.0
-                self.z = z
-                self.max_z = max(self.max_z, z)
-                if z > cfg.z_threshold:
-                    a = self._raise(now, "replay", z, cfg.z_threshold,
-                                    "the watermark's signature is missing from mocap (replay?)")
-                    if a:
-                        out.append(a)
         return out
+
+    def _watermark_test(self, now: float, wx: tuple[float, float] | None, wy: tuple[float, float] | None,
+                        armed: bool, out: list[Alarm]) -> None:
+        rs = ss = rr = 0.0
+        n = 0
+        for w in (wx, wy):
+            if w is not None:
+                r, sg = w
+                rs += r * sg
+                ss += sg * sg
+                rr += (r - sg) * (r - sg)
+                n += 1
+        if n == 0:
+            return
+        sm = self._wm_sum
+        if len(self._wm) == self._wm.maxlen:
+            o = self._wm[0]
+            sm[0] -= o[0]
+            sm[1] -= o[1]
+            sm[2] -= o[2]
+            sm[3] -= o[3]
+        self._wm.append((rs, ss, rr, n))
+        sm[0] += rs
+        sm[1] += ss
+        sm[2] += rr
+        sm[3] += n
+        if len(self._wm) < self.cfg.wm_window or sm[1] <= 0.0 or sm[2] <= 0.0:
+            return
+        z = sm[0] / math.sqrt(sm[1] * sm[2] / sm[3])
+        self.z = z
+        if not armed:
+            return
+        self.min_z = min(self.min_z, z)
+        if z < self.cfg.wm_z_min:
+            a = self._raise(now, "replay", z, self.cfg.wm_z_min,
+                            f"the watermark's signature is missing from the mocap attitude (Z = {z:.1f}): replay?")
+            if a:
+                out.append(a)
 
     def watermark(self) -> tuple[float, float]:
         """The secret (phi, theta) watermark to add to this tick's command (0, 0 when off)."""
@@ -287,24 +437,60 @@ class AttackDetector:
         """The command really sent this tick (watermark included) and its watermark part."""
         self._cx.obs.sent(theta_r)
         self._cy.obs.sent(phi_r)
-        self._cx.sent_watermark(wm[1])
-        self._cy.sent_watermark(wm[0])
+        for c, u, e in ((self._cx, theta_r, wm[1]), (self._cy, phi_r, wm[0])):
+            c.u.append(float(u) if math.isfinite(u) else 0.0)
+            c.e.append(float(e) if math.isfinite(e) else 0.0)
 
     def link(self, now: float, link: Mapping[str, Any], extra: Mapping[str, Any]) -> list[Alarm]:
-        """The drone's telemetry (its link counters and the delay of the command in force)."""
+        """The drone's telemetry at its receipt ``now`` (station clock): its link counters,
+        the command in force, its own velocity estimate."""
         out: list[Alarm] = []
         cfg = self.cfg
-        d = extra.get("cmd_delay_ms")
-        if isinstance(d, (int, float)) and not isinstance(d, bool) and math.isfinite(d):
+
+        def num(v: object) -> float | None:
+            if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v):
+                return float(v)
+            return None
+
+        d = num(extra.get("cmd_delay_ms"))
+        if d is not None:
             if d > self.tau_ms + cfg.delay_margin_ms:
                 self._delay_bad += 1
                 if self._delay_bad >= 3:
-                    a = self._raise(now, "delay", float(d), self.tau_ms + cfg.delay_margin_ms,
+                    a = self._raise(now, "delay", d, self.tau_ms + cfg.delay_margin_ms,
                                     f"commands take {d:.0f} ms to apply (tau {self.tau_ms:.0f} ms)")
                     if a:
                         out.append(a)
             else:
                 self._delay_bad = 0
+        # the age of the command in force on our own clock (a delay the drone cannot see)
+        ts = num(extra.get("cmd_t_send"))
+        if ts is not None and self._ticks > self.cfg.arm_ticks:
+            ag = self._age
+            if not ag:
+                self._age_seq = now  # the window's start
+            ag.append((now, 1e3 * (now - ts)))
+            while ag and ag[0][0] < now - cfg.age_window:
+                ag.popleft()
+            t0 = self._age_seq
+            if isinstance(t0, float) and now - t0 >= cfg.age_window:
+                m = min(a for _, a in ag)
+                self.max_age_ms = max(self.max_age_ms, m)
+                if m > self.tau_ms + cfg.age_margin_ms:
+                    a = self._raise(now, "delay", m, self.tau_ms + cfg.age_margin_ms,
+                                    f"the command in force is at least {m:.0f} ms old on arrival of the telemetry "
+                                    f"(tau {self.tau_ms:.0f} ms): the uplink is delayed past tau")
+                    if a:
+                        out.append(a)
+        elif ts is None:
+            self._age.clear()
+        # optical flow: the drone's own velocity against the mocap observer's
+        vx, vy = num(extra.get("vx_est")), num(extra.get("vy_est"))
+        if vx is not None and vy is not None and self._ticks > self.cfg.arm_ticks and self._quiet == 0:
+            self._flow_check(now, vx, vy, out)
+        elif self._quiet:
+            self._flow.clear()
+            self._flow_t0 = None
         late, mac = link.get("jb_late"), link.get("codec_bad_mac")
         if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in (late, mac)):
             q = self._link
@@ -324,3 +510,36 @@ class AttackDetector:
                 if a:
                     out.append(a)
         return out
+
+    def _flow_check(self, now: float, vx: float, vy: float, out: list[Alarm]) -> None:
+        """Accumulate one telemetry sample; at the end of each ``flow_window``: the CUSUM."""
+        cfg = self.cfg
+        ox, oy = self._cx.obs.x[3], self._cy.obs.x[3]
+        if not (math.isfinite(ox) and math.isfinite(oy)):
+            return
+        if self._flow_t0 is None:
+            self._flow_t0 = now
+        self._flow.append((ox, oy, vx, vy, 0.0))
+        if now - self._flow_t0 < cfg.flow_window:
+            return
+        n = len(self._flow)
+        mox = sum(f[0] for f in self._flow) / n
+        moy = sum(f[1] for f in self._flow) / n
+        mvx = sum(f[2] for f in self._flow) / n
+        mvy = sum(f[3] for f in self._flow) / n
+        self._flow.clear()
+        self._flow_t0 = now
+        self.dv = (mox - mvx, moy - mvy, math.hypot(mox, moy))
+        g = self._flow_g
+        for i, (dv, v) in enumerate(((mox - mvx, mox), (moy - mvy, moy))):
+            tol = cfg.flow_k + cfg.flow_scale * abs(v)
+            g[2 * i] = max(0.0, g[2 * i] + dv - tol)
+            g[2 * i + 1] = max(0.0, g[2 * i + 1] - dv - tol)
+        gm = max(g)
+        self.max_flow = max(self.max_flow, gm)
+        if gm > cfg.flow_h:
+            a = self._raise(now, "flow", gm, cfg.flow_h,
+                            f"mocap velocity ({mox:.3f}, {moy:.3f}) m/s disagrees with the drone's own "
+                            f"({mvx:.3f}, {mvy:.3f}) m/s")
+            if a:
+                out.append(a)

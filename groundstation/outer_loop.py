@@ -43,6 +43,11 @@ if TYPE_CHECKING:
     from mambo.design.uio import UIOChannel, UIODesign
 
 
+UIO_MODEL_VELOCITY = True
+"""With the observer as predictor: the controller's velocity is the observer's predicted
+velocity (not the backward difference of the predicted position)."""
+
+
 class OuterOutput(NamedTuple):
     """Result of one outer-loop step."""
 
@@ -117,6 +122,7 @@ class OuterLoop:
     __slots__ = (
         "_k0", "_k1", "delta", "Ts", "tilt_max", "_px", "_py", "_eix", "_eiy",
         "_first", "_fx", "_fy", "saturated", "frozen", "last", "_ox", "_oy", "_comp",
+        "_uio_predict",
     )
 
     def __init__(
@@ -161,6 +167,8 @@ class OuterLoop:
         self._oy: UIOChannel | None = None
         self._comp = (0.0, 0.0)
         """(theta_r, phi_r) compensation of the last step (rad)."""
+        self._uio_predict = False
+        """The observer replaces the Smith predictor (``UIODesign.predict``)."""
         if uio is not None:
             from mambo.design.uio import UIOChannel
 
@@ -169,6 +177,7 @@ class OuterLoop:
                 raise ValueError("uio must be the (x, y) pair of observer designs")
             self._ox = UIOChannel(ux)
             self._oy = UIOChannel(uy)
+            self._uio_predict = bool(ux.predict)
         self.reset()
 
     # -- state ---------------------------------------------------------------------------
@@ -268,16 +277,27 @@ class OuterLoop:
         else:
             px, py = x_meas, y_meas
         ox, oy = self._ox, self._oy
+        pv: tuple[float, float] | None = None
         if ox is not None and oy is not None:
             ox.step(x_meas)
             oy.step(y_meas)
-            cx, cy = ox.compensation, oy.compensation
+            cx, cy = ox.compensate(), oy.compensate()
             if not (math.isfinite(cx) and math.isfinite(cy)):
                 cx = cy = 0.0
             self._comp = (cx, cy)
+            if self._uio_predict:
+                # the observer is the predictor: its state when this command starts acting
+                (ax, avx), (ay, avy) = ox.ahead(), oy.ahead()
+                if all(math.isfinite(q) for q in (ax, avx, ay, avy)):
+                    px, py = ax, ay
+                    if UIO_MODEL_VELOCITY:
+                        pv = (avx, avy)
         else:
             cx = cy = 0.0
-        if self._first:
+        if pv is not None:
+            vx, vy = pv
+            self._first = False
+        elif self._first:
             vx = vy = 0.0
             self._first = False
         else:
@@ -354,7 +374,7 @@ class OuterLoop:
         if self._ox is not None and self._oy is not None:
             self._ox.step(x_meas)
             self._oy.step(y_meas)
-            cx, cy = self._ox.compensation, self._oy.compensation
+            cx, cy = self._ox.compensate(), self._oy.compensate()
             self._comp = (cx, cy) if math.isfinite(cx) and math.isfinite(cy) else (0.0, 0.0)
         if self._fx is not None and self._fy is not None:
             px = self._fx.predict(x_meas)

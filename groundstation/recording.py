@@ -336,6 +336,8 @@ DRONE_EXTRA: dict[str, dict[str, Any]] = {
     "catchup_ticks": _prop("integer", "missed 5 ms ticks run late to catch up"),
     "skipped_ticks": _prop("integer", "missed 5 ms ticks skipped (beyond the catch-up bound)"),
     "commands_in": _prop("integer", "command packets received"),
+    "vx_est": _prop("number", "onboard (optical-flow aided) velocity estimate, world x (m/s)"),
+    "vy_est": _prop("number", "onboard (optical-flow aided) velocity estimate, world y (m/s)"),
 }
 """The ``extra`` entries of the emulator's drone telemetry
 (:meth:`drone_emulator.drone.Drone.telemetry`)."""

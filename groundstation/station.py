@@ -645,7 +645,8 @@ class DroneStation:
             lf = self._last_frame
             xyz = (lf.x, lf.y, lf.z) if isinstance(lf, MocapFrame) else None
             seq = int(lf.seq) if isinstance(lf, MocapFrame) else None
-            self._attack_events(now, det.step(now, xyz, self.mode == StationMode.FLIGHT, seq))
+            q = (lf.qw, lf.qx, lf.qy, lf.qz) if isinstance(lf, MocapFrame) else None
+            self._attack_events(now, det.step(now, xyz, self.mode == StationMode.FLIGHT, seq, q))
         xr, yr, zr = self.refs.at(now)
         g = f.last
         data: bytes | None = None

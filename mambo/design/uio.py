@@ -63,6 +63,8 @@ from mambo.vehicle.params import NOMINAL, VehicleParams
 
 STATES = ("angle", "rate", "p", "v", "w")
 """State order of the observer model (per channel)."""
+STATES_RAMP = ("angle", "rate", "p", "v", "w", "w_dot")
+"""State order with the integrated-random-walk disturbance (``ramp=True``)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -107,6 +109,23 @@ class UIODesign:
     q_w: float
     r_v: float
     spectral_radius: float
+    ramp: bool = False
+    """The disturbance model is an integrated random walk (states w, w_dot: a gust's
+    slope is estimated, ``STATES_RAMP``) instead of a random walk (``STATES``)."""
+    predict: bool = False
+    """The station uses the observer as its predictor: the controller acts on the
+    observer's state propagated through the ``d`` commands in flight (w included), and the
+    compensation cancels the disturbance predicted for when it arrives (d + 1 ticks on)."""
+    lead: int = 0
+    """Ticks ahead at which the compensation's disturbance is extrapolated (ramp model)."""
+    comp_lead: float = 0.0
+    """Time constant (s) of the lead on the compensation, c + comp_lead dc/dt: the inner
+    attitude loop's slow pole (the angle follows the reference with that lag)."""
+
+    @property
+    def n(self) -> int:
+        """Number of states (5, or 6 with the ramp model)."""
+        return int(self.A.shape[0])
 
     @property
     def sigma(self) -> float:
@@ -115,7 +134,7 @@ class UIODesign:
 
     def pole_abs(self) -> NDArray[np.float64]:
         """|eigenvalues| of the error dynamics (I - L C) A."""
-        E = (np.eye(5) - np.outer(self.L, self.C)) @ self.A
+        E = (np.eye(self.n) - np.outer(self.L, self.C)) @ self.A
         return np.sort(np.abs(np.linalg.eigvals(E)))[::-1]
 
 
@@ -191,6 +210,10 @@ def design_uio(
     r_v: float = 5e-4,
     params: VehicleParams = NOMINAL,
     drag: float | None = None,
+    ramp: bool = False,
+    predict: bool = False,
+    lead: int = 0,
+    comp_lead: float = 0.0,
 ) -> UIODesign:
     """Design the unknown-input observer of one channel (module docstring for the equations).
 
@@ -205,11 +228,10 @@ def design_uio(
         Outer sample time T_s^o (s).
     q_w : float
         Standard deviation of the per-sample increment of the unknown acceleration
-        (m/s^2): the random-walk model of w. Dryden gusts of sigma_g m/s rms, time constant
-        L/V, through the drag c/m give increments of about
-        (c/m) sigma_g sqrt(2 T_s V/L) ~ 0.08 m/s^2 for 1 m/s rms; the default 0.3 is
-        faster (measured best on the emulator: the estimate must lead the loop, whose
-        inner attitude lag and delay it cannot remove).
+        (m/s^2): the random-walk model of w (with ``ramp``: of its slope, m/s^3 per sample
+        times T_s). Dryden gusts of sigma_g m/s rms, time constant L/V, through the drag
+        c/m give increments of about (c/m) sigma_g sqrt(2 T_s V/L) ~ 0.08 m/s^2 for 1 m/s
+        rms.
     q_v : float
         Process noise on the velocity (m/s per sample): unmodelled dynamics.
     r_v : float
@@ -217,6 +239,12 @@ def design_uio(
     params : VehicleParams
         Nominal vehicle; its ``drag`` is modelled unless ``drag`` is given.
     drag : float, optional
+    ramp : bool
+        Model w as an integrated random walk (w' = w_dot, w_dot a random walk).
+    predict : bool
+        The station's outer loop uses the observer as its predictor (:class:`UIODesign`).
+    lead : int
+        Ticks of extrapolation of the compensated disturbance (ramp model only).
 
     Returns
     -------
@@ -231,31 +259,41 @@ def design_uio(
     """
     if isinstance(d, bool) or not isinstance(d, (int, np.integer)) or d < 0:
         raise ConfigError("d", f"must be an int >= 0, got {d!r}")
+    if isinstance(lead, bool) or not isinstance(lead, (int, np.integer)) or lead < 0:
+        raise ConfigError("lead", f"must be an int >= 0, got {lead!r}")
     q_w = v.positive_float(q_w, "q_w")
     q_v = v.positive_float(q_v, "q_v")
     r_v = v.positive_float(r_v, "r_v")
     A4, B4, E4 = channel_model(inner, axis, Ts, params, drag)
-    A = np.zeros((5, 5))
+    n = 6 if ramp else 5
+    A = np.zeros((n, n))
     A[:4, :4] = A4
     A[:4, 4] = E4
     A[4, 4] = 1.0
-    B = np.zeros(5)
+    if ramp:
+        A[4, 5] = float(Ts)
+        A[5, 5] = 1.0
+    B = np.zeros(n)
     B[:4] = B4
-    C = np.array([0.0, 0.0, 1.0, 0.0, 0.0])
-    Q = np.diag([0.0, 0.0, 0.0, q_v**2, q_w**2])
+    C = np.zeros(n)
+    C[2] = 1.0
+    qd = [0.0, 0.0, 0.0, q_v**2] + ([0.0, (q_w / float(Ts)) ** 2] if ramp else [q_w**2])
+    Q = np.diag(qd)
     R = np.array([[r_v**2]])
     Cm = C[None, :]
     P = scipy.linalg.solve_discrete_are(A.T, Cm.T, Q, R)
     S = float((Cm @ P @ Cm.T + R)[0, 0])
     L = (P @ Cm.T / S)[:, 0]
-    E = (np.eye(5) - np.outer(L, C)) @ A
+    E = (np.eye(n) - np.outer(L, C)) @ A
     rho = float(np.max(np.abs(np.linalg.eigvals(E))))
     if not rho < 1.0:
         raise DesignError(f"unknown-input observer not stable (spectral radius {rho:.6g})")
     sign = 1.0 if axis == "x" else -1.0
     return UIODesign(axis=axis, d=int(d), Ts=float(Ts), A=A, B=B, C=C, L=L, S=S,
                      accel_gain=sign * params.g, q_v=q_v, q_w=q_w, r_v=r_v,
-                     spectral_radius=rho)
+                     spectral_radius=rho, ramp=bool(ramp), predict=bool(predict),
+                     lead=int(lead) if ramp else 0, comp_lead=v.positive_float(comp_lead, "comp_lead")
+                     if comp_lead else 0.0)
 
 
 def design_uio_pair(inner: object, d: int, Ts: float = paper.T_s_o, **kw: float) -> tuple[UIODesign, UIODesign]:
@@ -272,29 +310,41 @@ class UIOChannel:
     ticks later, as it reaches the plant.
     """
 
-    __slots__ = ("A", "B", "L", "x", "_u", "_i", "innovation", "predicted", "inv_gain")
+    __slots__ = ("A", "B", "L", "x", "_u", "_i", "innovation", "predicted", "inv_gain", "n",
+                 "ramp", "lead", "Ts", "_kl", "_c_raw", "comp")
 
     def __init__(self, design: UIODesign, p0: float = 0.0) -> None:
         if not isinstance(design, UIODesign):
             raise ConfigError("uio", f"must be a UIODesign, got {type(design).__name__}")
+        self.n = design.n
         self.A = [[float(a) for a in row] for row in design.A]
         self.B = [float(b) for b in design.B]
         self.L = [float(x) for x in design.L]
         self.inv_gain = 1.0 / design.accel_gain
+        self.ramp = design.ramp
+        self.lead = design.lead
+        self.Ts = design.Ts
+        self._kl = design.comp_lead / design.Ts
+        self._c_raw = 0.0
+        self.comp = 0.0
+        """The compensation of the last :meth:`compensate` (rad)."""
         self._u = [0.0] * (design.d + 1)
         self._i = 0
-        self.x = [0.0] * 5
+        self.x = [0.0] * self.n
         self.innovation = 0.0
         self.predicted = 0.0
         self.reset(p0)
 
     def reset(self, p0: float = 0.0) -> None:
         """At rest at position p0, no disturbance, no commands in flight."""
-        self.x = [0.0, 0.0, float(p0), 0.0, 0.0]
+        self.x = [0.0] * self.n
+        self.x[2] = float(p0)
         self._u = [0.0] * len(self._u)
         self._i = 0
         self.innovation = 0.0
         self.predicted = float(p0)
+        self._c_raw = 0.0
+        self.comp = 0.0
 
     @property
     def w(self) -> float:
@@ -303,25 +353,50 @@ class UIOChannel:
 
     @property
     def compensation(self) -> float:
-        """The command that cancels the estimate: -w / (s g) (rad)."""
-        return -self.x[4] * self.inv_gain
+        """The command that cancels the estimate: -w / (s g) (rad); with the ramp model the
+        disturbance extrapolated ``lead`` ticks on."""
+        w = self.x[4]
+        if self.ramp and self.lead:
+            w += self.lead * self.Ts * self.x[5]
+        return -w * self.inv_gain
+
+    def compensate(self) -> float:
+        """This tick's compensation (once per tick, after :meth:`step`): :attr:`compensation`
+        with the lead ``comp_lead`` (a backward difference)."""
+        c = self.compensation
+        out = c + self._kl * (c - self._c_raw) if self._kl else c
+        self._c_raw = c
+        self.comp = out
+        return out
+
+    def _advance(self, x: list[float], u: float) -> list[float]:
+        A, B, n = self.A, self.B, self.n
+        return [sum(A[i][j] * x[j] for j in range(n)) + B[i] * u for i in range(n)]
 
     def step(self, y: float, have_y: bool = True) -> float:
         """Predict with the command that reaches the plant now, correct with y; the innovation."""
         u = self._u[self._i]  # the oldest: sent d + 1 ticks ago
-        A, B, x = self.A, self.B, self.x
-        xp = [A[i][0] * x[0] + A[i][1] * x[1] + A[i][2] * x[2] + A[i][3] * x[3] + A[i][4] * x[4] + B[i] * u
-              for i in range(5)]
+        xp = self._advance(self.x, u)
         self.predicted = xp[2]
         if have_y and math.isfinite(y):
             r = y - xp[2]
             L = self.L
-            self.x = [xp[i] + L[i] * r for i in range(5)]
+            self.x = [xp[i] + L[i] * r for i in range(self.n)]
             self.innovation = r
         else:
             self.x = xp
             self.innovation = math.nan
         return self.innovation
+
+    def ahead(self) -> tuple[float, float]:
+        """(position, velocity) the model expects when the command sent now starts acting:
+        the current estimate propagated through the d commands in flight (after :meth:`step`,
+        before :meth:`sent`); the disturbance estimate is part of the state."""
+        x = self.x
+        m = len(self._u)
+        for j in range(1, m):
+            x = self._advance(x, self._u[(self._i + j) % m])
+        return x[2], x[3]
 
     def sent(self, u: float) -> None:
         """Record the command sent at this tick (it acts d + 1 steps from now)."""
