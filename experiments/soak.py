@@ -175,9 +175,9 @@ class Rig:
     def _log(self, name: str) -> Any:
         return open(self.out / f"{name}.log", "a")  # noqa: SIM115 - kept by the process
 
-    def start_station(self) -> None:
+    def start_station(self, *, standby: bool = False) -> None:
         self.gs = subprocess.Popen([sys.executable, "-m", "groundstation.cli", "run", "--config", str(self.gs_cfg),
-                                    *(["--realtime"] if self.realtime else [])],
+                                    *(["--realtime"] if self.realtime else []), *(["--standby"] if standby else [])],
                                    env=self.env, stdout=self._log("groundstation"), stderr=subprocess.STDOUT)
 
     def start_emulator(self) -> None:
@@ -395,6 +395,15 @@ class Rig:
         except OSError:
             return []
         return [ln for ln in text.splitlines() if event in ln]
+
+    def active_station(self) -> str:
+        """``"gs"`` or ``"sb"``: which station flies now: the one that logged the latest
+        ``takeover`` (log lines start with their time), the first station before any. On a
+        loaded host a stall of the active one beyond ``takeover_after`` is a real takeover
+        too."""
+        last = {who: max((ln[:23] for ln in self.log_events(name, " takeover ")), default="")
+                for who, name in (("gs", "groundstation"), ("sb", "standby"))}
+        return "sb" if last["sb"] > last["gs"] else "gs"
 
     def takeover(self, x: float, y: float, z: float, t0: float, *, settle: float = 3.0,
                  band: float = 0.02) -> dict[str, float]:

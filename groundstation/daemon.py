@@ -613,7 +613,7 @@ class Daemon:
                     rec.write(r.topic, r.t, r.data)
             # a standby sees the drone follow the active station's epoch: expected, not news
             self._log_events([e for e in events if not isinstance(e, SteppedDown)])
-        if self.follower.due(now):
+        if self.follower.due(now) and not self.pacer.after_gap():  # our own stall: look again next tick
             self._take_over(now)
             return False
         return True

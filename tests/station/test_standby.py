@@ -233,49 +233,62 @@ def test_standby_takes_over_a_stalled_station_and_the_old_one_steps_down(tmp_pat
     watchdog, the drone flies on near its hover point, never in the watchdog's landing.
     SIGCONT the old one: it steps down (its log), the drone stays on the new epoch; operator
     requests now reach the new active station. Then kill -9 of that one: the old station,
-    a standby since it stepped down, takes over in turn."""
+    a standby since it stepped down, takes over in turn; the killed one, restarted mid-flight,
+    rejoins as a standby and only follows. (On a loaded host the active one may stall beyond
+    takeover_after on its own: a real takeover too; the test stops whichever is active.)"""
+    logs = {"gs": "groundstation", "sb": "standby"}
     with Rig(tmp_path / "rig", standby=True) as rig:
         ref = rig.takeoff()
         x, y, z = float(ref["x"]), float(ref["y"]), float(ref["z"])
         rig.pump(1.5)
-        assert rig.log_events("standby", " standby ") or rig.log_events("standby", "standby station="), \
-            "the standby did not start as a standby"
+        assert rig.log_events("standby", "standby station="), "the standby did not start as a standby"
+        old = rig.active_station()
+        new = "sb" if old == "gs" else "gs"
+        steps0 = len(rig.log_events(logs[old], " stepped_down "))
         t0 = time.monotonic()
-        rig.signal("gs", signal.SIGSTOP)
+        rig.signal(old, signal.SIGSTOP)
         try:
             fig = rig.takeover(x, y, z, t0, settle=2.5)
-            took = rig.log_events("standby", "takeover")
             modes = [ln.get("mode") for t, src, ln in rig.samples if src == "drone" and t >= t0]
         finally:
-            rig.signal("gs", signal.SIGCONT)
-        _report("SIGSTOP of the active station", **fig)
-        assert took, "no takeover logged"
+            rig.signal(old, signal.SIGCONT)
+        _report(f"SIGSTOP of the active station ({old})", **fig)
+        assert rig.active_station() == new, "no takeover logged"
         assert fig["epoch_after"] > fig["epoch_before"] > 0, fig
         assert fig["takeover_s"] < 0.45, fig  # the goal is < 0.3 s; a loaded machine adds latency
         assert fig["deviation_m"] < 0.10, fig  # the goal is < 3 cm (figures in docs/faults.md)
         assert modes and all(m == "flight" for m in modes), sorted(set(modes))
         # the old station resumes: it steps down, the drone stays with the new one
-        assert rig.wait(lambda: bool(rig.log_events("groundstation", "stepped_down")), 10.0), \
+        assert rig.wait(lambda: len(rig.log_events(logs[old], " stepped_down ")) > steps0, 10.0), \
             "the old station did not step down"
         rig.pump(1.0)
         d = rig.latest["drone"]
-        assert d["mode"] == "flight" and int(d["epoch"]) == int(fig["epoch_after"]), d
-        # operator requests reach the new active station only (the old one, stepped down and
-        # idle, withdrew its queryable; it would refuse a go-to as not flying)
+        assert d["mode"] == "flight" and int(d["epoch"]) >= int(fig["epoch_after"]), d
+        # operator requests reach the active station only (a stepped-down one withdrew its
+        # queryable; idle, it would refuse a go-to as not flying)
         code, rep = rig.ask("goto", {"x": x, "y": y, "z": z})
         assert code == 0, rep
         _report("old station resumed", fenced=d["link"].get("codec_fenced", 0),
-                replayed=d["link"].get("codec_replayed"), stepped_down=len(rig.log_events("groundstation",
-                                                                                        "stepped_down")))
+                replayed=d["link"].get("codec_replayed"))
         assert rig.alive() == {"gs": True, "em": True, "sb": True}
-        # the old station is a standby now: kill -9 the new active one, it takes over again
+        # kill -9 of the active one: the other (a standby again) takes over in turn
         rig.pump(0.5)
+        killed = rig.active_station()
         t1 = time.monotonic()
-        rig.kill("sb")
+        rig.kill(killed)
         fig2 = rig.takeover(x, y, z, t1, settle=2.5)
-        _report("kill -9 of the active station (the first standby)", **fig2)
+        _report(f"kill -9 of the active station ({killed})", **fig2)
         assert fig2["epoch_after"] > fig["epoch_after"], fig2
         assert fig2["takeover_s"] < 0.45 and fig2["deviation_m"] < 0.10, fig2
-        assert len(rig.log_events("groundstation", "takeover")) == 1
+        assert rig.active_station() != killed
         assert rig.drone_mode() == "flight" and rig.station_mode() == "flight"
+        # restarted mid-flight, the killed station rejoins as a standby: it follows, never flies
+        n_sb = len(rig.log_events(logs[killed], "standby station="))
+        if killed == "sb":
+            rig.restart("sb")
+        else:  # the first station, restarted as a standby this time
+            rig.start_station(standby=True)
+        assert rig.wait(lambda: len(rig.log_events(logs[killed], "standby station=")) > n_sb, 30.0)
+        rig.pump(1.0)
+        assert rig.drone_mode() == "flight" and int(rig.latest["drone"]["epoch"]) == int(fig2["epoch_after"])
         assert rig.land()
