@@ -32,6 +32,14 @@ start pose and flight volume (``plant.x0``, ``y0``, ``z0``, ``psi0``, ``x_range`
 ``estimator`` and ``inner`` attributes are views onto the batch (hot values direct, the
 rest synced into the member's own objects on first read of an attribute).
 
+Cost (bench/bench_fleet.py, hovering, commands streaming, measured on the 2-core machine
+while it ran other sessions' work at load 9-10): thread CPU per fleet tick 1.0 ms at N = 1,
+1.8 ms at N = 50, 2.8 ms at N = 100 (p10 2.3 ms), 5.5 ms at N = 200, against 71 us per lone
+``Drone.tick``: 2.5x less CPU than N lone drones from N = 100 on, and more than them below
+N ~ 15 (hence ``BATCH_MIN``). About 40 % of a tick is the 20 RK4 derivative evaluations
+(numpy-call overhead, flat in N), 35 % the members' own ``Drone.tick`` (jitter buffer and
+flight modes, ~12 us each, linear in N).
+
 Pure step object: explicit state, ``now`` passed in, generators passed in, no I/O, no clock.
 """
 
