@@ -3,7 +3,8 @@ real emulator core, flying a formation tour (:mod:`groundstation.formation`).
 
 Per drone, exactly the objects of :mod:`experiments.closed_loop`: a
 :class:`groundstation.node.StationNode` (ticked by one :class:`groundstation.node.StationCore`
-for the whole fleet, as the daemon does), a :class:`drone_emulator.drone.Drone`, a
+for the whole fleet, as the daemon does), a :class:`drone_emulator.drone.Drone` (a member of
+the batched :class:`drone_emulator.fleet.Fleet`, same trajectory to 1e-9), a
 :class:`drone_emulator.mocap.MocapEmulator` and an uplink :class:`protocol.link.LinkModel`,
 each seeded from its own child of one ``SeedSequence``. The drones start on the ground on a
 grid, take off together, hover, then fly the tour's plan (each drone's minimum-jerk
@@ -24,6 +25,7 @@ import numpy as np
 
 from drone_emulator.config import EmulatorConfig
 from drone_emulator.drone import Drone
+from drone_emulator.fleet import Fleet
 from drone_emulator.mocap import MocapEmulator
 from experiments.variants import ATTITUDE_WEIGHT_SCALE, designs, get_variant
 from experiments.vtime import VirtualClock, link_sender
@@ -141,25 +143,30 @@ def run_fleet(case: FleetCase) -> FleetResult:
     variant = get_variant(case.variant)
     _, outer, fsp = designs(variant, case.delay, "fsp")
     children = np.random.SeedSequence(case.seed).spawn(n)
-    drones: list[Drone] = []
-    mocaps: list[MocapEmulator] = []
     nodes: list[StationNode] = []
     clock = VirtualClock()
     sends = []
     lc = LinkConfig.profile(case.link)
+    cfgs: list[EmulatorConfig] = []
+    r_drones, r_links = [], []
     for i, did in enumerate(ids):
         r_drone, r_link = (np.random.default_rng(s) for s in children[i].spawn(2))
-        cfg = EmulatorConfig.from_dict({
+        r_drones.append(r_drone)
+        r_links.append(r_link)
+        cfgs.append(EmulatorConfig.from_dict({
             **({"inner": {"attitude_weight_scale": ATTITUDE_WEIGHT_SCALE}} if variant.separated else {}),
             "drone": {"id": did},
             "plant": {"x0": float(homes[i, 0]), "y0": float(homes[i, 1]),
                       "x_range": [-HALF_SIZE - 1, HALF_SIZE + 1],
                       "y_range": [-HALF_SIZE - 1, HALF_SIZE + 1]},
             "link": {"tau": case.delay * paper.T_s_o, "profile": ""},
-        })
-        d = Drone(cfg, r_drone)
-        drones.append(d)
-        mocaps.append(MocapEmulator(cfg, r_drone.spawn(1)[0]))
+        }))
+    # the batched fleet core (drone_emulator.fleet): each member is the single-drone Drone,
+    # its numerics batched across the fleet (same trajectories to 1e-9)
+    fleet = Fleet(cfgs, r_drones)
+    drones: list[Drone] = list(fleet.drones)
+    mocaps = [MocapEmulator(c, r.spawn(1)[0]) for c, r in zip(cfgs, r_drones, strict=True)]
+    for i, (did, d) in enumerate(zip(ids, drones, strict=True)):
         extra: dict[str, object] = {}
         if variant.uio:
             extra = {"uio": True, "inner_attitude_weight_scale":
@@ -169,7 +176,7 @@ def run_fleet(case: FleetCase) -> FleetResult:
                            **extra)
         nodes.append(StationNode(scfg, d.key, outer, HealthConfig(), period=paper.T_s_o, fsp=fsp,
                                  redundancy=0, telemetry_every=0))
-        sends.append(link_sender(clock, LinkModel(lc, r_link), d.receive_command))
+        sends.append(link_sender(clock, LinkModel(lc, r_links[i]), d.receive_command))
     core = StationCore(nodes, HealthConfig())
 
     t_takeoff = 0.5
@@ -181,9 +188,9 @@ def run_fleet(case: FleetCase) -> FleetResult:
     min_dist = [math.inf]
 
     def drone_tick(t: float) -> None:
-        for d, m, node in zip(drones, mocaps, nodes, strict=True):
-            d.tick(t)
-            f = m.sample(t, d.true_state)
+        fleet.tick(t)
+        for m, node, row in zip(mocaps, nodes, fleet.true_state_rows(), strict=True):
+            f = m.sample(t, row)
             if f is not None:
                 node.on_mocap(t, f)
 
