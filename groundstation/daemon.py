@@ -595,8 +595,9 @@ class Daemon:
         take over once they stopped. True when this tick is a standby's (nothing to tick)."""
         states = self.mirror.drain()
         if self.role == "active":
-            for _t, st in states:
-                if st.station != self.station_id and st.drone in self.nodes and st.epoch > self.epoch:
+            for _t, st in states:  # an idle station of a higher epoch (started later) flies nothing
+                if (st.station != self.station_id and st.drone in self.nodes and st.epoch > self.epoch
+                        and st.mode != "idle"):
                     self._step_down(now, f"station {st.station} flies with epoch {st.epoch} > ours {self.epoch}",
                                     st.epoch)
                     break
