@@ -848,7 +848,7 @@ class Fleet:
     def _sync_estimator(self, i: int, es: Any) -> None:
         es.s = tuple(self._est_rows[i])
         es.x, es.y, es.psi = float(self.ex[i]), float(self.ey[i]), float(self.epsi[i])
-        es.variant = "ground" if self.variant[i] == 2 else _VARIANTS[int(self.variant[i])]
+        es.variant = _VARIANTS[int(self.variant[i])]
         es.gyro_offset = tuple(self.gyro_off[:, i].tolist())
         es._cal_sum = self.cal_sum[:, i].tolist()
         es._cal_n = int(self.cal_n[i])
@@ -1005,6 +1005,14 @@ class _EstimatorView:
     @property
     def state12(self) -> tuple[float, ...]:
         return self._fleet.estimate(self._i)
+
+    @property
+    def variant(self) -> str:
+        return _VARIANTS[int(self._fleet.variant[self._i])]
+
+    @property
+    def spikes_rejected(self) -> int:
+        return self._fleet.spikes[self._i]
 
     def __getattr__(self, name: str) -> Any:
         self._fleet._sync_estimator(self._i, self._est)
