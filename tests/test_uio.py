@@ -89,3 +89,49 @@ def test_config_default_off_and_variants():
     assert not get_variant("inner-model").uio
     with pytest.raises(ConfigError):
         get_variant("nope+uio")
+
+
+def test_ramp_model_tracks_a_linearly_growing_acceleration_and_extrapolates(inner):
+    """The integrated-random-walk variant estimates w and its slope; the compensation with
+    lead n cancels w extrapolated n ticks on."""
+    u_d = design_uio(inner, "x", 4, ramp=True, lead=5, q_w=0.03)
+    assert u_d.n == 6 and u_d.spectral_radius < 1.0
+    ch = UIOChannel(u_d)
+    x = np.zeros(6)
+    x[5] = 0.2  # m/s^3
+    pending = [0.0] * 5
+    for _ in range(600):
+        x = u_d.A @ x + u_d.B * pending.pop(0)
+        ch.step(float(x[2]))
+        ch.compensate()
+        ch.sent(0.0)
+        pending.append(0.0)
+    assert ch.x[5] == pytest.approx(0.2, rel=1e-4)
+    assert ch.w == pytest.approx(x[4], rel=1e-4)
+    assert ch.comp == pytest.approx(-(x[4] + 5 * u_d.Ts * 0.2) / u_d.accel_gain, rel=1e-4)
+    with pytest.raises(ConfigError):
+        design_uio(inner, "x", 4, lead=-1)
+
+
+def test_ahead_propagates_the_commands_in_flight(inner):
+    """ahead() = the model's state d ticks on, driven by the d commands already sent."""
+    u_d = design_uio(inner, "x", 3)
+    ch = UIOChannel(u_d)
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        ch.step(float(rng.normal(0, 1e-3)))
+        ch.sent(float(rng.normal(0, 0.02)))
+    ch.step(0.0)
+    x = np.array(ch.x)
+    m = len(ch._u)
+    for j in range(1, m):
+        x = u_d.A @ x + u_d.B * ch._u[(ch._i + j) % m]
+    p, v = ch.ahead()
+    assert p == pytest.approx(x[2]) and v == pytest.approx(x[3])
+
+
+def test_observer_as_predictor_is_wired(inner):
+    outer = design_outer()
+    c = OuterLoop(outer, None, tilt_max=0.2, uio=design_uio_pair(inner, 0, predict=True))  # type: ignore[arg-type]
+    out = c.step(0.01, -0.02, 0.0, 0.0)
+    assert (out.x_pred, out.y_pred) == pytest.approx((0.01 * c._ox.L[2], -0.02 * c._oy.L[2]))

@@ -42,6 +42,19 @@ where ``u_fsp`` is the command of law (10) on the Smith prediction; the predicto
 ``u - (-w_hat / (s g))``, i.e. only the part of the command that should move the drone:
 the compensation cancels the disturbance, it does not move the nominal plant.
 
+Options (off by default; docs/resilience.md, section 1, for what they measured):
+
+* ``ramp=True``: w is an integrated random walk, xi = [angle, rate, p, v, w, w_dot],
+  w[k+1] = w[k] + T_s w_dot[k], w_dot a random walk of per-sample std q_w / T_s; with
+  ``lead = n`` the compensation cancels the disturbance extrapolated n ticks on,
+  ``-(w + n T_s w_dot) / (s g)``: the disturbance *when the command acts* (d + 1 ticks of
+  delay plus the attitude lag), not the one seen now;
+* ``predict=True``: the controller acts on the observer's own state propagated through the
+  d commands in flight (:meth:`UIOChannel.ahead`: position and velocity at k + d, the
+  disturbance included) instead of the filtered Smith predictor's position;
+* ``comp_lead = T``: the compensation c becomes c + T dc/dt (backward difference), an
+  inversion of the attitude loop's slow pole.
+
 Observability: (A, C) with the w state is observable because w enters v, v enters p (the
 double integrator with the disturbance at its input); the drag makes the pair detectable
 even without it. :func:`design_uio` checks the spectral radius of (I - L C) A < 1.
