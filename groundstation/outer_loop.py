@@ -122,7 +122,7 @@ class OuterLoop:
     __slots__ = (
         "_k0", "_k1", "delta", "Ts", "tilt_max", "_px", "_py", "_eix", "_eiy",
         "_first", "_fx", "_fy", "saturated", "frozen", "last", "_ox", "_oy", "_comp",
-        "_uio_predict",
+        "_uio_predict", "_anchor", "_last_ref",
     )
 
     def __init__(
@@ -167,6 +167,9 @@ class OuterLoop:
         self._oy: UIOChannel | None = None
         self._comp = (0.0, 0.0)
         """(theta_r, phi_r) compensation of the last step (rad)."""
+        self._anchor: tuple[float, float] | None = None
+        """Reference (m) at which the tracking form of the law started (see :meth:`step`)."""
+        self._last_ref = (0.0, 0.0)
         self._uio_predict = False
         """The observer replaces the Smith predictor (``UIODesign.predict``)."""
         if uio is not None:
@@ -220,6 +223,7 @@ class OuterLoop:
         self._eix = self._eiy = 0.0
         self._first = True
         self._px = self._py = 0.0
+        self._anchor = None
         if self._fx is not None and self._fy is not None:
             self._fx.reset(0.0 if x is None else x)
             self._fy.reset(0.0 if y is None else y)
@@ -239,6 +243,22 @@ class OuterLoop:
             if det != 0.0 and math.isfinite(det):
                 self._eix = (b0 * k1[5] - k0[5] * b1) / det
                 self._eiy = (k0[4] * b1 - b0 * k1[4]) / det
+
+    def _release_anchor(self) -> None:
+        """Back from the tracking form to (10): shift the integrators by ``e`` with
+        ``K_i e = -K_p (1 - delta) (r_last - r_a)`` so that the command does not jump."""
+        assert self._anchor is not None
+        k0, k1 = self._k0, self._k1
+        c = 1.0 - self.delta
+        s0 = c * (self._last_ref[0] - self._anchor[0])
+        s1 = c * (self._last_ref[1] - self._anchor[1])
+        self._anchor = None
+        b0 = -(k0[0] * s0 + k0[1] * s1)
+        b1 = -(k1[0] * s0 + k1[1] * s1)
+        det = k0[4] * k1[5] - k0[5] * k1[4]
+        if det != 0.0 and math.isfinite(det):
+            self._eix += (b0 * k1[5] - k0[5] * b1) / det
+            self._eiy += (k0[4] * b1 - b0 * k1[4]) / det
 
     def resync(self, x: float, y: float) -> None:
         """After a gap in ticks (a stalled station): restart the predictors and the
@@ -263,9 +283,23 @@ class OuterLoop:
     # -- the step -----------------------------------------------------------------------
 
     def step(
-        self, x_meas: float, y_meas: float, x_ref: float, y_ref: float, *, commit: bool = True
+        self, x_meas: float, y_meas: float, x_ref: float, y_ref: float, *, commit: bool = True,
+        ff: tuple[float, float, float, float] | None = None,
     ) -> OuterOutput:
         """One tick: the commands to send now and the positions the controller used.
+
+        ``ff = (vx_r, vy_r, ax_r, ay_r)``: the velocity (m/s) and acceleration (m/s^2) of a
+        smooth reference (a trajectory, :meth:`groundstation.references.Scenario.derivatives`):
+        the law tracks it: the velocity error replaces the velocity in (10), the tilt that
+        produces the reference acceleration on the nominal model (x'' = g theta,
+        y'' = -g phi) is added (``theta += ax_r / g``, ``phi -= ay_r / g``), and the whole
+        position error counts, not delta of the reference: the position term is
+        ``p - r + (1 - delta) r_a`` with ``r_a`` the reference when tracking started (equal
+        to (10)'s ``p - delta r`` there, so the start is bumpless; with (10)'s
+        ``p - delta r`` a moving reference is followed with half its displacement until the
+        integrator catches up: lag, then overshoot). When ``ff`` is None again the
+        integrators are shifted so that (10) continues without a bump. None (the default,
+        every step or linear reference): (10) as the paper writes it.
 
         ``commit=False``: the command is not yet recorded as sent in the predictor; call
         :meth:`sent` once it really went out (e.g. after a successful encode). If it never
@@ -306,9 +340,23 @@ class OuterLoop:
         self._px, self._py = px, py
         k0, k1 = self._k0, self._k1
         d = self.delta
-        s = (px - d * x_ref, py - d * y_ref, vx, vy, self._eix, self._eiy)
+        if ff is not None:
+            vx, vy = vx - ff[0], vy - ff[1]
+            if self._anchor is None:
+                self._anchor = (x_ref, y_ref)
+            ax0, ay0 = self._anchor
+            s = (px - x_ref + (1.0 - d) * ax0, py - y_ref + (1.0 - d) * ay0, vx, vy,
+                 self._eix, self._eiy)
+            self._last_ref = (x_ref, y_ref)
+        else:
+            if self._anchor is not None:
+                self._release_anchor()
+            s = (px - d * x_ref, py - d * y_ref, vx, vy, self._eix, self._eiy)
         phi = -(k0[0] * s[0] + k0[1] * s[1] + k0[2] * s[2] + k0[3] * s[3] + k0[4] * s[4] + k0[5] * s[5])
         theta = -(k1[0] * s[0] + k1[1] * s[1] + k1[2] * s[2] + k1[3] * s[3] + k1[4] * s[4] + k1[5] * s[5])
+        if ff is not None:
+            phi -= ff[3] / paper.g
+            theta += ff[2] / paper.g
         if ox is not None:
             phi += cy
             theta += cx
@@ -409,7 +457,8 @@ class OuterLoop:
             return ObserverState(tuple(o.x), tuple(o._u), o._i, o.innovation, o.predicted)
 
         return LoopState(self._eix, self._eiy, self._first, self._px, self._py,
-                         filt(self._fx), filt(self._fy), obs(self._ox), obs(self._oy), self._comp)
+                         filt(self._fx), filt(self._fy), obs(self._ox), obs(self._oy), self._comp,
+                         self._anchor, self._last_ref)
 
     def restore(self, s: LoopState) -> None:
         """Continue from ``s`` (a snapshot of a loop of the same design); ValueError naming
@@ -439,3 +488,4 @@ class OuterLoop:
                 o.x, o._u, o._i = list(ob.x), list(ob.u), ob.i
                 o.innovation, o.predicted = ob.innovation, ob.predicted
         self._comp = s.comp
+        self._anchor, self._last_ref = s.anchor, s.last_ref

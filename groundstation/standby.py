@@ -121,6 +121,11 @@ class LoopState:
     oy: ObserverState | None
     comp: tuple[float, float]
     """(theta_r, phi_r) observer compensation of the last tick (rad)."""
+    anchor: tuple[float, float] | None = None
+    """Reference (m) at which the tracking form of the law started (a smooth reference is
+    playing), None otherwise (:meth:`groundstation.outer_loop.OuterLoop.step`)."""
+    last_ref: tuple[float, float] = (0.0, 0.0)
+    """The last reference of the tracking form (m)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -233,7 +238,9 @@ def state_to_dict(st: StationState) -> dict[str, Any]:
                  "elapsed": st.refs.elapsed},
         "loop": {"eix": lp.eix, "eiy": lp.eiy, "first": lp.first, "px": lp.px, "py": lp.py,
                  "fx": filt(lp.fx), "fy": filt(lp.fy), "ox": obs(lp.ox), "oy": obs(lp.oy),
-                 "comp": list(lp.comp)},
+                 "comp": list(lp.comp),
+                 "anchor": None if lp.anchor is None else list(lp.anchor),
+                 "last_ref": list(lp.last_ref)},
         "attack_hold": st.attack_hold, "crashed": st.crashed, "crash_reason": st.crash_reason,
         "redundancy": st.redundancy, "link0": [[k, v] for k, v in st.link0],
     }
@@ -255,6 +262,11 @@ def state_from_dict(d: Mapping[str, Any]) -> StationState:
         comp = _floats(lp["comp"], 2)
         if len(comp) != 2:
             raise ValueError("comp")
+        anchor_raw = lp.get("anchor")
+        anchor = None if anchor_raw is None else _floats(anchor_raw, 2)
+        last_ref = _floats(lp.get("last_ref", [0.0, 0.0]), 2)
+        if (anchor is not None and len(anchor) != 2) or len(last_ref) != 2:
+            raise ValueError("anchor")
         link0 = d.get("link0", [])
         if not isinstance(link0, list) or len(link0) > 64:
             raise ValueError("link0")
@@ -266,7 +278,9 @@ def state_from_dict(d: Mapping[str, Any]) -> StationState:
                           _f(r["elapsed"])),
             loop=LoopState(_f(lp["eix"]), _f(lp["eiy"]), _b(lp["first"]), _f(lp["px"]), _f(lp["py"]),
                            _filter(lp["fx"]), _filter(lp["fy"]), _observer(lp["ox"]), _observer(lp["oy"]),
-                           (comp[0], comp[1])),
+                           (comp[0], comp[1]),
+                           None if anchor is None else (anchor[0], anchor[1]),
+                           (last_ref[0], last_ref[1])),
             attack_hold=_b(d["attack_hold"]), crashed=_b(d["crashed"]), crash_reason=_s(d["crash_reason"]),
             redundancy=_i(d["redundancy"], 0, 64),
             link0=tuple((_s(k, 64), _f(v)) for k, v in link0),

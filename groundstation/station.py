@@ -647,7 +647,12 @@ class DroneStation:
             seq = int(lf.seq) if isinstance(lf, MocapFrame) else None
             q = (lf.qw, lf.qx, lf.qy, lf.qz) if isinstance(lf, MocapFrame) else None
             self._attack_events(now, det.step(now, xyz, self.mode == StationMode.FLIGHT, seq, q))
-        xr, yr, zr = self.refs.at(now)
+        # a smooth reference (a trajectory) is previewed by the delay the predictor looks ahead,
+        # with its velocity and acceleration as feed-forward; step and linear ones are not
+        smooth = self.refs.scenario.smooth
+        t_ref = now + self.config.n_tau * self.period if smooth else now
+        xr, yr, zr = self.refs.at(t_ref)
+        ff = self.refs.derivatives(t_ref) if smooth else None
         g = f.last
         data: bytes | None = None
         F = CommandFlags
@@ -672,7 +677,7 @@ class DroneStation:
                     self._resync = False
                     self.loop.resync(g.x, g.y)
                 bx, by = f.bridged(now)  # carried over a marker dropout, not frozen
-                out = self.loop.step(bx, by, xr, yr, commit=False)
+                out = self.loop.step(bx, by, xr, yr, commit=False, ff=ff)
                 if det is not None and det.wm > 0.0:
                     wm = det.watermark()
                     tm = self.config.tilt_max
