@@ -51,7 +51,13 @@ from mambo import paper
 from mambo.clock import Clock, WallClock
 from mambo.errors import MamboError
 from mambo.schedule import DeadlineSchedule, Wake
-from protocol.auth import MAX_COMMAND_BYTES, OperatorCodec, SealCodec, seal_counter0
+from protocol.auth import (
+    MAX_COMMAND_BYTES,
+    OperatorCodec,
+    SealCodec,
+    request_refusal,
+    seal_counter0,
+)
 from protocol.keys import KeySpace
 from protocol.messages import DroneTelemetry, MocapFrame, OperatorReply
 from protocol.wire import encode_message
@@ -303,7 +309,8 @@ class EmulatorRuntime:
                     frame = self.mocap.sample(tk, d.true_state)
                     if frame is not None and rc.mocap and not self.mocap_paused:
                         frame = replace(frame, t=frame.t + t0)
-                        self._put(pub_moc, lambda f=frame: self.mocap_seal.encode(f), "mocap_out")
+                        self._put(pub_moc, lambda f=frame: self.mocap_seal.encode(
+                            f, floor=seal_counter0(time.time())), "mocap_out")  # counter = send time (µs)
                         if natnet is not None:
                             with contextlib.suppress(OSError):
                                 natnet.publish_mocap(frame)
@@ -313,7 +320,8 @@ class EmulatorRuntime:
                     d.catchup_ticks, d.skipped_ticks = caught, skipped
                     d.commands_in = st.commands_in
                     behind = 0.0
-                    self._put(pub_tel, lambda t=t: self.telemetry_seal.encode(d.telemetry(t)),
+                    self._put(pub_tel, lambda t=t: self.telemetry_seal.encode(
+                        d.telemetry(t), floor=seal_counter0(time.time())),
                               "telemetry_out")
                 for q in qbl.drain():
                     self._answer(q, t)
@@ -362,7 +370,15 @@ class EmulatorRuntime:
             payload = query.payload
             data = payload.to_bytes() if payload is not None else b""
             req = self.op_codec.decode(data)
-            reply = self.drone.operator(t, req.op, **dict(req.args))
+            boot = self.drone.codec.boot
+            why = request_refusal(req, boot, t)  # bound to this boot of the drone, not expired
+            if why is not None:
+                st.operator_rejected += 1
+                reply = OperatorReply(False, why[1], {"code": why[0], "boot": boot, "now": t})
+            else:
+                reply = self.drone.operator(t, req.op, **dict(req.args))
+                if req.op == "status":  # what an operator binds its next request to
+                    reply = OperatorReply(reply.ok, reply.message, {**reply.data, "boot": boot, "now": t})
         except MamboError as e:
             st.operator_rejected += 1
             reply = OperatorReply(False, f"rejected: {type(e).__name__}")

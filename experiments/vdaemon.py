@@ -32,7 +32,7 @@ from groundstation.config import StationConfig
 from groundstation.daemon import Daemon
 from groundstation.transport import MemoryQuery, MemoryStationTransport
 from mambo import paper
-from protocol.auth import OperatorCodec, SealCodec
+from protocol.auth import OperatorCodec, SealCodec, seal_counter0
 from protocol.link import LinkConfig, LinkModel
 from protocol.messages import (
     DroneTelemetry,
@@ -165,8 +165,9 @@ def fly_daemon(
     daemon = Daemon(scfg, clock=clock, transport=transport, wall_time=lambda: 1.7e9, handle_signals=False)
 
     drone_modes: list[tuple[float, str]] = []
-    mocap_seal = SealCodec(MocapFrame, did, drone.key)  # signed as the emulator runtime does
-    tel_seal = SealCodec(DroneTelemetry, did, drone.key)
+    c0 = seal_counter0(1.7e9)  # the daemon's (fake) wall time: above its freshness floor
+    mocap_seal = SealCodec(MocapFrame, did, drone.key, counter0=c0)  # signed as the emulator runtime does
+    tel_seal = SealCodec(DroneTelemetry, did, drone.key, counter0=c0)
 
     def drone_tick(t: float) -> None:
         drone.tick(t)
@@ -185,7 +186,8 @@ def fly_daemon(
 
     def request(step: Step, seq: int) -> Callable[[float], None]:
         def send(t: float) -> None:
-            payload = ops.encode(OperatorRequest(seq, t, step.op, step.args))
+            # bound to the daemon's epoch, expiring 10 s later on its clock (issue 12)
+            payload = ops.encode(OperatorRequest(seq, t, step.op, step.args, daemon.epoch, t + 10.0))
 
             def got(p: bytes | None) -> None:
                 if p is not None:

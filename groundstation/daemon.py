@@ -63,7 +63,7 @@ from groundstation.pacing import Pacer
 from groundstation.scenarios import ScenarioError, ScenarioLibrary
 from groundstation.transport import Query, StationTransport, ZenohStationTransport, forwarded_key
 from mambo.clock import Clock, WallClock
-from protocol.auth import initial_seq, station_epoch
+from protocol.auth import initial_seq, seal_floor, station_epoch
 from protocol.messages import MocapFrame, OperatorReply, OperatorRequest
 from protocol.vocab import Op
 from protocol.wire import encode_message
@@ -237,8 +237,10 @@ class Daemon:
         self.core = StationCore(nodes, cfg.health)
         self.epoch = station_epoch(wall_time()) if epoch is None else int(epoch)
         """This station's epoch (fencing token, uint32): :meth:`set_epoch` changes it."""
+        floor = seal_floor(wall_time())  # issue 12: mocap/telemetry sealed before our start: refused
         for n in nodes:
             n.set_epoch(self.epoch)
+            n.mocap_codec.min_counter = n.telemetry_codec.min_counter = floor
         self.scenarios = ScenarioLibrary(cfg.scenario_dir or None)
         self._init_standby(standby)
 

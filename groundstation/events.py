@@ -146,10 +146,23 @@ class SteppedDown:
     """The station's mode when it stepped down (it is idle afterwards)."""
 
 
+@dataclass(frozen=True, slots=True)
+class SeparationAlarm:
+    """Two flying drones' measured positions came closer than ``station.min_separation``:
+    both now hold where they are (a go-to or scenario afterwards is checked again)."""
+
+    t: float
+    drone: str
+    other: str
+    """The drone it came too close to."""
+    distance: float
+    """Measured distance (m)."""
+
+
 Event = (
     ModeChanged | MocapTierChanged | CommandEncodeFailed | MocapIngestFailed | BadInput
     | HealthWarning | HealthCleared | OperatorHandled | InternalError | AttackDetected
-    | SteppedDown
+    | SteppedDown | SeparationAlarm
 )
 
 
@@ -178,4 +191,5 @@ _NAMES: dict[type, str] = {
     InternalError: "drone_error",
     AttackDetected: "attack",
     SteppedDown: "stepped_down",
+    SeparationAlarm: "separation",
 }

@@ -38,7 +38,7 @@ from groundstation.health import Health
 from groundstation.references import Scenario
 from groundstation.station import DroneStation, FspChoice, drone_line, station_line
 from mambo.errors import AuthError, ConfigError, MamboError, ProtocolError, SafetyError
-from protocol.auth import CommandCodec, OperatorCodec, SealCodec
+from protocol.auth import CommandCodec, OperatorCodec, SealCodec, request_refusal
 from protocol.messages import (
     DroneTelemetry,
     MocapFrame,
@@ -294,7 +294,13 @@ class StationNode:
         request is reported only through the throttled BadInput events (a flood of forged
         queries writes one line per kind per BAD_INPUT_INTERVAL, not one per query)."""
         try:
-            return self.ops.decode(payload)
+            req = self.ops.decode(payload)
+            why = request_refusal(req, self.station.epoch, now)
+            if why is None:
+                return req
+            self._bad(now, "request", why[0])
+            return OperatorReply(False, why[1], {"by": "groundstation", "code": why[0],
+                                                  "epoch": self.station.epoch, "now": now})
         except AuthError as exc:
             self._bad(now, "request", str(exc))
             return self._refusal(now, "?", "auth", "refused: authentication failed (wrong key, or a replayed request)",
@@ -353,6 +359,7 @@ class StationNode:
                 "bad_telemetry": self.bad_telemetry,
                 "bad_requests": self.bad_requests,
                 "auth": self.auth_hint() or "ok",
+                "now": now,
                 "errors": self.errors,
                 "warnings": "; ".join(self.health.active.values()) or "none",
             })

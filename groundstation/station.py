@@ -562,7 +562,8 @@ class DroneStation:
         c = self._link_counters()
         names = {"codec_accepted": "drone_accepted", "codec_bad_mac": "drone_bad_mac",
                  "codec_replayed": "drone_replayed", "codec_malformed": "drone_malformed",
-                 "jb_lost": "drone_lost", "jb_late": "drone_late", "jb_delay_ms_mean": "drone_delay_ms"}
+                 "jb_lost": "drone_lost", "jb_late": "drone_late", "jb_delay_ms_mean": "drone_delay_ms",
+                 "codec_fenced": "drone_fenced"}
         return {out: (int(c[k]) if k != "jb_delay_ms_mean" else _r(c[k])) for k, out in names.items() if k in c}
 
     def takeoff_failure(self) -> str:

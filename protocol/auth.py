@@ -514,6 +514,30 @@ class OperatorCodec:
         return req
 
 
+REQUEST_TTL = 10.0
+"""Lifetime (s) an operator gives a request: ``expires = <target's now> + REQUEST_TTL``."""
+REQUEST_TTL_MAX = 60.0
+"""A request whose expiry is further ahead than this on the target's clock is refused."""
+
+
+def request_refusal(req: OperatorRequest, bind: int, now: float) -> tuple[str, str] | None:
+    """Why an authenticated request must be refused by the target instance ``bind`` (a
+    station's epoch, a drone's boot id) at ``now`` on its clock: ``(code, message)`` with a
+    fixed code, or None to serve it. ``status`` (read-only, how an operator learns ``bind``
+    and ``now``) is served unbound; everything else must name this instance and not be
+    expired (``now <= expires <= now + REQUEST_TTL_MAX``), so a request recorded before a
+    restart of the target, or made for another station, or replayed late, moves nothing."""
+    if req.op == "status":
+        return None
+    if req.bind != bind:
+        return ("other_instance", "refused: request bound to another instance (restarted "
+                "station/drone?): ask status again")
+    e = req.expires
+    if not (math.isfinite(e) and now <= e <= now + REQUEST_TTL_MAX):
+        return ("expired", "refused: request expired (or expiry too far ahead): ask status again")
+    return None
+
+
 # ============================================================================================
 # sealed messages: mocap frames and drone telemetry (docs/protocol.md section 3a)
 # ============================================================================================
@@ -543,8 +567,26 @@ longer ones are refused before the MAC is computed."""
 def seal_counter0(wall_time: float) -> int:
     """First counter of a sender started at Unix time ``wall_time`` (s): microseconds since
     the epoch. +1 per message, so a restarted sender (at < 10^6 messages/s) continues above
-    every counter it used before, as long as its wall clock does not go back."""
+    every counter it used before, as long as its wall clock does not go back. A sender that
+    passes ``floor=seal_counter0(time.time())`` to every :meth:`SealCodec.encode` makes its
+    counter a send timestamp (µs), which a receiver can check for freshness
+    (:func:`seal_floor`)."""
     return int(wall_time * 1e6) & COUNTER_MAX
+
+
+SEAL_FRESHNESS = 2.0
+"""Bound (s) on how much older than the receiver's start a sealed sample may be: a station
+started at Unix time T refuses counters below ``seal_counter0(T - SEAL_FRESHNESS)``
+(:func:`seal_floor`). Assumes the senders' wall clocks are within this bound of the
+station's (NTP on a LAN: ms); a sender whose clock lags by more is refused until its clock
+passes the floor."""
+
+
+def seal_floor(start_wall_time: float, bound: float = SEAL_FRESHNESS) -> int:
+    """The lowest counter a receiver started at Unix time ``start_wall_time`` accepts: a
+    sample sealed (with timestamp counters) more than ``bound`` s before the receiver
+    started, i.e. recorded before a restart of the station, is refused."""
+    return seal_counter0(max(0.0, start_wall_time - bound))
 
 
 class SealCodec(Generic[_S]):
@@ -576,15 +618,22 @@ class SealCodec(Generic[_S]):
             raise ConfigError("counter0", "must be an int in 0 .. 2^64-1")
         self.counter = counter0
         """Counter of the next encoded message."""
+        self.min_counter = 0
+        """Decoder: counters below this are refused as stale (:func:`seal_floor` of the
+        receiver's start; 0 = no floor), counted in ``stats.replayed``."""
         self.replay = ReplayWindow(replay_window)
         self.stats = CodecStats()
 
     def __repr__(self) -> str:
         return f"SealCodec({self.cls.__name__}, drone_id={self.drone_id!r})"
 
-    def encode(self, msg: _S) -> bytes:
+    def encode(self, msg: _S, *, floor: int = 0) -> bytes:
+        """Seal ``msg``; its counter is ``max(next counter, floor)`` (``floor``: the send time
+        in µs, ``seal_counter0(time.time())``, makes the counter a freshness timestamp)."""
         if type(msg) is not self.cls:
             raise ProtocolError(f"expected {self.cls.__name__}, got {type(msg).__name__}")
+        if floor > self.counter:
+            self.counter = floor & COUNTER_MAX
         ctr = self.counter.to_bytes(COUNTER_LEN, "big")
         self.counter = (self.counter + 1) & COUNTER_MAX
         signed = encode_message(msg) + ctr
@@ -606,6 +655,9 @@ class SealCodec(Generic[_S]):
             if not SEAL_LEN < len(data) <= self.max_bytes:
                 raise ProtocolError(f"sealed {self.cls.__name__} of {len(data)} bytes has a bad length")
             ctr = int.from_bytes(data[-SEAL_LEN:-MAC_LEN], "big")
+            if check_replay and ctr < self.min_counter:
+                self.stats.replayed += 1
+                raise AuthError(f"stale {self.cls.__name__}: sealed before this receiver started (counter {ctr})")
             if check_replay and not self.replay.check(ctr):
                 self.stats.replayed += 1
                 raise AuthError(f"stale or replayed {self.cls.__name__} (counter {ctr})")

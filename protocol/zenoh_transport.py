@@ -151,6 +151,12 @@ def make_config(
         ours("transport/link/tx/lease", lease_ms)
         ours("transport/link/tx/keep_alive", 4)
         ours("transport/link/rx/max_message_size", MAX_MESSAGE_BYTES)
+        # issue 12: no shared memory. With it on (zenoh 1.x default), a peer on the same host
+        # negotiates SHM and sends big payloads through its own pool, which the receiver maps
+        # and keeps: +19 MiB of RSS per connecting attacker with 64 KiB samples, never given
+        # back (measured: 22.4 / 19.3 / 19.3 MiB for three attackers' bursts of 2000; off:
+        # 2.2 / 0.9 / 0.0 MiB). Our messages are < 2 kB: SHM buys nothing here.
+        ours("transport/shared_memory/enabled", False)
         for k, v in (extra or {}).items():
             conf.insert_json5(k, json.dumps(v))
     except zenoh.ZError as e:

@@ -59,12 +59,36 @@ ATTACKER = textwrap.dedent('''
         out["plain"] = paced(pub, lambda i: encode_message(tel(i, "crashed")), 150, 100)
         out["other_key"] = paced(pub, lambda i: other.encode(tel(i, "landed")), 150, 100)
     elif mode == "replay":  # captured requests, replayed where they were not meant to go
-        res = []
+        res, codes = [], []
         for key, hexp in arg["requests"]:
-            oks = [msgpack.unpackb(r.ok.payload.to_bytes())[2]
-                   for r in s.get(key, payload=bytes.fromhex(hexp), timeout=3.0) if r.ok is not None]
-            res.append(oks)
-        out["replies"] = res
+            reps = [msgpack.unpackb(r.ok.payload.to_bytes())
+                    for r in s.get(key, payload=bytes.fromhex(hexp), timeout=3.0) if r.ok is not None]
+            res.append([r[2] for r in reps])
+            codes.append([r[4].get("code") for r in reps])
+        out["replies"], out["codes"] = res, codes
+    elif mode == "record":  # sniff commands, mocap and drone telemetry (no key needed)
+        got = {"cmd": [], "mocap": [], "tel": []}
+        subs = [s.declare_subscriber(k, lambda smp, n=n: got[n].append(smp.payload.to_bytes().hex()))
+                for n, k in (("cmd", "mambo/1/cmd"), ("mocap", "mambo/1/mocap"),
+                             ("tel", "mambo/1/telemetry/drone"))]
+        time.sleep(arg["seconds"])
+        for sub in subs:
+            sub.undeclare()
+        json.dump(got, open(arg["path"], "w"))
+        out = {k: len(v) for k, v in got.items()}
+    elif mode == "put":  # replay recorded samples on a key, paced
+        rec = json.load(open(arg["path"]))[arg["what"]]
+        pub = s.declare_publisher(arg["key"])
+        out["sent"] = paced(pub, lambda i: bytes.fromhex(rec[i]), len(rec), arg["rate"])
+    elif mode == "station":  # a station that holds the key, with its own epoch (old or new)
+        from protocol.auth import CommandCodec
+        from protocol.messages import Command
+        c = CommandCodec("1", bytes.fromhex(arg["key"]), boot=arg["boot"])
+        pub = s.declare_publisher("mambo/1/cmd")
+        seq0, t0 = arg["seq0"], time.monotonic()
+        out["sent"] = paced(pub, lambda i: c.encode(Command(
+            seq0 + i, time.monotonic() - t0, 0.0, 0.0, arg["z"], arg["flags"], epoch=arg["epoch"])),
+            arg["n"], 33.0)
     elif mode == "flood":
         pub = s.declare_publisher("mambo/1/mocap")
         n, t0 = 0, time.monotonic()
@@ -208,10 +232,10 @@ def test_attacks_while_hovering(rig: Rig) -> None:
     _report("oversize", sent=2 * out["oversize"], refused_by_us=over, peer_session_mib=rss0 - rss_n,
             first_burst_mib=deltas[0], second_burst_mib=deltas[1], rss_after_mib=rss1)
     assert st1["bad_mocap"] - st0["bad_mocap"] == over  # none accepted
-    # NOT met (docs/security.md): the goal was 2 MiB; each connecting attacker's first burst
-    # of big samples costs ~19 MiB inside zenoh's receive path (not our queues: nothing is
-    # copied or queued). Bounded per burst here, so a regression to queueing shows.
-    assert max(deltas) < 32.0
+    # the goal (issue 12): RSS back within 2 MiB. Shared memory off (protocol.zenoh_transport):
+    # zenoh's own max_message_size (32 KiB) then drops them in its receive path; with SHM on,
+    # each connecting attacker's pool was mapped and kept (+19 MiB per burst).
+    assert max(deltas) < 2.0
     flying()
 
     # 6. a query flood (garbage at ~2000/s): answered or dropped, one throttled line
@@ -226,3 +250,146 @@ def test_attacks_while_hovering(rig: Rig) -> None:
     assert lines1 - lines0 < 20
     flying()
     assert rig.land()
+
+
+def _log_with(rig: Rig, text: str) -> list[str]:
+    return [ln for ln in open(rig.out / "groundstation.log", errors="replace") if text in ln]
+
+
+def _drone_status(rig: Rig) -> dict:
+    """The emulator's own status (``ctl/drone``; unbound, read-only): its boot id and clock."""
+    from protocol.messages import OperatorReply
+    from protocol.wire import decode_message
+
+    op = OperatorCodec("1", bytes.fromhex(rig.key), target="drone")
+    for _ in range(50):
+        req = op.encode(OperatorRequest(int(time.time() * 1000) & 0xFFFFFFFF, 0.0, "status"))
+        for r in rig.session.get("mambo/1/ctl/drone", payload=req, timeout=2.0):
+            if r.ok is not None:
+                rep = decode_message(OperatorReply, r.ok.payload.to_bytes())
+                if rep.ok:
+                    return dict(rep.data)
+        time.sleep(0.2)
+    raise AssertionError("no status from the emulator")
+
+
+def _link(rig: Rig) -> dict:
+    """The drone's command counters as its newest telemetry reports them (via the station)."""
+    st = rig.status()
+    return {k: int(st.get(k) or 0) for k in ("drone_accepted", "drone_bad_mac", "drone_replayed", "drone_fenced")}
+
+
+@pytest.fixture
+def zrig(tmp_path):
+    """A rig whose commands go over zenoh (``command_udp = ""``): what an attacker on the
+    zenoh network can record without privileges."""
+    r = Rig(tmp_path / "rig")
+    r.emu_cfg.write_text(r.emu_cfg.read_text().replace('command_udp = "auto"', 'command_udp = ""'))
+    r.start()
+    try:
+        yield r
+    finally:
+        r.close()
+
+
+def test_replays_across_restarts_and_fencing(zrig: Rig) -> None:
+    """Issue 12 item 2: nothing recorded before a restart of either side is accepted after
+    it; an older station is fenced off while a newer one flies; requests are bound to the
+    instance and expire."""
+    from protocol.vocab import CommandFlags
+
+    rig = zrig
+
+    key = bytes.fromhex(rig.key)
+    ref = rig.takeoff()
+    pos = (float(ref["x"]), float(ref["y"]), float(ref["z"]))
+    rec = str(rig.out / "recorded.json")
+    st = rig.status()
+    epoch0, t_st = int(st["epoch"]), float(st["now"])
+    # an authentic operator request, bound to this station and still valid: captured
+    seq = int(time.time()) - 40  # inside the station's replay window, below the CLI's next seqs
+    ops = OperatorCodec("1", key)
+    # (a seq a minute ahead: still new to the restarted station's window when replayed there)
+    captured_land = ops.encode(OperatorRequest(seq + 100, 0.0, "land", {}, epoch0, t_st + 55.0))
+    expired = ops.encode(OperatorRequest(seq + 1, 0.0, "land", {}, epoch0, t_st - 1.0))
+    n = _attack(rig, "record", seconds=3.0, path=rec)
+    _report("recorded", **n)
+    assert n["cmd"] > 50 and n["mocap"] > 200 and n["tel"] > 20
+
+    # 1. an old station (a lower epoch, holding the key, the drone's real boot id) while this one flies
+    boot0 = int(_drone_status(rig)["boot"])
+    l0, t0 = _link(rig), time.monotonic()
+    out = _attack(rig, "station", key=rig.key, boot=boot0, epoch=epoch0 - 3600, seq0=seq, z=0.3,
+                  flags=int(CommandFlags.ARM | CommandFlags.LAND), n=100)
+    rig.pump(1.0)
+    l1 = _link(rig)
+    dev = rig.deviation(*pos, t0)
+    fenced = l1["drone_fenced"] - l0["drone_fenced"]
+    _report("old station (lower epoch)", sent=out["sent"], fenced=fenced, accepted=out["sent"] - fenced,
+            worst_deviation_m=dev, late_p99_ms=rig.status().get("late_p99_ms"))
+    assert fenced == out["sent"]
+    assert rig.drone_mode() == "flight" and rig.station_mode() == "flight" and dev < 0.1
+    assert int(rig.status()["drone_epoch"]) == epoch0  # the drone follows this station
+
+    # 2. an expired request and a request made for this station replayed at the drone
+    out = _attack(rig, "replay", requests=[("mambo/1/ctl", expired.hex()),
+                                           ("mambo/1/ctl/drone", captured_land.hex())])
+    _report("expired / cross-target", codes=json.dumps(out["codes"]))
+    assert out["replies"] == [[False], [False]] and out["codes"][0] == ["expired"]
+    assert rig.drone_mode() == "flight"
+
+    # 3. a NEWER station takes the drone over: the drone follows it, this one steps down
+    epoch1 = epoch0
+    out = _attack(rig, "station", key=rig.key, boot=boot0, epoch=epoch1 + 1, seq0=seq, z=float(ref["z"]),
+                  flags=int(CommandFlags.ARM), n=30)
+    rig.pump(0.5)
+    st = rig.status()
+    _report("newer station", sent=out["sent"], drone_epoch=st.get("drone_epoch"), stepped_down=st.get("stepped_down"),
+            station_mode=st.get("mode"), events=len(_log_with(rig, "stepped_down")))
+    assert st["stepped_down"] == epoch1 + 1 and st["drone_epoch"] == epoch1 + 1 and st["mode"] == "idle"
+    assert _log_with(rig, "stepped_down")
+    code, rep = rig.ask("takeoff")
+    assert code != 0 and "newer station" in rep.message
+    # with nobody commanding it any more, the drone's own watchdog lands it
+    assert rig.wait(lambda: rig.drone_mode() in ("landing", "landed", "idle"), 10.0)
+
+    # 4. replay to a RESTARTED station: recorded mocap and telemetry, the captured request
+    time.sleep(SEAL_GAP)  # the recording is older than the station's freshness bound
+    rig.kill("gs")
+    rig.restart("gs")
+    assert rig.wait(lambda: bool(rig.status()), 30.0), "restarted station not up"
+    st0 = rig.status()
+    assert int(st0["epoch"]) > epoch0
+    m = _attack(rig, "put", path=rec, what="mocap", key="mambo/1/mocap", rate=240)
+    t = _attack(rig, "put", path=rec, what="tel", key="mambo/1/telemetry/drone", rate=100)
+    out = _attack(rig, "replay", requests=[("mambo/1/ctl", captured_land.hex())])
+    rig.pump(0.5)
+    st1 = rig.status()
+    _report("replay to a restarted station", mocap_sent=m["sent"],
+            mocap_refused=st1["bad_mocap"] - st0["bad_mocap"], telemetry_sent=t["sent"],
+            telemetry_refused=st1["bad_telemetry"] - st0["bad_telemetry"], request=json.dumps(out["codes"]))
+    assert st1["bad_mocap"] - st0["bad_mocap"] == m["sent"]  # every one refused (stale or below the mark)
+    assert st1["bad_telemetry"] - st0["bad_telemetry"] == t["sent"]
+    assert out["codes"] == [["other_instance"]]
+    assert st1["mode"] == "idle" and st1["mocap"] == "fresh" and not st1.get("stepped_down")
+
+    # 5. replay of recorded commands to a RESTARTED emulator (the station idle: sends nothing)
+    rig.kill("em")
+    rig.restart("em")
+    assert rig.wait(lambda: int(_drone_status(rig)["boot"]) != boot0, 30.0)
+    rig.pump(1.0)
+    l0 = _link(rig)
+    c = _attack(rig, "put", path=rec, what="cmd", key="mambo/1/cmd", rate=33)
+    rig.pump(1.0)
+    l1 = _link(rig)
+    _report("replay to a restarted emulator", sent=c["sent"],
+            bad_mac=l1["drone_bad_mac"] - l0["drone_bad_mac"], accepted=l1["drone_accepted"] - l0["drone_accepted"],
+            drone_mode=rig.drone_mode())
+    assert l1["drone_accepted"] == l0["drone_accepted"] == 0
+    assert l1["drone_bad_mac"] - l0["drone_bad_mac"] == c["sent"]
+    assert rig.drone_mode() == "idle"
+
+
+SEAL_GAP = 2.5
+"""Seconds between the recording and the station's restart: more than SEAL_FRESHNESS."""
+

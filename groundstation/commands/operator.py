@@ -282,19 +282,36 @@ def request(
             dcfg = DroneConfig(id=drone)
         key = resolve_key(dcfg)
         codec = OperatorCodec(drone, key)
-        seq = next_operator_seq(seq_file(drone), time.time())
-        req = OperatorRequest(seq, time.monotonic(), op, op_args)
-        payload = codec.encode(req)
-        replies = []
-        left = max(0.5, t0 + timeout - time.monotonic())
-        for rep in session.get(ks.ctl, payload=payload, timeout=left, target=zenoh.QueryTarget.ALL,
-                               encoding=encoding_of("OperatorRequest")):
-            if rep.ok is None:
-                continue
-            try:
-                replies.append(decode_message(OperatorReply, rep.ok.payload.to_bytes()))
-            except Exception:  # noqa: BLE001 - a bad reply is just ignored
-                continue
+
+        def ask(op_: str, args: dict[str, Any], bind: int = 0, expires: float = math.inf) -> list[Any]:
+            seq = next_operator_seq(seq_file(drone), time.time())
+            payload = codec.encode(OperatorRequest(seq, time.monotonic(), op_, args, bind, expires))
+            out = []
+            left = max(0.5, t0 + timeout - time.monotonic())
+            for rep in session.get(ks.ctl, payload=payload, timeout=left, target=zenoh.QueryTarget.ALL,
+                                   encoding=encoding_of("OperatorRequest")):
+                if rep.ok is None:
+                    continue
+                try:
+                    out.append(decode_message(OperatorReply, rep.ok.payload.to_bytes()))
+                except Exception:  # noqa: BLE001 - a bad reply is just ignored
+                    continue
+            return out
+
+        replies = ask("status", {})  # unbound: tells the station's epoch and clock
+        if op != "status":
+            # issue 12: bind the request to the active station's epoch, expiring on its clock
+            # (the status reply is not authenticated: a forged one only gets this request refused)
+            live = [r for r in replies if r.ok and isinstance(r.data.get("epoch"), int)
+                    and isinstance(r.data.get("now"), (int, float))]
+            live.sort(key=lambda r: (r.data.get("role") == "standby", -int(r.data["epoch"])))
+            if live:
+                from protocol.auth import REQUEST_TTL
+
+                st = live[0].data
+                replies = ask(op, op_args, int(st["epoch"]), float(st["now"]) + REQUEST_TTL)
+            elif not [r for r in replies if not r.ok]:  # no usable status: unbound (refused, says why)
+                replies = ask(op, op_args)
         if not replies:
             return EXIT_UNREACHABLE, f"no reply from the ground station for drone {drone} within {timeout:g} s"
         # prefer the reply of a station that serves this drone

@@ -109,7 +109,9 @@ def test_process_survives_network_garbage(emulator):
         assert any(r.ok is not None for r in alive)
 
         rng = np.random.default_rng(0)
-        good = CommandCodec("t1", key)
+        with lock:
+            boot = tel[-1].boot  # issue 12: command MACs cover the emulator's boot id
+        good = CommandCodec("t1", key, boot=boot)
         forged = CommandCodec("t1", generate_key())
         other = CommandCodec("t2", key)
         pub = session.declare_publisher(ks.cmd)
@@ -139,11 +141,15 @@ def test_process_survives_network_garbage(emulator):
         assert _query(session, ctl, OperatorCodec("t1", key).encode(  # made for the station
             OperatorRequest(1, 0.0, "status")))[0].ok is False
         op = OperatorCodec("t1", key, target="drone")
-        assert _query(session, ctl, op.encode(OperatorRequest(1, 0.0, "status")))[0].ok
-        assert _query(session, ctl, op.encode(OperatorRequest(2, 0.0, "arm")))[0].ok
-        rep = _query(session, ctl, op.encode(OperatorRequest(3, 0.0, "takeoff", {"z": 0.5})))
+        st = _query(session, ctl, op.encode(OperatorRequest(1, 0.0, "status")))[0]
+        assert st.ok and st.data["boot"] == boot
+        exp = float(st.data["now"]) + 10.0  # issue 12: bound to this boot, expiring
+        unbound = _query(session, ctl, op.encode(OperatorRequest(2, 0.0, "arm")))[0]
+        assert not unbound.ok and unbound.data["code"] == "other_instance"
+        assert _query(session, ctl, op.encode(OperatorRequest(3, 0.0, "arm", {}, boot, exp)))[0].ok
+        rep = _query(session, ctl, op.encode(OperatorRequest(4, 0.0, "takeoff", {"z": 0.5}, boot, exp)))
         assert rep[0].ok, rep[0].message
-        replay = _query(session, ctl, op.encode(OperatorRequest(3, 0.0, "estop")))
+        replay = _query(session, ctl, op.encode(OperatorRequest(4, 0.0, "estop", {}, boot, exp)))
         assert replay and not replay[0].ok  # replayed seq refused
         t0 = time.monotonic()
         for i in range(60):

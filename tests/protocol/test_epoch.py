@@ -118,3 +118,47 @@ def test_estop_of_an_old_station_is_fenced_at_the_drone():
     old = CommandCodec("1", KEY)
     with pytest.raises(AuthError, match="fenced"):
         rx.decode(old.encode(Command(10**6, 0.0, 0.0, 0.0, flags=CommandFlags.ESTOP, epoch=E1)))
+
+
+def test_operator_requests_are_bound_to_the_instance_and_expire():
+    from protocol.auth import REQUEST_TTL_MAX, request_refusal
+    from protocol.messages import OperatorRequest
+
+    def code(req, bind=E1, now=100.0):
+        why = request_refusal(req, bind, now)
+        return None if why is None else why[0]
+
+    assert code(OperatorRequest(1, 0.0, "status")) is None  # how an operator learns bind/now
+    assert code(OperatorRequest(2, 0.0, "takeoff", {}, E1, 105.0)) is None
+    assert code(OperatorRequest(3, 0.0, "takeoff")) == "other_instance"  # unbound
+    assert code(OperatorRequest(4, 0.0, "estop", {}, E1 - 7, 105.0)) == "other_instance"  # old station
+    assert code(OperatorRequest(5, 0.0, "estop", {}, E1, 99.9)) == "expired"
+    assert code(OperatorRequest(6, 0.0, "land", {}, E1, 100.0 + REQUEST_TTL_MAX + 1)) == "expired"
+    assert code(OperatorRequest(7, 0.0, "land", {}, E1, float("nan"))) == "expired"
+    msgs = {request_refusal(OperatorRequest(8, 0.0, "land", {}, b, e), E1, 100.0)[1]  # type: ignore[index]
+            for b, e in ((0, 105.0), (E1, 1.0))}
+    assert all("refused" in m and "E1" not in m for m in msgs)  # fixed texts, nothing echoed
+
+
+def test_sealed_samples_older_than_the_receivers_start_are_refused():
+    from protocol.auth import SEAL_FRESHNESS, SealCodec, seal_counter0, seal_floor
+
+    start = 1_765_770_000.0
+    tx = SealCodec(MocapFrame, "1", KEY)
+    f = MocapFrame(1, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0)
+    recorded = tx.encode(f, floor=seal_counter0(start - 60.0))  # a minute before the restart
+    borderline = tx.encode(f, floor=seal_counter0(start - SEAL_FRESHNESS + 0.5))
+    live = tx.encode(f, floor=seal_counter0(start + 1.0))
+    rx = SealCodec(MocapFrame, "1", KEY)
+    rx.min_counter = seal_floor(start)
+    with pytest.raises(AuthError, match="stale"):
+        rx.decode(recorded)
+    assert rx.decode(borderline) == f  # within the clock-sync bound: accepted once
+    assert rx.decode(live) == f
+    with pytest.raises(AuthError):
+        rx.decode(borderline)  # and never again (high-water mark)
+    assert (rx.stats.accepted, rx.stats.replayed) == (2, 2)
+    # the counter is the send time (µs) but never goes back
+    c = SealCodec(MocapFrame, "1", KEY, counter0=seal_counter0(start + 10))
+    c.encode(f, floor=seal_counter0(start))
+    assert c.counter == seal_counter0(start + 10) + 1

@@ -7,17 +7,17 @@ import asyncio
 import json
 import socket
 import struct
+import time
 
 import websockets
 
 from groundstation.config import StationConfig
 from groundstation.daemon import Daemon
 from groundstation.transport import MemoryStationTransport
-from protocol.auth import SealCodec
+from protocol.auth import SealCodec, seal_counter0
 from protocol.messages import MocapFrame
 
 KEY = "ab" * 32
-seal = SealCodec(MocapFrame, "1", bytes.fromhex(KEY))
 
 
 def _free_port() -> int:
@@ -32,6 +32,8 @@ async def test_daemon_serves_live_station_samples_to_a_foxglove_client() -> None
                                    "drones": {"1": {"key": KEY}}})
     tr = MemoryStationTransport()
     d = Daemon(cfg, transport=tr, handle_signals=False)
+    # sealed as the emulator does: counters are send times (µs), above the daemon's start floor
+    seal = SealCodec(MocapFrame, "1", bytes.fromhex(KEY), counter0=seal_counter0(time.time()))
     run = asyncio.create_task(d.run())
     got: list[dict] = []
     try:

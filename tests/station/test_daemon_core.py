@@ -5,6 +5,7 @@ test_daemon.py; in virtual time: test_daemon_virtual_time.py.)"""
 from __future__ import annotations
 
 import asyncio
+import time
 
 from groundstation.config import StationConfig
 from mambo import paper
@@ -30,10 +31,11 @@ def test_daemon_isolates_a_failing_drone(monkeypatch, caplog, frame, fly):
     drone whose tick raises lands, is logged once, and the first one keeps flying."""
     from groundstation.daemon import Daemon
     from groundstation.transport import MemoryStationTransport
-    from protocol.auth import SealCodec
+    from protocol.auth import SealCodec, seal_counter0
     from protocol.messages import MocapFrame
 
-    seals = {did: SealCodec(MocapFrame, did, KEY) for did in ("a", "b")}
+    seals = {did: SealCodec(MocapFrame, did, KEY, counter0=seal_counter0(time.time()))  # fresh (issue 12)
+             for did in ("a", "b")}
     cfg = StationConfig.from_dict({"station": {"status_every": 0.0}, "drones": {
         "a": {"key": KEY.hex()}, "b": {"key": KEY.hex()}}})
     tr = MemoryStationTransport()
