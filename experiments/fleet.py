@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,12 +31,13 @@ from drone_emulator.mocap import MocapEmulator
 from experiments.variants import ATTITUDE_WEIGHT_SCALE, designs, get_variant
 from experiments.vtime import VirtualClock, link_sender
 from groundstation.config import DroneConfig, HealthConfig
+from groundstation.events import Event, SeparationAlarm
 from groundstation.formation import FleetPlan, FleetScenario, Limits, check_plan, grid, plan
 from groundstation.node import StationCore, StationNode
 from groundstation.references import Scenario
 from mambo import paper
 from protocol.link import LinkConfig, LinkModel
-from protocol.messages import OperatorRequest
+from protocol.messages import OperatorReply, OperatorRequest
 
 HALF_SIZE = 9.0
 """Half-width (m) of the square flight volume given to every drone of a fleet run."""
@@ -97,6 +99,8 @@ class FleetResult:
     wall_seconds: float
     final_modes: list[str] = field(default_factory=list)
     """Each drone's own mode at the end (``landed`` after the fleet's landing)."""
+    separation_alarms: int = 0
+    """Times the station's measured-separation guard held a drone (0 on a safe plan)."""
 
     @property
     def speed(self) -> float:
@@ -112,6 +116,7 @@ class FleetResult:
             "formation_error_rms_m": float(np.sqrt(np.mean(np.square(self.formation_error_rms)))),
             "min_distance_m": self.min_distance, "crashed": self.crashed,
             "final_modes": sorted(set(self.final_modes)),
+            "separation_alarms": self.separation_alarms,
             "sim_s": self.sim_seconds, "wall_s": self.wall_seconds, "speed_x": self.speed,
         }
 
@@ -128,121 +133,172 @@ def tour_for(case: FleetCase) -> FleetScenario:
     return FleetScenario.tour(spacing=case.spacing, radius=radius, dwell=case.dwell, rows=rows)
 
 
+class FleetSim:
+    """The fleet of a case in virtual time, ready to fly: ``request`` (an operator request
+    the way the daemon applies it: the separation guard, then the drone's node), ``at``
+    (an action at the first station tick at or after t), ``run_until``. ``on_tick``
+    callbacks see every station tick; ``events`` collects the core's events."""
+
+    def __init__(self, case: FleetCase) -> None:
+        n = case.n
+        self.case = case
+        self.ids = ids = _drone_ids(n)
+        self.homes = homes = grid(n, case.spacing)
+        variant = get_variant(case.variant)
+        _, outer, fsp = designs(variant, case.delay, "fsp")
+        children = np.random.SeedSequence(case.seed).spawn(n)
+        self.clock = clock = VirtualClock()
+        lc = LinkConfig.profile(case.link)
+        cfgs: list[EmulatorConfig] = []
+        r_drones, r_links = [], []
+        for i, did in enumerate(ids):
+            r_drone, r_link = (np.random.default_rng(s) for s in children[i].spawn(2))
+            r_drones.append(r_drone)
+            r_links.append(r_link)
+            cfgs.append(EmulatorConfig.from_dict({
+                **({"inner": {"attitude_weight_scale": ATTITUDE_WEIGHT_SCALE}} if variant.separated else {}),
+                "drone": {"id": did},
+                "plant": {"x0": float(homes[i, 0]), "y0": float(homes[i, 1]),
+                          "x_range": [-HALF_SIZE - 1, HALF_SIZE + 1],
+                          "y_range": [-HALF_SIZE - 1, HALF_SIZE + 1]},
+                "link": {"tau": case.delay * paper.T_s_o, "profile": ""},
+            }))
+        # the batched fleet core (drone_emulator.fleet): each member is the single-drone Drone,
+        # its numerics batched across the fleet (same trajectories to 1e-9)
+        self.fleet = fleet = Fleet(cfgs, r_drones)
+        self.drones: list[Drone] = list(fleet.drones)
+        self.mocaps = [MocapEmulator(c, r.spawn(1)[0]) for c, r in zip(cfgs, r_drones, strict=True)]
+        self.nodes: list[StationNode] = []
+        self._sends = []
+        for i, (did, d) in enumerate(zip(ids, self.drones, strict=True)):
+            extra: dict[str, object] = {}
+            if variant.uio:
+                extra = {"uio": True, "inner_attitude_weight_scale":
+                         ATTITUDE_WEIGHT_SCALE if variant.separated else 1.0}
+            scfg = DroneConfig(id=did, n_tau=case.delay, fsp=True, tilt_max=0.2,
+                               volume={"x": [-HALF_SIZE, HALF_SIZE], "y": [-HALF_SIZE, HALF_SIZE]},
+                               **extra)
+            self.nodes.append(StationNode(scfg, d.key, outer, HealthConfig(), period=paper.T_s_o,
+                                          fsp=fsp, redundancy=0, telemetry_every=0))
+            self._sends.append(link_sender(clock, LinkModel(lc, r_links[i]), d.receive_command))
+        self.core = StationCore(self.nodes, HealthConfig(), min_separation=case.min_separation)
+        self.events: list[Event] = []
+        self.on_tick: list[Callable[[float], None]] = []
+        self._actions: list[tuple[float, Callable[[float], None]]] = []
+        self._seq = 0
+        clock.every(paper.T_s_i, self._drone_tick, priority=10)
+        clock.every(paper.T_s_o, self._station_tick, t0=0.0011, priority=30)
+        clock.every(0.02, self._downlink, t0=0.0012, priority=20)
+
+    def request(self, t: float, i: int, op: str, args: dict[str, object] | None = None,
+                scenario: Scenario | None = None) -> OperatorReply:
+        """Apply an operator request to drone ``i`` as the daemon does (guard, then node)."""
+        args = args or {}
+        why = self.core.guard_request(t, self.ids[i], op, args, scenario)
+        if why is not None:
+            return OperatorReply(False, why, {"code": "refused"})
+        self._seq += 1
+        return self.nodes[i].apply_request(t, OperatorRequest(self._seq, t, op, args), scenario=scenario)  # type: ignore[arg-type]
+
+    def at(self, t: float, fn: Callable[[float], None]) -> None:
+        self._actions.append((t, fn))
+        self._actions.sort(key=lambda a: a[0])
+
+    def positions(self) -> np.ndarray:
+        """(n, 3) true positions (m)."""
+        return np.array([row[:3] for row in self.fleet.true_state_rows()])
+
+    def run_until(self, t: float) -> None:
+        self.clock.run_until(t)
+
+    def _drone_tick(self, t: float) -> None:
+        self.fleet.tick(t)
+        for m, node, row in zip(self.mocaps, self.nodes, self.fleet.true_state_rows(), strict=True):
+            f = m.sample(t, row)
+            if f is not None:
+                node.on_mocap(t, f)
+
+    def _downlink(self, t: float) -> None:
+        for d, node in zip(self.drones, self.nodes, strict=True):
+            node.on_telemetry(t, d.telemetry(t))
+
+    def _station_tick(self, t: float) -> None:
+        while self._actions and self._actions[0][0] <= t:
+            _, fn = self._actions.pop(0)
+            fn(t)
+        outs, events = self.core.tick(t)
+        self.events.extend(events)
+        for o in outs:
+            if o.command is not None:
+                self._sends[self.ids.index(o.drone)](t, o.command)
+        for cb in self.on_tick:
+            cb(t)
+
+
 def run_fleet(case: FleetCase) -> FleetResult:
     """Fly ``case`` in virtual time; see the module docstring."""
     n = case.n
     ids = _drone_ids(n)
-    homes = grid(n, case.spacing)
-    tour = tour_for(case)
-    start = np.column_stack([homes, np.full(n, paper.z_r)])
-    fplan = plan(tour, start, Limits(v_max=case.v_max, a_max=case.a_max))
+    start = np.column_stack([grid(n, case.spacing), np.full(n, paper.z_r)])
+    fplan = plan(tour_for(case), start, Limits(v_max=case.v_max, a_max=case.a_max))
     conflicts = check_plan(fplan, case.min_separation)
     if conflicts:
         raise ValueError(f"fleet plan refused: {conflicts[0].describe(ids)}")
-
-    variant = get_variant(case.variant)
-    _, outer, fsp = designs(variant, case.delay, "fsp")
-    children = np.random.SeedSequence(case.seed).spawn(n)
-    nodes: list[StationNode] = []
-    clock = VirtualClock()
-    sends = []
-    lc = LinkConfig.profile(case.link)
-    cfgs: list[EmulatorConfig] = []
-    r_drones, r_links = [], []
-    for i, did in enumerate(ids):
-        r_drone, r_link = (np.random.default_rng(s) for s in children[i].spawn(2))
-        r_drones.append(r_drone)
-        r_links.append(r_link)
-        cfgs.append(EmulatorConfig.from_dict({
-            **({"inner": {"attitude_weight_scale": ATTITUDE_WEIGHT_SCALE}} if variant.separated else {}),
-            "drone": {"id": did},
-            "plant": {"x0": float(homes[i, 0]), "y0": float(homes[i, 1]),
-                      "x_range": [-HALF_SIZE - 1, HALF_SIZE + 1],
-                      "y_range": [-HALF_SIZE - 1, HALF_SIZE + 1]},
-            "link": {"tau": case.delay * paper.T_s_o, "profile": ""},
-        }))
-    # the batched fleet core (drone_emulator.fleet): each member is the single-drone Drone,
-    # its numerics batched across the fleet (same trajectories to 1e-9)
-    fleet = Fleet(cfgs, r_drones)
-    drones: list[Drone] = list(fleet.drones)
-    mocaps = [MocapEmulator(c, r.spawn(1)[0]) for c, r in zip(cfgs, r_drones, strict=True)]
-    for i, (did, d) in enumerate(zip(ids, drones, strict=True)):
-        extra: dict[str, object] = {}
-        if variant.uio:
-            extra = {"uio": True, "inner_attitude_weight_scale":
-                     ATTITUDE_WEIGHT_SCALE if variant.separated else 1.0}
-        scfg = DroneConfig(id=did, n_tau=case.delay, fsp=True, tilt_max=0.2,
-                           volume={"x": [-HALF_SIZE, HALF_SIZE], "y": [-HALF_SIZE, HALF_SIZE]},
-                           **extra)
-        nodes.append(StationNode(scfg, d.key, outer, HealthConfig(), period=paper.T_s_o, fsp=fsp,
-                                 redundancy=0, telemetry_every=0))
-        sends.append(link_sender(clock, LinkModel(lc, r_links[i]), d.receive_command))
-    core = StationCore(nodes, HealthConfig())
-
+    sim = FleetSim(case)
     t_takeoff = 0.5
     t_tour = t_takeoff + case.hover + 3.0
     t_land = t_tour + fplan.end + 3.0
     t_end = t_land + 6.0
     tr = FleetTrace()
-    state = {"phase": "ground"}
+    phase = {"now": "ground"}
     min_dist = [math.inf]
 
-    def drone_tick(t: float) -> None:
-        fleet.tick(t)
-        for m, node, row in zip(mocaps, nodes, fleet.true_state_rows(), strict=True):
-            f = m.sample(t, row)
-            if f is not None:
-                node.on_mocap(t, f)
+    def takeoff(t: float) -> None:
+        for i in range(n):
+            sim.request(t, i, "takeoff")
+        phase["now"] = "hover"
 
-    def downlink(t: float) -> None:
-        for d, node in zip(drones, nodes, strict=True):
-            node.on_telemetry(t, d.telemetry(t))
+    def tour(t: float) -> None:
+        for i in range(n):
+            sim.request(t, i, "scenario", scenario=_scenario_of(fplan, i))
+        phase["now"] = "tour"
 
-    def station_tick(t: float) -> None:
-        if state["phase"] == "ground" and t >= t_takeoff:
-            for k, node in enumerate(nodes):
-                node.apply_request(t, OperatorRequest(k + 1, t, "takeoff", {}))
-            state["phase"] = "hover"
-        elif state["phase"] == "hover" and t >= t_tour:
-            for i, node in enumerate(nodes):
-                node.apply_request(t, OperatorRequest(10_000 + i, t, "scenario", {}),
-                                   scenario=_scenario_of(fplan, i))
-            state["phase"] = "tour"
-        elif state["phase"] == "tour" and t >= t_land:
-            core.land_all(t)
-            state["phase"] = "landing"
-        outs, _ = core.tick(t)
-        for o in outs:
-            if o.command is not None:
-                sends[ids.index(o.drone)](t, o.command)
-        if state["phase"] != "ground":
-            p = np.array([d.true_state[:3] for d in drones])
-            if n > 1:
-                air = p[:, 2] > 0.2
-                if air.sum() > 1:
-                    q = p[air]
-                    dd = np.linalg.norm(q[:, None] - q[None], axis=2) + np.eye(len(q)) * 1e9
-                    min_dist[0] = min(min_dist[0], float(dd.min()))
-            if state["phase"] == "tour":
-                tr.t.append(t - t_tour)
-                tr.pos.append(p)
-                tr.ref.append(fplan.at(t - t_tour))
-                tr.att.append(np.array([d.true_state[3:6] for d in drones]))
+    def land(t: float) -> None:
+        sim.core.land_all(t)
+        phase["now"] = "landing"
 
-    clock.every(paper.T_s_i, drone_tick, priority=10)
-    clock.every(paper.T_s_o, station_tick, t0=0.0011, priority=30)
-    clock.every(0.02, downlink, t0=0.0012, priority=20)
+    def record(t: float) -> None:
+        if phase["now"] == "ground":
+            return
+        p = sim.positions()
+        if n > 1:
+            air = p[:, 2] > 0.2
+            if air.sum() > 1:
+                q = p[air]
+                dd = np.linalg.norm(q[:, None] - q[None], axis=2) + np.eye(len(q)) * 1e9
+                min_dist[0] = min(min_dist[0], float(dd.min()))
+        if phase["now"] == "tour":
+            tr.t.append(t - t_tour)
+            tr.pos.append(p)
+            tr.ref.append(fplan.at(t - t_tour))
+            tr.att.append(np.array([d.true_state[3:6] for d in sim.drones]))
+
+    sim.at(t_takeoff, takeoff)
+    sim.at(t_tour, tour)
+    sim.at(t_land, land)
+    sim.on_tick.append(record)
     w0 = time.perf_counter()
-    clock.run_until(t_end)
+    sim.run_until(t_end)
     wall = time.perf_counter() - w0
     pos = np.array(tr.pos)
     ref = np.array(tr.ref)
     err = np.linalg.norm(pos - ref, axis=2) if len(tr.t) else np.zeros((0, n))
     return FleetResult(
-        case, fplan, tr, ids, [d.id for d in drones if d.crashed],
+        case, fplan, tr, ids, [d.id for d in sim.drones if d.crashed],
         [float(e) for e in err.max(axis=0)] if len(err) else [0.0] * n,
         [float(e) for e in np.sqrt((err**2).mean(axis=0))] if len(err) else [0.0] * n,
-        min_dist[0], t_end, wall, [str(d.mode) for d in drones])
+        min_dist[0], t_end, wall, [str(d.mode) for d in sim.drones],
+        sum(isinstance(e, SeparationAlarm) for e in sim.events))
 
 
 def _scenario_of(fp: FleetPlan, i: int) -> Scenario:

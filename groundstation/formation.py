@@ -489,13 +489,23 @@ def check_goto(refs: npt.ArrayLike, goals: npt.ArrayLike, drone: int, target: np
     for j in range(r.shape[0]):
         if j == drone:
             continue
-        d = _segment_distance(p0, p1, r[j], g[j])
+        d = segment_distance(p0, p1, r[j], g[j])
         if d < min_separation:
             out.append(Conflict(drone, j, d, 0.0))
     return sorted(out, key=lambda c: c.distance)
 
 
-def _segment_distance(p0: Array, p1: Array, q0: Array, q1: Array) -> float:
+def path_distance(a: Sequence[Sequence[float]], b: Sequence[Sequence[float]]) -> float:
+    """Closest distance (m) between two polylines given by their corner points (one point:
+    a degenerate polyline), at any relative timing."""
+    pa = [np.asarray(p, dtype=float) for p in a]
+    pb = [np.asarray(p, dtype=float) for p in b]
+    sa = list(zip(pa, pa[1:], strict=False)) or [(pa[0], pa[0])]
+    sb = list(zip(pb, pb[1:], strict=False)) or [(pb[0], pb[0])]
+    return min(segment_distance(p0, p1, q0, q1) for p0, p1 in sa for q0, q1 in sb)
+
+
+def segment_distance(p0: Array, p1: Array, q0: Array, q1: Array) -> float:
     """Closest distance (m) between segments [p0, p1] and [q0, q1] in 3-D."""
     u, v, w = p1 - p0, q1 - q0, p0 - q0
     a, b, c, d, e = u @ u, u @ v, v @ v, u @ w, v @ w
@@ -530,11 +540,21 @@ class SeparationMonitor:
         self.hysteresis = float(hysteresis)
         self._flagged: set[tuple[int, int]] = set()
 
-    def step(self, positions: npt.ArrayLike, valid: npt.ArrayLike | None = None) -> set[int]:
+    def step(self, positions: npt.ArrayLike, valid: npt.ArrayLike | None = None,
+             velocities: npt.ArrayLike | None = None, horizon: float = 0.0) -> set[int]:
+        """Flag the pairs closer than ``min_separation`` now or, with ``velocities`` (n, 3)
+        (m/s), at any time within ``horizon`` s on a straight-line extrapolation (so that two
+        drones closing fast are held while they can still stop)."""
         p = np.asarray(positions, dtype=float)
         n = p.shape[0]
         ok = np.ones(n, dtype=bool) if valid is None else np.asarray(valid, dtype=bool)
-        d = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=2)
+        dp = p[:, None, :] - p[None, :, :]
+        d = np.linalg.norm(dp, axis=2)
+        if velocities is not None and horizon > 0.0:
+            v = np.asarray(velocities, dtype=float)
+            dv = (v[:, None, :] - v[None, :, :]) * horizon
+            closest, _ = _closest_on_affine(dp, dp + dv)
+            d = np.minimum(d, closest)
         both = ok[:, None] & ok[None, :]
         iu, ju = np.triu_indices(n, k=1)
         close = both[iu, ju] & (d[iu, ju] < self.min_separation)

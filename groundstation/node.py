@@ -33,8 +33,11 @@ from groundstation.events import (
     HealthWarning,
     InternalError,
     OperatorHandled,
+    SeparationAlarm,
 )
+from groundstation.formation import SeparationMonitor, path_distance
 from groundstation.health import Health
+from groundstation.mocap_filter import MocapTier
 from groundstation.references import Scenario
 from groundstation.station import DroneStation, FspChoice, drone_line, station_line
 from mambo.errors import AuthError, ConfigError, MamboError, ProtocolError, SafetyError
@@ -46,13 +49,17 @@ from protocol.messages import (
     OperatorRequest,
     StationTelemetry,
 )
-from protocol.vocab import Op
+from protocol.vocab import Op, StationMode
 
 if TYPE_CHECKING:
     from groundstation.standby import StationState
     from mambo.design.outer_lqr import OuterDesign
 from protocol.wire import encode_message
 
+SEPARATION_HORIZON = 1.0
+"""Look-ahead (s) of the measured-separation guard: two drones that would come closer than
+``station.min_separation`` within this time at their measured velocities are held now
+(the delay tau and the braking distance at the tilt limit, ~0.12 s + v / 2 m/s^2)."""
 AUTO_START = 2
 """Redundancy of ``"auto"`` before the drone has reported any loss (42 B packets)."""
 
@@ -464,6 +471,7 @@ class StationNode:
         for k in cleared:
             out.append(HealthCleared(now, self.id, k))
 
+
     # -- mirrored state (a standby station, groundstation.standby) ---------------------------
 
     def snapshot(self, now: float, station: str, epoch: int = 0) -> StationState:
@@ -494,9 +502,14 @@ class StationCore:
     counted, reported and lands that drone, the others go on.
     """
 
-    def __init__(self, nodes: Iterable[StationNode], health: HealthConfig) -> None:
+    def __init__(self, nodes: Iterable[StationNode], health: HealthConfig, *,
+                 min_separation: float = 0.0) -> None:
         self.nodes: dict[str, StationNode] = {n.id: n for n in nodes}
         self.loop_health = Health(health)
+        self.min_separation = float(min_separation)
+        """Separation guard (m, ``station.min_separation``); 0 disables it."""
+        self.separation = (SeparationMonitor(self.min_separation)
+                           if self.min_separation > 0 and len(self.nodes) > 1 else None)
 
     def flying(self) -> list[str]:
         return [n.id for n in self.nodes.values() if n.station.flying()]
@@ -510,8 +523,95 @@ class StationCore:
                 out.append(n.id)
         return out
 
+    # -- the separation guard (groundstation.formation) ------------------------------------
+
+    def _paths(self, now: float) -> tuple[list[str], list[list[tuple[float, float, float]]]]:
+        """Every drone's path from now on, as the corner points of its reference: a flying
+        drone's reference now and the rest of its scenario; a drone on the ground where it
+        is measured (or nothing, without mocap)."""
+        ids, paths = [], []
+        for did, n in self.nodes.items():
+            st = n.station
+            if st.flying():
+                pts = [st.refs.at(now)]
+                sc, t = st.refs.scenario, st.refs.elapsed(now)
+                pts += [(p[1], p[2], p[3]) for p in sc.points if p[0] > t]
+            elif st.filter.last is not None:
+                g = st.filter.last
+                pts = [(g.x, g.y, g.z)]
+            else:
+                continue
+            ids.append(did)
+            paths.append(pts)
+        return ids, paths
+
+    def guard_request(self, now: float, drone: str, op: str, args: Mapping[str, Any],
+                      scenario: Scenario | None = None) -> str | None:
+        """Why a ``goto`` or ``scenario`` request for ``drone`` is refused by the separation
+        guard, or None. The requested path (from the drone's reference now through the
+        target or the scenario's points) is checked segment by segment against every other
+        drone's path (:meth:`_paths`) at any relative timing: conservative."""
+        if self.min_separation <= 0 or op not in (Op.GOTO, Op.SCENARIO) or drone not in self.nodes:
+            return None
+        st = self.nodes[drone].station
+        if not st.flying():
+            return None  # refused by the station itself
+        start = st.refs.at(now)
+        if op == Op.GOTO:
+            try:
+                x, y = float(args["x"]), float(args["y"])
+                z = float(args.get("z", start[2]))
+            except (KeyError, TypeError, ValueError):
+                return None  # the station names the bad argument
+            mine = [start, (x, y, z)]
+        elif scenario is not None:
+            mine = [start] + [(p[1], p[2], p[3]) for p in scenario.points]
+        else:
+            return None
+        ids, paths = self._paths(now)
+        worst: tuple[float, str] | None = None
+        for other, path in zip(ids, paths, strict=True):
+            if other == drone:
+                continue
+            d = path_distance(mine, path)
+            if d < self.min_separation and (worst is None or d < worst[0]):
+                worst = (d, other)
+        if worst is None:
+            return None
+        return (f"{op} refused: the path of drone {drone} comes within {worst[0]:.2f} m of drone "
+                f"{worst[1]} (station.min_separation = {self.min_separation:g} m)")
+
+    def _separation(self, now: float) -> list[Event]:
+        """Hold every flying drone measured too close to another (and say so once)."""
+        mon = self.separation
+        if mon is None:
+            return []
+        ids = list(self.nodes)
+        pos, vel, ok = [], [], []
+        for did in ids:
+            st = self.nodes[did].station
+            g = st.filter.last
+            fresh = g is not None and st.filter.tier(now) == MocapTier.FRESH
+            pos.append((g.x, g.y, g.z) if g is not None else (0.0, 0.0, 0.0))
+            vx, vy = st.filter.velocity()
+            vel.append((vx, vy, 0.0))
+            ok.append(bool(fresh and st.flying()))
+        before = mon.pairs
+        mon.step(pos, ok, vel, SEPARATION_HORIZON)
+        events: list[Event] = []
+        for i, j in sorted(mon.pairs - before):
+            d = math.dist(pos[i], pos[j])
+            for a, b in ((i, j), (j, i)):
+                st = self.nodes[ids[a]].station
+                if st.mode in (StationMode.TAKEOFF, StationMode.FLIGHT):
+                    x, y, z = pos[a]
+                    st.refs.goto(x, y, st.refs.at(now)[2])
+                events.append(SeparationAlarm(now, ids[a], ids[b], d))
+        return events
+
     def tick(self, now: float, late: float = 0.0) -> tuple[list[TickOutput], list[Event]]:
         """One tick of every drone: (their outputs, loop-wide events)."""
+        sep_events = self._separation(now)
         outs = []
         for n in self.nodes.values():
             try:
@@ -525,7 +625,8 @@ class StationCore:
         for did, n in self.nodes.items():  # the events of a tick that raised
             if did not in ticked:
                 loop_events.extend(n.take_events())
-        return outs, loop_events
+        return outs, sep_events + loop_events
+
 
 
 def scalars(d: Mapping[str, Any]) -> dict[str, Any]:

@@ -34,6 +34,8 @@ def test_three_drones_fly_the_tour_and_land(fleet3) -> None:  # type: ignore[no-
     assert r.min_distance > 0.3
     # landed at the end, every one of them (the drones' own modes)
     assert r.final_modes == ["landed"] * 3
+    # the separation guard never had to step in on the planned tour
+    assert r.separation_alarms == 0
 
 
 def test_the_plan_the_fleet_flew_is_checked_for_separation() -> None:
@@ -51,3 +53,55 @@ def test_fleet_figures(fleet3, tmp_path) -> None:  # type: ignore[no-untyped-def
     assert [p.endswith(s) for p, s in zip(paths, ("-topdown.png", "-error.png"), strict=True)]
     for p in paths:
         assert (tmp_path / p.split("/")[-1]).stat().st_size > 10_000
+
+
+def _hovering(n: int = 3):  # type: ignore[no-untyped-def]
+    from experiments.fleet import FleetSim
+
+    sim = FleetSim(FleetCase(n=n, dwell=10.0, seed=3))  # homes on a 0.8 m grid
+    sim.at(0.5, lambda t: [sim.request(t, i, "takeoff") for i in range(n)])
+    sim.run_until(6.0)
+    assert all(str(nd.station.mode) == "flight" for nd in sim.nodes)
+    return sim
+
+
+def test_separation_guard_refuses_a_colliding_goto() -> None:
+    sim = _hovering()
+    a, b = sim.homes[0], sim.homes[1]  # f000 at (-0.4, -0.4), f001 at (0.4, -0.4)
+    t = sim.clock.now
+    # through f001 (and beyond it): refused, naming the other drone and the setting
+    r = sim.request(t, 0, "goto", {"x": float(b[0]) + 0.8, "y": float(b[1]), "z": 1.0})
+    assert not r.ok and r.data["code"] == "refused"
+    assert "comes within 0.00 m of drone f001" in r.message and "min_separation = 0.3 m" in r.message
+    # a scenario through it too
+    from groundstation.references import Scenario
+
+    sc = Scenario(((0.0, float(a[0]), float(a[1]), 1.0), (4.0, float(b[0]), float(b[1]), 1.0)), "minjerk")
+    r = sim.request(t, 0, "scenario", scenario=sc)
+    assert not r.ok and "drone f001" in r.message
+    # away from everyone: accepted, flown
+    r = sim.request(t, 0, "goto", {"x": float(a[0]) - 0.5, "y": float(a[1]), "z": 1.0})
+    assert r.ok, r.message
+    sim.run_until(t + 6.0)
+    assert sim.positions()[0][0] == pytest.approx(float(a[0]) - 0.5, abs=0.05)
+
+
+def test_drones_measured_too_close_both_hold() -> None:
+    from groundstation.events import SeparationAlarm
+
+    sim = _hovering()
+    b = sim.homes[1]
+    t = sim.clock.now
+    # bypass the request guard (as a stale plan or a drifting drone would): f000 flies at f001
+    sim.nodes[0].apply_request(t, __import__("protocol.messages", fromlist=["OperatorRequest"]).OperatorRequest(
+        99, t, "goto", {"x": float(b[0]), "y": float(b[1]), "z": 1.0}))
+    closest = [9.0]
+    sim.on_tick.append(lambda _t: closest.__setitem__(0, min(closest[0], float(
+        np.linalg.norm(sim.positions()[0] - sim.positions()[1])))))
+    sim.run_until(t + 8.0)
+    alarms = [e for e in sim.events if isinstance(e, SeparationAlarm)]
+    assert {(e.drone, e.other) for e in alarms} >= {("f000", "f001"), ("f001", "f000")}
+    # both held where they were: they never touched, and stayed apart
+    assert closest[0] > 0.2, closest[0]
+    assert sim.drones[0].crashed is False and sim.drones[1].crashed is False
+    assert all(str(nd.station.mode) == "flight" for nd in sim.nodes)
