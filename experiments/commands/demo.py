@@ -37,7 +37,9 @@ comparing it with *one* virtual-time run (the former rule: IAE within 15 % per a
 same-seed run) fails on seed noise alone. Over 40 virtual-time seeds of the default case
 (n_tau = 4, fsp, inner-model) IAE x spans 1.25-2.14 m s and IAE y 1.02-1.41 m s, with a
 heavy tail: in 3 of the 40 seeds one step overshoots by 45-75 %, and 4 of the 40 seeds are
-more than 15 % off seed 1 on one axis. So the band is made of the
+more than 15 % off seed 1 on one axis (measured before the station bridged mocap dropouts,
+4ab586b; since then: IAE x 1.27-1.61, y 1.00-1.19, one seed overshooting 46 %, one seed 15 %
+off: docs/paper-reproduction.md). So the band is made of the
 virtual-time runs themselves (their range over 5 seeds) plus a margin; the sum of the two
 axes is judged because a tail event hits one step of one axis.
 
