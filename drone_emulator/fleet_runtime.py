@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import hashlib
 import logging
 import math
 import os
@@ -64,7 +63,7 @@ from protocol.auth import (
 )
 from protocol.auth_keys import resolve_drone_key
 from protocol.ids import check_drone_id
-from protocol.keys import KeySpace
+from protocol.keys import KeySpace, member_key
 from protocol.messages import DroneTelemetry, MocapFrame, OperatorReply
 from protocol.wire import encode_message
 from protocol.zenoh_transport import (
@@ -81,8 +80,6 @@ log = logging.getLogger("drone_emulator.fleet")
 FLEET_MAX = 1000
 """Largest fleet one process accepts (ids ``<id>-000`` .. ``<id>-999``)."""
 
-_PERSON = b"mambo-fleet-v1"
-
 
 def member_ids(base: str, n: int) -> list[str]:
     """``<base>-000`` .. ``<base>-<n-1>`` (each checked by the drone-id rule)."""
@@ -91,14 +88,6 @@ def member_ids(base: str, n: int) -> list[str]:
     ids = [f"{base}-{i:03d}" for i in range(n)]
     check_drone_id(ids[-1], "fleet")
     return ids
-
-
-def member_key(fleet_key: bytes, drone_id: str) -> bytes:
-    """Per-member 32-byte key: BLAKE2b-256 keyed by the fleet key (16..64 bytes),
-    personalised ``mambo-fleet-v1``, over the member id (UTF-8)."""
-    if not 16 <= len(fleet_key) <= 64:
-        raise ConfigError("fleet key", f"must be 16 to 64 bytes, got {len(fleet_key)}")
-    return hashlib.blake2b(drone_id.encode(), key=fleet_key, digest_size=32, person=_PERSON).digest()
 
 
 def read_fleet_key(path: str | Path) -> bytes:

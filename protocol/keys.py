@@ -81,3 +81,47 @@ class KeySpace:
     def role_of(liveliness_key: str) -> str:
         """The role chunk of a liveliness key (last chunk)."""
         return str(liveliness_key).rsplit("/", 1)[-1]
+
+
+# --- fleets (issue 14): member ids, derived keys and the home grid, shared by the emulator's
+# fleet shell (drone_emulator.fleet_runtime) and the station's generated fleet config
+# (groundstation fleet-config), which may not import each other.
+
+FLEET_MAX = 1000
+"""Largest fleet (ids ``<id>-000`` .. ``<id>-999``)."""
+
+FLEET_PERSON = b"mambo-fleet-v1"
+"""BLAKE2b personalisation of :func:`member_key`."""
+
+
+def member_ids(base: str, n: int) -> list[str]:
+    """``<base>-000`` .. ``<base>-<n-1>`` (each checked by the drone-id rule)."""
+    if not 1 <= n <= FLEET_MAX:
+        raise ConfigError("fleet", f"size {n} outside [1, {FLEET_MAX}]")
+    ids = [f"{base}-{i:03d}" for i in range(n)]
+    check_drone_id(ids[-1], "fleet")
+    return ids
+
+
+def member_key(fleet_key: bytes, drone_id: str) -> bytes:
+    """Per-member 32-byte key: BLAKE2b-256 keyed by the fleet key (16..64 bytes),
+    personalised ``mambo-fleet-v1``, over the member id (UTF-8)."""
+    import hashlib
+
+    if not 16 <= len(fleet_key) <= 64:
+        raise ConfigError("fleet key", f"must be 16 to 64 bytes, got {len(fleet_key)}")
+    return hashlib.blake2b(drone_id.encode(), key=fleet_key, digest_size=32, person=FLEET_PERSON).digest()
+
+
+def grid_offsets(n: int, spacing: float) -> list[tuple[float, float]]:
+    """Home offsets (m) of fleet members 0..n-1 from the fleet's centre: a square grid of
+    ``ceil(sqrt(n))`` columns, ``spacing`` m apart, centred (member i in column ``i % cols``,
+    row ``i // cols``), as ``drone_emulator.fleet_runtime.member_configs`` lays them out."""
+    import math
+
+    if not (math.isfinite(spacing) and spacing > 0.0):
+        raise ConfigError("spacing", f"must be a length > 0 m, got {spacing!r}")
+    cols = math.ceil(math.sqrt(n))
+    rows = math.ceil(n / cols)
+    return [((i % cols - (cols - 1) / 2.0) * spacing, (i // cols - (rows - 1) / 2.0) * spacing)
+            for i in range(n)]
