@@ -318,6 +318,10 @@ class StationConfig(Settings):
     takeover_after: Annotated[Seconds, Field(ge=0.03, le=0.4)] = 0.1
     """A standby takes over once the active station's state samples have been missing this
     long (s); below the drone's 0.5 s command watchdog."""
+    min_separation: Annotated[Meters, Field(ge=0.0, le=10.0)] = 0.3
+    """Separation guard of a fleet (m): a go-to or scenario whose path comes closer than this
+    to another flying drone's reference or goal is refused, and two flying drones measured
+    closer than this both hold where they are (:mod:`groundstation.formation`). 0 disables."""
     health: HealthConfig = Field(default_factory=HealthConfig)
     realtime: RealtimeConfig = Field(default_factory=RealtimeConfig)
     """``[realtime]``: real-time scheduling of ``groundstation run`` (:mod:`mambo.rt`)."""

@@ -53,6 +53,7 @@ from groundstation.events import (
     MocapTierChanged,
     ModeChanged,
     OperatorHandled,
+    SeparationAlarm,
     SteppedDown,
     event_fields,
     event_name,
@@ -154,7 +155,7 @@ def level_of(ev: Event) -> int:
         return logging.WARNING if ev.new in (MocapTier.LEVEL, MocapTier.LAND) else logging.INFO
     if isinstance(ev, OperatorHandled):
         return logging.INFO if ev.ok else logging.WARNING
-    if isinstance(ev, SteppedDown):
+    if isinstance(ev, (SteppedDown, SeparationAlarm)):
         return logging.WARNING
     return logging.INFO
 
@@ -234,7 +235,7 @@ class Daemon:
                 record=bool(cfg.record or cfg.foxglove_port),
             ))
             self.publish_errors[did] = 0
-        self.core = StationCore(nodes, cfg.health)
+        self.core = StationCore(nodes, cfg.health, min_separation=cfg.min_separation)
         self.epoch = station_epoch(wall_time()) if epoch is None else int(epoch)
         """This station's epoch (fencing token, uint32): :meth:`set_epoch` changes it."""
         floor = seal_floor(wall_time())  # issue 12: mocap/telemetry sealed before our start: refused
@@ -558,6 +559,10 @@ class Daemon:
         node.upstream = stats(node.id) if stats is not None else {}
         if extra is not None:
             extra.update(node.upstream)
+        why = self.core.guard_request(now, node.id, str(req.op), req.args, scenario)
+        if why is not None:  # the fleet's separation guard (station.min_separation)
+            log_event(logging.WARNING, "separation_refused", drone=node.id, op=str(req.op), reason=why)
+            return OperatorReply(False, why[:256], {"by": "groundstation", "code": "refused"})
         return node.apply_request(now, req, scenario=scenario, stopping=self.stopping, status_extra=extra)
 
     # -- standby and mirrored state (groundstation.standby) ---------------------------------

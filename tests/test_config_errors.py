@@ -176,6 +176,8 @@ CASES: list[Case] = [
          "station.takeover_after: 1.0 is out of range: expected a time in seconds in [0.03, 0.4]"),
     Case(S, "standby: mirror not a boolean", '[station]\nmirror = "yes"\n',
          'station.mirror: "yes" is a string: expected true or false'),
+    Case(S, "fleet: negative separation", "[station]\nmin_separation = -1\n",
+         "station.min_separation: -1 is out of range: expected a length in m in [0, 10]"),
 ]
 
 LOADERS = {S: StationConfig.from_toml, E: EmulatorConfig.from_toml}
