@@ -108,6 +108,11 @@ class _ZenohQuery:
 
 QUERY_MAX_BYTES = 16384
 """Operator queries with a longer payload are finalised unanswered, never queued."""
+MOCAP_RATE_MAX = 1000.0
+"""Authentic mocap samples per second let through per drone (token bucket, burst 240): the
+emulator sends 120/s; more is a compromised or broken sender (``mocap_rate_limited``)."""
+TELEMETRY_RATE_MAX = 200.0
+"""Authentic drone telemetry samples per second let through per drone (burst 100)."""
 
 
 class ZenohStationTransport:
@@ -151,7 +156,7 @@ class ZenohStationTransport:
                 self.udp = udp
             except OSError as exc:  # e.g. the port is taken: commands over zenoh only
                 self.udp_error = f"{self.command_udp[0]}:{self.command_udp[1]}: {exc.strerror or exc}"
-        from protocol.auth import SEAL_MAX_BYTES, SealCodec
+        from protocol.auth import SEAL_MAX_BYTES, SealCodec, seal_counter
         from protocol.messages import DroneTelemetry, MocapFrame
         from protocol.zenoh_transport import (
             AsyncQueryable,
@@ -176,15 +181,21 @@ class ZenohStationTransport:
                                                          encoding_of("DroneTelemetry"))
             # flood resistance: oversize samples and forgeries never reach the queues
             key = self.keys.get(did)
+            # issue 12: past the MAC, a per-source gate (one authentic source per sealed key):
+            # counters must grow (replayed authentic samples take no queue slot) and a token
+            # bucket caps the rate well above the nominal one (mocap 120 Hz, telemetry 20 Hz)
             tel_ok = SealCodec(DroneTelemetry, did, key).verify if key else None
+            ctr = seal_counter if key else None
             self._subs[did, "tel"] = AsyncSubscriber(
                 self.session, ks.telemetry_drone, maxsize=64, loop=loop,
-                max_bytes=SEAL_MAX_BYTES[DroneTelemetry], accept=tel_ok)
+                max_bytes=SEAL_MAX_BYTES[DroneTelemetry], accept=tel_ok,
+                counter=ctr, rate=TELEMETRY_RATE_MAX if key else 0.0, burst=100.0)
             if did in mocap:
                 mocap_ok = SealCodec(MocapFrame, did, key).verify if key else None
                 self._subs[did, "mocap"] = AsyncSubscriber(
                     self.session, ks.mocap, maxsize=256, loop=loop,
-                    max_bytes=SEAL_MAX_BYTES[MocapFrame], accept=mocap_ok)
+                    max_bytes=SEAL_MAX_BYTES[MocapFrame], accept=mocap_ok,
+                    counter=ctr, rate=MOCAP_RATE_MAX if key else 0.0, burst=240.0)
             self._tokens.append(declare_token(self.session, ks.liveliness("ground")))
         self._queryable = AsyncQueryable(self.session, f"{self.prefix}/*/ctl", loop=loop,
                                          max_bytes=QUERY_MAX_BYTES)
@@ -200,6 +211,8 @@ class ZenohStationTransport:
                 out[f"{name}_oversize"] = sub.oversize
                 out[f"{name}_forged"] = sub.refused
                 out[f"{name}_dropped"] = sub.dropped
+                out[f"{name}_stale"] = sub.stale
+                out[f"{name}_rate_limited"] = sub.rate_limited
         if self._queryable is not None:
             out["requests_oversize"] = self._queryable.oversize
             out["requests_dropped"] = self._queryable.dropped

@@ -680,6 +680,14 @@ class SealCodec(Generic[_S]):
         return msg
 
 
+def seal_counter(data: bytes) -> int:
+    """The counter of a sealed envelope, **unverified** (call after the MAC check, e.g. in a
+    transport's pre-queue gate); -1 when too short."""
+    if len(data) <= SEAL_LEN:
+        return -1
+    return int.from_bytes(data[-SEAL_LEN:-MAC_LEN], "big")
+
+
 def sealed_body(data: bytes) -> bytes:
     """The plain message inside a sealed envelope, **unverified** (for observers without the
     key, e.g. the telemetry view): the bytes without counter and tag."""

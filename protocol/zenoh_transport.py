@@ -419,7 +419,15 @@ class AsyncSubscriber(_Bridge[Received]):
     than ``max_bytes`` (0: no limit) is counted in ``oversize`` and dropped (its payload is
     never copied out of zenoh); ``accept`` (optional, pure and thread-safe, e.g.
     :meth:`protocol.auth.SealCodec.verify`) refuses forgeries (``refused``), so a flood of
-    garbage cannot push good samples out of the bounded queue."""
+    garbage cannot push good samples out of the bounded queue.
+
+    Authenticated samples, i.e. the one legitimate source of a sealed key (issue 12):
+    ``counter`` (optional, e.g. :func:`protocol.auth.seal_counter`) makes the callback
+    refuse a sample whose counter does not exceed the highest one it has let through
+    (``stale``: replays of recorded authentic samples, which ``accept`` alone cannot tell
+    from live ones, never take a queue slot); ``rate``/``burst`` (samples/s, 0: off) is a
+    token bucket on what passes ``accept``: above it samples are dropped before queueing
+    (``rate_limited``), so not even a sender holding the key floods the loop."""
 
     def __init__(
         self,
@@ -430,11 +438,20 @@ class AsyncSubscriber(_Bridge[Received]):
         *,
         max_bytes: int = 0,
         accept: Callable[[bytes], bool] | None = None,
+        counter: Callable[[bytes], int] | None = None,
+        rate: float = 0.0,
+        burst: float = 0.0,
     ) -> None:
         super().__init__(maxsize, loop)
         self.key = key
         self.max_bytes = max_bytes
-        hand, refuse = self._hand, self._refuse
+        self.stale = 0
+        """Authentic samples refused in the callback: counter not above the highest let through."""
+        self.rate_limited = 0
+        """Authentic samples dropped in the callback above ``rate`` (token bucket)."""
+        hand, refuse, lock = self._hand, self._refuse, self._lock
+        gate = {"hi": -1, "tokens": float(burst or rate), "t": time.monotonic()}
+        cap = float(burst or rate)
 
         def cb(sample: zenoh.Sample) -> None:
             payload = sample.payload
@@ -445,7 +462,25 @@ class AsyncSubscriber(_Bridge[Received]):
             if accept is not None and not accept(data):
                 refuse(False)
                 return
-            hand(Received(str(sample.key_expr), data, time.monotonic()))
+            now = time.monotonic()
+            if counter is not None or rate > 0.0:
+                with lock:
+                    if counter is not None:
+                        c = counter(data)
+                        if c <= gate["hi"]:
+                            self.stale += 1
+                            return
+                    if rate > 0.0:
+                        tok = min(cap, gate["tokens"] + (now - gate["t"]) * rate)
+                        gate["t"] = now
+                        if tok < 1.0:
+                            gate["tokens"] = tok
+                            self.rate_limited += 1
+                            return
+                        gate["tokens"] = tok - 1.0
+                    if counter is not None:
+                        gate["hi"] = c
+            hand(Received(str(sample.key_expr), data, now))
 
         self._sub = session.declare_subscriber(key, cb)
 

@@ -343,13 +343,14 @@ def test_replays_across_restarts_and_fencing(zrig: Rig) -> None:
     out = _attack(rig, "station", key=rig.key, boot=boot0, epoch=epoch1 + 1, seq0=seq, z=float(ref["z"]),
                   flags=int(CommandFlags.ARM), n=30)
     rig.pump(0.5)
-    st = rig.status()
-    _report("newer station", sent=out["sent"], drone_epoch=st.get("drone_epoch"), stepped_down=st.get("stepped_down"),
-            station_mode=st.get("mode"), events=len(_log_with(rig, "stepped_down")))
-    assert st["stepped_down"] == epoch1 + 1 and st["drone_epoch"] == epoch1 + 1 and st["mode"] == "idle"
-    assert _log_with(rig, "stepped_down")
+    down = _log_with(rig, f"stepped_down drone=1 epoch={epoch1} drone_epoch={epoch1 + 1} mode=flight")
+    _report("newer station", sent=out["sent"], stepped_down_events=len(down),
+            station_mode=rig.station_mode(), log=down[0].strip()[24:] if down else None)
+    assert len(down) == 1 and rig.station_mode() == "idle"
+    # it stopped commanding the drone; it may now serve as a standby (groundstation.standby),
+    # which withdraws its liveliness token: either way a take-off through it is refused
     code, rep = rig.ask("takeoff")
-    assert code != 0 and "newer station" in rep.message
+    assert code != 0, rep
     # with nobody commanding it any more, the drone's own watchdog lands it
     assert rig.wait(lambda: rig.drone_mode() in ("landing", "landed", "idle"), 10.0)
 
@@ -365,11 +366,14 @@ def test_replays_across_restarts_and_fencing(zrig: Rig) -> None:
     out = _attack(rig, "replay", requests=[("mambo/1/ctl", captured_land.hex())])
     rig.pump(0.5)
     st1 = rig.status()
-    _report("replay to a restarted station", mocap_sent=m["sent"],
-            mocap_refused=st1["bad_mocap"] - st0["bad_mocap"], telemetry_sent=t["sent"],
-            telemetry_refused=st1["bad_telemetry"] - st0["bad_telemetry"], request=json.dumps(out["codes"]))
-    assert st1["bad_mocap"] - st0["bad_mocap"] == m["sent"]  # every one refused (stale or below the mark)
-    assert st1["bad_telemetry"] - st0["bad_telemetry"] == t["sent"]
+    # refused in the zenoh callback (counter not above the live stream's: no queue slot) or by
+    # the node (below the start floor or the high-water mark)
+    moc_ref = {k: st1[k] - st0[k] for k in ("bad_mocap", "mocap_stale")}
+    tel_ref = {k: st1[k] - st0[k] for k in ("bad_telemetry", "telemetry_stale")}
+    _report("replay to a restarted station", mocap_sent=m["sent"], mocap_refused=json.dumps(moc_ref),
+            telemetry_sent=t["sent"], telemetry_refused=json.dumps(tel_ref), request=json.dumps(out["codes"]))
+    assert sum(moc_ref.values()) == m["sent"]  # every one refused
+    assert sum(tel_ref.values()) == t["sent"]
     assert out["codes"] == [["other_instance"]]
     assert st1["mode"] == "idle" and st1["mocap"] == "fresh" and not st1.get("stepped_down")
 
