@@ -227,51 +227,66 @@ def _report(name: str, **kv: object) -> None:
                                            for k, v in kv.items()))
 
 
+def _stall_takeover(rig: Rig, logs: dict[str, str]) -> tuple[float, float, float, dict[str, float]]:
+    """Hover, SIGSTOP the active station, the standby takes over, SIGCONT: the old one steps
+    down; (x, y, z) of the hover and the takeover figures."""
+    ref = rig.takeoff()
+    x, y, z = float(ref["x"]), float(ref["y"]), float(ref["z"])
+    rig.pump(1.5)
+    assert rig.log_events("standby", "standby station="), "the standby did not start as a standby"
+    old = rig.active_station()
+    new = "sb" if old == "gs" else "gs"
+    steps0 = len(rig.log_events(logs[old], " stepped_down "))
+    t0 = time.monotonic()
+    rig.signal(old, signal.SIGSTOP)
+    try:
+        fig = rig.takeover(x, y, z, t0, settle=2.5)
+        modes = [ln.get("mode") for t, src, ln in rig.samples if src == "drone" and t >= t0]
+    finally:
+        rig.signal(old, signal.SIGCONT)
+    _report(f"SIGSTOP of the active station ({old})", **fig)
+    assert rig.active_station() == new, "no takeover logged"
+    assert fig["epoch_after"] > fig["epoch_before"] > 0, fig
+    assert fig["takeover_s"] < 0.45, fig  # the goal is < 0.3 s; a loaded machine adds latency
+    assert fig["deviation_m"] < 0.10, fig  # the goal is < 3 cm (figures in docs/faults.md)
+    assert modes and all(m == "flight" for m in modes), sorted(set(modes))
+    # the old station resumes: it steps down, the drone stays with the new one
+    assert rig.wait(lambda: len(rig.log_events(logs[old], " stepped_down ")) > steps0, 10.0), \
+        "the old station did not step down"
+    rig.pump(1.0)
+    d = rig.latest["drone"]
+    assert d["mode"] == "flight" and int(d["epoch"]) >= int(fig["epoch_after"]), d
+    # operator requests reach the active station only (a stepped-down one withdrew its
+    # queryable; idle, it would refuse a go-to as not flying)
+    code, rep = rig.ask("goto", {"x": x, "y": y, "z": z})
+    assert code == 0, rep
+    _report("old station resumed", fenced=d["link"].get("codec_fenced", 0),
+            replayed=d["link"].get("codec_replayed"))
+    assert rig.alive() == {"gs": True, "em": True, "sb": True}
+    return x, y, z, fig
+
+
 def test_standby_takes_over_a_stalled_station_and_the_old_one_steps_down(tmp_path):
     """Active station, standby, emulator as processes; hover. SIGSTOP the active one: the
     standby takes over (the drone follows its higher epoch) before the drone's 0.5 s
     watchdog, the drone flies on near its hover point, never in the watchdog's landing.
     SIGCONT the old one: it steps down (its log), the drone stays on the new epoch; operator
-    requests now reach the new active station. Then kill -9 of that one: the old station,
-    a standby since it stepped down, takes over in turn; the killed one, restarted mid-flight,
-    rejoins as a standby and only follows. (On a loaded host the active one may stall beyond
-    takeover_after on its own: a real takeover too; the test stops whichever is active.)"""
+    requests now reach the new active station. (On a loaded host the active one may stall
+    beyond takeover_after on its own: a real takeover too; the test stops whichever is
+    active.)"""
+    with Rig(tmp_path / "rig", standby=True) as rig:
+        _stall_takeover(rig, {"gs": "groundstation", "sb": "standby"})
+        assert rig.land()
+
+
+@pytest.mark.soak
+def test_standby_kill_and_restart_mid_flight(tmp_path):
+    """As above, then kill -9 of the new active station: the old one, a standby since it
+    stepped down, takes over in turn; the killed one, restarted mid-flight, rejoins as a
+    standby and only follows (~50 s: under the soak marker)."""
     logs = {"gs": "groundstation", "sb": "standby"}
     with Rig(tmp_path / "rig", standby=True) as rig:
-        ref = rig.takeoff()
-        x, y, z = float(ref["x"]), float(ref["y"]), float(ref["z"])
-        rig.pump(1.5)
-        assert rig.log_events("standby", "standby station="), "the standby did not start as a standby"
-        old = rig.active_station()
-        new = "sb" if old == "gs" else "gs"
-        steps0 = len(rig.log_events(logs[old], " stepped_down "))
-        t0 = time.monotonic()
-        rig.signal(old, signal.SIGSTOP)
-        try:
-            fig = rig.takeover(x, y, z, t0, settle=2.5)
-            modes = [ln.get("mode") for t, src, ln in rig.samples if src == "drone" and t >= t0]
-        finally:
-            rig.signal(old, signal.SIGCONT)
-        _report(f"SIGSTOP of the active station ({old})", **fig)
-        assert rig.active_station() == new, "no takeover logged"
-        assert fig["epoch_after"] > fig["epoch_before"] > 0, fig
-        assert fig["takeover_s"] < 0.45, fig  # the goal is < 0.3 s; a loaded machine adds latency
-        assert fig["deviation_m"] < 0.10, fig  # the goal is < 3 cm (figures in docs/faults.md)
-        assert modes and all(m == "flight" for m in modes), sorted(set(modes))
-        # the old station resumes: it steps down, the drone stays with the new one
-        assert rig.wait(lambda: len(rig.log_events(logs[old], " stepped_down ")) > steps0, 10.0), \
-            "the old station did not step down"
-        rig.pump(1.0)
-        d = rig.latest["drone"]
-        assert d["mode"] == "flight" and int(d["epoch"]) >= int(fig["epoch_after"]), d
-        # operator requests reach the active station only (a stepped-down one withdrew its
-        # queryable; idle, it would refuse a go-to as not flying)
-        code, rep = rig.ask("goto", {"x": x, "y": y, "z": z})
-        assert code == 0, rep
-        _report("old station resumed", fenced=d["link"].get("codec_fenced", 0),
-                replayed=d["link"].get("codec_replayed"))
-        assert rig.alive() == {"gs": True, "em": True, "sb": True}
-        # kill -9 of the active one: the other (a standby again) takes over in turn
+        x, y, z, fig = _stall_takeover(rig, logs)
         rig.pump(0.5)
         killed = rig.active_station()
         t1 = time.monotonic()
