@@ -26,6 +26,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "telemetry": ("groundstation.commands.telemetry", "subscribe to live telemetry"),
     "design": ("groundstation.commands.design", "print every designed quantity (gains, poles, FSP)"),
     "router": ("groundstation.commands.router", "run a zenoh router between hosts (the station, drones and CLI connect to it as clients)"),
+    "fleet-config": ("groundstation.commands.fleet_config", "write the station config of an emulator fleet (drone-emulator run --fleet N)"),
 }
 LAB = "the lab (paper experiment, sweeps, demo) is `mambo-lab`: see `mambo-lab --help`"
 EPILOG = f"""examples:

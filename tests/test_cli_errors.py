@@ -69,6 +69,22 @@ CASES: list[tuple[str, str, list[str], int, str]] = [
     ("gs-design-delay-word", "gs", ["design", "--delay", "four"], 2, "argument --delay: not a whole number"),
     ("gs-design-alpha-1", "gs", ["design", "--delay", "3", "--alpha", "1"], 2, "argument --alpha: must be a number in (0, 1)"),
     ("gs-design-alpha-missing", "gs", ["design", "--delay", "3"], 2, "--alpha: give one alpha, or one per --delay"),
+    # groundstation fleet-config (the station side of drone-emulator run --fleet N)
+    ("gs-fleet-config-drones-missing", "gs", ["fleet-config"], 2, "the following arguments are required: --drones"),
+    ("gs-fleet-config-drones-0", "gs", ["fleet-config", "--drones", "0"], 2, "argument --drones: must be a whole number >= 1, got '0'"),
+    ("gs-fleet-config-drones-1001", "gs", ["fleet-config", "--drones", "1001"], 2, "argument --drones: must be a whole number <= 1000"),
+    ("gs-fleet-config-prefix-slash", "gs", ["fleet-config", "--drones", "3", "--id-prefix", "a/b"], 2,
+     "argument --id-prefix: 'a/b' is not allowed: expected 1 to 28 characters"),
+    ("gs-fleet-config-spacing-small", "gs", ["fleet-config", "--drones", "3", "--spacing", "0.2"], 2,
+     "argument --spacing: must be a number in (0.3, 10], got '0.2'"),
+    ("gs-fleet-config-key-missing", "gs", ["fleet-config", "--drones", "3", "--fleet-key-file", "{missing}"], 2,
+     "argument --fleet-key-file: {missing}: no such file"),
+    ("gs-fleet-config-key-not-hex", "gs", ["fleet-config", "--drones", "3", "--fleet-key-file", "{file}",
+                                           "--out", "{dir}/fleet-a.toml"], 2, "--fleet-key-file: {file}: not a hex key"),
+    ("gs-fleet-config-out-exists", "gs", ["fleet-config", "--drones", "3", "--out", "{file}"], 2,
+     "--out: {file} exists (give --force to overwrite it)"),
+    ("gs-fleet-config-out-dir", "gs", ["fleet-config", "--drones", "3", "--out", "{dir}"], 2,
+     "argument --out: {dir} is a directory, not a file"),
     # groundstation: the command line itself
     ("gs-log-level-bogus", "gs", ["--log-level", "bogus", "status"], 2, "argument --log-level: invalid choice: 'BOGUS' (choose from 'DEBUG'"),
     ("gs-unknown-command", "gs", ["bogus"], 2, "argument COMMAND: invalid choice: 'bogus'"),
@@ -242,7 +258,7 @@ def _check_help(path: tuple[str, ...], parser: Any) -> None:
 
 
 @pytest.mark.parametrize("name", ["run", "takeoff", "land", "goto", "scenario", "estop", "status",
-                                  "reset", "telemetry", "design", "router"])
+                                  "reset", "telemetry", "design", "router", "fleet-config"])
 def test_groundstation_help(name: str) -> None:
     from groundstation.cli import build_parser
 
