@@ -1,7 +1,10 @@
 """Real-time scheduling of a shell process: what Linux offers, applied once at start-up.
 
-``apply(cfg)`` (called by ``groundstation run`` and ``drone-emulator run`` before anything
-else starts) sets, as configured in the ``[realtime]`` section (:class:`RealtimeConfig`):
+``start(cfg, force)`` (called by ``groundstation run`` and ``drone-emulator run``) runs
+``apply(cfg)`` at the first iteration of the shell's asyncio loop: after the start-up's
+imports and designs (which then do not run at real-time priority), before the zenoh session
+opens (whose threads then inherit the policy). ``apply`` sets, as configured in the
+``[realtime]`` section (:class:`RealtimeConfig`):
 
 - the scheduling policy of the calling thread: ``SCHED_FIFO`` or ``SCHED_RR`` at
   ``priority`` (``os.sched_setscheduler``); with ``threads = "main"`` the flag
@@ -17,9 +20,9 @@ else starts) sets, as configured in the ``[realtime]`` section (:class:`Realtime
   Refused up front when RLIMIT_MEMLOCK is finite and the process lacks CAP_IPC_LOCK
   (``MCL_FUTURE`` would otherwise make later allocations fail);
 - ``gc.freeze()``: the objects of start-up move to the permanent generation, so that the
-  full collections on the loop do not walk them: once at the call, and again at the first
-  iteration of the next asyncio loop (an event-loop policy that removes itself), that is
-  after the shell built its objects (``Daemon(cfg)`` imports scipy and python-control:
+  full collections on the loop do not walk them: at the call, and (when :func:`apply` is
+  called before the shell's start-up) again at the first iteration of the next asyncio
+  loop (an event-loop policy that removes itself), that is after the shell built its objects (``Daemon(cfg)`` imports scipy and python-control:
   96,000 more tracked objects, a full collection of 85-215 ms on this loaded machine when
   forced; the station's own full collections measured 54 and 92 ms without the second
   freeze, 17 and 0.9 ms with it; docs/benchmarks.md).
@@ -239,9 +242,11 @@ def _why_sched(host: Host, priority: int, err: OSError) -> str:
     return why + "; set LimitRTPRIO= in the systemd unit (deploy/systemd/) or run as root"
 
 
-def apply(cfg: RealtimeConfig, host: Host | None = None, *, logger: logging.Logger | None = None) -> RealtimeResult:
+def apply(cfg: RealtimeConfig, host: Host | None = None, *, logger: logging.Logger | None = None,
+          freeze_later: bool = True) -> RealtimeResult:
     """Apply ``cfg`` to the calling thread/process (see the module docstring); never raises
-    for what the host refuses. Logs one line; returns what was applied."""
+    for what the host refuses. Logs one line; returns what was applied. ``freeze_later``:
+    ``gc.freeze`` again at the first iteration of the next asyncio loop."""
     lg = logger or log
     if not cfg.enabled:
         res = RealtimeResult(enabled=False)
@@ -283,7 +288,8 @@ def apply(cfg: RealtimeConfig, host: Host | None = None, *, logger: logging.Logg
     frozen = False
     if cfg.gc_freeze:
         h.gc_freeze()
-        freeze_when_the_loop_starts(h.gc_freeze)
+        if freeze_later:
+            at_loop_start(h.gc_freeze)
         frozen = True
     pol = h.sched_getscheduler(0) & ~os.SCHED_RESET_ON_FORK
     name = {os.SCHED_FIFO: "fifo", os.SCHED_RR: "rr"}.get(pol, "other")
@@ -298,28 +304,33 @@ def apply(cfg: RealtimeConfig, host: Host | None = None, *, logger: logging.Logg
     return res
 
 
-class _FreezeAtLoopStart(asyncio.DefaultEventLoopPolicy):
-    """Event-loop policy for one loop: its first iteration calls ``freeze``; then the policy
-    that was in place is restored."""
+class _AtLoopStart(asyncio.DefaultEventLoopPolicy):
+    """Event-loop policy for one loop: its first iteration calls ``actions`` in order; then
+    the policy that was in place is restored."""
 
-    def __init__(self, freeze: Callable[[], None], previous: asyncio.AbstractEventLoopPolicy | None) -> None:
+    def __init__(self, actions: list[Callable[[], object]], previous: asyncio.AbstractEventLoopPolicy | None) -> None:
         super().__init__()
-        self._freeze = freeze
+        self.actions = actions
         self._previous = previous
 
     def new_event_loop(self) -> asyncio.AbstractEventLoop:
         loop = super().new_event_loop()
-        loop.call_soon(self._freeze)
+        for action in self.actions:
+            loop.call_soon(action)
         asyncio.set_event_loop_policy(self._previous)
         return loop
 
 
-def freeze_when_the_loop_starts(freeze: Callable[[], None] = gc.freeze) -> None:
-    """Call ``freeze`` at the first iteration of the next asyncio loop created with
-    ``asyncio.run`` / ``new_event_loop`` (after the shell's start-up), once."""
+def at_loop_start(action: Callable[[], object]) -> None:
+    """Call ``action`` at the first iteration of the next asyncio loop created with
+    ``asyncio.run`` / ``new_event_loop`` (after the shell's start-up: ``Daemon(cfg)`` and
+    ``EmulatorRuntime(...)`` are built before ``asyncio.run``, their zenoh sessions opened
+    in it), once; before the loop's first task runs."""
     current = asyncio.get_event_loop_policy()
-    previous = current._previous if isinstance(current, _FreezeAtLoopStart) else current
-    asyncio.set_event_loop_policy(_FreezeAtLoopStart(freeze, previous))
+    if isinstance(current, _AtLoopStart):
+        current.actions.append(action)
+        return
+    asyncio.set_event_loop_policy(_AtLoopStart([action], current))
 
 
 def describe_thread(tid: int = 0) -> str:
@@ -329,11 +340,19 @@ def describe_thread(tid: int = 0) -> str:
     return f"{name}:{os.sched_getparam(tid).sched_priority}" if name != "other" else name
 
 
-
-def start(cfg: RealtimeConfig, force: bool = False, host: Host | None = None) -> RealtimeResult:
-    """The one call of ``groundstation run`` / ``drone-emulator run`` at start-up, before
-    the zenoh session opens: ``force`` (the ``--realtime`` flag) turns ``cfg`` on."""
+def start(cfg: RealtimeConfig, force: bool = False, host: Host | None = None, *,
+          defer: bool = True) -> RealtimeResult | None:
+    """The one call of ``groundstation run`` / ``drone-emulator run`` at start-up: ``force``
+    (the ``--realtime`` flag) turns ``cfg`` on. ``defer`` (the shells): applied at the first
+    iteration of the shell's asyncio loop, that is after its start-up (imports, the LQR and
+    Kalman designs: ~1 s of CPU that would otherwise run at SCHED_FIFO and hold a core from
+    every other process, measured: a neighbouring real-time station stalled ~100 ms) and
+    before its zenoh session opens (so that the zenoh threads inherit the policy); returns
+    None then (the one line is logged when it is applied). Off: logged at once."""
     if force and not cfg.enabled:
         cfg = cfg.replace(enabled=True)
-    return apply(cfg, host)
+    if not cfg.enabled or not defer:
+        return apply(cfg, host)
+    at_loop_start(lambda: apply(cfg, host, freeze_later=False))
+    return None
 

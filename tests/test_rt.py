@@ -114,8 +114,28 @@ def test_off_does_nothing_and_says_so(caplog: pytest.LogCaptureFixture) -> None:
 
 
 def test_force_flag_turns_it_on() -> None:
-    res = start(RealtimeConfig(), True, _host())
-    assert res.enabled and res.policy == "fifo" and res.priority == 50 and res.ok
+    res = start(RealtimeConfig(), True, _host(), defer=False)
+    assert res is not None and res.enabled and res.policy == "fifo" and res.priority == 50 and res.ok
+
+
+def test_start_defers_to_the_first_loop_iteration(caplog: pytest.LogCaptureFixture) -> None:
+    """The shells' start(): nothing applied (no log line) until the asyncio loop's first
+    iteration, then everything, before the shell's coroutine runs; off is logged at once."""
+    import asyncio
+
+    assert start(RealtimeConfig(), False, _host()) == RealtimeResult(enabled=False)
+    with caplog.at_level(logging.INFO, logger="mambo.rt"):
+        assert start(RealtimeConfig(), True, _host()) is None
+        assert CALLS == [] and caplog.records == []
+
+        async def shell() -> list[tuple[str, object]]:
+            return list(CALLS)
+
+        seen = asyncio.run(shell())
+    assert ("sched", (os.SCHED_FIFO, 50)) in seen and ("gc_freeze", None) in seen
+    assert [c for c in seen if c[0] == "gc_freeze"] == [("gc_freeze", None)]  # once, not deferred again
+    (rec,) = caplog.records
+    assert rec.getMessage().startswith("realtime: applied SCHED_FIFO priority 50")
 
 
 def test_everything_granted(caplog: pytest.LogCaptureFixture) -> None:
@@ -226,6 +246,33 @@ def _drop_caps() -> None:
         libc.prctl(24, cap, 0, 0, 0)
     resource.setrlimit(resource.RLIMIT_RTPRIO, (0, 0))
     resource.setrlimit(resource.RLIMIT_MEMLOCK, (1 << 20, 1 << 20))
+
+
+DEFERRED = """
+import asyncio, json, threading
+from mambo.rt import RealtimeConfig, describe_thread, start
+start(RealtimeConfig(priority=10, lock_memory=False), True)
+before = describe_thread()
+async def shell():
+    out = {}
+    t = threading.Thread(target=lambda: out.update(thread=describe_thread()))
+    t.start(); t.join()
+    return {"before": before, "main": describe_thread(), "thread": out["thread"]}
+print(json.dumps(asyncio.run(shell())))
+"""
+
+
+def test_real_deferred_start_then_threads_inherit() -> None:
+    """As the shells run it: start-up at SCHED_OTHER, real time from the loop's first
+    iteration, a thread created then (the zenoh session opens in the loop) inherits it."""
+    r = subprocess.run([sys.executable, "-c", DEFERRED], env={**os.environ, "PYTHONPATH": str(ROOT)},
+                       capture_output=True, text=True, timeout=30)
+    assert r.returncode == 0, r.stderr
+    got = json.loads(r.stdout)
+    if not _can_rt():
+        assert got == {"before": "other", "main": "other", "thread": "other"}
+        return
+    assert got == {"before": "other", "main": "fifo:10", "thread": "fifo:10"}
 
 
 def test_real_refusal_without_capabilities() -> None:
