@@ -307,3 +307,38 @@ def test_standby_kill_and_restart_mid_flight(tmp_path):
         rig.pump(1.0)
         assert rig.drone_mode() == "flight" and int(rig.latest["drone"]["epoch"]) == int(fig2["epoch_after"])
         assert rig.land()
+
+
+@pytest.mark.soak
+def test_a_second_active_station_started_by_mistake_takes_nothing_over(tmp_path):
+    """A second station started without --standby next to a flying one has a higher epoch
+    (a later start) but flies nothing: the flying station does not step down for its state
+    samples, the drone flies on with the first one."""
+    import subprocess
+    import sys
+
+    from protocol.zenoh_transport import free_tcp_port
+
+    with Rig(tmp_path / "rig") as rig:
+        ref = rig.takeoff()
+        x, y, z = float(ref["x"]), float(ref["y"]), float(ref["z"])
+        rig.pump(1.0)
+        e0 = int(rig.latest["drone"]["epoch"])
+        t0 = time.monotonic()
+        second = subprocess.Popen(
+            [sys.executable, "-m", "groundstation.cli", "run", "--config", str(rig.gs_cfg), "--listen",
+             f"tcp/127.0.0.1:{free_tcp_port()}", "--connect", rig.ep, "--connect", rig.ep_drone],
+            env=rig.env, stdout=rig._log("second"), stderr=subprocess.STDOUT)
+        try:
+            assert rig.wait(lambda: bool(rig.log_events("second", " started ")), 30.0)
+            rig.pump(3.0)
+            assert not rig.log_events("groundstation", "stepped_down")
+            assert rig.drone_mode() == "flight" and rig.station_mode() == "flight"
+            assert int(rig.latest["drone"]["epoch"]) == e0
+            dev = rig.deviation(x, y, z, t0)
+            _report("a second active station started", worst_deviation_m=dev)
+            assert dev < 0.05, dev
+        finally:
+            second.terminate()
+            second.wait(15)
+        assert rig.land()
