@@ -50,7 +50,12 @@ def test_ten_minutes_of_flights_through_the_real_daemon():
         iae.append(ix + iy)
     med = statistics.median(iae)
     assert med < 7.0, iae  # no-FSP at n_tau = 4 oscillates at ~9 m s
-    assert all(abs(v - med) < 0.3 * med for v in iae), iae
+    # no flight went wrong: none more than 30 % worse than the median. (The first flight is
+    # consistently the best one, 3.2-4.2 m s against 5.0-5.9 for the nine after it, with or
+    # without the station's mocap bridge; the bridge took it to 35 % below the median, which
+    # the former two-sided check counted as a failure.)
+    assert all(v < 1.3 * med for v in iae), iae
+    assert min(iae) > 0.5 * med, iae
 
 
 def test_shutdown_lands_a_flying_drone_before_the_daemon_exits():
