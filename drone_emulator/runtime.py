@@ -20,7 +20,7 @@ zenoh (imperative shell around the functional core).
 - **Catch-up**: a late wake-up (a loaded host, SIGSTOP) runs the missed 5 ms ticks in
   order at their scheduled times (commands delivered at the tick after their reception,
   plant, sensors, estimator, inner loop, emulated mocap), as a drone's firmware runs at its
-  own rate, up to ``CATCHUP_MAX`` (0.5 s) of them; older missed ticks are skipped (the
+  own rate, up to ``CATCHUP_MAX`` (5 s) of them; older missed ticks are skipped (the
   plant integrates that interval in one call) and the log says so. Telemetry says how far
   behind the emulator was (``extra.behind_ms``: the worst lateness since the previous
   sample; ``catchup_ticks``, ``skipped_ticks``).
@@ -140,8 +140,14 @@ def command_udp_target(setting: str, connect: tuple[str, ...] | list[str]) -> tu
     return None
 
 
-CATCHUP_MAX = 0.5
-"""Seconds of missed 5 ms ticks a late emulator runs to catch up; older ones are skipped."""
+CATCHUP_MAX = 5.0
+"""Seconds of missed 5 ms ticks a late emulator runs to catch up; older ones are skipped.
+A tick costs ~70 us, so 5 s of them (1000 ticks) are caught up in ~0.1 s: a stalled host
+(SIGSTOP, a swap storm) looks to the drone like what it is for a real drone, whose firmware
+kept running: the missed interval flown closed loop on its own estimator, with the commands
+that arrived meanwhile handed over late. (With 0.5 s, a 1 s stall left 0.5 s integrated open
+loop on the held motor command without the estimator: 20-58 cm excursions and one fly-away
+crash in 5 runs, docs/faults.md.)"""
 
 QUIET_LOG = 10.0
 """Seconds between two "no ground station / no commands" log lines of a waiting emulator."""
@@ -326,7 +332,8 @@ class EmulatorRuntime:
                 for q in qbl.drain():
                     self._answer(q, t)
                 st.ticks += n_run + 1
-                if w.k % quiet_every == 0 and w.k:
+                # every QUIET_LOG s of ticks, also when the multiple fell inside a catch-up
+                if w.k and w.k // quiet_every > (w.k - n_run - 1) // quiet_every:
                     self._say_if_quiet(t, cmd_key, rc)
         finally:
             st.overruns, st.skipped_ticks = lat.overruns, skipped

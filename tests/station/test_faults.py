@@ -153,8 +153,8 @@ def rig(tmp_path):
 
 STALLS = (("gs", 0.4, 0.15), ("gs", 1.2, 0.20), ("gs", 2.0, 0.15), ("em", 0.4, 0.15))
 """(who, seconds of SIGSTOP, worst deviation allowed (m)): the station for 0.4 / 1.2 / 2 s
-(its drone's watchdog levels from 0.5 s), the emulator within its 0.5 s catch-up bound
-(beyond it: :func:`test_emulator_stall_beyond_the_catch_up_bound`)."""
+(its drone's watchdog levels from 0.5 s), the emulator within its catch-up bound (CATCHUP_MAX)
+(a 1 s emulator stall: :func:`test_emulator_stall_of_one_second_is_caught_up`)."""
 
 
 def test_stalls_and_blackouts_in_one_flight(rig):
@@ -204,31 +204,29 @@ def test_stalls_and_blackouts_in_one_flight(rig):
 
 
 @pytest.mark.soak
-def test_emulator_stall_beyond_the_catch_up_bound(rig):
-    """SIGSTOP of the emulator for 1 s, beyond its 0.5 s catch-up bound: the first 0.5 s is
-    skipped (the plant integrates it open-loop on the motor command held at the stop, the
-    estimator does not run), the last 0.5 s is caught up. What the drone then does is
-    reported, not asserted (20-58 cm in 3 runs, a fly-away crash at 4.7 m in a fourth:
-    docs/faults.md); asserted: the case really was beyond the bound (skipped ticks), both
-    processes live on, and the station follows the drone's truth (flight, or idle after a
-    reported crash, never flying a crashed drone). Under the soak marker: its outcome is
-    not a stable figure."""
+def test_emulator_stall_of_one_second_is_caught_up(rig):
+    """SIGSTOP of the emulator for 1 s: within its catch-up bound (CATCHUP_MAX = 5 s) every
+    missed 5 ms tick is run in order after SIGCONT (closed loop on the drone's own estimator,
+    the commands that arrived meanwhile handed over late), as for a real drone whose firmware
+    kept running while its host stalled. Asserted: nothing skipped, both processes live on,
+    the drone still flies and lands. (With the former 0.5 s bound the first half was
+    integrated open loop: 20-58 cm and one fly-away crash in 5 runs, docs/faults.md.) Under
+    the soak marker: a 1 s stall on a loaded CI machine is long."""
     x, y, z = _hover(rig)
     t0 = time.monotonic()
     rig.stall("em", 1.0)
     rig.pump(4.0)
     d = rig.latest.get("drone", {})
-    _report("SIGSTOP em 1.0 s", worst_deviation_m=rig.deviation(x, y, z, t0),
+    dev = rig.deviation(x, y, z, t0)
+    _report("SIGSTOP em 1.0 s", worst_deviation_m=dev,
             attitude_est_error_deg=rig.attitude_error(t0), recovered_s=rig.recovered(x, y, z, t0, 0.02),
-            skipped_ticks=d.get("skipped_ticks"), drone=d.get("mode"))
-    assert int(d.get("skipped_ticks") or 0) >= 50, d.get("skipped_ticks")
+            caught_up_ticks=d.get("catchup_ticks"), skipped_ticks=d.get("skipped_ticks"), drone=d.get("mode"))
+    assert int(d.get("skipped_ticks") or 0) == 0, d.get("skipped_ticks")
+    assert int(d.get("catchup_ticks") or 0) >= 150, d.get("catchup_ticks")
     assert rig.alive() == {"gs": True, "em": True}
-    if rig.drone_mode() == "crashed":
-        assert rig.wait(lambda: rig.station_mode() == "idle", 5.0), rig.station_mode()
-        assert "crash" in str(rig.status().get("failure")), rig.status()
-    else:
-        assert rig.drone_mode() == "flight" and rig.station_mode() == "flight"
-        assert rig.land()
+    assert rig.drone_mode() == "flight" and rig.station_mode() == "flight", (rig.drone_mode(), rig.station_mode())
+    assert dev < 0.5, dev  # generous: the figure goes to docs/faults.md
+    assert rig.land()
 
 
 def test_kill_and_restart_either_side_mid_flight(rig):
