@@ -2,8 +2,9 @@
 
 The pure :class:`drone_emulator.fleet.Fleet` on the 5 ms schedule of the single-drone shell
 (:mod:`drone_emulator.runtime`: the same :class:`mambo.schedule.DeadlineSchedule`,
-:class:`~drone_emulator.runtime.LateStats`, catch-up of at most ``CATCHUP_MAX`` of missed
-ticks in order, the rest skipped), over one zenoh session:
+:class:`~drone_emulator.runtime.LateStats`, catch-up of at most ``FLEET_CATCHUP_MAX`` (0.5 s;
+a fleet tick costs ~N lone ones, so seconds of them would keep a loaded fleet behind) of
+missed ticks in order, the rest skipped), over one zenoh session:
 
 - **Ids**: ``<id>-000`` .. ``<id>-<N-1>`` (``drone.id`` of the config as the base); home
   positions on a square grid of ``spacing`` (m) centred on the config's ``plant.x0, y0``,
@@ -74,6 +75,9 @@ from protocol.zenoh_transport import (
     open_session,
     telemetry_publisher,
 )
+
+FLEET_CATCHUP_MAX = 0.5
+"""Seconds of missed ticks a late fleet runs to catch up (a lone drone: ``CATCHUP_MAX``)."""
 
 log = logging.getLogger("drone_emulator.fleet")
 
@@ -217,7 +221,9 @@ class FleetRuntime:
         st = self.stats
         f = self.fleet
         drones = self.drones
-        catchup_n = round(CATCHUP_MAX / T)
+        # a fleet tick costs ~N times a lone one: catching up seconds of them would keep a
+        # loaded fleet behind real time; the fleet keeps the former 0.5 s bound
+        catchup_n = round(min(CATCHUP_MAX, FLEET_CATCHUP_MAX) / T)
         behind = [0.0] * n
         caught = skipped = 0
         cmd_of = self._cmd_of
