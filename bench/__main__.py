@@ -32,12 +32,12 @@ BEGIN, END = "<!-- bench:begin -->", "<!-- bench:end -->"
 BENCHES: dict[str, tuple[str, str, list[str], list[str], str]] = {
     "station_fleet": (
         "bench_station_fleet.py", "Station serving a fleet (real processes)",
-        ["--sizes", "1,10,50,100,200", "--hover", "20", "--profile"], ["--sizes", "1,10", "--hover", "8"],
+        ["--sizes", "1,10,20,50,100,200", "--hover", "20", "--profile"], ["--sizes", "1,10", "--hover", "8"],
         "`groundstation run` with a generated fleet config (`groundstation fleet-config`) and "
         "`drone-emulator run --fleet N` on loopback zenoh; every drone taken off through the "
         "operator client, a hover, then `groundstation status --json` (station tick lateness over "
         "the whole run, missed ticks), CPU (cores, from /proc over the hover) and RSS per process, "
-        "message rates; profile of the station at the largest N."),
+        "message rates; cProfile of the station at the largest N that kept the budget."),
     "fleet": (
         "bench_fleet.py", "Emulator fleet core vs N lone drones",
         ["--sizes", "1,10,50,100,200", "--ticks", "400", "--repeats", "5"],

@@ -20,8 +20,10 @@ telemetry + mocap samples per second of its run; the subscriber loads the machin
 comes after the timing snapshot). Then every drone lands and both processes get SIGTERM; the emulator's own tick
 statistics (its last JSON line) are read.
 
-``--profile``: one more run at the largest N with the station under cProfile (``--hover``
-s), top functions by own time printed (py-spy is not installed here).
+``--profile``: one more run with the station under cProfile (``--hover`` s) at
+``--profile-n``, else at the largest N that kept every drone flying with no missed tick (a
+collapsed run profiles the collapse, not the work); top functions by own time printed (py-spy
+is not installed here).
 
 Not a test: the figures depend on the machine and its load (record ``uptime`` with them).
 """
@@ -136,9 +138,10 @@ def run_one(n: int, hover: float, *, profile: Path | None = None, say: Any = pri
         def ask(d: str, op: str) -> tuple[int, Any]:
             return request(d, op, {}, cfg=cfg, connect=[ep], timeout=5.0, session=session)
 
+        t_end = time.monotonic() + 30.0 + 0.2 * n  # one deadline for all take-offs
+
         def take_off(d: str) -> bool:
-            end = time.monotonic() + 60.0
-            while time.monotonic() < end:
+            while time.monotonic() < t_end:
                 if gs.poll() is not None or emu.poll() is not None:
                     return False
                 code, _ = ask(d, "takeoff")
@@ -214,14 +217,14 @@ def run_one(n: int, hover: float, *, profile: Path | None = None, say: Any = pri
                 with contextlib.suppress(subprocess.TimeoutExpired):
                     p.wait(timeout=15)
         try:
-            o, _ = emu.communicate(timeout=60)
+            o, _ = emu.communicate(timeout=20)
             lines = [ln for ln in (o or "").splitlines() if ln.startswith("{")]
             res["emulator"] = json.loads(lines[-1]) if lines else {}
         except subprocess.TimeoutExpired:
             emu.kill()
             emu.communicate()
         try:
-            gs.wait(timeout=60)
+            gs.wait(timeout=20)
         except subprocess.TimeoutExpired:
             gs.kill()
             gs.wait()
@@ -286,7 +289,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="1,10,50,100,200")
     ap.add_argument("--hover", type=float, default=25.0, help="hover seconds measured per N")
-    ap.add_argument("--profile", action="store_true", help="also profile the station at the largest N")
+    ap.add_argument("--profile", action="store_true",
+                    help="also profile the station: at --profile-n, else the largest N that kept the budget")
+    ap.add_argument("--profile-n", type=int, default=0, help="N of the profiled run (default: see --profile)")
     ap.add_argument("--json", metavar="FILE", help="also write the raw results here")
     a = ap.parse_args(argv)
     sizes = [int(s) for s in a.sizes.split(",")]
@@ -301,9 +306,11 @@ def main(argv: list[str] | None = None) -> int:
     print("\n" + verdict(rows))
     if a.profile:
         prof = Path(tempfile.mkdtemp(prefix="bench_sf_prof_")) / "station.prof"
-        r = run_one(max(sizes), a.hover, profile=prof, say=lambda m: print(m, file=sys.stderr))
+        kept = [r["n"] for r in rows if r.get("in_flight_after_hover") == r["n"] and r.get("hover_overruns") == 0]
+        pn = a.profile_n or (max(kept) if kept else min(sizes))
+        r = run_one(pn, a.hover, profile=prof, say=lambda m: print(m, file=sys.stderr))
         rows.append({"profile": r})
-        print(f"\nStation under cProfile at N = {max(sizes)} ({a.hover:g} s hover; cProfile slows it: "
+        print(f"\nStation under cProfile at N = {pn} ({a.hover:g} s hover; cProfile slows it: "
               f"late p99 {r.get('status', {}).get('late_p99_ms')} ms, CPU {r.get('cpu_station', 0):.2f} cores), "
               "top functions by own time over the whole run:\n")
         print(top_costs(prof))
