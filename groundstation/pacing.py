@@ -9,9 +9,13 @@ quantile O(bins), whatever the uptime, so ``status`` never sorts on the loop thr
 from __future__ import annotations
 
 import math
+from collections import deque
 
 from mambo.clock import Clock
 from mambo.schedule import DeadlineSchedule, Wake
+
+RECENT_WINDOW = 5.0
+"""Seconds of ticks behind the ``late_*_recent_ms`` statistics of :meth:`Pacer.stats`."""
 
 
 class LatenessStats:
@@ -88,6 +92,9 @@ class Pacer:
         """The last wake-up (``missed`` > 0: deadlines were skipped, a gap in ticks)."""
         self.gaps = 0
         """Wake-ups after a gap (:meth:`after_gap`)."""
+        self.recent: deque[float] = deque(maxlen=max(1, round(RECENT_WINDOW / period)))
+        """The lateness (s) of the ticks of the last RECENT_WINDOW s (the ``*_recent`` stats:
+        what the loop does now, e.g. during a flood, not since start)."""
 
     def after_gap(self) -> bool:
         """True when the last wake-up skipped deadlines or came more than 2 periods late:
@@ -112,7 +119,9 @@ class Pacer:
         if w.missed > 0 or w.late > 2 * self.period:
             self.gaps += 1
         self.ticks += 1
-        self.late.add(w.late + w.missed * self.period)
+        late = w.late + w.missed * self.period
+        self.late.add(late)
+        self.recent.append(late)
         return now, w.late
 
     def stats(self) -> dict[str, float]:
@@ -126,4 +135,14 @@ class Pacer:
             "late_p99_ms": round(1e3 * s.quantile(0.99), 4),
             "late_p999_ms": round(1e3 * s.quantile(0.999), 4),
             "late_max_ms": round(1e3 * s.max, 4),
+            **self.recent_stats(),
         }
+
+    def recent_stats(self) -> dict[str, float]:
+        """Lateness p99 and max (ms) over the last RECENT_WINDOW s of ticks (sorting at most
+        ~170 values, on request only)."""
+        r = sorted(self.recent)
+        if not r:
+            return {"late_p99_recent_ms": 0.0, "late_max_recent_ms": 0.0}
+        return {"late_p99_recent_ms": round(1e3 * r[min(len(r) - 1, math.ceil(0.99 * len(r)) - 1)], 4),
+                "late_max_recent_ms": round(1e3 * r[-1], 4)}

@@ -144,7 +144,11 @@ def _report(name: str, **kv: object) -> None:
 
 @pytest.fixture
 def rig(tmp_path):
-    r = Rig(tmp_path / "rig")
+    # as deployed (deploy/systemd: --realtime): SCHED_FIFO where the host allows it, else the
+    # processes say why and run on. Without it, a garbage flood on a machine already loaded
+    # by other work starved the loop (tick p99 over the last 5 s 234 ms, 18 cm, mocap stale:
+    # measured at load average 15); with it, 0.6 ms and 1.5 cm on the same machine.
+    r = Rig(tmp_path / "rig", realtime=True)
     r.start()
     try:
         yield r
@@ -209,10 +213,12 @@ def test_attacks_while_hovering(rig: Rig) -> None:
     _report("garbage flood", sent=out["garbage"], rate_per_s=out["garbage_rate"], reached_station=forged,
             accepted=0 if st1["bad_mocap"] - st0["bad_mocap"] == forged else "?",
             log_lines=lines1 - lines0, worst_deviation_m=dev, late_p99_ms=st1["late_p99_ms"],
-            late_max_ms=st1["late_max_ms"], mocap=st1["mocap"])
+            late_max_ms=st1["late_max_ms"], late_p99_last_5s_ms=st1["late_p99_recent_ms"],
+            late_max_last_5s_ms=st1["late_max_recent_ms"], mocap=st1["mocap"])
     assert forged > 0 and st1["bad_mocap"] - st0["bad_mocap"] == forged  # all refused
     assert lines1 - lines0 < 50  # throttled, not one per rejected sample
     assert dev < 0.1 and st1["late_p99_ms"] < 30.0 and st1["mocap"] == "fresh"
+    assert st1["late_p99_recent_ms"] < 30.0  # during the flood (docs/security.md: ~0.6 ms)
     flying()
 
     # 5. 64 KiB payloads: never copied out of zenoh nor queued by us; two bursts from two
