@@ -259,8 +259,14 @@ def run_fleet(case: FleetCase) -> FleetResult:
         phase["now"] = "hover"
 
     def tour(t: float) -> None:
+        # the formation move as one request to the separation guard (synchronised moves are
+        # safe together, not one drone at a time), then each drone's scenario
+        why = sim.core.guard_scenarios(t, {ids[i]: _scenario_of(fplan, i) for i in range(n)})
+        if why is not None:
+            raise RuntimeError(f"the station refused the planned tour: {why}")
         for i in range(n):
-            sim.request(t, i, "scenario", scenario=_scenario_of(fplan, i))
+            sim.nodes[i].apply_request(t, OperatorRequest(20_000 + i, t, "scenario", {}),
+                                       scenario=_scenario_of(fplan, i))
         phase["now"] = "tour"
 
     def land(t: float) -> None:

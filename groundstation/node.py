@@ -56,6 +56,9 @@ if TYPE_CHECKING:
     from mambo.design.outer_lqr import OuterDesign
 from protocol.wire import encode_message
 
+GUARD_DT = 0.1
+"""Sampling step (s) of the timed scenario check of the separation guard (at 0.5 m/s the
+sampled minimum is at most ~2.5 cm above the true one)."""
 SEPARATION_HORIZON = 1.0
 """Look-ahead (s) of the measured-separation guard: two drones that would come closer than
 ``station.min_separation`` within this time at their measured velocities are held now
@@ -565,7 +568,7 @@ class StationCore:
                 return None  # the station names the bad argument
             mine = [start, (x, y, z)]
         elif scenario is not None:
-            mine = [start] + [(p[1], p[2], p[3]) for p in scenario.points]
+            return self.guard_scenarios(now, {drone: scenario})
         else:
             return None
         ids, paths = self._paths(now)
@@ -580,6 +583,57 @@ class StationCore:
             return None
         return (f"{op} refused: the path of drone {drone} comes within {worst[0]:.2f} m of drone "
                 f"{worst[1]} (station.min_separation = {self.min_separation:g} m)")
+
+    def guard_scenarios(self, now: float, scenarios: Mapping[str, Scenario]) -> str | None:
+        """Why starting ``scenarios`` (drone id -> scenario, all from ``now``) is refused by
+        the separation guard, or None. Timed: the scenarios are sampled every GUARD_DT on one
+        clock and compared with each other and with every other drone's reference at the
+        same instants when it plays a scenario too; a drone holding (a go-to target, or on
+        the ground) is the segment from where it is measured to its reference, at any timing.
+        A fleet's formation move is checked as one request (synchronised moves that are safe
+        together but not one at a time)."""
+        if self.min_separation <= 0:
+            return None
+        import numpy as np
+
+        dur = max((sc.duration for sc in scenarios.values()), default=0.0)
+        ts = now + np.arange(0.0, dur + GUARD_DT, GUARD_DT)
+        mine: dict[str, Any] = {}
+        for did, sc in scenarios.items():
+            if did in self.nodes and self.nodes[did].station.flying():
+                mine[did] = np.array([sc.at(float(t) - now) for t in ts])
+        if not mine:
+            return None
+        timed: dict[str, Any] = {}
+        held: dict[str, list[tuple[float, float, float]]] = {}
+        for did, n in self.nodes.items():
+            if did in mine:
+                continue
+            st = n.station
+            g = st.filter.last
+            if st.flying() and st.refs.playing not in ("hold", ""):
+                timed[did] = np.array([st.refs.at(float(t)) for t in ts])
+            elif st.flying():
+                here = (g.x, g.y, g.z) if g is not None else st.refs.at(now)
+                held[did] = [here, st.refs.at(now)]
+            elif g is not None:
+                held[did] = [(g.x, g.y, g.z)]
+        worst: tuple[float, str, str] | None = None
+        items = list(mine.items())
+        others = list(timed.items())
+        for k, (a, pa) in enumerate(items):
+            for b, pb in items[k + 1:] + others:
+                d = float(np.min(np.linalg.norm(pa - pb, axis=1)))
+                if d < self.min_separation and (worst is None or d < worst[0]):
+                    worst = (d, a, b)
+            for b, seg in held.items():
+                d = path_distance([tuple(p) for p in pa], seg)
+                if d < self.min_separation and (worst is None or d < worst[0]):
+                    worst = (d, a, b)
+        if worst is None:
+            return None
+        return (f"scenario refused: drone {worst[1]} comes within {worst[0]:.2f} m of drone "
+                f"{worst[2]} (station.min_separation = {self.min_separation:g} m)")
 
     def _separation(self, now: float) -> list[Event]:
         """Hold every flying drone measured too close to another (and say so once)."""
