@@ -265,8 +265,10 @@ def run_fleet(case: FleetCase) -> FleetResult:
         if why is not None:
             raise RuntimeError(f"the station refused the planned tour: {why}")
         for i in range(n):
-            sim.nodes[i].apply_request(t, OperatorRequest(20_000 + i, t, "scenario", {}),
-                                       scenario=_scenario_of(fplan, i))
+            rep = sim.nodes[i].apply_request(t, OperatorRequest(20_000 + i, t, "scenario", {}),
+                                             scenario=_scenario_of(fplan, i))
+            if not rep.ok:
+                raise RuntimeError(f"drone {ids[i]} refused its part of the tour: {rep.message}")
         phase["now"] = "tour"
 
     def land(t: float) -> None:
