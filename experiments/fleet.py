@@ -39,6 +39,8 @@ from mambo import paper
 from protocol.link import LinkConfig, LinkModel
 from protocol.messages import OperatorReply, OperatorRequest
 
+LINE_MAX = 14.0
+"""Longest rank (m) of the tour's line formation (inside the 18 m volume)."""
 HALF_SIZE = 9.0
 """Half-width (m) of the square flight volume given to every drone of a fleet run."""
 
@@ -54,7 +56,7 @@ class FleetCase:
     radius: float = 0.0
     """Circle radius (m); 0: the smallest radius giving ``spacing`` between neighbours."""
     rows: int = 0
-    """Ranks of the line formation; 0: ``ceil(sqrt(n))``."""
+    """Ranks of the line formation; 0: ranks of at most 25 drones."""
     dwell: float = 15.0
     """Seconds between formation steps."""
     hover: float = 4.0
@@ -129,8 +131,12 @@ def tour_for(case: FleetCase) -> FleetScenario:
     """The formation tour of a case (grid -> circle -> line -> grid)."""
     n = case.n
     radius = case.radius or max(case.spacing, case.spacing / (2.0 * math.sin(math.pi / n)) if n > 1 else 0.0)
-    rows = case.rows or math.ceil(math.sqrt(n))
-    return FleetScenario.tour(spacing=case.spacing, radius=radius, dwell=case.dwell, rows=rows)
+    # a line of ranks of at most 25, no longer than LINE_MAX
+    rows = case.rows or max(1, math.ceil(n / 25))
+    per = math.ceil(n / rows)
+    line_spacing = min(case.spacing, LINE_MAX / max(1, per - 1))
+    return FleetScenario.tour(spacing=case.spacing, radius=radius, dwell=case.dwell, rows=rows,
+                              line_spacing=line_spacing)
 
 
 class FleetSim:

@@ -212,12 +212,14 @@ class FleetScenario:
 
     @classmethod
     def tour(cls, spacing: float = 0.8, radius: float = 1.5, z: float = paper.z_r,
-             dwell: float = 12.0, rows: int = 1) -> FleetScenario:
-        """The formation tour: grid -> circle -> line (``rows`` ranks) -> grid, ``dwell`` s
-        apart."""
-        shapes = (Shape.GRID, Shape.CIRCLE, Shape.LINE, Shape.GRID)
-        return cls(tuple(Step(i * dwell, sh, spacing=spacing, radius=radius, z=z, rows=rows)
-                         for i, sh in enumerate(shapes)), name="tour")
+             dwell: float = 12.0, rows: int = 1, line_spacing: float | None = None) -> FleetScenario:
+        """The formation tour: grid -> circle -> line (``rows`` ranks, ``line_spacing``
+        apart, default ``spacing``) -> grid, ``dwell`` s apart."""
+        ls = spacing if line_spacing is None else line_spacing
+        return cls((Step(0.0, Shape.GRID, spacing=spacing, z=z),
+                    Step(dwell, Shape.CIRCLE, radius=radius, z=z),
+                    Step(2 * dwell, Shape.LINE, spacing=ls, rows=rows, z=z),
+                    Step(3 * dwell, Shape.GRID, spacing=spacing, z=z)), name="tour")
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any], name: str = "") -> FleetScenario:
