@@ -276,9 +276,15 @@ def top_costs(profile: Path, k: int = 12) -> str:
     import pstats
 
     st = pstats.Stats(str(profile))
-    rows = sorted(st.stats.items(), key=lambda kv: -kv[1][2])[:k]  # type: ignore[attr-defined]
-    total = sum(v[2] for v in st.stats.values())  # type: ignore[attr-defined]
-    out = ["| function | own time (s) | share | calls |", "|---|---|---|---|"]
+    idle = ("'poll' of 'select.epoll'", "time.sleep")  # the loop waiting: not work
+    items = st.stats.items()  # type: ignore[attr-defined]
+    waits = sum(v[2] for (_f, _l, name), v in items if any(w in name for w in idle))
+    rows = sorted(((key, v) for key, v in items if not any(w in key[2] for w in idle)),
+                  key=lambda kv: -kv[1][2])[:k]
+    total = sum(v[2] for v in st.stats.values()) - waits  # type: ignore[attr-defined]
+    out = [f"(main thread only; {waits:.1f} s waiting in epoll/sleep left out; shares of the {total:.1f} s "
+           "of work, start-up imports included)", "",
+           "| function | own time (s) | share | calls |", "|---|---|---|---|"]
     for (fn, line, name), (_cc, nc, tt, _ct, _callers) in rows:
         short = fn.replace(str(ROOT) + "/", "").split("site-packages/")[-1]
         out.append(f"| `{short}:{line} {name}` | {tt:.2f} | {100 * tt / total:.1f} % | {nc} |")
