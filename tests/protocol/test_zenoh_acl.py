@@ -1,0 +1,217 @@
+"""Access control on the router, as documented in deploy/zenoh/README.md ("Access control"):
+``groundstation router`` with deploy/zenoh/router-acl.json5 (mutual TLS, zenoh's
+``access_control`` with default deny, subjects by the common name of the client
+certificate) on ``tls/127.0.0.1:PORT``, and real zenoh client sessions with certificates of
+one lab CA generated here (deploy/zenoh/client-tls.json5 with its mutual-TLS lines on and
+each client's own certificate).
+
+Must show: an observer (CN ``mambo-observer``) receives the station's and the drone's
+telemetry, cannot forge telemetry and cannot put commands; a client with another valid,
+CA-signed certificate (CN ``mallory``) gets a session but receives nothing on the telemetry
+keys (nor on ``mambo/**``), and its puts on ``cmd`` and ``mocap`` never reach the drone's and
+the station's subscribers, while the same puts by the station and the drone do; an operator
+(CN ``mambo-operator``) gets the station's ``ctl`` reply, the stranger does not; a client
+without a certificate is refused. "Never" is checked against a sentinel: an allowed sample
+sent after the denied ones arrives first, then 0.5 s more. Loopback, free ports, bounded
+time.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+import zenoh
+from test_zenoh_router import Proc, env_for, start_router  # noqa: E402
+from test_zenoh_tls import deployed, issue, make_ca, refused  # noqa: E402
+
+from protocol.zenoh_transport import open_session
+
+pytestmark = pytest.mark.timeout(120)
+ROLES = ("mambo-station", "mambo-drone", "mambo-observer", "mambo-operator", "mallory")
+TEL_DRONE, TEL_STATION = "mambo/1/telemetry/drone", "mambo/1/telemetry/station"
+CMD, MOCAP, CTL = "mambo/1/cmd", "mambo/1/mocap", "mambo/1/ctl"
+
+
+def client_conf(tls_dir: Path, out: Path, cn: str) -> Path:
+    """client-tls.json5 with mutual TLS on and the certificate of ``cn``."""
+    p = deployed("client-tls.json5", tls_dir, out, mtls=True)
+    text = p.read_text()
+    assert f"{tls_dir}/client.crt" in text and f"{tls_dir}/client.key" in text
+    p.write_text(text.replace(f"{tls_dir}/client.", f"{tls_dir}/{cn}."))
+    return p
+
+
+def wait_for(cond: Callable[[], bool], timeout: float, poke: Callable[[], None] | None = None) -> bool:
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        if poke is not None:
+            poke()
+        if cond():
+            return True
+        time.sleep(0.05)
+    return cond()
+
+
+class Inbox:
+    """A subscriber's received (key, payload) pairs."""
+
+    def __init__(self, session: zenoh.Session, key: str) -> None:
+        self.got: list[tuple[str, bytes]] = []
+        self.sub = session.declare_subscriber(
+            key, lambda s: self.got.append((str(s.key_expr), s.payload.to_bytes())))
+
+    def has(self, payload: bytes) -> bool:
+        return any(p == payload for _, p in list(self.got))
+
+    def payloads(self) -> set[bytes]:
+        return {p for _, p in list(self.got)}
+
+
+@pytest.fixture(scope="module")
+def acl(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
+    """The router with router-acl.json5 and one open client session per role."""
+    tmp = tmp_path_factory.mktemp("acl")
+    d = tmp / "tls"
+    ca = make_ca(d, "mambo lab CA")
+    issue(ca, d, "router", server=True)
+    issue(ca, d, "client", server=False)  # the file's default name, for the no-cert check
+    for cn in ROLES:
+        issue(ca, d, cn, server=False)
+    conf = deployed("router-acl.json5", d, tmp / "router-acl.json5")
+    router, ep = start_router(env_for(tmp), "--config", str(conf), proto="tls")
+    procs: list[Proc] = [router]
+    sessions: dict[str, zenoh.Session] = {}
+    try:
+        for cn in ROLES:
+            sessions[cn] = open_session(connect=[ep], mode="client",
+                                        config_file=client_conf(d, tmp / f"{cn}.json5", cn))
+        yield {"tmp": tmp, "dir": d, "ep": ep, "s": sessions, "router": router}
+    finally:
+        for s in sessions.values():
+            s.close()
+        for p in procs:
+            p.stop()
+
+
+def test_observer_reads_telemetry_stranger_reads_nothing(acl: dict[str, Any]) -> None:
+    s = acl["s"]
+    obs = Inbox(s["mambo-observer"], "mambo/1/telemetry/**")
+    mal = Inbox(s["mallory"], "mambo/1/telemetry/**")
+    mal_all = Inbox(s["mallory"], "mambo/**")
+    # the observer's own forgery on a telemetry key must not reach the station's subscriber
+    station_in = Inbox(s["mambo-station"], TEL_DRONE)
+    n = [0]
+
+    def publish() -> None:
+        n[0] += 1
+        s["mambo-drone"].put(TEL_DRONE, b"drone %d" % n[0])
+        s["mambo-station"].put(TEL_STATION, b"station %d" % n[0])
+
+    assert wait_for(lambda: any(p.startswith(b"drone") for p in obs.payloads())
+                    and any(p.startswith(b"station") for p in obs.payloads()), 15, publish), \
+        ("observer got no telemetry", obs.got, acl["router"].text())
+    keys = {k for k, _ in obs.got}
+    assert keys == {TEL_DRONE, TEL_STATION}
+    for _ in range(20):
+        s["mambo-observer"].put(TEL_DRONE, b"forged by observer")
+        s["mallory"].put(TEL_DRONE, b"forged by mallory")
+        publish()
+        time.sleep(0.02)
+    sentinel = b"sentinel"
+    assert wait_for(lambda: obs.has(sentinel) and station_in.has(sentinel), 10,
+                    lambda: s["mambo-drone"].put(TEL_DRONE, sentinel))
+    time.sleep(0.5)
+    # (a session delivers its own puts to its own subscribers, inside the process)
+    assert mal.payloads() <= {b"forged by mallory"}, sorted(mal.payloads())[:3]
+    assert mal_all.payloads() <= {b"forged by mallory"}, sorted(mal_all.payloads())[:3]
+    assert b"forged by observer" not in station_in.payloads()
+    assert b"forged by mallory" not in station_in.payloads()
+    assert b"forged by mallory" not in obs.payloads()
+    for i in (obs, mal, mal_all, station_in):
+        i.sub.undeclare()
+
+
+def test_strangers_puts_on_cmd_and_mocap_never_arrive(acl: dict[str, Any]) -> None:
+    s = acl["s"]
+    drone_cmd = Inbox(s["mambo-drone"], CMD)
+    station_mocap = Inbox(s["mambo-station"], MOCAP)
+    # the subscribers work: the station's command and the mocap source's frame arrive
+    assert wait_for(lambda: drone_cmd.has(b"cmd ok") and station_mocap.has(b"mocap ok"), 15,
+                    lambda: (s["mambo-station"].put(CMD, b"cmd ok"),
+                             s["mambo-drone"].put(MOCAP, b"mocap ok")) and None)
+    for _ in range(50):
+        for cn in ("mallory", "mambo-observer", "mambo-operator"):
+            s[cn].put(CMD, f"cmd by {cn}".encode())
+            s[cn].put(MOCAP, f"mocap by {cn}".encode())
+        time.sleep(0.01)
+    assert wait_for(lambda: drone_cmd.has(b"cmd sentinel") and station_mocap.has(b"mocap sentinel"),
+                    10, lambda: (s["mambo-station"].put(CMD, b"cmd sentinel"),
+                                 s["mambo-drone"].put(MOCAP, b"mocap sentinel")) and None)
+    time.sleep(0.5)
+    assert drone_cmd.payloads() <= {b"cmd ok", b"cmd sentinel"}, drone_cmd.payloads()
+    assert station_mocap.payloads() <= {b"mocap ok", b"mocap sentinel"}, station_mocap.payloads()
+    # nor does the stranger see the commands or the mocap of the others
+    mal = Inbox(s["mallory"], "mambo/1/*")
+    time.sleep(0.3)
+    for _ in range(5):
+        s["mambo-station"].put(CMD, b"cmd late")
+        s["mambo-drone"].put(MOCAP, b"mocap late")
+    assert wait_for(lambda: drone_cmd.has(b"cmd late") and station_mocap.has(b"mocap late"), 10)
+    time.sleep(0.5)
+    assert mal.got == []
+    for i in (drone_cmd, station_mocap, mal):
+        i.sub.undeclare()
+
+
+def test_operator_queries_stranger_does_not(acl: dict[str, Any]) -> None:
+    s = acl["s"]
+    asked: list[str] = []
+
+    def answer(q: zenoh.Query) -> None:
+        asked.append(str(q.payload.to_bytes() if q.payload is not None else b""))
+        q.reply(CTL, b"status ok")
+
+    qbl = s["mambo-station"].declare_queryable(CTL, answer)
+    try:
+        def ask(cn: str) -> list[bytes]:
+            return [r.ok.payload.to_bytes() for r in s[cn].get(CTL, payload=cn.encode(), timeout=2.0)
+                    if r.ok is not None]
+
+        assert wait_for(lambda: ask("mambo-operator") == [b"status ok"], 15)
+        for cn in ("mallory", "mambo-observer"):
+            assert ask(cn) == []
+        assert not any("mallory" in a or "observer" in a for a in asked), asked
+    finally:
+        qbl.undeclare()
+
+
+def test_without_a_certificate_refused(acl: dict[str, Any]) -> None:
+    no_cert = deployed("client-tls.json5", acl["dir"], acl["tmp"] / "nocert.json5")
+    assert refused(acl["ep"], no_cert)
+
+
+def test_liveliness_seen_by_observers_not_declared_by_them(acl: dict[str, Any]) -> None:
+    """``groundstation telemetry``'s "who is alive" (a liveliness query on mambo/*/alive/*):
+    observers see the station's token; strangers see none; neither can declare one."""
+    s = acl["s"]
+
+    def alive(cn: str) -> set[str]:
+        return {str(r.ok.key_expr) for r in s[cn].liveliness().get("mambo/*/alive/*", timeout=1.0)
+                if r.ok is not None}
+
+    tokens = [s["mambo-station"].liveliness().declare_token("mambo/1/alive/ground"),
+              s["mambo-observer"].liveliness().declare_token("mambo/1/alive/observer"),
+              s["mallory"].liveliness().declare_token("mambo/1/alive/drone")]
+    try:
+        assert wait_for(lambda: "mambo/1/alive/ground" in alive("mambo-observer"), 15)
+        assert wait_for(lambda: "mambo/1/alive/ground" in alive("mambo-drone"), 15)
+        # a session answers its own token locally; nothing of the others reaches mallory
+        assert alive("mallory") <= {"mambo/1/alive/drone"}
+        assert alive("mambo-drone") == {"mambo/1/alive/ground"}
+    finally:
+        for t in tokens:
+            t.undeclare()
