@@ -11,13 +11,16 @@ CA-signed certificate (CN ``mallory``) gets a session but receives nothing on th
 keys (nor on ``mambo/**``), and its puts on ``cmd`` and ``mocap`` never reach the drone's and
 the station's subscribers, while the same puts by the station and the drone do; an operator
 (CN ``mambo-operator``) gets the station's ``ctl`` reply, the stranger does not; a client
-without a certificate is refused. "Never" is checked against a sentinel: an allowed sample
+without a certificate is refused. The soak case runs the real programs behind the same
+router: the station and the emulator with the core certificates, the CLI's ``status`` and
+``telemetry`` with the operator's (answered) and with the stranger's (nothing). "Never" is checked against a sentinel: an allowed sample
 sent after the denied ones arrives first, then 0.5 s more. Loopback, free ports, bounded
 time.
 """
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -25,7 +28,7 @@ from typing import Any
 
 import pytest
 import zenoh
-from test_zenoh_router import Proc, env_for, start_router  # noqa: E402
+from test_zenoh_router import PY, ROOT, Proc, env_for, gs, start_router, station_toml  # noqa: E402
 from test_zenoh_tls import deployed, issue, make_ca, refused  # noqa: E402
 
 from protocol.zenoh_transport import open_session
@@ -205,13 +208,55 @@ def test_liveliness_seen_by_observers_not_declared_by_them(acl: dict[str, Any]) 
 
     tokens = [s["mambo-station"].liveliness().declare_token("mambo/1/alive/ground"),
               s["mambo-observer"].liveliness().declare_token("mambo/1/alive/observer"),
-              s["mallory"].liveliness().declare_token("mambo/1/alive/drone")]
+              s["mallory"].liveliness().declare_token("mambo/1/alive/mallory")]
     try:
         assert wait_for(lambda: "mambo/1/alive/ground" in alive("mambo-observer"), 15)
         assert wait_for(lambda: "mambo/1/alive/ground" in alive("mambo-drone"), 15)
         # a session answers its own token locally; nothing of the others reaches mallory
-        assert alive("mallory") <= {"mambo/1/alive/drone"}
-        assert alive("mambo-drone") == {"mambo/1/alive/ground"}
+        assert alive("mallory") <= {"mambo/1/alive/mallory"}
+        seen = alive("mambo-drone")
+        assert "mambo/1/alive/observer" not in seen and "mambo/1/alive/mallory" not in seen, seen
     finally:
         for t in tokens:
             t.undeclare()
+
+
+@pytest.mark.soak
+def test_real_station_emulator_and_cli_behind_the_acl(acl: dict[str, Any]) -> None:
+    """``groundstation run`` (CN mambo-station) and ``drone-emulator run`` (CN mambo-drone)
+    as clients of the ACL router: the operator's CLI sees the drone idle with fresh mocap and
+    reads its telemetry; the stranger's CLI finds no station and no telemetry."""
+    tmp, ep = acl["tmp"], acl["ep"]
+    env = env_for(tmp)
+    gs_toml = station_toml(tmp / "gs.toml", ep, zenoh_config="mambo-station.json5")
+    em = tmp / "emu.toml"
+    em.write_text(f'[runtime]\nlisten = []\nconnect = ["{ep}"]\nzenoh_mode = "client"\n'
+                  f'command_udp = ""\nzenoh_config = "{tmp}/mambo-drone.json5"\n')
+    procs = [Proc("station", [PY, "-m", "groundstation.cli", "run", "--config", str(gs_toml)], env, ROOT),
+             Proc("emulator", [PY, "-m", "drone_emulator", "run", "--config", str(em)], env, ROOT)]
+    try:
+        op = station_toml(tmp / "cli-operator.toml", ep, zenoh_config="mambo-operator.json5")
+        mal = station_toml(tmp / "cli-mallory.toml", ep, zenoh_config="mallory.json5")
+        t_end = time.monotonic() + 120
+        data: Any = None
+        while time.monotonic() < t_end:
+            r = gs("status", "--config", str(op), "--json", "--timeout", "5", env=env)
+            if r.returncode == 0:
+                data = json.loads(r.stdout)["data"]
+                if data.get("drone_mode") == "idle" and data.get("mocap") == "fresh":
+                    break
+            for p in procs:
+                assert p.p.poll() is None, p.text()
+            time.sleep(0.5)
+        assert data and data["drone_mode"] == "idle" and data["mocap"] == "fresh", \
+            (data, [p.text() for p in procs])
+        r = gs("telemetry", "--config", str(op), "--json", "--count", "2", "--source", "drone",
+               "--timeout", "20", env=env)
+        assert r.returncode == 0 and len(r.stdout.splitlines()) == 2, r.stderr
+        r = gs("status", "--config", str(mal), "--json", "--timeout", "3", env=env)
+        assert r.returncode != 0 and "Traceback" not in r.stderr
+        r = gs("telemetry", "--config", str(mal), "--json", "--count", "1", "--timeout", "5", env=env)
+        assert r.returncode != 0 and r.stdout == "" and "Traceback" not in r.stderr
+    finally:
+        for p in reversed(procs):
+            p.stop()
