@@ -11,7 +11,8 @@ CA-signed certificate (CN ``mallory``) gets a session but receives nothing on th
 keys (nor on ``mambo/**``), and its puts on ``cmd`` and ``mocap`` never reach the drone's and
 the station's subscribers, while the same puts by the station and the drone do; an operator
 (CN ``mambo-operator``) gets the station's ``ctl`` reply, the stranger does not; a client
-without a certificate is refused. The soak case runs the real programs behind the same
+without a certificate is refused; the README's OpenSSL commands for client certificates
+make certificates the ACL goes by. The soak case runs the real programs behind the same
 router: the station and the emulator with the core certificates, the CLI's ``status`` and
 ``telemetry`` with the operator's (answered) and with the stranger's (nothing). "Never" is checked against a sentinel: an allowed sample
 sent after the denied ones arrives first, then 0.5 s more. Loopback, free ports, bounded
@@ -21,6 +22,8 @@ time.
 from __future__ import annotations
 
 import json
+import re
+import subprocess
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -29,9 +32,9 @@ from typing import Any
 import pytest
 import zenoh
 from test_zenoh_router import PY, ROOT, Proc, env_for, gs, start_router, station_toml  # noqa: E402
-from test_zenoh_tls import deployed, issue, make_ca, refused  # noqa: E402
+from test_zenoh_tls import DEPLOY, deployed, issue, make_ca, refused  # noqa: E402
 
-from protocol.zenoh_transport import open_session
+from protocol.zenoh_transport import free_tcp_port, open_session
 
 pytestmark = pytest.mark.timeout(120)
 ROLES = ("mambo-station", "mambo-drone", "mambo-observer", "mambo-operator", "mallory")
@@ -260,3 +263,48 @@ def test_real_station_emulator_and_cli_behind_the_acl(acl: dict[str, Any]) -> No
     finally:
         for p in reversed(procs):
             p.stop()
+
+
+def _readme_block(needle: str) -> str:
+    text = (DEPLOY / "README.md").read_text()
+    return next(b for b in re.findall(r"```sh\n(.*?)```", text, flags=re.S) if needle in b)
+
+
+def test_readme_client_certificate_commands(tmp_path: Path) -> None:
+    """The README's CA and router recipe (section 3) and its client-certificate recipe
+    (section 4), run as written for CN mambo-drone and mambo-observer (and mallory), then
+    the ACL router: the observer receives the drone's telemetry, mallory nothing."""
+    d = tmp_path / "tls"
+    d.mkdir()
+    ca_block = _readme_block("openssl req -x509").replace("ROUTER_HOST=192.168.1.10",
+                                                          "ROUTER_HOST=127.0.0.1")
+    client_block = _readme_block("CN=mambo-observer")
+
+    def sh(script: str) -> None:
+        r = subprocess.run(["bash", "-euo", "pipefail", "-c", script], cwd=d,
+                           capture_output=True, text=True, timeout=60)
+        assert r.returncode == 0, r.stderr
+
+    sh(ca_block)
+    for cn in ("mambo-drone", "mambo-observer", "mallory"):
+        sh(client_block.replace("CN=mambo-observer", f"CN={cn}"))
+        for ext in ("crt", "key"):
+            (d / f"client.{ext}").rename(d / f"{cn}.{ext}")
+    ep = f"tls/127.0.0.1:{free_tcp_port()}"
+    router = open_session(listen=[ep], mode="router",
+                          config_file=deployed("router-acl.json5", d, tmp_path / "r.json5"))
+    sessions: dict[str, zenoh.Session] = {}
+    try:
+        for cn in ("mambo-drone", "mambo-observer", "mallory"):
+            sessions[cn] = open_session(connect=[ep], mode="client",
+                                        config_file=client_conf(d, tmp_path / f"{cn}.json5", cn))
+        obs = Inbox(sessions["mambo-observer"], "mambo/1/telemetry/**")
+        mal = Inbox(sessions["mallory"], "mambo/1/telemetry/**")
+        assert wait_for(lambda: obs.has(b"t"), 10,
+                        lambda: sessions["mambo-drone"].put(TEL_DRONE, b"t"))
+        time.sleep(0.5)
+        assert mal.got == []
+    finally:
+        for s in sessions.values():
+            s.close()
+        router.close()
