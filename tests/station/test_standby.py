@@ -274,7 +274,9 @@ def test_standby_takes_over_a_stalled_station_and_the_old_one_steps_down(tmp_pat
     requests now reach the new active station. (On a loaded host the active one may stall
     beyond takeover_after on its own: a real takeover too; the test stops whichever is
     active.)"""
-    with Rig(tmp_path / "rig", standby=True) as rig:
+    # as deployed (deploy/systemd: --realtime): stock priority on a loaded CI machine gave a
+    # 15 cm deviation once (takeover 0.19 s); SCHED_FIFO: 1.4-2.7 cm over 4 takeovers
+    with Rig(tmp_path / "rig", standby=True, realtime=True) as rig:
         _stall_takeover(rig, {"gs": "groundstation", "sb": "standby"})
         assert rig.land()
 
@@ -285,7 +287,7 @@ def test_standby_kill_and_restart_mid_flight(tmp_path):
     stepped down, takes over in turn; the killed one, restarted mid-flight, rejoins as a
     standby and only follows (~50 s: under the soak marker)."""
     logs = {"gs": "groundstation", "sb": "standby"}
-    with Rig(tmp_path / "rig", standby=True) as rig:
+    with Rig(tmp_path / "rig", standby=True, realtime=True) as rig:
         x, y, z, fig = _stall_takeover(rig, logs)
         rig.pump(0.5)
         killed = rig.active_station()
