@@ -684,7 +684,6 @@ class Daemon:
                   from_station=src, station=self.station_id, drones=",".join(done) or "-")
 
 
-
 def run_daemon(cfg: StationConfig, *, standby: bool = False) -> int:
     """Build and run the daemon in a fresh asyncio loop (``standby``: groundstation.standby)."""
     if cfg.log_format == "json":
