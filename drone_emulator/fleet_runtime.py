@@ -63,8 +63,7 @@ from protocol.auth import (
     seal_counter0,
 )
 from protocol.auth_keys import resolve_drone_key
-from protocol.ids import check_drone_id
-from protocol.keys import KeySpace, member_key
+from protocol.keys import FLEET_MAX, KeySpace, grid_offsets, member_ids, member_key  # noqa: F401 - FLEET_MAX, member_ids re-exported
 from protocol.messages import DroneTelemetry, MocapFrame, OperatorReply
 from protocol.wire import encode_message
 from protocol.zenoh_transport import (
@@ -80,19 +79,6 @@ FLEET_CATCHUP_MAX = 0.5
 """Seconds of missed ticks a late fleet runs to catch up (a lone drone: ``CATCHUP_MAX``)."""
 
 log = logging.getLogger("drone_emulator.fleet")
-
-FLEET_MAX = 1000
-"""Largest fleet one process accepts (ids ``<id>-000`` .. ``<id>-999``)."""
-
-
-def member_ids(base: str, n: int) -> list[str]:
-    """``<base>-000`` .. ``<base>-<n-1>`` (each checked by the drone-id rule)."""
-    if not 1 <= n <= FLEET_MAX:
-        raise ConfigError("fleet", f"size {n} outside [1, {FLEET_MAX}]")
-    ids = [f"{base}-{i:03d}" for i in range(n)]
-    check_drone_id(ids[-1], "fleet")
-    return ids
-
 
 def read_fleet_key(path: str | Path) -> bytes:
     """The hex fleet key in ``path`` (one line); errors name the file, never the key."""
@@ -134,13 +120,9 @@ def member_configs(cfg: EmulatorConfig, n: int, spacing: float = 1.0) -> list[Em
     if not (math.isfinite(spacing) and spacing > 0.0):
         raise ConfigError("--fleet-spacing", f"must be a length > 0 m, got {spacing!r}")
     ids = member_ids(cfg.drone.id, n)
-    cols = math.ceil(math.sqrt(n))
-    rows = math.ceil(n / cols)
     pc = cfg.plant
     out = []
-    for i, drone_id in enumerate(ids):
-        dx = (i % cols - (cols - 1) / 2.0) * spacing
-        dy = (i // cols - (rows - 1) / 2.0) * spacing
+    for drone_id, (dx, dy) in zip(ids, grid_offsets(n, spacing), strict=True):
         plant = pc.replace(x0=pc.x0 + dx, y0=pc.y0 + dy,
                            x_range=(pc.x_range[0] + dx, pc.x_range[1] + dx),
                            y_range=(pc.y_range[0] + dy, pc.y_range[1] + dy))
