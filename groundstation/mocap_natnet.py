@@ -212,6 +212,11 @@ def probe_server(
         s.close()
 
 
+RECONNECT_AFTER = 240
+"""Consecutive frames (2 s at 120 Hz) without the body, which the server's model list has,
+after which the library client is made anew (its model definitions were lost)."""
+
+
 class NatNetSource:
     """Mocap frames of one rigid body from a NatNet server (OptiTrack Motive or the
     emulator's ``NatNetServer``), received by libmotioncapture on a thread.
@@ -278,6 +283,8 @@ class NatNetSource:
         self.errors = 0
         self.callback_errors = 0
         self.relayed = 0
+        self.reconnects = 0
+        """Library reconnections after the body stayed missing from its model list."""
         self.last_error: str | None = None
         self._latest: Any = None
         self._cond = threading.Condition()
@@ -294,7 +301,6 @@ class NatNetSource:
         answer or lacks the body."""
         if self._thread is not None:
             return self
-        import motioncapture  # deferred: optional at import time
 
         iface = self.interface_ip or local_address_for(self.hostname, self.command_port)
         info = probe_server(self.hostname, self.command_port, self.timeout, interface_ip=iface)
@@ -316,14 +322,7 @@ class NatNetSource:
                     f"{sorted(info.rigid_bodies)}"
                 )
         try:
-            self._mc = motioncapture.connect(
-                "optitrack",
-                {
-                    "hostname": self.hostname,
-                    "port_command": str(self.command_port),
-                    "interface_ip": iface,
-                },
-            )
+            self._mc = self._connect_library()
         except RuntimeError as e:
             raise NatNetError(f"motioncapture connect failed: {e}") from e
         self._stop.clear()
@@ -336,6 +335,19 @@ class NatNetSource:
         self._thread = threading.Thread(target=self._run, name="natnet-source", daemon=True)
         self._thread.start()
         return self
+
+    def _connect_library(self) -> Any:
+        """A libmotioncapture client of the server (it fetches the model definitions)."""
+        import motioncapture
+
+        return motioncapture.connect(
+            "optitrack",
+            {
+                "hostname": self.hostname,
+                "port_command": str(self.command_port),
+                "interface_ip": self.interface_ip or "",
+            },
+        )
 
     def _subscribe(self, iface: str) -> None:
         """Unicast: connect from a socket bound to ``iface`` and wait for SERVERINFO; the
@@ -419,6 +431,7 @@ class NatNetSource:
             "errors": self.errors,
             "callback_errors": self.callback_errors,
             "relayed": self.relayed,
+            "reconnects": self.reconnects,
             "last_error": self.last_error,
             "natnet_version": ".".join(map(str, info.natnet_version)) if info else None,
             "data_port": info.data_port if info else None,
@@ -468,7 +481,16 @@ class NatNetSource:
         mc = self._mc
         name = self.body_name
         seq = 0
+        missing = 0
         while not self._stop.is_set():
+            if mc is None:
+                try:
+                    mc = self._mc = self._connect_library()
+                except Exception as e:  # noqa: BLE001 - counted; retried
+                    self.errors += 1
+                    self.last_error = f"library reconnect failed: {e!r}"
+                    time.sleep(0.5)
+                    continue
             try:
                 mc.waitForNextFrame()
                 if self._stop.is_set():
@@ -482,7 +504,18 @@ class NatNetSource:
                 continue
             if rb is None:
                 self.untracked += 1
+                missing += 1
+                known = self.server is not None and name in self.server.rigid_bodies
+                if known and missing >= RECONNECT_AFTER:
+                    # the server streams the body (its model list said so) but the library
+                    # never learnt its name: its own model-definition request was lost
+                    # (UDP, a loaded host); a new client asks again
+                    missing = 0
+                    self.reconnects += 1
+                    self.last_error = f"{name!r} missing from the library's model list: reconnected"
+                    self._mc = mc = None  # the old client's sockets go first
                 continue
+            missing = 0
             p = rb.position
             q = rb.rotation
             x, y, z = float(p[0]), float(p[1]), float(p[2])
