@@ -241,7 +241,8 @@ def test_kill_and_restart_either_side_mid_flight(rig):
     assert rig.wait(lambda: rig.drone_mode() == "landing", 15.0), rig.drone_mode()
     code, rep = rig.ask("takeoff", timeout=5.0)
     # retry while the restarted station is not up yet or has no mocap yet (both refusals)
-    while (code != 0 and any(w in str(getattr(rep, "message", rep)) for w in ("no ground station", "no fresh mocap"))
+    while (code != 0 and any(w in str(getattr(rep, "message", rep))
+                             for w in ("no ground station", "no fresh mocap", "no telemetry from drone"))
            and time.monotonic() - t0 < 30):
         rig.pump(0.5)
         if rig.drone_mode() != "landing":
