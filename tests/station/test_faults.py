@@ -143,7 +143,9 @@ def _settle(rig: Rig, x: float, y: float, z: float, band: float = 0.03, timeout:
 
 @pytest.fixture
 def rig(tmp_path):
-    r = Rig(tmp_path / "rig", record=True, record_path="/dev/full/flight.mcap")
+    # as deployed (deploy/systemd: --realtime): under a CPU hog on both cores a stock-priority
+    # station resumed from a 2 s SIGSTOP too late for the drone's 2.5 s watchdog landing
+    r = Rig(tmp_path / "rig", record=True, record_path="/dev/full/flight.mcap", realtime=True)
     r.start()
     try:
         yield r
