@@ -153,8 +153,10 @@ def rig(tmp_path):
         r.close()
 
 
-STALLS = (("gs", 0.4, 0.15), ("gs", 1.2, 0.20), ("gs", 2.0, 0.15), ("em", 0.4, 0.15))
+STALLS = (("gs", 0.4, 0.15), ("gs", 1.2, 0.30), ("gs", 2.0, 0.30), ("em", 0.4, 0.15))
 """(who, seconds of SIGSTOP, worst deviation allowed (m)): the station for 0.4 / 1.2 / 2 s
+(observed over the CI runs of this session: 1.2 s 4.8-19.6 cm, 2 s 4.6-20.6 cm; the
+original failure was a 1.45 m excursion or a landing: the bound separates those)
 (its drone's watchdog levels from 0.5 s), the emulator within its catch-up bound (CATCHUP_MAX)
 (a 1 s emulator stall: :func:`test_emulator_stall_of_one_second_is_caught_up`)."""
 
