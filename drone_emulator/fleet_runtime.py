@@ -41,7 +41,6 @@ import secrets
 import signal
 import time
 from dataclasses import replace
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -63,7 +62,14 @@ from protocol.auth import (
     seal_counter0,
 )
 from protocol.auth_keys import resolve_drone_key
-from protocol.keys import FLEET_MAX, KeySpace, grid_offsets, member_ids, member_key  # noqa: F401 - FLEET_MAX, member_ids re-exported
+from protocol.keys import (  # noqa: F401 - FLEET_MAX, read_fleet_key re-exported
+    FLEET_MAX,
+    KeySpace,
+    grid_offsets,
+    member_ids,
+    member_key,
+    read_fleet_key,
+)
 from protocol.messages import DroneTelemetry, MocapFrame, OperatorReply
 from protocol.wire import encode_message
 from protocol.zenoh_transport import (
@@ -79,22 +85,6 @@ FLEET_CATCHUP_MAX = 0.5
 """Seconds of missed ticks a late fleet runs to catch up (a lone drone: ``CATCHUP_MAX``)."""
 
 log = logging.getLogger("drone_emulator.fleet")
-
-def read_fleet_key(path: str | Path) -> bytes:
-    """The hex fleet key in ``path`` (one line); errors name the file, never the key."""
-    p = Path(path)
-    try:
-        text = p.read_text().strip()
-    except OSError as e:
-        raise ConfigError("--fleet-key-file", f"{p}: {e.strerror or e}") from None
-    try:
-        key = bytes.fromhex(text)
-    except ValueError:
-        raise ConfigError("--fleet-key-file", f"{p}: not a hex key") from None
-    if not 16 <= len(key) <= 64:
-        raise ConfigError("--fleet-key-file", f"{p}: key must be 16 to 64 bytes, got {len(key)}")
-    return key
-
 
 def member_keys(cfg: EmulatorConfig, ids: list[str], fleet_key: bytes | None = None,
                 env: dict[str, str] | None = None) -> list[bytes]:

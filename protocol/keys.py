@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
+from pathlib import Path
 
 from mambo.errors import ConfigError
 from protocol.ids import KEY_CHUNK, check_drone_id
@@ -125,3 +126,19 @@ def grid_offsets(n: int, spacing: float) -> list[tuple[float, float]]:
     rows = math.ceil(n / cols)
     return [((i % cols - (cols - 1) / 2.0) * spacing, (i // cols - (rows - 1) / 2.0) * spacing)
             for i in range(n)]
+
+
+def read_fleet_key(path: str | Path) -> bytes:
+    """The hex fleet key in ``path`` (one line); errors name the file, never the key."""
+    p = Path(path)
+    try:
+        text = p.read_text().strip()
+    except OSError as e:
+        raise ConfigError("--fleet-key-file", f"{p}: {e.strerror or e}") from None
+    try:
+        key = bytes.fromhex(text)
+    except ValueError:
+        raise ConfigError("--fleet-key-file", f"{p}: not a hex key") from None
+    if not 16 <= len(key) <= 64:
+        raise ConfigError("--fleet-key-file", f"{p}: key must be 16 to 64 bytes, got {len(key)}")
+    return key

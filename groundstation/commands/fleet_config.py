@@ -20,7 +20,7 @@ from groundstation.config import StationConfig
 from mambo.cli_util import existing_file, float_in, int_in, output_file
 from mambo.errors import ConfigError
 from protocol.ids import check_drone_id
-from protocol.keys import FLEET_MAX, grid_offsets, member_ids, member_key
+from protocol.keys import FLEET_MAX, grid_offsets, member_ids, member_key, read_fleet_key
 
 DESCRIPTION = """\
 Write the ground-station configuration of an emulator fleet (`drone-emulator run --fleet N`):
@@ -80,21 +80,6 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="file to write, mode 0600 (default: station.toml here)")
     parser.add_argument("--force", action="store_true",
                         help="overwrite --out if it exists (default: refuse)")
-
-
-def read_fleet_key(path: Path) -> bytes:
-    """The hex fleet key in ``path``; errors name the file, never the key."""
-    try:
-        text = path.read_text().strip()
-    except OSError as e:
-        raise ConfigError("--fleet-key-file", f"{path}: {e.strerror or e}") from None
-    try:
-        key = bytes.fromhex(text)
-    except ValueError:
-        raise ConfigError("--fleet-key-file", f"{path}: not a hex key") from None
-    if not 16 <= len(key) <= 64:
-        raise ConfigError("--fleet-key-file", f"{path}: key must be 16 to 64 bytes, got {len(key)}")
-    return key
 
 
 def fleet_toml(n: int, prefix: str = "1", spacing: float = 1.0, *, x0: float = 0.0, y0: float = 0.0,
