@@ -32,7 +32,7 @@ from groundstation.pacing import Pacer  # noqa: E402
 from mambo.clock import WallClock  # noqa: E402
 from mambo.design.outer_lqr import design_outer  # noqa: E402
 from protocol.auth import SealCodec  # noqa: E402
-from protocol.messages import MocapFrame  # noqa: E402
+from protocol.messages import DroneTelemetry, MocapFrame  # noqa: E402
 
 
 def _q(xs: list[float], p: float) -> float:
@@ -71,7 +71,8 @@ async def bench(duration: float, drones: int, use_zenoh: bool, spin: float, peri
         for k in range(12):
             t = t_start - 0.1 + k / 120
             st.on_mocap(t, MocapFrame(k, t, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0))
-        st.station.operator(t_start, "takeoff")
+        st.station.on_drone_telemetry(t_start, DroneTelemetry(t_start, "idle", *([math.nan] * 13), {}, {}))
+        st.station.operator(t_start, "takeoff")  # a station takes off only a drone it heard
     work: list[float] = []
     t_mocap = t_start
     while True:
@@ -87,6 +88,7 @@ async def bench(duration: float, drones: int, use_zenoh: bool, spin: float, peri
                 st.on_mocap_payload(t_mocap, seals[st.id].encode(frame))
             t_mocap += 1 / 120
         for i, st in enumerate(stations):
+            st.station.on_drone_telemetry(now, DroneTelemetry(now, "flight", *([math.nan] * 13), {}, {}))
             out = st.tick(now, late)  # outer loop, FSP, encode, health, telemetry encode
             if pubs and out.command is not None:
                 pubs[i][0].put(out.command)

@@ -83,7 +83,7 @@ async def _child(case: dict[str, object], duration: float, feed_ep: str) -> dict
     from mambo.design.outer_lqr import design_outer
     from protocol.auth import SealCodec
     from protocol.keys import KeySpace
-    from protocol.messages import MocapFrame
+    from protocol.messages import DroneTelemetry, MocapFrame
     from protocol.zenoh_transport import command_publisher, open_session, telemetry_publisher
 
     cfg = StationConfig()
@@ -130,7 +130,8 @@ async def _child(case: dict[str, object], duration: float, feed_ep: str) -> dict
     for k in range(12):
         t = t_start - 0.1 + k / 120
         node.on_mocap(t, MocapFrame(k, t, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0))
-    node.station.operator(t_start, "takeoff")
+    node.station.on_drone_telemetry(t_start, DroneTelemetry(t_start, "idle", *([math.nan] * 13), {}, {}))
+    node.station.operator(t_start, "takeoff")  # a station takes off only a drone it heard
     late: list[float] = []
     worst = [0.0, 0.0]  # the latest wake-up (s) and when (s after the first deadline)
     late_steal = [0, 0]  # wake-ups > 2 ms late: with the host's steal counter advancing meanwhile, without
@@ -169,6 +170,7 @@ async def _child(case: dict[str, object], duration: float, feed_ep: str) -> dict
             x, y = 0.3 * math.cos(0.5 * t_mocap), 0.3 * math.sin(0.5 * t_mocap)
             node.on_mocap_payload(t_mocap, seal.encode(MocapFrame(seq, t_mocap, x, y, 1.0, 1.0, 0.0, 0.0, 0.0)))
             t_mocap += 1 / 120
+        node.station.on_drone_telemetry(now, DroneTelemetry(now, "flight", *([math.nan] * 13), {}, {}))
         out = node.tick(now, lt)
         if out.command is not None:
             pub_cmd.put(out.command)

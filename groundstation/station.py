@@ -11,7 +11,8 @@ Station modes (``mode``)::
 
     idle      nothing is sent (the drone is on the ground or its own watchdog owns it)
     takeoff   ARM|TAKEOFF commands with z_r, outer loop active, until the drone reports
-              flying (or mocap z >= 0.9 z_r, or takeoff_timeout)
+              flying and mocap z >= 0.9 z_r (or takeoff_timeout); refused until the
+              station has heard the drone (its boot id and mode)
     flight    ARM commands, outer loop active
     landing   ARM|LAND commands, outer loop holds x, y; until the drone reports landed/idle,
               or mocap z < 0.05 m for 1 s, or land_timeout; then idle
@@ -436,6 +437,12 @@ class DroneStation:
                 age = self.filter.age(now)
                 detail = "no mocap frame received" if tier == MocapTier.NONE else f"last good frame {age:.2f} s old"
                 raise SafetyError(f"take-off refused: no fresh mocap for drone {self.drone_id} ({detail})")
+            if self.drone_t_rx == -math.inf:
+                # the drone binds every command to its boot id, which only its telemetry tells:
+                # before it, our commands would be refused; and a station restarted mid-flight
+                # must not order a take-off while the drone runs its own failsafe landing
+                raise SafetyError(f"take-off refused: no telemetry from drone {self.drone_id} yet "
+                                  "(is it powered and on the link, with the right key?)")
             g = self.filter.last
             assert g is not None
             why = self.config.volume.why_outside(g.x, g.y, z)
@@ -787,10 +794,10 @@ class DroneStation:
                 self._fire(now, I.DRONE_DOWN, f"drone crashed ({self.crash_reason})")
                 return
         if m == StationMode.TAKEOFF:
-            seen = math.isfinite(self.drone_t_rx)
+            # (take-off needs the drone heard once: its telemetry says when it is airborne)
             up = g is not None and g.z >= 0.9 * self.refs.at(now)[2] and tier == MocapTier.FRESH
-            if up and (dm in DRONE_FLYING_MODES or not seen):
-                self._fire(now, I.AIRBORNE, "airborne" if seen else "airborne (mocap only: no drone telemetry)")
+            if up and dm in DRONE_FLYING_MODES:
+                self._fire(now, I.AIRBORNE, "airborne")
             elif age > self.reject_window and self._rejecting():
                 self._fire(now, I.TAKEOFF_FAILED, "take-off failed: " + self.takeoff_failure())
             elif age > self.takeoff_timeout:

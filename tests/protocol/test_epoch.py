@@ -71,6 +71,7 @@ def _airborne(st: DroneStation, rx: CommandCodec) -> float:
     for i in range(40):
         t = i / 120
         st.on_mocap(t, MocapFrame(i, t, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0))
+    st.on_drone_telemetry(t, _tel("idle", boot=rx.boot, epoch=0))
     st.operator(t, "takeoff")
     for k in range(60):
         t += 0.03

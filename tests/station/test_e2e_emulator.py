@@ -195,9 +195,10 @@ def test_natnet_path_flies_and_sigterm_lands(tmp_path):
             r = rig.cli("takeoff")
             if r.returncode == 0:
                 break
-            # still starting (no station yet: rc 3) or no NatNet frames yet (refused: rc 1)
+            # still starting (no station yet: rc 3), no NatNet frames or no drone telemetry
+            # yet (refused: rc 1)
             assert (r.returncode == 3 and "no ground station running" in r.stderr) or (
-                r.returncode == 1 and "mocap" in r.stderr), r.stderr
+                r.returncode == 1 and ("mocap" in r.stderr or "no telemetry from drone" in r.stderr)), r.stderr
             assert time.monotonic() < t_end, rig.log()
             time.sleep(0.5)
         d, s = rig.wait_for(lambda d, s: d["mode"] == "flight" and abs(d["z"] - 1.0) < 0.1, 40, "hover via NatNet")

@@ -40,7 +40,18 @@ def frame(seq: int, t: float, x=0.0, y=0.0, z=0.0) -> MocapFrame:
     return MocapFrame(seq, t, x, y, z, 1.0, 0.0, 0.0, 0.0)
 
 
-def feed(st_: DroneStation, t0: float, t1: float, pos=(0.0, 0.0, 0.0), rate=120.0, seq0=0):
+def hear(st_: DroneStation, t: float) -> None:
+    """One telemetry sample of a drone that follows the station (the station takes off only a
+    drone it has heard)."""
+    mode = {"takeoff": "flight", "flight": "flight", "landing": "landing"}.get(str(st_.mode), "idle")
+    n = math.nan
+    st_.on_drone_telemetry(t, DroneTelemetry(t, mode, n, n, n, n, n, n, n, n, n, n, n, n, n, {}, {}))
+
+
+def feed(st_: DroneStation, t0: float, t1: float, pos=(0.0, 0.0, 0.0), rate=120.0, seq0=0, heard=True):
+    """Mocap at ``rate`` over [t0, t1) and, unless ``heard`` is False, one drone telemetry sample."""
+    if heard:
+        hear(st_, t0)
     n = int(round((t1 - t0) * rate))
     for i in range(n):
         t = t0 + i / rate
@@ -560,6 +571,7 @@ def test_t_send_is_session_relative(design, frame):
     for st_ in (rel, raw):
         for i in range(120):
             st_.on_mocap(up + i / 120, frame(i, up + i / 120))
+        hear(st_, up + 1.0)
         st_.operator(up + 1.0, "takeoff")
         data, _ = st_.tick(up + 1.0 + T, frame(200, up + 1.0 + T))
         sizes.append(len(data))

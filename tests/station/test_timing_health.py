@@ -18,7 +18,7 @@ from groundstation.station import DroneStation
 from mambo import paper
 from mambo.clock import WallClock
 from protocol.auth import CommandCodec
-from protocol.messages import MocapFrame
+from protocol.messages import DroneTelemetry, MocapFrame
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -81,12 +81,14 @@ def test_station_in_virtual_time_behind_exact_delay():
         st.on_mocap(now + i * 0.008, MocapFrame(i, now + i * 0.008, x, y, z, 1, 0, 0, 0))
         seq = i
     now = 0.04
+    st.on_drone_telemetry(now, DroneTelemetry(now, "idle", *([math.nan] * 13), {}, {}))
     st.operator(now, "takeoff")
     xs = []
     for k in range(1500):
         now += T
         if k == 100:
             st.operator(now, "goto", {"x": -0.5, "y": 0.3})
+        st.on_drone_telemetry(now, DroneTelemetry(now, "flight", *([math.nan] * 13), {}, {}))
         data, tel = st.tick(now)
         cmd = rx.decode(data)
         pipe.append((cmd.phi_r, cmd.theta_r))
