@@ -123,54 +123,145 @@ class _DelayN:
 
 
 # -- batched kernels (each mirrors a scalar function, same operation order) -----------------
-_P1 = np.array([1, 2, 0])
-_P2 = np.array([2, 0, 1])
+class _Rk4:
+    """Preallocated buffers and views of the batched RK4 of eq. (1) for N drones: every
+    numpy call writes into a fixed array (no temporaries), so a derivative evaluation is
+    ~55 ufunc calls whatever N (the cost at N = 100 is their call overhead)."""
 
+    def __init__(self, n: int, p: Any) -> None:
+        e = np.empty
+        self.S = e((12, n))
+        """The state the sub-steps integrate (the fleet's ``S`` is this array)."""
+        self.S0 = e((12, n))
+        self.Y = e((12, n))
+        self.Sn = e((12, n))
+        self.T = e((12, n))
+        self.K = [e((12, n)) for _ in range(4)]
+        self.TR = e((7, n))  # cf, sf, st, sp, cf, ct, cp
+        self.COL = e((3, n))
+        self.W = e((5, n))   # wx, wy, wz, wx, wy
+        self.WD = e((3, n))
+        self.R = e((3, n))
+        self.PP = e((2, n))
+        self.CT = e((2, n))
+        self.A1 = e((2, n))
+        self.A2 = e((2, n))
+        self.t = [e(n) for _ in range(4)]
+        self.a = e(n)
+        self.F = e((3, n))
+        self.TAU = e((3, n))
+        self.negg = np.full(n, -p.g)
+        self.icr = np.array([[p.I_z - p.I_y], [p.I_x - p.I_z], [p.I_y - p.I_x]])
+        self.inert = np.array([[p.I_x], [p.I_y], [p.I_z]])
+        self.ok = np.empty((5, n), dtype=bool)
+        self.ok2 = np.empty((5, n), dtype=bool)
+        self.LB = e((5, n))
+        self.UB = e((5, n))
 
-def _derivatives(S: Arr, a: Arr, F: Arr, TAU: Arr, g0: Arr, icross: Arr, inert: Arr) -> Arr:
-    """:func:`mambo.vehicle.dynamics.derivatives` on (12, N) states, the same operations in
-    the same order, grouped into (3, N) blocks where the scalar formulas are alike.
+    def deriv(self, Y: Arr, K: Arr) -> None:
+        """K = f(Y) (:func:`mambo.vehicle.dynamics.derivatives`, the scalar operations in
+        the scalar order; sign flips and operand swaps only where IEEE-exact)."""
+        mul, add, sub = np.multiply, np.add, np.subtract
+        TR = self.TR
+        np.sin(Y[3:6], out=TR[1:4])
+        np.cos(Y[3:6], out=TR[4:7])
+        np.copyto(TR[0], TR[4])
+        SC = TR[0:2]
+        sf, st, sp, cf, ct, cp = TR[1], TR[2], TR[3], TR[4], TR[5], TR[6]
+        phid, thetad, psid = Y[9], Y[10], Y[11]
+        t1, t2, m1, sfct = self.t
+        np.copyto(K[0:6], Y[6:12])
+        # translation: R e_z U_coll/m - g e_z + f_ext/m
+        COL = self.COL
+        mul(cf, st, m1)
+        mul(m1, cp, COL[0])
+        mul(sf, sp, t1)
+        add(COL[0], t1, COL[0])
+        mul(m1, sp, COL[1])
+        mul(sf, cp, t1)
+        sub(COL[1], t1, COL[1])
+        cc = COL[2]
+        mul(cf, ct, cc)
+        Kt = K[6:9]
+        mul(COL, self.a, Kt)
+        add(K[8], self.negg, K[8])
+        add(Kt, self.F, Kt)
+        # body rates nu = W eta_dot, Euler's equations
+        W = self.W
+        mul(st, psid, t1)
+        sub(phid, t1, W[0])
+        mul(cf, thetad, t1)
+        mul(sf, ct, sfct)
+        mul(sfct, psid, t2)
+        add(t1, t2, W[1])
+        mul(cc, psid, t1)
+        mul(sf, thetad, t2)
+        sub(t1, t2, W[2])
+        np.copyto(W[3:5], W[0:2])
+        WD = self.WD
+        mul(self.icr, W[1:4], WD)
+        mul(WD, W[2:5], WD)
+        sub(self.TAU, WD, WD)
+        np.divide(WD, self.inert, WD)
+        # r = nu_dot - W_dot eta_dot
+        R = self.R
+        mul(ct, thetad, t1)
+        mul(t1, psid, t1)
+        add(WD[0], t1, R[0])
+        PP = self.PP
+        mul(SC, phid, PP)
+        mul(PP, thetad, PP)          # cf phid thetad, sf phid thetad
+        mul(cc, phid, t1)
+        mul(sf, st, t2)
+        mul(t2, thetad, t2)
+        sub(t1, t2, t1)
+        mul(t1, psid, t1)
+        sub(t1, PP[1], t1)           # c1
+        sub(WD[1], t1, R[1])
+        mul(sfct, phid, t1)
+        mul(m1, thetad, t2)
+        add(t1, t2, t1)
+        mul(t1, psid, t1)
+        add(PP[0], t1, t1)           # -c2
+        add(WD[2], t1, R[2])
+        # eta_ddot = W^-1 r
+        CT = self.CT
+        np.divide(st, ct, t1)        # tan theta
+        mul(SC, t1, CT)              # cf tt, sf tt
+        mul(CT[1], R[1], t1)
+        add(R[0], t1, t1)
+        mul(CT[0], R[2], t2)
+        add(t1, t2, K[9])
+        A1, A2 = self.A1, self.A2
+        mul(SC, R[1], A1)            # cf r1, sf r1
+        mul(SC, R[2], A2)            # cf r2, sf r2
+        sub(A1[0], A2[1], K[10])
+        add(A1[1], A2[0], t1)
+        np.divide(t1, ct, K[11])
 
-    ``a = U_coll / m`` (N,), ``F = f_ext / m`` (3, N) and the body torques ``TAU`` (3, N)
-    are held over the call; ``g0 = [0, 0, -g]``, ``icross = [I_z - I_y, I_x - I_z,
-    I_y - I_x]``, ``inert = [I_x, I_y, I_z]`` are (3, 1) columns."""
-    ang = S[3:6]
-    sn = np.sin(ang)
-    cs = np.cos(ang)
-    sf, st, sp = sn[0], sn[1], sn[2]
-    cf, ct, cp = cs[0], cs[1], cs[2]
-    phid, thetad, psid = S[9], S[10], S[11]
-    K = np.empty_like(S)
-    K[0:6] = S[6:12]
-    cfst = cf * st
-    cfct = cf * ct
-    sfct = sf * ct
-    # translation: R e_z U_coll/m - g e_z + f_ext/m
-    col = np.empty_like(F)
-    np.add(cfst * cp, sf * sp, out=col[0])
-    np.subtract(cfst * sp, sf * cp, out=col[1])
-    np.multiply(cfct, a, out=col[2])
-    col[0:2] *= a
-    np.add(col + g0, F, out=K[6:9])
-    # body rates nu = W eta_dot and Euler's equations
-    w = np.empty_like(F)
-    np.subtract(phid, st * psid, out=w[0])
-    np.add(cf * thetad, sfct * psid, out=w[1])
-    msf = -sf
-    np.add(msf * thetad, cfct * psid, out=w[2])
-    wd = (TAU - icross * w[_P1] * w[_P2]) / inert
-    # W_dot eta_dot
-    c = np.empty_like(F)
-    np.multiply(-ct * thetad, psid, out=c[0])
-    np.add(msf * phid * thetad, (cfct * phid - sf * st * thetad) * psid, out=c[1])
-    np.add(-cf * phid * thetad, (-sfct * phid - cfst * thetad) * psid, out=c[2])
-    r = wd - c
-    r0, r1, r2 = r[0], r[1], r[2]
-    tt = st / ct
-    np.add(r0 + sf * tt * r1, cf * tt * r2, out=K[9])
-    np.subtract(cf * r1, sf * r2, out=K[10])
-    np.divide(sf * r1 + cf * r2, ct, out=K[11])
-    return K
+    def step(self, h: float) -> Arr:
+        """One classical RK4 step of the held inputs from ``S``; the result in ``Sn``."""
+        S, Y, T = self.S, self.Y, self.T
+        K1, K2, K3, K4 = self.K
+        mul, add = np.multiply, np.add
+        hh = 0.5 * h
+        self.deriv(S, K1)
+        mul(K1, hh, Y)
+        add(S, Y, Y)
+        self.deriv(Y, K2)
+        mul(K2, hh, Y)
+        add(S, Y, Y)
+        self.deriv(Y, K3)
+        mul(K3, h, Y)
+        add(S, Y, Y)
+        self.deriv(Y, K4)
+        add(K2, K3, T)
+        mul(T, 2.0, T)
+        add(K1, T, T)
+        add(T, K4, T)
+        mul(T, h / 6.0, T)
+        add(S, T, self.Sn)
+        return self.Sn
 
 
 def _rot(phi: Arr, theta: Arr, psi: Arr) -> tuple[Arr, ...]:
@@ -263,7 +354,10 @@ class Fleet:
         pls: list[Plant] = [d.plant for d in self.drones]
         p0 = pls[0]
         self.p = p0.p
-        self.S: Arr = np.array([pl.state for pl in pls], dtype=float).T.copy()
+        self._rk = rk = _Rk4(self.n, p0.p)
+        np.copyto(rk.S, np.array([pl.state for pl in pls], dtype=float).T)
+        self.S: Arr = rk.S
+        """True states (12, N), one column per drone (updated in place)."""
         self.thrust: Arr = np.array([pl.thrust for pl in pls], dtype=float).T.copy()
         self.u: Arr = np.array([pl.u for pl in pls], dtype=float).T.copy()
         self.landed: BArr = np.array([pl.landed for pl in pls], dtype=bool)
@@ -273,6 +367,14 @@ class Fleet:
         self.impact: Arr = np.zeros(self.n)
         self.xr = np.array([c.plant.x_range for c in configs], dtype=float).T.copy()
         self.yr = np.array([c.plant.y_range for c in configs], dtype=float).T.copy()
+        cp = configs[0].plant
+        rk.LB[:] = np.array([self.xr[0], self.yr[0], np.zeros(self.n), np.full(self.n, -cp.crash_tilt),
+                             np.full(self.n, -cp.crash_tilt)])
+        rk.UB[:] = np.array([self.xr[1], self.yr[1], np.full(self.n, cp.z_max),
+                             np.full(self.n, cp.crash_tilt), np.full(self.n, cp.crash_tilt)])
+        self._zero: Arr = np.zeros(self.n)
+        self._rest_rows: BArr = np.array([[True], [True], [True], [False]] + [[True]] * 6)
+        """Rows 2..11 a resting drone holds at zero (z, phi, theta and the rates; not psi)."""
         self.thrust_cmd: Arr = np.array([d.thrust_cmd for d in self.drones], dtype=float).T.copy()
         self.u_prev: Arr = np.zeros((4, self.n))
         self._prng = [pl.rng for pl in pls]
@@ -440,13 +542,12 @@ class Fleet:
         if not act.any():
             self.t = now
             return
-        idx_act = np.flatnonzero(act).tolist()
         if self._gust_on:
             a = math.exp(-dt_total / self._gust_tc)
             b = math.sqrt(max(0.0, 1.0 - a * a))
             sgb = self._gust_sigma * b
             G = self.gust
-            for i in idx_act:
+            for i in np.flatnonzero(act).tolist():
                 nn = self._prng[i].standard_normal(3)
                 G[:, i] = a * G[:, i] + sgb * nn
         ks = self._ks
@@ -461,8 +562,10 @@ class Fleet:
             e = math.exp(-h / tau)
             mf = (1.0 - e) * tau / h
         t = self.t
-        S0 = self.S
-        S = S0.copy()
+        rk = self._rk
+        S = rk.S
+        S0 = rk.S0
+        np.copyto(S0, S)
         mg = p.m * p.g
         impulse = np.zeros(self.n)
         uc = forces((tc[0], tc[1], tc[2], tc[3]), p)
@@ -473,121 +576,134 @@ class Fleet:
         else:
             uk = uc
         landed = self.landed
-        zero = np.zeros(self.n)
-        if landed.any():
-            fx, fy, fz = self._drag(S)
-            fx = np.where(landed, 0.0, fx)
-            fy = np.where(landed, 0.0, fy)
-            fz = np.where(landed, 0.0, fz)
-        else:
-            fx, fy, fz = self._drag(S)
+        zero = self._zero
         im = p.m
-        F = np.array([fx / im, fy / im, fz / im])
-        g0 = np.array([[0.0], [0.0], [-p.g]])
-        icross = np.array([[p.I_z - p.I_y], [p.I_x - p.I_z], [p.I_y - p.I_x]])
-        inert = np.array([[p.I_x], [p.I_y], [p.I_z]])
-        xr, yr, zmax, tilt, vcr = self.xr, self.yr, cfgp.z_max, cfgp.crash_tilt, cfgp.crash_speed
+        F = rk.F
+        fx, fy, fz = self._drag(S)
+        np.divide(fx, im, F[0])
+        np.divide(fy, im, F[1])
+        np.divide(fz, im, F[2])
+        if landed.any():
+            np.copyto(F, 0.0, where=landed)
+        xr, yr, tilt, vcr = self.xr, self.yr, cfgp.crash_tilt, cfgp.crash_speed
         UC = np.array(uc)
         UK = np.array(uk)
-        ucur = UC
+        D = np.empty_like(UC)
+        ucur = np.empty_like(UC) if lag else UC
+        a_in, TAU = rk.a, rk.TAU
+        ok, ok2, LB, UB = rk.ok, rk.ok2, rk.LB, rk.UB
+        X5 = rk.Sn[0:5]
         # fast path: every drone flying (no resting drone, no crash yet this tick)
-        simple = not np.count_nonzero(landed) and bool(act.all())
+        simple = not landed.any() and bool(act.all())
         for _ in range(nsub):
             if lag:
-                D = UK - UC
-                ucur = UC + D * mf
-                UK = UC + D * e
+                np.subtract(UK, UC, D)
+                np.multiply(D, mf, ucur)
+                np.add(UC, ucur, ucur)
+                np.multiply(D, e, UK)
+                np.add(UC, UK, UK)
             t += h
             if simple:
                 integ = act
             else:
                 resting = landed & act
-                if np.count_nonzero(resting):
+                if resting.any():
                     lift = resting & (ucur[0] > mg)
-                    if np.count_nonzero(lift):
+                    if lift.any():
                         landed &= ~lift
                         resting &= ~lift
                         dfx, dfy, dfz = self._drag(S)
-                        F = np.where(lift, np.array([dfx / im, dfy / im, dfz / im]), F)
-                    if np.count_nonzero(resting):
-                        S[2] = np.where(resting, 0.0, S[2])
-                        S[3:5] = np.where(resting, 0.0, S[3:5])
-                        S[6:12] = np.where(resting, 0.0, S[6:12])
+                        F[...] = np.where(lift, np.array([dfx / im, dfy / im, dfz / im]), F)
+                    if resting.any():
+                        np.copyto(S[2:12], 0.0, where=self._rest_rows & resting)
                 integ = act & ~resting
-            a = ucur[0] / im
-            TAU = ucur[1:4]
-            k1 = _derivatives(S, a, F, TAU, g0, icross, inert)
-            hh = 0.5 * h
-            k2 = _derivatives(S + hh * k1, a, F, TAU, g0, icross, inert)
-            k3 = _derivatives(S + hh * k2, a, F, TAU, g0, icross, inert)
-            k4 = _derivatives(S + h * k3, a, F, TAU, g0, icross, inert)
-            h6 = h / 6.0
-            Sn = S + h6 * (k1 + 2.0 * (k2 + k3) + k4)
-            x_, y_, z_ = Sn[0], Sn[1], Sn[2]
-            ev = (z_ < 0.0) | (np.abs(Sn[3]) > tilt) | (np.abs(Sn[4]) > tilt) | ~(
-                (xr[0] <= x_) & (x_ <= xr[1]) & (yr[0] <= y_) & (y_ <= yr[1]) & (z_ <= zmax))
+            np.divide(ucur[0], im, a_in)
+            np.copyto(TAU, ucur[1:4])
+            Sn = rk.step(h)
+            # events (touchdown, tilt, volume): a superset test first (also true on NaN)
+            np.less_equal(LB, X5, ok)
+            np.less_equal(X5, UB, ok2)
+            np.logical_and(ok, ok2, ok)
             if simple:
-                S = Sn
+                np.copyto(S, Sn)
+                if ok.all():
+                    continue
+                ev = ~ok.all(axis=0)
             else:
-                ev &= integ
-                S = np.where(integ, Sn, S)
-            if np.count_nonzero(ev):
-                simple = False
-                below = ev & (z_ < 0.0)
-                tilted = ev & ~below & ((np.abs(Sn[3]) > tilt) | (np.abs(Sn[4]) > tilt))
-                out = ev & ~below & ~tilted
-                for i in np.flatnonzero(below).tolist():
-                    v_imp = -float(S[8, i])
-                    self.impact[i] = v_imp
-                    pl: Plant = self.drones[i].plant._plant  # type: ignore[attr-defined]
-                    pl.impact_speed = v_imp
-                    if v_imp > vcr:
-                        self._crash(i, t, f"hard impact at {v_imp:.2f} m/s > {vcr:.2f} m/s", S)
-                        act[i] = False
-                        continue
-                    pl.last_touchdown_speed = v_imp
-                    landed[i] = True
-                    impulse[i] += v_imp
-                    S[2:5, i] = 0.0
-                    S[6:12, i] = 0.0
-                for i in np.flatnonzero(tilted).tolist():
-                    th = max(abs(float(S[3, i])), abs(float(S[4, i])))
-                    self._crash(i, t, f"tilt {math.degrees(th):.0f} deg "
-                                      f"> {math.degrees(tilt):.0f} deg", S)
+                np.copyto(S, Sn, where=integ)
+                ev = ~ok.all(axis=0) & integ
+                if not ev.any():
+                    continue
+            x_, y_, z_ = Sn[0], Sn[1], Sn[2]
+            ev &= (z_ < 0.0) | (np.abs(Sn[3]) > tilt) | (np.abs(Sn[4]) > tilt) | ~(
+                (xr[0] <= x_) & (x_ <= xr[1]) & (yr[0] <= y_) & (y_ <= yr[1]) & (z_ <= cfgp.z_max))
+            if not ev.any():
+                continue
+            simple = False
+            below = ev & (z_ < 0.0)
+            tilted = ev & ~below & ((np.abs(Sn[3]) > tilt) | (np.abs(Sn[4]) > tilt))
+            out = ev & ~below & ~tilted
+            for i in np.flatnonzero(below).tolist():
+                v_imp = -float(S[8, i])
+                self.impact[i] = v_imp
+                pl: Plant = self.drones[i].plant._plant  # type: ignore[attr-defined]
+                pl.impact_speed = v_imp
+                if v_imp > vcr:
+                    self._crash(i, t, f"hard impact at {v_imp:.2f} m/s > {vcr:.2f} m/s", S)
                     act[i] = False
-                for i in np.flatnonzero(out).tolist():
-                    self._crash(i, t, f"left the flight volume at ({S[0, i]:.2f}, {S[1, i]:.2f}, "
-                                      f"{S[2, i]:.2f}) m", S)
-                    act[i] = False
+                    continue
+                pl.last_touchdown_speed = v_imp
+                landed[i] = True
+                impulse[i] += v_imp
+                S[2:5, i] = 0.0
+                S[6:12, i] = 0.0
+            for i in np.flatnonzero(tilted).tolist():
+                th = max(abs(float(S[3, i])), abs(float(S[4, i])))
+                self._crash(i, t, f"tilt {math.degrees(th):.0f} deg "
+                                  f"> {math.degrees(tilt):.0f} deg", S)
+                act[i] = False
+            for i in np.flatnonzero(out).tolist():
+                self._crash(i, t, f"left the flight volume at ({S[0, i]:.2f}, {S[1, i]:.2f}, "
+                                  f"{S[2, i]:.2f}) m", S)
+                act[i] = False
         # drones that crashed this tick are final; the rest finish the tick
         fin = act
-        bad = fin & ~(np.isfinite(S[2]) & np.isfinite(S[3]) & np.isfinite(S[4])
-                      & np.isfinite(S[0]) & np.isfinite(S[1]))
-        if bad.any():
+        if not np.isfinite(S[0:5]).all():
+            bad = fin & ~np.isfinite(S[0:5]).all(axis=0)
             for i in np.flatnonzero(bad).tolist():
                 S[:, i] = S0[:, i]
                 self._crash(i, now, "numerical divergence (non-finite state)", S)
             fin = fin & ~bad
-        self.S = S
-        self.u = np.where(fin, ucur, self.u)
+        allfin = bool(fin.all())
+        if allfin:
+            self.u = ucur.copy()
+        else:
+            self.u = np.where(fin, ucur, self.u)
         if lag:
             en = e ** nsub
             T0 = self.thrust
-            self.thrust = np.where(fin, tc + (T0 - tc) * en, T0)
+            Tn = tc + (T0 - tc) * en
+            self.thrust = Tn if allfin else np.where(fin, Tn, T0)
         else:
-            self.thrust = np.where(fin, tc, self.thrust)
+            self.thrust = tc if allfin else np.where(fin, tc, self.thrust)
         self.t = now
         # body specific force, incl. drag
         fw = self._drag(S)
         r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rot(S[3], S[4], S[5])
         ims = 1.0 / p.m
         fx2, fy2, fz2 = fw[0] * ims, fw[1] * ims, fw[2] * ims
+        sfo = self.sforce
+        if allfin and not landed.any():
+            sfo[0] = r00 * fx2 + r10 * fy2 + r20 * fz2
+            sfo[1] = r01 * fx2 + r11 * fy2 + r21 * fz2
+            sfo[2] = r02 * fx2 + r12 * fy2 + r22 * fz2 + self.u[0] * ims
+            return
         air = (r00 * fx2 + r10 * fy2 + r20 * fz2,
                r01 * fx2 + r11 * fy2 + r21 * fz2,
                r02 * fx2 + r12 * fy2 + r22 * fz2 + self.u[0] * ims)
         rest = (zero, zero, p.g + impulse / dt_total)
         for j in range(3):
-            self.sforce[j] = np.where(fin, np.where(landed, rest[j], air[j]), self.sforce[j])
+            sfo[j] = np.where(fin, np.where(landed, rest[j], air[j]), sfo[j])
 
     # -- sensors ---------------------------------------------------------------------------
     def _sample(self, now: float, mon: BArr) -> None:
@@ -1052,3 +1168,107 @@ class _InnerView:
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._inner, name)
+
+
+class FleetMocap:
+    """:class:`drone_emulator.mocap.MocapEmulator` for every member of a fleet at once (pure
+    step object): the same capture grid, interpolation, noise, losses and dropouts, each
+    member drawing from its own generator in the lone emulator's order (3 uniforms per
+    capture instant, then 6 normals for a kept frame), so member i's frames are those of
+    ``MocapEmulator(config_i, rngs[i])`` fed the same states (tests/emulator/test_fleet.py).
+
+    ``sample(now, S)`` takes the (12, N) true states and returns the frames due at ``now``,
+    at most one per member (the newest; older due ones count in ``dropped_overrun``), as
+    ``(i, seq, t, [x, y, z, qw, qx, qy, qz])`` with plain floats.
+    """
+
+    def __init__(self, configs: Sequence[EmulatorConfig], rngs: Sequence[np.random.Generator]) -> None:
+        n = len(configs)
+        if n == 0 or len(rngs) != n:
+            raise ConfigError("fleet", f"{n} configs but {len(rngs)} mocap generators")
+        mc = configs[0].mocap
+        if any(c.mocap != mc for c in configs[1:]):
+            raise ConfigError("fleet", "every member needs the same [mocap] section")
+        self.n = n
+        self.cfg = mc
+        self.rngs = list(rngs)
+        self.period = 1.0 / mc.rate
+        self.k = 0
+        """Index of the next capture instant k * period (the same for every member)."""
+        self.prev_t: float | None = None
+        self.prev: Arr = np.zeros((6, n))
+        self.queue: deque[tuple[float, int, list[int], list[list[float]]]] = deque()
+        """Captured, not yet delivered: (t, seq, members kept, their poses)."""
+        self.dropout_until = [-math.inf] * n
+        self.captured = [0] * n
+        self.lost = [0] * n
+        self.delivered = [0] * n
+        self.dropped_overrun = [0] * n
+
+    def _capture(self, tc: float, now: float, S: Arr) -> None:
+        c = self.cfg
+        du, lost = self.dropout_until, self.lost
+        dp, dm, lp = c.dropout_prob, c.dropout_mean, c.loss_prob
+        kept: list[int] = []
+        noise: list[npt.NDArray[np.float64]] = []
+        for i, r in enumerate(self.rngs):
+            u0, u1, u2 = r.random(3).tolist()
+            if tc < du[i]:
+                lost[i] += 1
+                continue
+            if u0 < dp:
+                du[i] = tc - dm * math.log(1.0 - u1)
+                lost[i] += 1
+                continue
+            if u2 < lp:
+                lost[i] += 1
+                continue
+            kept.append(i)
+            noise.append(r.standard_normal(6))
+        for i in range(self.n):
+            self.captured[i] += 1
+        if not kept:
+            return
+        s = S[0:6, kept]
+        t0 = self.prev_t
+        if t0 is not None and t0 < now:
+            a = min(1.0, max(0.0, (tc - t0) / (now - t0)))
+            s0 = self.prev[:, kept]
+            s = s0 + a * (s - s0)
+        nz = np.array(noise).T
+        sn, an = c.noise_std, c.angle_noise_std
+        h = 0.5 * (s[3:6] + an * nz[3:6])
+        cs, sn_ = np.cos(h), np.sin(h)
+        cr, cp, cy = cs[0], cs[1], cs[2]
+        sr, sp, sy = sn_[0], sn_[1], sn_[2]
+        out = np.array([s[0] + sn * nz[0], s[1] + sn * nz[1], s[2] + sn * nz[2],
+                        cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+                        cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy])
+        self.queue.append((tc, self.k - 1, kept, out.T.tolist()))
+
+    def sample(self, now: float, S: Arr) -> list[tuple[int, int, float, list[float]]]:
+        """Capture every frame instant up to ``now``; the newest frame due by ``now`` of
+        each member that has one."""
+        while self.k * self.period <= now + 1e-12:
+            tc = self.k * self.period
+            self.k += 1
+            self._capture(tc, now, S)
+        self.prev_t = now
+        np.copyto(self.prev, S[0:6])
+        lat = self.cfg.latency
+        due: dict[int, tuple[int, int, float, list[float]]] = {}
+        q = self.queue
+        while q and q[0][0] + lat <= now + 1e-12:
+            tc, seq, kept, poses = q.popleft()
+            for i, pose in zip(kept, poses, strict=True):
+                if i in due:
+                    self.dropped_overrun[i] += 1
+                due[i] = (i, seq, tc, pose)
+        for i in due:
+            self.delivered[i] += 1
+        return list(due.values())
+
+    def stats(self, i: int) -> dict[str, int]:
+        """Member i's counters, as :attr:`MocapEmulator.stats`."""
+        return {"captured": self.captured[i], "lost": self.lost[i], "delivered": self.delivered[i],
+                "dropped_overrun": self.dropped_overrun[i]}

@@ -20,9 +20,16 @@ missed ticks in order, the rest skipped), over one zenoh session:
   once per tick and dispatched by key to the member's ``Drone.receive_command``; samples for
   unknown ids are counted (``unknown_in``). No UDP command path and no NatNet server in the
   fleet shell (yet).
-- **Telemetry**: each member's sealed ``DroneTelemetry`` at ``runtime.telemetry_rate``,
-  staggered over the ticks of one period (member i on ticks with ``(k + i) % every == 0``)
-  so the encoding load is spread; emulated mocap per member (``runtime.mocap``), 120 Hz.
+- **Telemetry**: each member's sealed ``DroneTelemetry`` (unchanged wire format) at
+  ``runtime.telemetry_rate`` but at most ``FLEET_TELEMETRY_RATE`` (10 Hz: a full sample is
+  ~730 B, 10 Hz is ~58 kbit/s, what the 64 kbit/s Bluetooth profile carries; 50 Hz for 100
+  drones was ~26 % of a core alone), staggered over the ticks of one period (member i on
+  ticks with ``(k + i) % every == 0``) so the encoding load is spread.
+- **Mocap**: emulated frames per member (``runtime.mocap``, ``[mocap]`` rate, 120 Hz by
+  default), one sealed ``MocapFrame`` per member and frame on its own key as before,
+  generated for the whole fleet at once (:class:`drone_emulator.fleet.FleetMocap`) and
+  sealed without building message objects (:class:`MocapSealer`, byte-identical to
+  ``SealCodec.encode``).
 - **Operator**: one wildcard queryable ``<prefix>/<id>-$*/ctl/drone``, each request checked
   by the member's own ``OperatorCodec(target="drone")`` and bound to its boot id.
 - **Liveliness**: one token per member.
@@ -40,28 +47,33 @@ import os
 import secrets
 import signal
 import time
-from dataclasses import replace
+from collections import deque
 from typing import Any
 
+import msgpack
 import numpy as np
 
 from drone_emulator.config import EmulatorConfig
 from drone_emulator.drone import Drone
-from drone_emulator.fleet import Fleet
-from drone_emulator.mocap import MocapEmulator
+from drone_emulator.fleet import Fleet, FleetMocap
 from drone_emulator.runtime import CATCHUP_MAX, LateStats, RuntimeStats, drone_ctl_key
 from mambo import paper
 from mambo.clock import Clock, WallClock
 from mambo.errors import ConfigError, MamboError
 from mambo.schedule import DeadlineSchedule
 from protocol.auth import (
+    COUNTER_LEN,
+    COUNTER_MAX,
     MAX_COMMAND_BYTES,
+    SEAL_DOMAINS,
     OperatorCodec,
     SealCodec,
+    mac,
     request_refusal,
     seal_counter0,
 )
 from protocol.auth_keys import resolve_drone_key
+from protocol.ids import check_drone_id
 from protocol.keys import (  # noqa: F401 - FLEET_MAX, read_fleet_key re-exported
     FLEET_MAX,
     KeySpace,
@@ -70,8 +82,8 @@ from protocol.keys import (  # noqa: F401 - FLEET_MAX, read_fleet_key re-exporte
     member_key,
     read_fleet_key,
 )
-from protocol.messages import DroneTelemetry, MocapFrame, OperatorReply
-from protocol.wire import encode_message
+from protocol.messages import MOCAP_POS_MAX, SEQ_MAX, DroneTelemetry, MocapFrame, OperatorReply
+from protocol.wire import VERSION, encode_message, schema
 from protocol.zenoh_transport import (
     AsyncQueryable,
     AsyncSubscriber,
@@ -83,6 +95,45 @@ from protocol.zenoh_transport import (
 
 FLEET_CATCHUP_MAX = 0.5
 """Seconds of missed ticks a late fleet runs to catch up (a lone drone: ``CATCHUP_MAX``)."""
+FLEET_TELEMETRY_RATE = 10.0
+"""Hz, the highest drone-telemetry rate of a fleet member (the link's budget, above)."""
+_MOCAP_WIRE = ("seq", "t", "x", "y", "z", "qw", "qx", "qy", "qz", "valid")
+
+
+class MocapSealer:
+    """``SealCodec(MocapFrame, id_i, key_i).encode(MocapFrame(seq, t, *pose, True))`` for
+    the members of a fleet, straight from the numbers (no message object, no per-field
+    schema pass): the same bytes (tests/emulator/test_fleet.py). A pose the receiver would
+    refuse (non-finite, |position| > MOCAP_POS_MAX, quaternion norm outside [0.9, 1.1])
+    goes through the checked ``SealCodec`` path instead, which raises ``ProtocolError``."""
+
+    def __init__(self, ids: list[str], keys: list[bytes], counter0: int) -> None:
+        self.codecs = [SealCodec(MocapFrame, i, k, counter0=counter0) for i, k in zip(ids, keys, strict=True)]
+        self._ids = [check_drone_id(i).encode() for i in ids]
+        self._keys = list(keys)
+        self._domain = SEAL_DOMAINS[MocapFrame]
+        sch = schema(MocapFrame)
+        self._tid = sch.type_id
+        self._fast = tuple(sch.wire_names) == _MOCAP_WIRE
+        """False if the wire order ever changes: then every frame takes the checked path."""
+
+    def encode(self, i: int, seq: int, t: float, pose: list[float], floor: int = 0) -> bytes:
+        x, y, z, qw, qx, qy, qz = pose
+        n2 = qw * qw + qx * qx + qy * qy + qz * qz
+        pm = MOCAP_POS_MAX
+        c = self.codecs[i]
+        if not (self._fast and abs(x) <= pm and abs(y) <= pm and abs(z) <= pm
+                and 0.81 <= n2 <= 1.21 and math.isfinite(t) and 0 <= seq <= SEQ_MAX):
+            return c.encode(MocapFrame(seq, t, x, y, z, qw, qx, qy, qz, True), floor=floor)
+        ctr = c.counter
+        if floor > ctr:
+            ctr = floor & COUNTER_MAX
+        c.counter = (ctr + 1) & COUNTER_MAX
+        body: bytes = msgpack.packb([VERSION, self._tid, seq, t, x, y, z, qw, qx, qy, qz, True],
+                                    use_bin_type=True)
+        signed = body + ctr.to_bytes(COUNTER_LEN, "big")
+        return signed + mac(self._keys[i], self._domain, self._ids[i], signed)
+
 
 log = logging.getLogger("drone_emulator.fleet")
 
@@ -145,11 +196,11 @@ class FleetRuntime:
                            clock_drifts=[rc.clock_drift] * n, keys=list(self.keys),
                            boots=[secrets.randbits(32) for _ in range(n)])
         self.drones: list[Drone] = self.fleet.drones
-        self.mocaps = [MocapEmulator(c, r) for c, r in zip(self.configs, r_mocaps, strict=True)]
+        self.mocap = FleetMocap(self.configs, r_mocaps)
         self.ks = [KeySpace(i) for i in self.ids]
         self.op_codecs = [OperatorCodec(i, k, target="drone") for i, k in zip(self.ids, self.keys, strict=True)]
         c0 = seal_counter0(time.time())
-        self.mocap_seals = [SealCodec(MocapFrame, i, k, counter0=c0) for i, k in zip(self.ids, self.keys, strict=True)]
+        self.mocap_seal = MocapSealer(self.ids, list(self.keys), c0)
         self.tel_seals = [SealCodec(DroneTelemetry, i, k, counter0=c0)
                           for i, k in zip(self.ids, self.keys, strict=True)]
         self.stats = RuntimeStats()
@@ -185,7 +236,11 @@ class FleetRuntime:
         log.info("fleet of %d drones (%s .. %s) running: cmd %s, ctl %s", n, self.ids[0],
                  self.ids[-1], self.cmd_key, self.ctl_key)
         T = paper.T_s_i
-        every = max(1, round(1.0 / (rc.telemetry_rate * T)))
+        self.telemetry_rate = min(rc.telemetry_rate, FLEET_TELEMETRY_RATE)
+        every = max(1, round(1.0 / (self.telemetry_rate * T)))
+        log.info("fleet telemetry %.1f Hz per member (runtime.telemetry_rate %.1f Hz, fleet cap %.0f Hz), "
+                 "mocap %s", self.telemetry_rate, rc.telemetry_rate, FLEET_TELEMETRY_RATE,
+                 f"{self.cfg.mocap.rate:g} Hz" if rc.mocap else "off")
         clock = self.clock
         t0 = clock.now()
         sch = DeadlineSchedule(T, t0)
@@ -196,8 +251,9 @@ class FleetRuntime:
         # a fleet tick costs ~N times a lone one: catching up seconds of them would keep a
         # loaded fleet behind real time; the fleet keeps the former 0.5 s bound
         catchup_n = round(min(CATCHUP_MAX, FLEET_CATCHUP_MAX) / T)
-        behind = [0.0] * n
+        lates: deque[float] = deque(maxlen=every)  # lateness of the ticks of one period
         caught = skipped = 0
+        fm, seal = self.mocap, self.mocap_seal
         cmd_of = self._cmd_of
         try:
             while not self._stop.is_set():
@@ -216,7 +272,7 @@ class FleetRuntime:
                     log.warning("fleet %.0f ms behind: ran the last %d missed ticks, skipped %d",
                                 1e3 * late, n_run, w.missed - n_run)
                 caught += n_run
-                cmds: list[tuple[float, int, bytes]] = []
+                cmds: deque[tuple[float, int, bytes]] = deque()
                 for r in sub.drain():
                     i = cmd_of.get(r.key)
                     if i is None:
@@ -228,7 +284,7 @@ class FleetRuntime:
                     tk = k * T
                     last = k == w.k
                     while cmds and (last or cmds[0][0] <= tk):
-                        t_rx, i, payload = cmds.pop(0)
+                        t_rx, i, payload = cmds.popleft()
                         drones[i].receive_command(max(0.0, min(tk, t_rx)), payload)
                     try:
                         f.tick(tk)
@@ -236,24 +292,19 @@ class FleetRuntime:
                         if not st.tick_errors:
                             log.exception("fleet tick failed: %s", e)
                         st.tick_errors += 1
+                    floor = seal_counter0(time.time())
                     if rc.mocap:
-                        states = f.true_state_rows()
-                        for i, mc in enumerate(self.mocaps):
-                            frame = mc.sample(tk, states[i])
-                            if frame is not None:
-                                frame = replace(frame, t=frame.t + t0)
-                                self._put(pub_moc[i], lambda fr=frame, i=i: self.mocap_seals[i].encode(
-                                    fr, floor=seal_counter0(time.time())), "mocap_out")
-                    for i in range(n):
-                        if late > behind[i]:
-                            behind[i] = late
-                    for i in range((-k) % every, n, every):  # staggered telemetry
+                        for i, seq, tc, pose in fm.sample(tk, f.S):
+                            self._put(pub_moc[i], "mocap_out", seal.encode, i, seq, tc + t0, pose, floor)
+                    lates.append(late)
+                    members = range((-k) % every, n, every)  # staggered telemetry
+                    if members:
+                        behind_ms = round(1e3 * max(lates), 2)
+                    for i in members:
                         d = drones[i]
-                        d.behind_ms = round(1e3 * behind[i], 2)
+                        d.behind_ms = behind_ms
                         d.catchup_ticks, d.skipped_ticks = caught, skipped
-                        behind[i] = 0.0
-                        self._put(pub_tel[i], lambda d=d, i=i, tk=tk: self.tel_seals[i].encode(
-                            d.telemetry(tk), floor=seal_counter0(time.time())), "telemetry_out")
+                        self._put(pub_tel[i], "telemetry_out", self._telemetry, i, tk, floor)
                 for q in qbl.drain():
                     self._answer(q, t)
                 st.ticks += n_run + 1
@@ -280,10 +331,13 @@ class FleetRuntime:
                      st.max_late_ms, st.commands_in, sum(d.rejected for d in drones))
         return st
 
-    def _put(self, pub: Any, make: Any, counter: str) -> None:
-        """Encode and publish; a failure is counted and logged once, never fatal."""
+    def _telemetry(self, i: int, t: float, floor: int) -> bytes:
+        return self.tel_seals[i].encode(self.drones[i].telemetry(t), floor=floor)
+
+    def _put(self, pub: Any, counter: str, make: Any, *args: Any) -> None:
+        """Encode (``make(*args)``) and publish; a failure is counted and logged once, never fatal."""
         try:
-            pub.put(make())
+            pub.put(make(*args))
             setattr(self.stats, counter, getattr(self.stats, counter) + 1)
         except Exception as e:  # noqa: BLE001 - a publish failure must not stop the fleet
             if not self.stats.publish_errors:

@@ -274,3 +274,65 @@ def test_a_failing_member_does_not_stop_the_others() -> None:
         f.tick(k * TICK)
     assert f.tick_errors == [0, 400, 0]
     assert f.drones[0].true_state[2] > 0.5 and f.drones[2].true_state[2] > 0.5
+
+
+def test_fleet_mocap_gives_each_member_the_lone_emulators_frames() -> None:
+    """FleetMocap over N members = N MocapEmulators with the same generators and states
+    (losses and dropouts made frequent so that every branch is taken)."""
+    from drone_emulator.fleet import FleetMocap
+    from drone_emulator.mocap import MocapEmulator
+
+    cfgs = [_cfg(i, mocap={"loss_prob": 0.1, "dropout_prob": 0.05, "dropout_mean": 0.05})
+            for i in range(N)]
+    fleet = Fleet(cfgs, [np.random.default_rng(20 + i) for i in range(N)], batch=True)
+    for d in fleet.drones:
+        assert d.operator(0.0, "arm").ok and d.operator(0.0, "takeoff").ok
+    fm = FleetMocap(cfgs, [np.random.default_rng(40 + i) for i in range(N)])
+    lone = [MocapEmulator(c, np.random.default_rng(40 + i)) for i, c in enumerate(cfgs)]
+    got = 0
+    for k in range(1, 801):
+        t = k * TICK
+        fleet.tick(t)
+        frames = {i: (seq, tc, pose) for i, seq, tc, pose in fm.sample(t, fleet.S)}
+        for i, (m, row) in enumerate(zip(lone, fleet.true_state_rows(), strict=True)):
+            fr = m.sample(t, row)
+            if fr is None:
+                assert i not in frames, (k, i)
+                continue
+            seq, tc, pose = frames[i]
+            assert (seq, tc) == (fr.seq, fr.t)
+            want = (fr.x, fr.y, fr.z, fr.qw, fr.qx, fr.qy, fr.qz)
+            assert max(abs(a - b) for a, b in zip(pose, want, strict=True)) <= 1e-12
+            got += 1
+    assert got > 0.5 * N * 800 * 120 * TICK  # 3 x 480 captures, ~30 % lost here
+    for i, m in enumerate(lone):
+        assert fm.stats(i) == m.stats
+    assert sum(fm.lost) > 10
+
+
+def test_mocap_sealer_is_byte_identical_to_the_seal_codec() -> None:
+    from drone_emulator.fleet_runtime import MocapSealer
+    from protocol.auth import SealCodec
+    from mambo.errors import ProtocolError
+    from protocol.messages import MocapFrame
+
+    ids = ["m-000", "m-001"]
+    keys = [bytes(range(32)), bytes(range(1, 33))]
+    fast = MocapSealer(ids, keys, counter0=1000)
+    ref = [SealCodec(MocapFrame, i, k, counter0=1000) for i, k in zip(ids, keys, strict=True)]
+    rng = np.random.default_rng(3)
+    for n in range(200):
+        i = n % 2
+        q = rng.standard_normal(4)
+        q /= np.linalg.norm(q)
+        pose = [*(rng.standard_normal(3) * 5).tolist(), *q.tolist()]
+        t = float(rng.uniform(0, 1e6))
+        floor = 5000 if n == 50 else 0
+        frame = MocapFrame(n, t, *pose, True)
+        assert fast.encode(i, n, t, pose, floor) == ref[i].encode(frame, floor=floor)
+    dec = SealCodec(MocapFrame, ids[0], keys[0])
+    assert dec.decode(fast.encode(0, 7, 1.0, [0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0])).z == 1.0
+    with pytest.raises(ProtocolError):  # what a receiver refuses is never sent
+        fast.encode(0, 8, 1.0, [math.nan, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0])
+    with pytest.raises(ProtocolError):
+        fast.encode(0, 9, 1.0, [0.0, 0.0, 1.0, 2.0, 0.0, 0.0, 0.0])
