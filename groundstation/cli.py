@@ -23,6 +23,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "estop": ("groundstation.commands.operator", "emergency stop: cut the motors of a drone"),
     "status": ("groundstation.commands.operator", "query the daemon's status"),
     "reset": ("groundstation.commands.operator", "acknowledge a crash (take-off is refused after one until then)"),
+    "fleet": ("groundstation.commands.operator", "the fleet view: one row per drone, the worst first (status --drone all)"),
     "telemetry": ("groundstation.commands.telemetry", "subscribe to live telemetry"),
     "design": ("groundstation.commands.design", "print every designed quantity (gains, poles, FSP)"),
     "router": ("groundstation.commands.router", "run a zenoh router between hosts (the station, drones and CLI connect to it as clients)"),
@@ -34,6 +35,8 @@ EPILOG = f"""examples:
   groundstation takeoff --drone 1            # then: goto, scenario paper, land
   groundstation goto --drone 1 --x -0.5 --y 0.3
   groundstation status --drone 1 --json
+  groundstation takeoff --drone all          # several: --drone 1,2,5 or --drone fc-000..fc-009
+  groundstation fleet --watch 1              # one row per drone, the worst first
   groundstation design --json                # every designed gain, pole and predictor
 
 'groundstation COMMAND --help' describes a command and its options.

@@ -1,0 +1,212 @@
+"""Operator commands for several drones and the fleet view (issue 14.4), in real processes.
+
+- pure: ``--drone`` selections (all, lists, ranges) and the fleet view's rows, worst first;
+- real processes on loopback: ``groundstation fleet-config --drones 4`` plus a fifth
+  section by hand (``fl-004``, a drone with no emulator entry), the key of ``fl-003`` made
+  wrong in the station's file, ``drone-emulator run --fleet 4`` and ``groundstation run``;
+  then the CLI as an operator runs it: ``takeoff --drone all`` (the three good drones
+  airborne, ``fl-003`` and ``fl-004`` refused, each on its own line, rc 1), a separate
+  ``goto`` per drone, ``goto --drone all`` refused before anything is sent, ``fleet --json``
+  showing all five with the two failed ones first and the three flying at their targets,
+  ``land --drone fl-000..fl-002`` (rc 0).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+GS = [sys.executable, "-m", "groundstation.cli"]
+
+
+def test_selection_parsing() -> None:
+    from groundstation.commands.operator import Selection, parse_selection
+    from mambo.errors import ConfigError
+
+    assert parse_selection("all") == Selection(every=True)
+    assert parse_selection("1") == Selection(("1",)) and parse_selection("1").single == "1"
+    assert parse_selection("1,2,5").ids == ("1", "2", "5")
+    assert parse_selection("fc-008..fc-011,x,fc-009").ids == ("fc-008", "fc-009", "fc-010", "fc-011", "x")
+    assert parse_selection("d1..d3").ids == ("d1", "d2", "d3")
+    assert parse_selection("a,a").single == "a"
+    for bad, why in [("all,1", "cannot be combined"), ("1,,2", "empty id"), ("fc-003..fc-001", "is empty"),
+                     ("a-1..b-3", "same prefix"), ("x..y", "same prefix"), ("d0..d1000", "at most 1000"),
+                     ("a b", "is not allowed"), ("a/1..a/3", "is not allowed")]:
+        with pytest.raises(ConfigError, match=why):
+            parse_selection(bad)
+
+
+def test_fleet_rows_worst_first() -> None:
+    from groundstation.fleet_view import Severity, fleet_rows, render
+
+    ok = {"mode": "flight", "drone_mode": "flying", "mocap": "fresh", "x": 0.0, "y": 0.0, "z": 1.0,
+          "x_ref": 0.0, "y_ref": 0.0, "z_ref": 1.0, "drone_seen_s": 0.02, "warnings": "none", "auth": "ok",
+          "loss_rate": 0.01, "late_p99_recent_ms": 0.4}
+    off = dict(ok, x=0.4)  # 0.4 m from its reference: degraded
+    far = dict(ok, x=0.1)
+    idle = dict(ok, mode="idle", drone_seen_s=None, x=5.0)  # never heard: alarm; no error on the ground
+    rows = fleet_rows({"a": ok, "b": off, "c": "no reply within 5 s", "d": idle, "e": far})
+    assert [r.drone for r in rows] == ["c", "d", "b", "e", "a"]
+    assert [r.severity for r in rows] == [Severity.FAILED, Severity.ALARM, Severity.DEGRADED, Severity.OK, Severity.OK]
+    assert rows[1].pos_err is None and "no telemetry" in rows[1].alarms
+    assert abs(rows[2].pos_err - 0.4) < 1e-12 and "position error 0.40 m" in rows[2].alarms
+    text = render(rows)
+    assert text.splitlines()[0] == "5 drones: 1 failed, 1 alarm, 1 degraded, 2 ok"
+    assert [ln.split()[0] for ln in text.splitlines()[3:]] == ["c", "d", "b", "e", "a"]
+    assert rows[0].as_dict()["severity"] == "failed"
+
+
+# -- real processes --------------------------------------------------------------------------------
+
+def _gs(args: list[str], env: dict[str, str], cwd: Path, timeout: float = 60.0) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([*GS, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
+
+
+def _fleet(common: list[str], env: dict[str, str], cwd: Path, drone: str = "all") -> dict[str, dict[str, Any]]:
+    r = _gs(["fleet", "--drone", drone, "--json", *common], env, cwd)
+    assert r.returncode in (0, 1), r.stderr
+    view = json.loads(r.stdout)
+    return {d["drone"]: d for d in view["drones"]} | {"_order": [d["drone"] for d in view["drones"]]}  # type: ignore[dict-item]
+
+
+def test_takeoff_goto_land_a_fleet_with_one_wrong_key_and_one_missing_drone(tmp_path: Path) -> None:
+    from protocol.auth import generate_key
+    from protocol.zenoh_transport import free_tcp_port
+
+    kf = tmp_path / "fleet.key"
+    kf.write_text(generate_key().hex())
+    out = tmp_path / "station.toml"
+    env = dict(os.environ, MAMBO_KEY_DIR=str(tmp_path / "keys"),
+               PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env.pop("MAMBO_DRONE_KEY", None)
+    r = _gs(["fleet-config", "--drones", "4", "--id-prefix", "fl", "--fleet-key-file", str(kf), "--out", str(out)],
+            env, tmp_path)
+    assert r.returncode == 0, r.stderr
+    text = out.read_text()
+    head, sep, rest = text.partition("[drones.fl-003]\n")
+    rest = rest.replace('key = "', f'key = "{generate_key().hex()}"  # wrong: was "', 1)
+    text = head + sep + rest + ('\n[drones.fl-004]\n# no emulator entry\nkey = "' + generate_key().hex() + '"\n'
+                                "volume = { x = [-2.0, 2.0], y = [0.5, 4.5], z = [0.2, 2.0] }\n")
+    out.write_text(text)
+    port = free_tcp_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    common = ["--config", str(out), "--connect", ep]
+    gs = subprocess.Popen([*GS, "--log-level", "WARNING", "run", "--config", str(out), "--listen", ep],
+                          cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    emu = subprocess.Popen([sys.executable, "-m", "drone_emulator", "run", "--fleet", "4", "--id", "fl",
+                            "--fleet-key-file", str(kf), "--connect", ep, "--log-level", "WARNING"],
+                           cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    good = ["fl-000", "fl-001", "fl-002"]
+    try:
+        # goto for several is refused before anything is sent
+        r = _gs(["goto", "--drone", "all", "--x", "0", "--y", "0", *common], env, tmp_path)
+        assert r.returncode == 2 and "one go-to target for all drones" in r.stderr, r.stderr
+
+        # the station up and the good drones heard, with fresh mocap
+        deadline = time.monotonic() + 45.0
+        while True:
+            assert gs.poll() is None and emu.poll() is None, (gs.poll(), emu.poll())
+            r = _gs(["fleet", "--drone", ",".join(good), "--json", *common], env, tmp_path)
+            if r.returncode == 0:
+                view = json.loads(r.stdout)
+                if all(d["data"].get("drone_seen_s") is not None and d["data"].get("mocap") == "fresh"
+                       for d in view["drones"]):
+                    break
+            assert time.monotonic() < deadline, (r.stdout, r.stderr)
+            time.sleep(0.5)
+
+        # take-off of all: the good ones airborne (retried on "no fresh mocap" as the other
+        # tests do), the two bad ones refused on their own lines
+        todo = "all"
+        lines: dict[str, str] = {}
+        while True:
+            assert gs.poll() is None and emu.poll() is None, (gs.poll(), emu.poll())
+            r = _gs(["takeoff", "--drone", todo, *common], env, tmp_path)
+            if todo == "all":
+                first = r
+            for ln in (r.stdout + r.stderr).splitlines():
+                if ln.startswith("drone "):
+                    lines[ln.split(":")[0].split()[1]] = ln
+            retry = [d for d in good if d not in lines or "no fresh mocap" in lines[d]
+                     or "no telemetry from drone" in lines[d]]
+            if not retry:
+                break
+            assert time.monotonic() < deadline, (r.stdout, r.stderr)
+            todo = ",".join(retry)
+            time.sleep(0.5)
+        for d in good:
+            assert f"drone {d}: takeoff: airborne at z = " in lines[d], lines[d]
+        assert lines["fl-003"].startswith("drone fl-003: takeoff: REFUSED: take-off refused: "), lines
+        assert "refused for a bad MAC, none accepted (key mismatch?)" in lines["fl-003"], lines
+        assert lines["fl-004"].startswith("drone fl-004: takeoff: REFUSED: take-off refused: no "), lines
+        assert "for drone fl-004" in lines["fl-004"], lines
+        assert re.search(r"groundstation takeoff: [23] of 5 drones failed: .*fl-003, fl-004$", first.stderr, re.M), first.stderr
+        assert first.returncode == 1
+
+        # separate go-tos, 0.3 m in +x from where each is
+        view = _fleet(common, env, tmp_path)
+        targets = {}
+        for d in good:
+            row = view[d]
+            assert row["rc"] == 0 and row["data"]["mode"] == "flight", row
+            targets[d] = (round(row["data"]["x_ref"] + 0.3, 3), round(row["data"]["y_ref"], 3))
+        procs = [subprocess.Popen([*GS, "goto", "--drone", d, "--x", str(x), "--y", str(y), *common], cwd=tmp_path,
+                                  env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                 for d, (x, y) in targets.items()]
+        for p, d in zip(procs, targets, strict=True):
+            o, e = p.communicate(timeout=60)
+            assert p.returncode == 0, (d, e)
+            assert o.startswith(f"drone {d}: goto: "), o
+
+        # the view: all five, the two failed ones first, the three flying at their targets
+        deadline = time.monotonic() + 20.0
+        while True:
+            view = _fleet(common, env, tmp_path)
+            order = view["_order"]
+            assert sorted(order) == [*good, "fl-003", "fl-004"], order
+            assert set(order[:2]) == {"fl-003", "fl-004"}, order
+            for d in ("fl-003", "fl-004"):
+                assert view[d]["row"]["severity"] == "alarm", view[d]["row"]
+                assert "no telemetry from the drone yet" in view[d]["row"]["alarms"], view[d]["row"]
+            rows = {d: view[d]["row"] for d in good}
+            assert all(rw["mode"] == "flight" for rw in rows.values()), rows
+            there = all(abs(view[d]["data"]["x_ref"] - targets[d][0]) < 1e-6 and rows[d]["pos_err_m"] is not None
+                        and rows[d]["pos_err_m"] < 0.1 for d in good)
+            if there:
+                break
+            assert time.monotonic() < deadline, rows
+            time.sleep(0.5)
+        r = _gs(["status", "--drone", "all", *common], env, tmp_path)  # the table: worst first
+        assert r.returncode == 0, r.stderr
+        table = r.stdout.splitlines()
+        assert table[0].startswith("5 drones: 2 alarm"), r.stdout
+        assert {table[3].split()[0], table[4].split()[0]} == {"fl-003", "fl-004"}, r.stdout
+
+        # land the three (a range); the two on the ground stay as they are
+        r = _gs(["land", "--drone", "fl-000..fl-002", *common], env, tmp_path)
+        assert r.returncode == 0, r.stderr
+        assert [ln.split(":")[0] for ln in r.stdout.splitlines()] == [f"drone {d}" for d in good], r.stdout
+        view = _fleet(common, env, tmp_path, "fl-000..fl-002")
+        assert all(view[d]["data"]["mode"] in ("landing", "idle") for d in good), view
+    finally:
+        for p in (emu, gs):
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in (emu, gs):
+            try:
+                p.communicate(timeout=30)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.communicate()
+    assert gs.returncode == 0, gs.stderr
+    assert emu.returncode == 0, emu.stderr
