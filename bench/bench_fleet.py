@@ -1,6 +1,7 @@
 """Benchmark of the batched fleet core (drone_emulator.fleet.Fleet) against N lone drones.
 
     python bench/bench_fleet.py [--sizes 1,10,50,100,200] [--ticks 400] [--repeats 5]
+                                [--against REV]
 
 Every drone hovers (airborne start, ``plant.z0 = 1``, all sensor imperfections on) and
 receives an authenticated level command every 30 ms (encoded outside the timed region), so
@@ -13,18 +14,29 @@ and the ratio to N x the lone drone's median tick measured in the same run, on w
 and on CPU time (on a loaded machine a long fleet tick is preempted far more often than a
 75 us lone tick, so the wall ratio then understates the fleet).
 
+``--against REV`` also builds every fleet with ``drone_emulator/fleet.py`` as it was at git
+revision REV (loaded from ``git show``, the rest of the package as it is now) and times both
+in the same run, alternating repeat by repeat, so that the load is shared: the last columns
+give that version's CPU median and the ratio (this / REV) of the per-repeat CPU medians
+(median, and the spread over repeats), and that the two ended in the same true states.
+
 Not a test: figures depend on the machine and its load; the suite keeps no timing bound.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import os
 import platform
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
+from types import ModuleType
+from typing import Any
 
 import numpy as np
 
@@ -96,33 +108,69 @@ def bench_single(ticks: int, repeats: int) -> dict[str, float]:
     return {"median_us": 1e6 * statistics.median(wall), "cpu_us": 1e6 * statistics.median(cpu)}
 
 
-def bench_fleet(n: int, ticks: int, repeats: int) -> dict[str, float]:
-    cfgs = [_cfg(i) for i in range(n)]
-    f = Fleet(cfgs, [np.random.default_rng(i) for i in range(n)], batch=True)
-    cmds = _Commands(cfgs)
+def load_fleet_at(rev: str) -> ModuleType:
+    """``drone_emulator/fleet.py`` as it was at git revision ``rev``, as a module."""
+    root = Path(__file__).resolve().parents[1]
+    text = subprocess.run(["git", "show", f"{rev}:drone_emulator/fleet.py"], cwd=root,
+                          check=True, capture_output=True, text=True).stdout
+    path = Path(tempfile.mkdtemp(prefix="bench_fleet_")) / f"fleet_{rev.replace('/', '_')}.py"
+    path.write_text(text)
+    spec = importlib.util.spec_from_file_location(f"fleet_at_{abs(hash(rev))}", path)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
 
-    def deliver(k: int) -> None:
-        b = cmds.due(k)
+
+class _Run:
+    """One fleet of n hovering drones with its command stream."""
+
+    def __init__(self, fleet_cls: Any, n: int) -> None:
+        cfgs = [_cfg(i) for i in range(n)]
+        self.f = fleet_cls(cfgs, [np.random.default_rng(i) for i in range(n)], batch=True)
+        self.cmds = _Commands(cfgs)
+        self.k = 0
+        _, _, self.k = _time_ticks(self.f.tick, self.deliver, 0, 200)
+
+    def deliver(self, k: int) -> None:
+        b = self.cmds.due(k)
         if b is not None:
-            for d, data in zip(f.drones, b, strict=True):
+            for d, data in zip(self.f.drones, b, strict=True):
                 d.receive_command(k * TICK, data)
 
-    _, _, k = _time_ticks(f.tick, deliver, 0, 200)
+    def run(self, ticks: int) -> tuple[list[float], list[float]]:
+        w, c, self.k = _time_ticks(self.f.tick, self.deliver, self.k, ticks)
+        return w, c
+
+
+def bench_fleet(n: int, ticks: int, repeats: int, against: ModuleType | None = None) -> dict[str, float]:
+    runs = [_Run(Fleet, n)] + ([_Run(against.Fleet, n)] if against is not None else [])
     wall: list[float] = []
     cpu: list[float] = []
     medians = []
+    cpu_meds: list[list[float]] = [[] for _ in runs]
     for _ in range(repeats):
-        w, c, k = _time_ticks(f.tick, deliver, k, ticks)
-        medians.append(statistics.median(w))
-        wall += w
-        cpu += c
-    modes = {d.mode for d in f.drones}
-    if modes != {"flight"}:
-        raise SystemExit(f"fleet drones left flight mode ({modes}): figures invalid")
+        for j, r in enumerate(runs):  # alternating: both versions see the same load
+            w, c = r.run(ticks)
+            cpu_meds[j].append(statistics.median(c))
+            if j == 0:
+                medians.append(statistics.median(w))
+                wall += w
+                cpu += c
+    for r in runs:
+        modes = {d.mode for d in r.f.drones}
+        if modes != {"flight"}:
+            raise SystemExit(f"fleet drones left flight mode ({modes}): figures invalid")
     wall.sort()
-    return {"median_us": 1e6 * statistics.median(wall), "p99_us": 1e6 * wall[int(0.99 * len(wall))],
-            "spread_lo": 1e6 * min(medians), "spread_hi": 1e6 * max(medians),
-            "cpu_us": 1e6 * statistics.median(cpu), "cpu_p10_us": 1e6 * sorted(cpu)[len(cpu) // 10]}
+    out = {"median_us": 1e6 * statistics.median(wall), "p99_us": 1e6 * wall[int(0.99 * len(wall))],
+           "spread_lo": 1e6 * min(medians), "spread_hi": 1e6 * max(medians),
+           "cpu_us": 1e6 * statistics.median(cpu), "cpu_p10_us": 1e6 * sorted(cpu)[len(cpu) // 10]}
+    if against is not None:
+        ratios = [a / b for a, b in zip(cpu_meds[0], cpu_meds[1], strict=True)]
+        out.update(ref_cpu_us=1e6 * statistics.median(cpu_meds[1]), ratio=statistics.median(ratios),
+                   ratio_lo=min(ratios), ratio_hi=max(ratios),
+                   same_states=float(np.array_equal(runs[0].f.true_states(), runs[1].f.true_states())))
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -130,24 +178,33 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sizes", default="1,10,50,100,200")
     ap.add_argument("--ticks", type=int, default=400, help="timed ticks per repeat")
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--against", metavar="REV", help="also time fleet.py at this git revision")
     a = ap.parse_args(argv)
     sizes = [int(s) for s in a.sizes.split(",")]
+    ref = load_fleet_at(a.against) if a.against else None
     single = bench_single(a.ticks, a.repeats)
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cpus, "
           f"load {os.getloadavg()[0]:.2f}; python {platform.python_version()}, numpy {np.__version__}")
     print(f"lone Drone.tick (hover, commands streaming): median {single['median_us']:.1f} us wall, "
           f"{single['cpu_us']:.1f} us cpu\n")
-    print("| N | fleet tick median (ms) | p99 (ms) | repeat medians (ms) | cpu median / p10 (ms) "
-          "| per drone (us) | of 5 ms | N x Drone.tick (ms) | speed-up | speed-up (cpu) |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    head = ("| N | fleet tick median (ms) | p99 (ms) | repeat medians (ms) | cpu median / p10 (ms) "
+            "| per drone (us) | of 5 ms | N x Drone.tick (ms) | speed-up | speed-up (cpu) |")
+    if ref is not None:
+        head += f" cpu at {a.against} (ms) | cpu ratio (spread) | same states |"
+    print(head)
+    print("|---" * (head.count("|") - 1) + "|")
     for n in sizes:
-        r = bench_fleet(n, a.ticks, a.repeats)
+        r = bench_fleet(n, a.ticks, a.repeats, ref)
         solo = n * single["median_us"]
-        print(f"| {n} | {r['median_us'] / 1e3:.3f} | {r['p99_us'] / 1e3:.3f} | "
-              f"{r['spread_lo'] / 1e3:.3f}-{r['spread_hi'] / 1e3:.3f} | {r['cpu_us'] / 1e3:.3f} / {r['cpu_p10_us'] / 1e3:.3f} | "
-              f"{r['median_us'] / n:.1f} | {100 * r['median_us'] / (TICK * 1e6):.0f} % | "
-              f"{solo / 1e3:.3f} | {solo / r['median_us']:.2f}x | "
-              f"{n * single['cpu_us'] / r['cpu_us']:.2f}x |", flush=True)
+        line = (f"| {n} | {r['median_us'] / 1e3:.3f} | {r['p99_us'] / 1e3:.3f} | "
+                f"{r['spread_lo'] / 1e3:.3f}-{r['spread_hi'] / 1e3:.3f} | {r['cpu_us'] / 1e3:.3f} / {r['cpu_p10_us'] / 1e3:.3f} | "
+                f"{r['median_us'] / n:.1f} | {100 * r['median_us'] / (TICK * 1e6):.0f} % | "
+                f"{solo / 1e3:.3f} | {solo / r['median_us']:.2f}x | "
+                f"{n * single['cpu_us'] / r['cpu_us']:.2f}x |")
+        if ref is not None:
+            line += (f" {r['ref_cpu_us'] / 1e3:.3f} | {r['ratio']:.2f} ({r['ratio_lo']:.2f}-{r['ratio_hi']:.2f}) | "
+                     f"{'yes' if r['same_states'] else 'NO'} |")
+        print(line, flush=True)
     print(f"\nload at the end {os.getloadavg()[0]:.2f}")
     return 0
 

@@ -54,7 +54,7 @@ import numpy as np
 import numpy.typing as npt
 
 from drone_emulator.config import EmulatorConfig
-from drone_emulator.drone import Drone, _designs
+from drone_emulator.drone import _APPLIED, _HOLD_TIERS, TICK, TRIM_TAU, Drone, _designs
 from drone_emulator.estimator import (
     IB,
     IPD,
@@ -75,7 +75,7 @@ from drone_emulator.plant import Plant
 from drone_emulator.sensors import Sensors
 from mambo.errors import ConfigError
 from mambo.vehicle.rotors import forces, mix
-from protocol.vocab import DroneMode
+from protocol.vocab import CommandFlags, DroneMode, SetpointStatus
 
 Arr = npt.NDArray[np.float64]
 BArr = npt.NDArray[np.bool_]
@@ -84,6 +84,9 @@ _PER_DRONE_PLANT = ("x0", "y0", "z0", "psi0", "x_range", "y_range")
 _GROUND = (DroneMode.IDLE, DroneMode.LANDED, DroneMode.CRASHED)
 _VARIANTS = ("full", "takeoff", "ground")
 _ZERO4 = (0.0, 0.0, 0.0, 0.0)
+_HOLD_BIT = int(CommandFlags.HOLD)
+_int_and = int.__and__
+"""``flags & HOLD`` as a plain int (IntFlag's ``&`` is a Python-level call, ~1 us)."""
 BATCH_MIN = 16
 """Fleets from this size on batch their numerics by default (bench/bench_fleet.py: below,
 N lone ticks cost less than one batched tick)."""
@@ -340,6 +343,11 @@ class Fleet:
         self._stepped = [False] * n
         self._est_rows: list[list[float]] = self.E.T.tolist()
         self._eviews: list[_EstimatorView] = []
+        self._readings: list[_ReadingsView] = []
+        mc = configs[0].modes
+        self._t_level = mc.t_level
+        self._trim_max = mc.failsafe_hold_trim_max
+        self._z_cap = configs[0].plant.z_max - 0.5
         if not self.batched:
             return
         for i, d in enumerate(self.drones):
@@ -348,6 +356,7 @@ class Fleet:
             d.estimator = _EstimatorView(self, i, d.estimator)  # type: ignore[assignment]
             d.inner = _InnerView(self, i, d.inner)  # type: ignore[assignment]
         self._eviews = [d.estimator for d in self.drones]  # type: ignore[misc]
+        self._readings = [d.sensors._readings for d in self.drones]  # type: ignore[attr-defined]
 
     # -- construction ----------------------------------------------------------------------
     def _init_plant(self, configs: Sequence[EmulatorConfig]) -> None:
@@ -389,6 +398,7 @@ class Fleet:
         s0 = ss[0]
         self.s0 = s0
         self._srng = [s.rng for s in ss]
+        self._snorm = [r.standard_normal for r in self._srng]
         self.acc_bias: Arr = np.array([s.acc_bias for s in ss], dtype=float).T.reshape(3, self.n)
         self.gyro_bias0: Arr = np.array([s.gyro_bias0 for s in ss], dtype=float).T.reshape(3, self.n)
         self.T: Arr = np.full(self.n, s0.T)
@@ -463,9 +473,10 @@ class Fleet:
             return
         ms = self._modes
         n = self.n
-        mon = np.fromiter([m.motors_on for m in ms], bool, n)
-        code = np.fromiter([_MODE_CODE[m.mode] for m in ms], np.int8, n)
-        tnone = np.fromiter([m.t_takeoff is None for m in ms], bool, n)
+        mc = _MODE_CODE
+        mon = np.array([m.motors_on for m in ms], dtype=bool)
+        code = np.array([mc[m.mode] for m in ms], dtype=np.int8)
+        tnone = np.array([m.t_takeoff is None for m in ms], dtype=bool)
         self._advance(now, np.where(mon, self.thrust_cmd, 0.0))
         crashed = self.crashed
         if np.count_nonzero(crashed):
@@ -483,16 +494,74 @@ class Fleet:
         rows = self._est_rows = self.E.T.tolist()
         for v, row in zip(self._eviews, rows, strict=True):
             v.s = row
-        st = self._stepped
-        for i in range(self.n):
-            st[i] = False
+        self._stepped = [False] * n
+        mt = self._member_tick
         for i, d in enumerate(drones):
             try:
-                d.tick(now)
+                mt(i, d, now)
             except Exception:  # noqa: BLE001 - one member's bug must not stop the others
                 self.tick_errors[i] += 1
         self._inner()
         self.t = now
+
+    def _member_tick(self, i: int, d: Drone, now: float) -> None:
+        """:meth:`drone_emulator.drone.Drone.tick` of batched member ``i``: the same
+        statements in the same order, less the calls its views make no-ops (plant advance,
+        sensor sample, estimator step: done by the fleet) and with the inner loop's
+        references recorded directly; ``Drone.tick`` with the views does the same
+        (tests/emulator/test_fleet.py checks the members against lone drones)."""
+        d.t = now
+        d.ticks += 1
+        pl = d.plant
+        m = d.modes
+        if pl.crashed and m.mode != DroneMode.CRASHED:
+            m.crash(now, pl.crash_reason)
+        d.readings = self._readings[i]  # type: ignore[assignment]
+        if d.link is not None:
+            for data in d.link.poll(now):
+                d._deliver(now, data)
+        sp = d.jitter.current(d.clock_offset + (1.0 + d.clock_drift) * now)
+        d.setpoint = sp
+        if sp.status in _APPLIED and sp.seq != d._last_seq:
+            d._last_seq = sp.seq
+            d._last_valid = now
+            if sp.flags:
+                d._flags(now, sp.flags, sp.z_r)
+        s = self._est_rows[i]
+        lv = d._last_valid
+        tto = m.t_takeoff
+        if lv is None or (tto is not None and lv < tto - self._t_level):
+            cmd_age = None
+        else:
+            cmd_age = now - lv
+        use_cmd = m.update(now, s[0], s[5], cmd_age)
+        hold = d.hold
+        if use_cmd and sp.status != SetpointStatus.NONE and not _int_and(sp.flags, _HOLD_BIT):
+            d.phi_r, d.theta_r = sp.phi_r, sp.theta_r
+            if sp.z_r is not None:
+                m.follow_altitude(min(self._z_cap, max(0.2, sp.z_r)))
+            if hold is not None:
+                a = TICK / TRIM_TAU
+                tp, tt = d._trim
+                d._trim = (tp + a * (sp.phi_r - tp), tt + a * (sp.theta_r - tt))
+            d.holding = False
+        elif hold is not None and m.failsafe in _HOLD_TIERS and m.motors_on:
+            if not d.holding:
+                tmax = self._trim_max
+                tp, tt = d._trim
+                hold.start(min(tmax, max(-tmax, tp)), min(tmax, max(-tmax, tt)))
+                d.holding = True
+            d.phi_r, d.theta_r = hold.step(s[IXD], s[IYD])
+        else:
+            d.phi_r = d.theta_r = 0.0
+            d.holding = False
+        if m.motors_on:
+            self._ref_z[i] = m.z_r
+            self._ref_phi[i] = d.phi_r
+            self._ref_theta[i] = d.theta_r
+            self._stepped[i] = True
+        d.thrust_cmd = _ZERO4
+        d.u_prev = _ZERO4
 
     # -- plant -----------------------------------------------------------------------------
     def _drag(self, S: Arr) -> tuple[Arr, Arr, Arr]:
@@ -547,9 +616,9 @@ class Fleet:
             b = math.sqrt(max(0.0, 1.0 - a * a))
             sgb = self._gust_sigma * b
             G = self.gust
-            for i in np.flatnonzero(act).tolist():
-                nn = self._prng[i].standard_normal(3)
-                G[:, i] = a * G[:, i] + sgb * nn
+            ia = np.flatnonzero(act)
+            NN = np.array([self._prng[i].standard_normal(3) for i in ia.tolist()]).T
+            G[:, ia] = a * G[:, ia] + sgb[:, None] * NN
         ks = self._ks
         lo, hi = p.T_min, p.T_max
         tc = np.where(cmd > 0.0, np.minimum(hi, np.maximum(lo, ks * cmd)), 0.0)
@@ -725,27 +794,35 @@ class Fleet:
             if self.ba_next < now:
                 self.ba_next = now + s0.ba_period
         # the draws, per drone in the single-drone order
-        n12 = []
         uu = []
         fr = []
         fu = []
         bn = []
-        for r in self._srng:
-            n12.append(r.standard_normal(12))
-            if us_new:
-                uu.append(r.random(3))
-            if fl_new:
-                fr.append(r.standard_normal(2))
-                fu.append(r.random(3))
-            if ba_new:
-                bn.append(r.standard_normal())
+        if not (us_new or fl_new or ba_new):
+            n12 = [f(12) for f in self._snorm]
+        else:
+            n12 = []
+            for r in self._srng:
+                n12.append(r.standard_normal(12))
+                if us_new:
+                    uu.append(r.random(3))
+                if fl_new:
+                    fr.append(r.standard_normal(2))
+                    fu.append(r.random(3))
+                if ba_new:
+                    bn.append(r.standard_normal())
         Nn = np.array(n12).T
         S = self.S
-        e = np.where(mon, s0.e_heat, s0.e_cool)
-        target = np.where(mon, s0.T_amb + s0.T_rise, s0.T_amb)
-        self.T = target + (self.T - target) * e
-        ob = np.where(mon, 1.0, 0.0)
-        self.onset = ob + (self.onset - ob) * s0.e_onset
+        if mon.all():
+            target_s = s0.T_amb + s0.T_rise
+            self.T = target_s + (self.T - target_s) * s0.e_heat
+            self.onset = 1.0 + (self.onset - 1.0) * s0.e_onset
+        else:
+            e = np.where(mon, s0.e_heat, s0.e_cool)
+            target = np.where(mon, s0.T_amb + s0.T_rise, s0.T_amb)
+            self.T = target + (self.T - target) * e
+            ob = np.where(mon, 1.0, 0.0)
+            self.onset = ob + (self.onset - ob) * s0.e_onset
         self.gwalk = self.gwalk + s0.gyro_walk_step * Nn[6:9]
         self.ba_walk = self.ba_walk + s0.ba_walk_step * Nn[9]
         f = self.d_acc(self.sforce.copy())
@@ -762,7 +839,7 @@ class Fleet:
         self.temp = self.T + s0.T_noise * Nn[10]
         cc = cf * ct
         big = cc > 0.1
-        slant = np.where(big, S[2] / np.where(big, cc, 1.0), 1e9)
+        slant = S[2] / cc if big.all() else np.where(big, S[2] / np.where(big, cc, 1.0), 1e9)
         slant_d = self.d_us(slant)
         vel = self.d_fl((S[6].copy(), S[7].copy(), S[2].copy(), S[5].copy(),
                          np.abs(S[9]) + np.abs(S[10]) + np.abs(S[11])))
@@ -911,10 +988,18 @@ class Fleet:
             u = np.where(sat, np.array([f[0] - mg, f[1], f[2], f[3]]), u)
             for i in np.flatnonzero(sat & stepped).tolist():
                 self.n_sat[i] += 1
+        self._sat = sat
+        if stepped.all():
+            self.thrust_cmd = T
+            self.u_prev = u
+            self.i_u = u
+            for d, tt, uu in zip(self.drones, T.T.tolist(), u.T.tolist(), strict=True):
+                d.thrust_cmd = (tt[0], tt[1], tt[2], tt[3])
+                d.u_prev = (uu[0], uu[1], uu[2], uu[3])
+            return
         self.thrust_cmd = np.where(stepped, T, 0.0)
         self.u_prev = np.where(stepped, u, 0.0)
         self.i_u = np.where(stepped, u, self.i_u)
-        self._sat = sat
         tl = self.thrust_cmd.T.tolist()
         ul = self.u_prev.T.tolist()
         for i, d in enumerate(self.drones):
