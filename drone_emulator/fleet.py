@@ -74,7 +74,7 @@ from drone_emulator.inner_loop import InnerLoop
 from drone_emulator.plant import Plant
 from drone_emulator.sensors import Sensors
 from mambo.errors import ConfigError
-from mambo.vehicle.rotors import forces, mix
+from mambo.vehicle.rotors import SPIN, SX, SY, forces
 from protocol.vocab import CommandFlags, DroneMode, SetpointStatus
 
 Arr = npt.NDArray[np.float64]
@@ -85,6 +85,9 @@ _GROUND = (DroneMode.IDLE, DroneMode.LANDED, DroneMode.CRASHED)
 _VARIANTS = ("full", "takeoff", "ground")
 _ZERO4 = (0.0, 0.0, 0.0, 0.0)
 _HOLD_BIT = int(CommandFlags.HOLD)
+_SY = np.array(SY, dtype=float).reshape(4, 1)
+_SX = np.array(SX, dtype=float).reshape(4, 1)
+_SPIN = np.array(SPIN, dtype=float).reshape(4, 1)
 _int_and = int.__and__
 """``flags & HOLD`` as a plain int (IntFlag's ``&`` is a Python-level call, ~1 us)."""
 BATCH_MIN = 16
@@ -458,6 +461,7 @@ class Fleet:
         self.tilt_comp = il.tilt_comp
         self.n_sat = [0] * self.n
         self.i_u: Arr = np.zeros((4, self.n))
+        self._nosat: BArr = np.zeros(self.n, dtype=bool)
 
     # -- the tick --------------------------------------------------------------------------
     def tick(self, now: float) -> None:
@@ -975,11 +979,17 @@ class Fleet:
         if self.tilt_comp:
             c = np.cos(E[IPHI]) * np.cos(E[ITH])
             ucoll = ucoll / np.maximum(c, 0.5)
-        T4 = mix(ucoll, v[1], v[2], v[3], p)
-        T = np.array(T4)
+        # mambo.vehicle.rotors.mix, the four rows at once (the same operations)
+        arm = p.arm / math.sqrt(2.0)
+        T = ucoll * 0.25 + _SY * (v[1] / (4.0 * arm))
+        T -= _SX * (v[2] / (4.0 * arm))
+        T += _SPIN * (v[3] / (4.0 * p.k_tau))
         lo, hi = p.T_min, p.T_max
-        tmax, tmin = T.max(axis=0), T.min(axis=0)
-        sat = ~((tmin >= lo) & (tmax <= hi))
+        if (T >= lo).all() and (T <= hi).all():
+            sat = self._nosat
+        else:
+            tmax, tmin = T.max(axis=0), T.min(axis=0)
+            sat = ~((tmin >= lo) & (tmax <= hi))
         u = np.array([ucoll - mg, v[1], v[2], v[3]])
         if sat.any():
             shift = np.where(tmax - tmin <= hi - lo, np.where(tmax > hi, hi - tmax, lo - tmin), 0.0)
@@ -1277,6 +1287,8 @@ class FleetMocap:
         self.n = n
         self.cfg = mc
         self.rngs = list(rngs)
+        self._rand = [r.random for r in self.rngs]
+        self._norm = [r.standard_normal for r in self.rngs]
         self.period = 1.0 / mc.rate
         self.k = 0
         """Index of the next capture instant k * period (the same for every member)."""
@@ -1285,7 +1297,8 @@ class FleetMocap:
         self.queue: deque[tuple[float, int, list[int], list[list[float]]]] = deque()
         """Captured, not yet delivered: (t, seq, members kept, their poses)."""
         self.dropout_until = [-math.inf] * n
-        self.captured = [0] * n
+        self.n_captured = 0
+        """Capture instants so far (every member's ``captured``)."""
         self.lost = [0] * n
         self.delivered = [0] * n
         self.dropped_overrun = [0] * n
@@ -1296,8 +1309,9 @@ class FleetMocap:
         dp, dm, lp = c.dropout_prob, c.dropout_mean, c.loss_prob
         kept: list[int] = []
         noise: list[npt.NDArray[np.float64]] = []
-        for i, r in enumerate(self.rngs):
-            u0, u1, u2 = r.random(3).tolist()
+        norm = self._norm
+        for i, rand in enumerate(self._rand):
+            u0, u1, u2 = rand(3).tolist()
             if tc < du[i]:
                 lost[i] += 1
                 continue
@@ -1309,9 +1323,8 @@ class FleetMocap:
                 lost[i] += 1
                 continue
             kept.append(i)
-            noise.append(r.standard_normal(6))
-        for i in range(self.n):
-            self.captured[i] += 1
+            noise.append(norm[i](6))
+        self.n_captured += 1
         if not kept:
             return
         s = S[0:6, kept]
@@ -1355,5 +1368,5 @@ class FleetMocap:
 
     def stats(self, i: int) -> dict[str, int]:
         """Member i's counters, as :attr:`MocapEmulator.stats`."""
-        return {"captured": self.captured[i], "lost": self.lost[i], "delivered": self.delivered[i],
+        return {"captured": self.n_captured, "lost": self.lost[i], "delivered": self.delivered[i],
                 "dropped_overrun": self.dropped_overrun[i]}
