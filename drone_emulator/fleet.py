@@ -402,6 +402,7 @@ class Fleet:
         self.s0 = s0
         self._srng = [s.rng for s in ss]
         self._snorm = [r.standard_normal for r in self._srng]
+        self._srand = [r.random for r in self._srng]
         self.acc_bias: Arr = np.array([s.acc_bias for s in ss], dtype=float).T.reshape(3, self.n)
         self.gyro_bias0: Arr = np.array([s.gyro_bias0 for s in ss], dtype=float).T.reshape(3, self.n)
         self.T: Arr = np.full(self.n, s0.T)
@@ -798,23 +799,17 @@ class Fleet:
             if self.ba_next < now:
                 self.ba_next = now + s0.ba_period
         # the draws, per drone in the single-drone order
-        uu = []
-        fr = []
-        fu = []
-        bn = []
-        if not (us_new or fl_new or ba_new):
-            n12 = [f(12) for f in self._snorm]
+        # (each drone's generator is its own: drawing kind by kind over the fleet keeps every
+        # drone's order: 12 normals, [3 uniforms], [2 normals, 3 uniforms], [1 normal])
+        snorm, srand = self._snorm, self._srand
+        n12 = [f(12) for f in snorm]
+        uu = [f(3) for f in srand] if us_new else []
+        if fl_new:
+            fr = [f(2) for f in snorm]
+            fu = [f(3) for f in srand]
         else:
-            n12 = []
-            for r in self._srng:
-                n12.append(r.standard_normal(12))
-                if us_new:
-                    uu.append(r.random(3))
-                if fl_new:
-                    fr.append(r.standard_normal(2))
-                    fu.append(r.random(3))
-                if ba_new:
-                    bn.append(r.standard_normal())
+            fr = fu = []
+        bn = [f() for f in snorm] if ba_new else []
         Nn = np.array(n12).T
         S = self.S
         if mon.all():
