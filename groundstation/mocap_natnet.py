@@ -31,6 +31,23 @@ libmotioncapture ``src/optitrack.cpp`` / ``src/python_bindings.cpp``):
 * ``waitForNextFrame`` releases the GIL (fine on a thread) but has no timeout; ``close``
   wakes it with one empty datagram to the data port on loopback.
 
+**Source binding** (issue 12 item 3; NatNet frames carry no authentication). The library's
+data socket on ``0.0.0.0:<data port>`` would take a frame from anybody who can reach that
+port. So, right after the library connects, this module finds that socket among the
+process's file descriptors (the new UDP socket bound to the data port) and connects it
+(``connect()``) to a private relay socket on ``127.0.0.1``: the kernel then drops every
+datagram to it that does not come from the relay (and anything sent to another address of this host),
+and what it had queued before is drained. Every frame reaches the library through the
+relay, which forwards only frames from the server: unicast, received on the subscription
+socket; multicast, on a socket of its own bound to ``(group, data port)`` and joined on
+``interface_ip``. "From the server" = source address ``hostname`` and the source port of
+the first frame (pinned; re-learnt only after ``repin_after`` s without a frame from the
+pinned port, e.g. a server restart). Everything else is counted (``refused``) and logged
+throttled (``natnet_refused``, one line per 5 s with the count). If the library's socket
+cannot be found, ``start`` fails (:class:`NatNetError`) rather than run unbound. What this
+cannot stop: frames forged with the server's own address and port (raw sockets, or a
+machine in the path); the attack detector (``drones.<id>.detector``) is the answer there.
+
 Frames carry ``seq`` (a local counter; the binding does not expose NatNet frame numbers)
 and ``t`` (the station clock at receipt, ``time.monotonic()`` by default).
 """
@@ -39,6 +56,8 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import logging
+import os
 import socket
 import struct
 import threading
@@ -46,6 +65,8 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
+
+from protocol.messages import MocapFrame
 
 __all__ = [
     "NatNetFrame",
@@ -64,6 +85,11 @@ NAT_FRAMEOFDATA = 7
 NAT_DISCONNECT = 9
 NAT_KEEPALIVE = 10
 CLIENT_NATNET_VERSION = (4, 1, 0, 0)  # what libmotioncapture 1.1 parses, sent in NAT_CONNECT
+REFUSED_LOG_EVERY = 2.0
+"""Seconds between two ``natnet_refused`` log lines (each with the count since the last)."""
+
+log = logging.getLogger("groundstation.natnet")
+_LIBRARY_LOCK = threading.Lock()  # one library connect + socket search at a time
 
 
 class NatNetError(RuntimeError):
@@ -71,19 +97,10 @@ class NatNetError(RuntimeError):
 
 
 @dataclass(frozen=True, slots=True)
-class NatNetFrame:
-    """One mocap pose; same field names as ``protocol.MocapFrame`` (duck compatible)."""
-
-    seq: int
-    t: float
-    x: float
-    y: float
-    z: float
-    qw: float
-    qx: float
-    qy: float
-    qz: float
-    valid: bool = True
+class NatNetFrame(MocapFrame):
+    """One mocap pose: a ``protocol.MocapFrame`` (the station core and its attack detector
+    take only those: a frame of another type reached the gate but not the detector, which
+    then never saw a NatNet position), marked as received from NatNet."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -212,6 +229,61 @@ def probe_server(
         s.close()
 
 
+def _fd_list() -> list[int]:
+    for d in ("/proc/self/fd", "/dev/fd"):
+        try:
+            return sorted(int(n) for n in os.listdir(d) if n.isdigit())
+        except OSError:
+            continue
+    return list(range(3, 1024))
+
+
+def udp_sockets_on(port: int) -> dict[int, int]:
+    """UDP sockets of this process bound to ``0.0.0.0:port``: inode -> fd."""
+    out: dict[int, int] = {}
+    for fd in _fd_list():
+        try:
+            st = os.fstat(fd)
+        except OSError:
+            continue
+        if (st.st_mode & 0o170000) != 0o140000:  # not a socket
+            continue
+        try:
+            s = socket.socket(fileno=os.dup(fd))
+        except OSError:
+            continue
+        try:
+            if s.family == socket.AF_INET and s.type == socket.SOCK_DGRAM:
+                if tuple(s.getsockname()) == ("0.0.0.0", int(port)):
+                    out[st.st_ino] = fd
+        except OSError:
+            pass
+        finally:
+            s.close()  # the duplicate only
+    return out
+
+
+def bind_to_relay(fds: list[int], relay: tuple[str, int]) -> int:
+    """``connect()`` each socket to ``relay`` (it then receives only from there) and drain
+    what it had queued; returns the datagrams drained."""
+    drained = 0
+    for fd in fds:
+        s = socket.socket(fileno=os.dup(fd))
+        try:
+            s.connect(relay)
+            while True:  # MSG_DONTWAIT: per call (O_NONBLOCK would be the library's too)
+                try:
+                    s.recv(65535, socket.MSG_DONTWAIT)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError:  # e.g. a queued ICMP error: keep draining
+                    continue
+                drained += 1
+        finally:
+            s.close()  # the duplicate only; the connection is the socket's
+    return drained
+
+
 RECONNECT_AFTER = 240
 """Consecutive frames (2 s at 120 Hz) without the body, which the server's model list has,
 after which the library client is made anew (its model definitions were lost)."""
@@ -231,7 +303,8 @@ class NatNetSource:
     without it, poll :meth:`latest`. ``frame_factory`` builds frames from ``(seq, t, x, y,
     z, qw, qx, qy, qz, valid)``, e.g. ``protocol.MocapFrame``. Counters: ``frames``,
     ``untracked`` (packets without the body tracked), ``errors``, ``callback_errors``,
-    ``relayed`` (unicast packets handed to the library).
+    ``relayed`` (frames handed to the library), ``refused`` (datagrams not from the
+    server, see "Source binding" in the module docstring).
 
     In unicast, use one source per server in a process (the library's data sockets of
     two sources share the data port and only one would get the relayed frames); with
@@ -252,6 +325,7 @@ class NatNetSource:
         loop: asyncio.AbstractEventLoop | None = None,
         clock: Callable[[], float] = time.monotonic,
         frame_factory: Callable[..., Any] = NatNetFrame,
+        repin_after: float = 2.0,
     ) -> None:
         if up_axis not in ("y", "z"):
             raise ValueError("up_axis must be 'y' or 'z'")
@@ -283,6 +357,20 @@ class NatNetSource:
         self.errors = 0
         self.callback_errors = 0
         self.relayed = 0
+        self.refused = 0
+        """Datagrams refused by the source binding (not from the server's address/port)."""
+        self.refused_from: str | None = None
+        """Source ``ip:port`` of the last refused datagram."""
+        self.source: tuple[str, int] | None = None
+        """The server's frame source ``(ip, port)`` (pinned at its first frame)."""
+        self.repin_after = float(repin_after)
+        self.bound = 0
+        """Library data sockets connected to the relay (the source binding is in place)."""
+        self._last_ok = 0.0
+        self._refused_logged = 0
+        self._refused_log_t = -1e9
+        self._out: socket.socket | None = None  # the relay's sender, the library's only peer
+        self._mc_sock: socket.socket | None = None  # multicast receiver (group, data port)
         self.reconnects = 0
         """Library reconnections after the body stayed missing from its model list."""
         self.last_error: str | None = None
@@ -321,33 +409,83 @@ class NatNetSource:
                     f"rigid body {self.body_name!r} not streamed; server has "
                     f"{sorted(info.rigid_bodies)}"
                 )
+        out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        out.bind(("127.0.0.1", 0))
+        self._out = out
         try:
-            self._mc = self._connect_library()
-        except RuntimeError as e:
-            raise NatNetError(f"motioncapture connect failed: {e}") from e
-        self._stop.clear()
-        if not info.multicast:
             try:
+                self._mc = self._connect_library()
+            except RuntimeError as e:
+                raise NatNetError(f"motioncapture connect failed: {e}") from e
+            self._stop.clear()
+            if info.multicast:
+                self._listen_multicast(iface)
+            else:
                 self._subscribe(iface)
-            except BaseException:
-                self._mc = None
-                raise
+        except BaseException:
+            self._mc = None
+            out.close()
+            self._out = None
+            raise
+        log.info("natnet_bound transport=%s data_port=%d relay=127.0.0.1:%d library_sockets=%d",
+                 "multicast" if info.multicast else "unicast", info.data_port,
+                 out.getsockname()[1], self.bound)
         self._thread = threading.Thread(target=self._run, name="natnet-source", daemon=True)
         self._thread.start()
         return self
 
     def _connect_library(self) -> Any:
-        """A libmotioncapture client of the server (it fetches the model definitions)."""
+        """A libmotioncapture client of the server (it fetches the model definitions),
+        its data socket bound to the relay (:meth:`_bind_library`)."""
         import motioncapture
 
-        return motioncapture.connect(
-            "optitrack",
-            {
-                "hostname": self.hostname,
-                "port_command": str(self.command_port),
-                "interface_ip": self.interface_ip or "",
-            },
+        port = self.server.data_port if self.server is not None else 0
+        with _LIBRARY_LOCK:
+            before = set(udp_sockets_on(port))
+            mc = motioncapture.connect(
+                "optitrack",
+                {
+                    "hostname": self.hostname,
+                    "port_command": str(self.command_port),
+                    "interface_ip": self.interface_ip or "",
+                },
+            )
+            self._bind_library(before)
+        return mc
+
+    def _bind_library(self, before: set[int]) -> None:
+        """Connect the library's new data socket(s) to the relay's sender: from then on the
+        kernel gives it only what the relay forwards. Raises :class:`NatNetError` if there
+        is none (an unbound library socket would take frames from anybody)."""
+        port = self.server.data_port if self.server is not None else 0
+        new = [fd for ino, fd in udp_sockets_on(port).items() if ino not in before]
+        if not new or self._out is None:
+            raise NatNetError(
+                f"libmotioncapture's data socket on 0.0.0.0:{port} not found: refusing to "
+                "receive NatNet frames without the source binding"
+            )
+        bind_to_relay(new, self._out.getsockname())
+        self.bound += len(new)
+
+    def _listen_multicast(self, iface: str) -> None:
+        """Multicast: a socket of our own bound to ``(group, data port)``, joined on
+        ``iface``; the relay thread checks the source and forwards to the library."""
+        assert self.server is not None
+        group, port = self.server.multicast_group, self.server.data_port
+        m = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            m.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # the library's port too
+            m.bind((group, port))
+            m.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP,
+                         socket.inet_aton(group) + socket.inet_aton(iface))
+        except OSError as e:
+            m.close()
+            raise NatNetError(f"cannot join NatNet multicast {group}:{port} on {iface} ({e})") from None
+        self._mc_sock = m
+        self._relay_thread = threading.Thread(
+            target=self._relay, args=(m, False), name="natnet-multicast", daemon=True
         )
+        self._relay_thread.start()
 
     def _subscribe(self, iface: str) -> None:
         """Unicast: connect from a socket bound to ``iface`` and wait for SERVERINFO; the
@@ -375,7 +513,7 @@ class NatNetSource:
         self._sub_sock = s
         self.local_address = (str(s.getsockname()[0]), int(s.getsockname()[1]))
         self._relay_thread = threading.Thread(
-            target=self._relay, args=(s,), name="natnet-unicast", daemon=True
+            target=self._relay, args=(s, True), name="natnet-unicast", daemon=True
         )
         self._relay_thread.start()
 
@@ -389,18 +527,23 @@ class NatNetSource:
         t = self._thread
         if t is not None:
             port = self.server.data_port if self.server else None
-            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-                for _ in range(50):
-                    if not t.is_alive():
-                        break
-                    if port:
-                        with contextlib.suppress(OSError):
-                            s.sendto(b"\0", ("127.0.0.1", port))
-                    t.join(timeout=0.05)
+            out = self._out  # the library's only peer: the wake-up must come from it
+            for _ in range(50):
+                if not t.is_alive():
+                    break
+                if port and out is not None:
+                    with contextlib.suppress(OSError):
+                        out.sendto(b"\0", ("127.0.0.1", port))
+                t.join(timeout=0.05)
             self._thread = None
             if t.is_alive():  # server kept the library busy: leave it to the daemon thread
                 self.last_error = "receive thread did not stop"
                 return
+        self._log_refused(force=True)
+        for s in (self._out, self._mc_sock):
+            if s is not None:
+                s.close()
+        self._out = self._mc_sock = None
         self._mc = None
 
     def __enter__(self) -> NatNetSource:
@@ -431,6 +574,10 @@ class NatNetSource:
             "errors": self.errors,
             "callback_errors": self.callback_errors,
             "relayed": self.relayed,
+            "refused": self.refused,
+            "refused_from": self.refused_from,
+            "source": f"{self.source[0]}:{self.source[1]}" if self.source else None,
+            "bound": self.bound,
             "reconnects": self.reconnects,
             "last_error": self.last_error,
             "natnet_version": ".".join(map(str, info.natnet_version)) if info else None,
@@ -441,41 +588,74 @@ class NatNetSource:
         }
 
     # ---------------------------------------------------------------- threads
-    def _relay(self, sock: socket.socket) -> None:
-        """Unicast: keep the subscription alive and hand each frame to the library."""
+    def _from_server(self, addr: tuple[str, int], now: float) -> bool:
+        """The source binding: the server's address and its pinned frame source port."""
+        if addr[0] != self.hostname:
+            return False
+        src = (str(addr[0]), int(addr[1]))
+        if self.source is None or (src != self.source and now - self._last_ok > self.repin_after):
+            if self.source is not None:
+                log.warning("natnet_source_changed old=%s:%d new=%s:%d", *self.source, *src)
+            self.source = src
+        if src != self.source:
+            return False
+        self._last_ok = now
+        return True
+
+    def _log_refused(self, *, force: bool = False) -> None:
+        """One ``natnet_refused`` line at the first refusal, then at most one per
+        :data:`REFUSED_LOG_EVERY` s, each with the count since the previous line."""
+        n = self.refused - self._refused_logged
+        now = time.monotonic()
+        if n <= 0 or (not force and now - self._refused_log_t < REFUSED_LOG_EVERY):
+            return
+        self._refused_logged, self._refused_log_t = self.refused, now
+        log.warning("natnet_refused count=%d total=%d last_from=%s", n, self.refused,
+                    self.refused_from)
+
+    def _relay(self, sock: socket.socket, unicast: bool) -> None:
+        """Hand each frame from the server to the library (unicast: on the subscription
+        socket, kept alive; multicast: on our group socket); refuse and count the rest."""
         assert self.server is not None
+        out = self._out
+        assert out is not None
         target = ("127.0.0.1", self.server.data_port)
         server = (self.hostname, self.command_port)
         keepalive = struct.pack("<HH", NAT_KEEPALIVE, 0)
         frame_id = struct.pack("<H", NAT_FRAMEOFDATA)
         sock.settimeout(min(0.2, self.keepalive))
         next_keepalive = time.monotonic() + self.keepalive
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as out:
-            while not self._stop.is_set():
-                try:
-                    data, addr = sock.recvfrom(65535)
-                except TimeoutError:
-                    data, addr = b"", ("", 0)
-                except OSError as e:  # e.g. ICMP port unreachable while the server restarts
-                    self.last_error = repr(e)
-                    data, addr = b"", ("", 0)
-                    time.sleep(0.05)
-                if data[:2] == frame_id and addr[0] == self.hostname:
+        while not self._stop.is_set():
+            try:
+                data, addr = sock.recvfrom(65535)
+            except TimeoutError:
+                data, addr = b"", ("", 0)
+            except OSError as e:  # e.g. ICMP port unreachable while the server restarts
+                self.last_error = repr(e)
+                data, addr = b"", ("", 0)
+                time.sleep(0.05)
+            now = time.monotonic()
+            if addr[0]:
+                if data[:2] == frame_id and self._from_server(addr, now):
                     try:
                         out.sendto(data, target)
                         self.relayed += 1
                     except OSError as e:
                         self.errors += 1
                         self.last_error = repr(e)
-                now = time.monotonic()
-                if now >= next_keepalive:
-                    next_keepalive = now + self.keepalive
-                    with contextlib.suppress(OSError):
-                        sock.sendto(keepalive, server)
+                elif data[:2] == frame_id or addr[0] != self.hostname:
+                    self.refused += 1
+                    self.refused_from = f"{addr[0]}:{addr[1]}"
+            self._log_refused()
+            if unicast and now >= next_keepalive:
+                next_keepalive = now + self.keepalive
+                with contextlib.suppress(OSError):
+                    sock.sendto(keepalive, server)
+        if unicast:
             with contextlib.suppress(OSError):
                 sock.sendto(struct.pack("<HH", NAT_DISCONNECT, 0), server)
-        sock.close()
-        self._sub_sock = None
+            sock.close()
+            self._sub_sock = None
 
     def _run(self) -> None:
         mc = self._mc

@@ -110,7 +110,7 @@ async def test_natnet_source_end_to_end(server: ServerProc) -> None:
     assert st["interface_ip"] == "127.0.0.1"
     if server.multicast:
         assert st["transport"] == "multicast" and st["multicast_group"] == GROUP
-        assert src.local_address is None and st["relayed"] == 0
+        assert src.local_address is None and st["relayed"] >= len(frames)  # via the source check
     else:
         assert st["transport"] == "unicast" and st["relayed"] >= len(frames)
         assert src.local_address is not None and src.local_address[0] == "127.0.0.1"

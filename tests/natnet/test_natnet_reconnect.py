@@ -46,6 +46,7 @@ def test_a_client_without_the_body_is_made_anew(server, monkeypatch) -> None:  #
     fake.connect = lambda kind, opts: _Client()  # type: ignore[attr-defined]
     monkeypatch.setitem(sys.modules, "motioncapture", fake)
     monkeypatch.setattr(mocap_natnet, "RECONNECT_AFTER", 30)
+    monkeypatch.setattr(NatNetSource, "_bind_library", lambda self, before: None)  # no socket
     src = NatNetSource("127.0.0.1", "mambo1", command_port=server.command_port, timeout=5.0)
     src.start()
     try:
