@@ -344,8 +344,8 @@ class Fleet:
         self._ref_phi = [0.0] * n
         self._ref_theta = [0.0] * n
         self._stepped = [False] * n
-        self._est_rows: list[list[float]] = self.E.T.tolist()
-        self._eviews: list[_EstimatorView] = []
+        self._zl: list[float] = []
+        self._zdl: list[float] = []
         self._readings: list[_ReadingsView] = []
         mc = configs[0].modes
         self._t_level = mc.t_level
@@ -358,7 +358,6 @@ class Fleet:
             d.sensors = _SensorsView(self, i, d.sensors)  # type: ignore[assignment]
             d.estimator = _EstimatorView(self, i, d.estimator)  # type: ignore[assignment]
             d.inner = _InnerView(self, i, d.inner)  # type: ignore[assignment]
-        self._eviews = [d.estimator for d in self.drones]  # type: ignore[misc]
         self._readings = [d.sensors._readings for d in self.drones]  # type: ignore[attr-defined]
 
     # -- construction ----------------------------------------------------------------------
@@ -496,9 +495,8 @@ class Fleet:
         taking_off = code == _MODE_CODE[DroneMode.TAKEOFF]
         self._sample(now, mon)
         self._estimate(ground, calib, taking_off)
-        rows = self._est_rows = self.E.T.tolist()
-        for v, row in zip(self._eviews, rows, strict=True):
-            v.s = row
+        self._zl = self.E[0].tolist()  # what every member's tick reads of its estimate
+        self._zdl = self.E[5].tolist()
         self._stepped = [False] * n
         mt = self._member_tick
         for i, d in enumerate(drones):
@@ -532,14 +530,13 @@ class Fleet:
             d._last_valid = now
             if sp.flags:
                 d._flags(now, sp.flags, sp.z_r)
-        s = self._est_rows[i]
         lv = d._last_valid
         tto = m.t_takeoff
         if lv is None or (tto is not None and lv < tto - self._t_level):
             cmd_age = None
         else:
             cmd_age = now - lv
-        use_cmd = m.update(now, s[0], s[5], cmd_age)
+        use_cmd = m.update(now, self._zl[i], self._zdl[i], cmd_age)
         hold = d.hold
         if use_cmd and sp.status != SetpointStatus.NONE and not _int_and(sp.flags, _HOLD_BIT):
             d.phi_r, d.theta_r = sp.phi_r, sp.theta_r
@@ -556,7 +553,8 @@ class Fleet:
                 tp, tt = d._trim
                 hold.start(min(tmax, max(-tmax, tp)), min(tmax, max(-tmax, tt)))
                 d.holding = True
-            d.phi_r, d.theta_r = hold.step(s[IXD], s[IYD])
+            E = self.E
+            d.phi_r, d.theta_r = hold.step(float(E[IXD, i]), float(E[IYD, i]))
         else:
             d.phi_r = d.theta_r = 0.0
             d.holding = False
@@ -1025,7 +1023,7 @@ class Fleet:
         """Onboard estimate of drone ``i`` in the plant's 12-state order."""
         if not self.batched:
             return self.drones[i].estimate
-        s = self._est_rows[i]
+        s = self.E[:, i].tolist()
         return (float(self.ex[i]), float(self.ey[i]), s[IZ], s[IPHI], s[ITH], float(self.epsi[i]),
                 s[IXD], s[IYD], s[IZD], s[IPD], s[ITD], s[IPSD])
 
@@ -1052,7 +1050,7 @@ class Fleet:
         pl.specific_force = tuple(self.sforce[:, i].tolist())
 
     def _sync_estimator(self, i: int, es: Any) -> None:
-        es.s = tuple(self._est_rows[i])
+        es.s = tuple(self.E[:, i].tolist())
         es.x, es.y, es.psi = float(self.ex[i]), float(self.ey[i]), float(self.epsi[i])
         es.variant = _VARIANTS[int(self.variant[i])]
         es.gyro_offset = tuple(self.gyro_off[:, i].tolist())
@@ -1183,16 +1181,15 @@ class _SensorsView:
 
 class _EstimatorView:
     """``drone.estimator`` of a fleet member: ``step`` is done by the fleet; ``s`` is the
-    fleet's current estimate row (a plain attribute the fleet sets every tick); the rest is
-    synced into the member's Estimator on read."""
+    fleet's current estimate column (read on access); the rest is synced into the member's
+    Estimator on read."""
 
-    __slots__ = ("_fleet", "_i", "_est", "s", "inner")
+    __slots__ = ("_fleet", "_i", "_est", "inner")
 
     def __init__(self, fleet: Fleet, i: int, est: Any) -> None:
         self._fleet = fleet
         self._i = i
         self._est = est
-        self.s: list[float] = fleet._est_rows[i]
         self.inner = None
         """Not used: the fleet's inner loop reads the batched estimate."""
 
@@ -1205,8 +1202,12 @@ class _EstimatorView:
         return float(self._fleet.epsi[self._i])
 
     @property
+    def s(self) -> list[float]:
+        return self._fleet.E[:, self._i].tolist()  # type: ignore[no-any-return]
+
+    @property
     def b(self) -> float:
-        return self._fleet._est_rows[self._i][IB]
+        return float(self._fleet.E[IB, self._i])
 
     @property
     def state12(self) -> tuple[float, ...]:
