@@ -312,8 +312,8 @@ def test_fleet_mocap_gives_each_member_the_lone_emulators_frames() -> None:
 
 def test_mocap_sealer_is_byte_identical_to_the_seal_codec() -> None:
     from drone_emulator.fleet_runtime import MocapSealer
-    from protocol.auth import SealCodec
     from mambo.errors import ProtocolError
+    from protocol.auth import SealCodec
     from protocol.messages import MocapFrame
 
     ids = ["m-000", "m-001"]
