@@ -1184,7 +1184,7 @@ class _EstimatorView:
     fleet's current estimate column (read on access); the rest is synced into the member's
     Estimator on read."""
 
-    __slots__ = ("_fleet", "_i", "_est", "inner")
+    __slots__ = ("_fleet", "_i", "_est", "inner", "_s", "_s_of")
 
     def __init__(self, fleet: Fleet, i: int, est: Any) -> None:
         self._fleet = fleet
@@ -1192,6 +1192,8 @@ class _EstimatorView:
         self._est = est
         self.inner = None
         """Not used: the fleet's inner loop reads the batched estimate."""
+        self._s: list[float] = []
+        self._s_of: object = None
 
     def step(self, r: object, u_prev: object, *, on_ground: bool, calibrate: bool,
              taking_off: bool) -> None:
@@ -1203,7 +1205,11 @@ class _EstimatorView:
 
     @property
     def s(self) -> list[float]:
-        return self._fleet.E[:, self._i].tolist()  # type: ignore[no-any-return]
+        E = self._fleet.E
+        if self._s_of is not E:  # a new estimate array every tick
+            self._s = E[:, self._i].tolist()
+            self._s_of = E
+        return self._s
 
     @property
     def b(self) -> float:
