@@ -306,7 +306,7 @@ class NatNetRig(Rig):
         """The emulator first, its NatNet server answering, then the station (which would
         otherwise retry its connection only after 5 s)."""
         self.start_emulator()
-        deadline = time.monotonic() + 30.0
+        deadline = time.monotonic() + 90.0  # its start-up (imports) is slow on a loaded host
         while True:
             try:
                 probe_server("127.0.0.1", self.natnet_port, 0.5)
