@@ -159,17 +159,105 @@ def clean_cases(hours: float, *, seed0: int, variant: str = "inner-model", water
     return out
 
 
-def false_alarms(runs: list[Result]) -> dict[str, Any]:
-    """False alarms per armed flight hour of clean runs, and the statistics' extremes."""
-    hours = sum(r.stats["attack"].get("flight_ticks", 0) for r in runs) * paper.T_s_o / 3600.0
-    alarms = [(r.case.seed, t, k) for r in runs for t, k in r.stats["attack"]["alarms"]]
+def clean_record(r: Result) -> dict[str, Any]:
+    """One clean flight as a JSON line: seed, gusts, the detector's alarms and statistics."""
+    a = r.stats["attack"]
+    return {"seed": r.case.seed, "gust": r.case.gust, "wind": r.case.wind[0], "crashed": r.crashed,
+            "alarms": [list(x) for x in a["alarms"]],
+            **{k: a.get(k) for k in ("flight_ticks", "max_chi2", "max_cusum", "min_z", "max_flow", "max_age_ms")}}
+
+
+def _clean_flight(case: Case) -> dict[str, Any]:
+    from experiments.closed_loop import run_case
+
+    return clean_record(run_case(case))
+
+
+def run_clean(cases: list[Case], out: Path, *, workers: int | None = None, log: Path | None = None) -> list[dict[str, Any]]:
+    """Fly clean flights and append each one's :func:`clean_record` to ``out`` (JSON lines,
+    flushed and fsync'ed per flight) as it finishes, so that a run that dies loses nothing
+    but the flights in progress; flights already in ``out`` (by seed) are not flown again
+    (resume). A progress line per flight goes to ``log`` (flights, armed hours, alarms,
+    elapsed wall time). Returns the records of every case, in case order."""
+    import os
+    import sys
+    import time
+    from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+
+    done: dict[int, dict[str, Any]] = {}
+    if out.exists():
+        for line in out.read_text().splitlines():
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError:
+                continue  # a line cut by a crash
+            done[int(rec["seed"])] = rec
+    todo = [c for c in cases if c.seed not in done]
+    out.parent.mkdir(parents=True, exist_ok=True)
+    t0 = time.monotonic()
+    lg = log.open("a") if log is not None else None
+
+    def note(msg: str) -> None:
+        if lg is not None:
+            lg.write(f"{time.strftime('%H:%M:%S')} {msg}\n")
+            lg.flush()
+
+    note(f"start: {len(cases)} flights, {len(done)} already in {out}, {len(todo)} to fly, pid {os.getpid()}")
+    with out.open("a") as fh:
+        def keep(rec: dict[str, Any]) -> None:
+            done[int(rec["seed"])] = rec
+            fh.write(json.dumps(rec) + "\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+            hours = sum(r.get("flight_ticks") or 0 for r in done.values()) * paper.T_s_o / 3600.0
+            n_al = sum(len(r["alarms"]) for r in done.values())
+            note(f"{len(done)}/{len(cases)} flights, {hours:.2f} armed h, {n_al} alarms "
+                 f"(seed {rec['seed']}: {rec['alarms'] or 'none'}), {time.monotonic() - t0:.0f} s")
+
+        try:
+            w = workers or min(len(todo), os.cpu_count() or 1)
+            if w <= 1 or len(todo) <= 1:
+                for c in todo:
+                    keep(_clean_flight(c))
+            else:
+                with ProcessPoolExecutor(w) as ex:
+                    pending: set[Future[dict[str, Any]]] = set()
+                    it = iter(todo)
+                    for c in it:  # at most 2 per worker queued: a broken pool loses few
+                        pending.add(ex.submit(_clean_flight, c))
+                        if len(pending) >= 2 * w:
+                            break
+                    while pending:
+                        fin, pending = wait(pending, return_when=FIRST_COMPLETED)
+                        for f in fin:
+                            keep(f.result())
+                            nxt = next(it, None)
+                            if nxt is not None:
+                                pending.add(ex.submit(_clean_flight, nxt))
+        except BaseException as exc:
+            note(f"stopped by {type(exc).__name__}: {exc}")
+            print(f"run_clean: stopped by {type(exc).__name__}: {exc}", file=sys.stderr)
+            raise
+        finally:
+            note(f"end: {len(done)}/{len(cases)} flights in {time.monotonic() - t0:.0f} s")
+            if lg is not None:
+                lg.close()
+    return [done[c.seed] for c in cases if c.seed in done]
+
+
+def false_alarms(runs: list[Result] | list[dict[str, Any]]) -> dict[str, Any]:
+    """False alarms per armed flight hour of clean runs (results or :func:`clean_record`
+    records), and the statistics' extremes."""
+    recs = [clean_record(r) if isinstance(r, Result) else r for r in runs]
+    hours = sum(r.get("flight_ticks") or 0 for r in recs) * paper.T_s_o / 3600.0
+    alarms = [(r["seed"], t, k) for r in recs for t, k in r["alarms"]]
 
     def ext(key: str, f: Any) -> float | None:
-        v = [r.stats["attack"].get(key) for r in runs]
+        v = [r.get(key) for r in recs]
         v = [x for x in v if x is not None]
         return f(v) if v else None
 
-    return {"flights": len(runs), "hours": hours, "alarms": alarms,
+    return {"flights": len(recs), "hours": hours, "alarms": alarms,
             "per_hour": len(alarms) / hours if hours else None,
             "by_kind": {k: sum(1 for *_, kk in alarms if kk == k) for k in sorted({a[2] for a in alarms})},
             "max_chi2": ext("max_chi2", max), "max_cusum": ext("max_cusum", max),
@@ -188,7 +276,8 @@ def run_attacks(*, seed: int, out: Path, workers: int | None = None, clean_hours
     # watermark curve: IAE of the paper scenario (no attack) and replay detection delay
     wm_iae = [Case(delay=4, variant=variant, seed=seed, detector=True, watermark=w) for w in curve]
     wm_rep = [attack_case("replay last 10 s", seed=seed, variant=variant, watermark=w, run=10.0) for w in curve if w > 0]
-    allc = cases + wm_iae + wm_rep + clean
+    allc = cases + wm_iae + wm_rep
+    out.mkdir(parents=True, exist_ok=True)
     res = run_many(allc, workers=workers, label="attacks")
     i = 0
     rows = []
@@ -204,7 +293,7 @@ def run_attacks(*, seed: int, out: Path, workers: int | None = None, clean_hours
     i += len(wm_iae)
     rep = [detection(r)["watermark_delay_s"] for r in res[i:i + len(wm_rep)]]
     i += len(wm_rep)
-    fa = false_alarms(res[i:])
+    fa = false_alarms(run_clean(clean, out / "clean.jsonl", workers=workers, log=out / "clean-progress.log"))
     iae0 = iae[0] if curve and curve[0] == 0.0 else None
     wm_pos = [w for w in curve if w > 0]
     doc: dict[str, Any] = {
@@ -275,20 +364,25 @@ GUST = (1.0, 0.3)
 
 
 def run_gusts(*, out: Path, seeds: tuple[int, ...] = (1, 2, 3), delays: tuple[int, ...] = (0, 4, 8),
-              variant: str = "inner-model", workers: int | None = None) -> dict[str, Any]:
-    """IAE x+y of the paper scenario calm and in gusts, with and without the observer
-    (``<variant>+uio``), same seeds; ``resilience-gusts.png`` under ``out``."""
-    cases = [Case(delay=d, variant=v, seed=s, gust=g, wind=(w, 0.0, 0.0))
-             for d in delays for v in (variant, variant + "+uio") for g, w in ((0.0, 0.0), GUST) for s in seeds]
+              variant: str = "inner-model", workers: int | None = None,
+              suffixes: tuple[str, ...] = ("+uio", "+lqg")) -> dict[str, Any]:
+    """IAE x+y of the paper scenario calm and in gusts, without the observer and with each
+    ``<variant><suffix>`` (``+uio``: the observer's cancellation; ``+lqg``: the outer loop
+    designed through the observer, :func:`mambo.design.uio.design_lqg`), same seeds;
+    ``resilience-gusts.png`` under ``out``."""
+    configs = ("", *suffixes)
+    cases = [Case(delay=d, variant=variant + x, seed=s, gust=g, wind=(w, 0.0, 0.0))
+             for d in delays for x in configs for g, w in ((0.0, 0.0), GUST) for s in seeds]
     res = run_many(cases, workers=workers, label="gusts")
-    rows = []
+    rows: list[dict[str, Any]] = []
     for c, r in zip(cases, res, strict=True):
-        rows.append({"delay": c.delay, "uio": c.variant.endswith("+uio"), "gust": c.gust, "seed": c.seed,
+        sfx = c.variant[len(variant):]
+        rows.append({"delay": c.delay, "config": sfx, "uio": bool(sfx), "gust": c.gust, "seed": c.seed,
                      "iae": r.metrics_x.iae + r.metrics_y.iae, "crashed": r.crashed})
-    calm_off = {(r["delay"], r["seed"]): r["iae"] for r in rows if not r["uio"] and r["gust"] == 0.0}
-    for r in rows:
-        r["vs_calm_off"] = r["iae"] / calm_off[(r["delay"], r["seed"])]
-    doc = {"variant": variant, "seeds": list(seeds), "gust": list(GUST), "rows": rows}
+    calm_off = {(row["delay"], row["seed"]): row["iae"] for row in rows if not row["config"] and row["gust"] == 0.0}
+    for row in rows:
+        row["vs_calm_off"] = row["iae"] / calm_off[(row["delay"], row["seed"])]
+    doc = {"variant": variant, "seeds": list(seeds), "gust": list(GUST), "configs": list(configs), "rows": rows}
     out.mkdir(parents=True, exist_ok=True)
     (out / "gusts.json").write_text(json.dumps(doc, indent=2))
     _gust_figure(out / "resilience-gusts.png", doc)
@@ -303,19 +397,24 @@ def _gust_figure(path: Path, doc: dict[str, Any]) -> None:
 
     rows = doc["rows"]
     delays = sorted({r["delay"] for r in rows})
-    fig, ax = plt.subplots(figsize=(7, 4))
-    w = 0.2
-    for j, (uio, g, lab) in enumerate(((False, 0.0, "calm, observer off"), (True, 0.0, "calm, observer on"),
-                                       (False, GUST[0], "gusts, observer off"), (True, GUST[0], "gusts, observer on"))):
+    names = {"": "observer off", "+uio": "observer (cancellation)", "+lqg": "LQG through the observer"}
+    bars = [(x, g) for g in (0.0, GUST[0]) for x in doc.get("configs", ["", "+uio"])]
+    fig, ax = plt.subplots(figsize=(8, 4.2))
+    w = 0.8 / len(bars)
+    for j, (x, g) in enumerate(bars):
+        lab = f"{'calm' if g == 0.0 else 'gusts'}, {names.get(x, x)}"
         for i, d in enumerate(delays):
-            v = [r["vs_calm_off"] for r in rows if r["delay"] == d and r["uio"] == uio and r["gust"] == g]
-            ax.bar(i + (j - 1.5) * w, sum(v) / len(v), w, color=f"C{j}", label=lab if i == 0 else None)
-            ax.plot([i + (j - 1.5) * w] * len(v), v, "k.", ms=3)
+            v = [r["vs_calm_off"] for r in rows if r["delay"] == d and r.get("config", "+uio" if r["uio"] else "") == x
+                 and r["gust"] == g]
+            pos = i + (j - (len(bars) - 1) / 2) * w
+            ax.bar(pos, sum(v) / len(v), w, color=f"C{j}", label=lab if i == 0 else None,
+                   hatch="" if g == 0.0 else "//")
+            ax.plot([pos] * len(v), v, "k.", ms=3)
     ax.axhline(1.3, color="r", ls="--", lw=1, label="goal 1.3x calm")
     ax.set_xticks(range(len(delays)), [f"n_tau = {d}" for d in delays])
     ax.set_ylabel("IAE x+y / calm IAE without observer")
     ax.set_title(f"{doc['variant']}: Dryden {GUST[0]:g} m/s rms + {GUST[1]:g} m/s wind, seeds {doc['seeds']}")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7, ncol=2)
     ax.grid(True, axis="y", alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

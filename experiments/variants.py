@@ -17,6 +17,12 @@ weights (Q_eo, R_eo, delta) and the paper's alpha for each delay.
 Any of them with ``+uio`` (e.g. ``inner-model+uio``): the same design plus the station's
 unknown-input observer (:mod:`mambo.design.uio`, ``drones.<id>.uio = true``), which
 estimates and cancels the unknown horizontal acceleration (wind, drag, mass error).
+
+Any of them with ``+lqg`` (e.g. ``inner-model+lqg``): the same drone, and the station's outer
+loop designed on the cascade (:func:`mambo.design.uio.design_lqg`): the observer (a
+Gauss-Markov gust model) predicts the whole channel state through the delay and law (10)
+plus the observer's compensation feed it back (LQG; docs/resilience.md, section 1). The
+observer is on (as ``+uio``); the attack detector keeps its default observer.
 """
 
 from __future__ import annotations
@@ -51,7 +57,9 @@ class Variant:
     """FSP nominal model includes the closed inner loop."""
     description: str
     uio: bool = False
-    """The station's unknown-input observer is on (``<name>+uio``)."""
+    """The station's unknown-input observer is on (``<name>+uio`` or ``+lqg``)."""
+    lqg: bool = False
+    """The outer loop is the LQG of :func:`mambo.design.uio.design_lqg` (``<name>+lqg``)."""
 
 
 VARIANTS: dict[str, Variant] = {
@@ -66,19 +74,31 @@ VARIANTS: dict[str, Variant] = {
 RECOMMENDED = "inner-model"
 UIO_SUFFIX = "+uio"
 """``<variant>+uio``: the variant with the station's unknown-input observer."""
+LQG_SUFFIX = "+lqg"
+"""``<variant>+lqg``: the variant with the LQG outer loop through the observer."""
+LQG_WEIGHTS: dict[str, float] = {"rho": 0.1, "q_i": 1.0, "q_vel": 0.3, "delta": 0.85}
+"""Weights of the ``+lqg`` outer loop (:func:`mambo.design.uio.design_lqg`; the gust model
+is the Dryden of the gust table, 1 m/s rms, L/V = 2 s)."""
 
 
 def variant_names() -> list[str]:
     """Every selectable name: the variants, then each with ``+uio``."""
-    return [*VARIANTS, *(k + UIO_SUFFIX for k in VARIANTS)]
+    return [*VARIANTS, *(k + UIO_SUFFIX for k in VARIANTS), *(k + LQG_SUFFIX for k in VARIANTS)]
 
 
 def get_variant(name: str) -> Variant:
-    base, uio = (name[: -len(UIO_SUFFIX)], True) if name.endswith(UIO_SUFFIX) else (name, False)
+    base, uio, lqg = name, False, False
+    if name.endswith(UIO_SUFFIX):
+        base, uio = name[: -len(UIO_SUFFIX)], True
+    elif name.endswith(LQG_SUFFIX):
+        base, uio, lqg = name[: -len(LQG_SUFFIX)], True, True
     try:
         v = VARIANTS[base]
     except KeyError:
         raise ConfigError("variant", f"unknown variant {name!r}; known: {', '.join(variant_names())}") from None
+    if lqg:
+        return Variant(name, v.separated, v.inner_model, v.description + "; LQG outer loop through the observer",
+                       uio=True, lqg=True)
     if not uio:
         return v
     return Variant(name, v.separated, v.inner_model, v.description + "; unknown-input observer", uio=True)
@@ -102,6 +122,12 @@ def designs(variant: Variant, delay: int, compensation: str, *, d_predictor: int
     inner = design_inner(Q=np.diag(q), R=np.diag(r))
     outer = design_outer()
     d = delay if d_predictor is None else d_predictor
+    if variant.lqg:
+        from mambo.design.uio import design_lqg, outer_with_lqg
+
+        w = LQG_WEIGHTS
+        outer = outer_with_lqg(outer, design_lqg(inner, d if compensation == "fsp" else 0, outer.Ts, rho=w["rho"],
+                                                 q_i=w["q_i"], q_vel=w.get("q_vel", 0.0), delta=w["delta"]))
     if compensation == "none" or d <= 0:
         return inner, outer, None
     a = alpha if alpha is not None else ALPHA_BY_DELAY.get(d, DEFAULT_ALPHA)

@@ -27,7 +27,8 @@ What it watches (docs/resilience.md):
   With u = u_c + e (the controller's part and the watermark),
   ``r[k] = ang[k] - sum a_i ang[k-i] - sum b_j u_c[k-1-d-j] - c`` equals the signature
   ``s[k] = sum b_j e[k-1-d-j]`` plus white noise on a live stream, and contains no e at all
-  on a replayed one. Over the last M ticks (both axes)
+  on a replayed one. Over the last M ticks (both axes, r and s about their per-axis window
+  means: the attitude trim is not in the ARX constant)
   ``Z = sum r s / sqrt(sum s^2 * mean (r - s)^2)`` is ~N(sqrt(sum s^2 / var n), 1) live and
   ~N(0, 1) under replay: alarm ``Z < wm_z_min`` (the signature is missing);
 * **optical flow** (independent of mocap): the drone's own velocity estimate (telemetry
@@ -41,6 +42,17 @@ What it watches (docs/resilience.md):
   ``now - cmd_t_send`` at the receipt of the telemetry: its minimum over ``age_window``
   exceeds tau + ``age_margin_ms`` when the uplink is delayed beyond tau (the drone's clock
   estimator absorbs a constant extra delay as a clock offset and then reports tau).
+
+**Frame age**: the station samples the newest mocap frame at its tick, so the frame's age
+varies from tick to tick (120 Hz frames at a 33.3 Hz tick: 0-8 ms, and 8 ms more after a
+lost frame); at 1 m/s that is millimetres of apparent position error, several innovation
+sigmas, and it was the source of every false alarm of the residual test on clean flights
+(docs/resilience.md). The detector notes the receipt time of every raw frame
+(:meth:`AttackDetector.frame`, on the station clock) and, per tick, corrects the measured
+position to the mean age: ``y_c = y + v_hat (a - a_bar)`` with ``a = now - t_receipt``,
+``a_bar`` its running mean (``age_avg_ticks``) and ``v_hat`` the observer's velocity; what
+remains of the timing jitter (``age_jitter``) enters the innovation variance as
+``S + (v_hat age_jitter)^2`` per axis.
 
 After a tick without a fresh frame (a dropout: the station sends level commands and the
 drone holds on its own estimate, so the model's input is unknown) the residual, CUSUM and
@@ -102,8 +114,9 @@ class DetectorConfig:
     flow_k: float = 0.01
     """Drift of the signed CUSUMs (m/s per window, per axis): half the 2 cm/s ramp to catch;
     the hover difference of 2-s means has a std of ~9 mm/s and a mean within 2 mm/s."""
-    flow_h: float = 0.05
-    """CUSUM threshold (m/s windows) of the optical-flow check."""
+    flow_h: float = 0.06
+    """CUSUM threshold (m/s windows) of the optical-flow check (0.05 before: the largest
+    clean-flight value of the first 75-flight run was 0.041, too little margin)."""
     flow_scale: float = 0.1
     """Extra tolerance per m/s of speed on that axis (the flow sensor's scale error is 5 %)."""
     age_margin_ms: float = 40.0
@@ -117,6 +130,13 @@ class DetectorConfig:
     link_window: float = 2.0
     arm_ticks: int = 30
     """Ticks after a reset before the residual tests count (the observer settles)."""
+    age_correct: bool = True
+    """Correct each tick's measurement to the mean frame age (module docstring)."""
+    age_avg_ticks: int = 100
+    """Horizon (ticks) of the running mean of the frame age."""
+    age_jitter: float = 0.0
+    """Residual timing jitter (s) of the measurement after the age correction, in the
+    innovation variance S + (v_hat age_jitter)^2; 0: S alone."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -218,8 +238,9 @@ class AttackDetector:
         """Every alarm since the last reset (the first of each kind)."""
         self.kinds: set[str] = set()
         self._q: deque[float] = deque(maxlen=self.cfg.window)
-        self._wm: deque[tuple[float, float, float, int]] = deque(maxlen=self.cfg.wm_window)
-        self._wm_sum = [0.0, 0.0, 0.0, 0]
+        self._wm: deque[tuple[float, ...]] = deque(maxlen=self.cfg.wm_window)
+        self._wm_sum = [0.0] * 12
+        """Window sums per axis (x then y): n, sum r, sum s, sum r s, sum s^2, sum (r - s)^2."""
         self._last_xyz: tuple[float, float, float] | None = None
         self._same = 0
         self._seq: int | None = None
@@ -238,6 +259,11 @@ class AttackDetector:
         self._ticks = 0
         self._quiet = 0
         self._tick_seq: int | None = None
+        self._rx: deque[tuple[int, float]] = deque(maxlen=32)
+        """(frame number, receipt time on the station clock) of the last raw frames."""
+        self._age_bar = math.nan
+        self.age = (0.0, 0.0)
+        """This tick's frame age (s, receipt to tick) and its deviation from the mean."""
         self.flight_ticks = 0
         """Fresh ticks flown with the tests armed (for the false-alarm rate)."""
         self.chi2 = 0.0
@@ -286,10 +312,32 @@ class AttackDetector:
         self._flow.clear()
         self._flow_t0 = None
         self._flow_g = [0.0, 0.0, 0.0, 0.0]
+        self._age_bar = math.nan
+
+    def _age_dev(self, now: float, seq: int | None) -> float:
+        """The deviation (s) of this tick's frame age from its running mean (0 if unknown)."""
+        t_rx = None
+        for s_, t_ in reversed(self._rx):
+            if s_ == seq:
+                t_rx = t_
+                break
+        if t_rx is None or not math.isfinite(t_rx):
+            return 0.0
+        a = now - t_rx
+        if -1e-3 < a < 0.0:  # received at the tick itself (rounding of the two clocks' sums)
+            a = 0.0
+        if not (0.0 <= a < 1.0):
+            return 0.0
+        if not math.isfinite(self._age_bar):
+            self._age_bar = a
+        dev = a - self._age_bar
+        self._age_bar += (a - self._age_bar) / self.cfg.age_avg_ticks
+        self.age = (a, dev)
+        return dev
 
     def _wm_clear(self) -> None:
         self._wm.clear()
-        self._wm_sum = [0.0, 0.0, 0.0, 0]
+        self._wm_sum = [0.0] * 12
 
     def _raise(self, now: float, kind: str, stat: float, thr: float, detail: str) -> Alarm | None:
         if kind in self.kinds:
@@ -313,6 +361,7 @@ class AttackDetector:
                 if a:
                     out.append(a)
         self._seq, self._seq_xyz = seq, xyz
+        self._rx.append((seq, float(now)))
         return out
 
     def step(self, now: float, xyz: tuple[float, float, float] | None, flying: bool,
@@ -324,9 +373,19 @@ class AttackDetector:
         cx, cy = self._cx, self._cy
         new = xyz is not None and seq != self._tick_seq
         self._tick_seq = seq
-        rx = cx.obs.step(xyz[0], new) if xyz is not None else cx.obs.step(math.nan, False)
-        ry = cy.obs.step(xyz[1], new) if xyz is not None else cy.obs.step(math.nan, False)
         cfg = self.cfg
+        vx, vy = cx.obs.x[3], cy.obs.x[3]
+        if xyz is not None:
+            mx, my = xyz[0], xyz[1]
+            if new and cfg.age_correct:
+                dev = self._age_dev(now, seq)
+                if math.isfinite(vx) and math.isfinite(vy):
+                    mx, my = mx + vx * dev, my + vy * dev
+            rx = cx.obs.step(mx, new)
+            ry = cy.obs.step(my, new)
+        else:
+            rx = cx.obs.step(math.nan, False)
+            ry = cy.obs.step(math.nan, False)
         if not flying:
             self._ticks = 0
             self._same = 0
@@ -366,7 +425,12 @@ class AttackDetector:
                 self._watermark_test(now, cx.wm_residual(theta), cy.wm_residual(phi), armed and not quiet, out)
         if not (math.isfinite(rx) and math.isfinite(ry)):
             return out
-        nx, ny = rx / cx.sigma, ry / cy.sigma
+        if cfg.age_jitter > 0.0 and math.isfinite(vx) and math.isfinite(vy):
+            j2 = cfg.age_jitter * cfg.age_jitter
+            nx = rx / math.sqrt(cx.sigma * cx.sigma + vx * vx * j2)
+            ny = ry / math.sqrt(cy.sigma * cy.sigma + vy * vy * j2)
+        else:
+            nx, ny = rx / cx.sigma, ry / cy.sigma
         self._q.append(nx * nx + ny * ny)
         qs = sum(self._q)
         self.chi2 = qs
@@ -390,32 +454,43 @@ class AttackDetector:
 
     def _watermark_test(self, now: float, wx: tuple[float, float] | None, wy: tuple[float, float] | None,
                         armed: bool, out: list[Alarm]) -> None:
-        rs = ss = rr = 0.0
-        n = 0
+        """Z over the last ``wm_window`` ticks, each axis' r and s taken about their window
+        means (the attitude trim, e.g. in a steady wind, is not in the ARX constant: a
+        residual offset times a window sum of s that is not zero biased Z down to ~0 on a
+        live stream)."""
+        row: list[float] = []
         for w in (wx, wy):
-            if w is not None:
+            if w is None:
+                row.extend((0.0,) * 6)
+            else:
                 r, sg = w
-                rs += r * sg
-                ss += sg * sg
-                rr += (r - sg) * (r - sg)
-                n += 1
-        if n == 0:
+                row.extend((1.0, r, sg, r * sg, sg * sg, (r - sg) * (r - sg)))
+        if row[0] == 0.0 and row[6] == 0.0:
             return
         sm = self._wm_sum
         if len(self._wm) == self._wm.maxlen:
             o = self._wm[0]
-            sm[0] -= o[0]
-            sm[1] -= o[1]
-            sm[2] -= o[2]
-            sm[3] -= o[3]
-        self._wm.append((rs, ss, rr, n))
-        sm[0] += rs
-        sm[1] += ss
-        sm[2] += rr
-        sm[3] += n
-        if len(self._wm) < self.cfg.wm_window or sm[1] <= 0.0 or sm[2] <= 0.0:
+            for i in range(12):
+                sm[i] -= o[i]
+        self._wm.append(tuple(row))
+        for i in range(12):
+            sm[i] += row[i]
+        if len(self._wm) < self.cfg.wm_window:
             return
-        z = sm[0] / math.sqrt(sm[1] * sm[2] / sm[3])
+        c = ss = dd = 0.0
+        dof = 0.0
+        for b in (0, 6):
+            n = sm[b]
+            if n < 2.0:
+                continue
+            sr, sg, srs, sss, sdd = sm[b + 1], sm[b + 2], sm[b + 3], sm[b + 4], sm[b + 5]
+            c += srs - sr * sg / n
+            ss += sss - sg * sg / n
+            dd += sdd - (sr - sg) * (sr - sg) / n
+            dof += n - 1.0
+        if ss <= 0.0 or dd <= 0.0 or dof <= 0.0:
+            return
+        z = c / math.sqrt(ss * dd / dof)
         self.z = z
         if not armed:
             return

@@ -249,8 +249,11 @@ class DroneStation:
             fsp_x, fsp_y = fsp, None
         self.fsp = fsp
         """What drives the predictor: None, one FSPDesign (x, mirrored for y) or (x, y)."""
-        uio = uio_designs(config, fsp_x.d if fsp_x is not None else config.n_tau,
-                          float(getattr(design, "Ts", paper.T_s_o))) if config.uio else None
+        # an outer design may bring its own observers (mambo.design.uio.design_lqg); the
+        # attack detector below always uses the default ones
+        uio = (getattr(design, "uio", None) or uio_designs(config, fsp_x.d if fsp_x is not None else config.n_tau,
+                                                           float(getattr(design, "Ts", paper.T_s_o)))) \
+            if config.uio else None
         self.loop = OuterLoop(design, fsp_x, tilt_max=config.tilt_max, fsp_y=fsp_y, uio=uio)
         self.detector: AttackDetector | None = None
         """The attack detector (``drones.<id>.detector``), None when off."""

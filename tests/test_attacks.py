@@ -97,3 +97,84 @@ def test_euler_from_quaternion():
 def test_attack_vocabulary():
     assert TRANSITIONS[(StationMode.FLIGHT, StationInput.ATTACK)] == StationMode.LANDING
     assert event_name(AttackDetected(0.0, "1", "residual", 1.0, 1.0, "", "alert")) == "attack"
+
+
+def _moving_stream(det: AttackDetector, v: float = 1.0, seconds: float = 20.0) -> float:
+    """Feed a drone moving at v m/s along x, mocap at 120 Hz (5 ms latency) sampled at the
+    33.3 Hz tick with every 7th frame lost; the largest armed chi-square."""
+    det.reset(0.0, 0.0)
+    k_frame = 0
+    worst = 0.0
+    for k in range(int(seconds / 0.03)):
+        now = 0.03 * k
+        last = None
+        while k_frame / 120.0 + 0.005 <= now + 1e-12:
+            tc = k_frame / 120.0
+            if k_frame % 7 != 3:
+                last = (k_frame, tc)
+                det.frame(tc + 0.005, k_frame, v * tc, 0.0, 1.0)
+            k_frame += 1
+        if last is None:
+            continue
+        seq, tc = last
+        det.step(now, (v * tc, 0.0, 1.0), True, seq, None)
+        det.sent(0.0, 0.0)
+        if k > 200:
+            worst = max(worst, det.chi2)
+    return worst
+
+
+def test_frame_age_correction_keeps_the_residual_nominal_at_speed():
+    """At 1 m/s the frame age seen at the tick (0-8 ms, +8 ms after a lost frame) is
+    millimetres of apparent error, many innovation sigmas: the clean-flight false alarms of
+    the residual test. Corrected to the mean age from the frames' receipt times, the
+    statistic stays near its nominal chi-square(8)."""
+    from dataclasses import replace
+
+    from groundstation.detector import DetectorConfig
+
+    designs = uio_designs(DroneConfig(), 4, 0.03)
+    raw = _moving_stream(AttackDetector(designs, np.random.default_rng(1), tau_ms=120.0,
+                                        config=replace(DetectorConfig(), age_correct=False)))
+    fixed = _moving_stream(AttackDetector(designs, np.random.default_rng(1), tau_ms=120.0))
+    assert raw > 100.0
+    assert fixed < 30.0, (raw, fixed)
+
+
+def test_watermark_statistic_ignores_an_attitude_trim():
+    """A live attitude that follows the commands (the identified ARX) plus a trim the ARX
+    constant does not know (a steady wind, a battery): Z stays at its live level; a replayed
+    one (no response to the watermark) with the same trim falls below the threshold."""
+    from groundstation.detector import ARX_X, ARX_Y
+    from mambo.frames import euler_to_quat
+
+    for live in (True, False):
+        det = AttackDetector(uio_designs(DroneConfig(), 4, 0.03), np.random.default_rng(1), tau_ms=120.0,
+                             watermark=WATERMARK)
+        det.reset(0.0, 0.0)
+        rng = np.random.default_rng(3)
+        ang = {0: [0.0] * 4, 1: [0.0] * 4}
+        us = {0: [0.0] * 12, 1: [0.0] * 12}
+        zs = []
+        for k in range(1200):
+            out = []
+            for ax, arx in ((0, ARX_Y), (1, ARX_X)):
+                a, b, c = arx[:4], arx[4:10], arx[10]
+                resp = sum(b[j] * us[ax][-1 - 4 - j] for j in range(6)) if live else 0.0
+                x = sum(a[i] * ang[ax][-1 - i] for i in range(4)) + resp + c + 0.004 + float(rng.normal(0, 0.0022))
+                ang[ax].append(x)
+                out.append(x)
+            q = euler_to_quat(out[0], out[1], 0.0)
+            xyz = (float(rng.normal(0, 3e-4)), float(rng.normal(0, 3e-4)), 1.0)
+            det.frame(0.03 * k, k + 1, *xyz)
+            det.step(0.03 * k, xyz, True, k + 1, q)
+            e = det.watermark()
+            det.sent(e[0], e[1], e)
+            us[0].append(e[0])
+            us[1].append(e[1])
+            if k > 300 and math.isfinite(det.z):
+                zs.append(det.z)
+        if live:
+            assert min(zs) > 3.0 and "replay" not in det.kinds
+        else:
+            assert "replay" in det.kinds

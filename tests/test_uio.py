@@ -135,3 +135,72 @@ def test_observer_as_predictor_is_wired(inner):
     c = OuterLoop(outer, None, tilt_max=0.2, uio=design_uio_pair(inner, 0, predict=True))  # type: ignore[arg-type]
     out = c.step(0.01, -0.02, 0.0, 0.0)
     assert (out.x_pred, out.y_pred) == pytest.approx((0.01 * c._ox.L[2], -0.02 * c._oy.L[2]))
+
+
+def test_gauss_markov_disturbance_model(inner):
+    u = design_uio(inner, "x", 4, w_pole=0.985, q_w=0.05)
+    assert u.A[4, 4] == pytest.approx(0.985) and u.spectral_radius < 1.0
+    for bad in (0.0, 1.5, math.nan):
+        with pytest.raises(ConfigError):
+            design_uio(inner, "x", 4, w_pole=bad)
+
+
+@pytest.mark.parametrize("d", [0, 4, 8])
+def test_lqg_design_is_stable_and_split_over_the_hooks(inner, d):
+    """design_lqg: a stabilising state feedback on [angle, rate, p, v, w, e_i]; law (10)'s
+    gains are its (p, v, e_i) part (x row theta_r, y row phi_r, decoupled), the observers
+    carry the (angle, rate, w) part and predict through the delay."""
+    from mambo.design.uio import design_lqg
+
+    g = design_lqg(inner, d)
+    assert np.max(np.abs(g.poles)) < 1.0
+    k = g.K_full
+    assert g.K[1, 0] == pytest.approx(k[2]) and g.K[1, 2] == pytest.approx(k[3]) and g.K[1, 4] == pytest.approx(k[5])
+    assert g.K[1, [1, 3, 5]].tolist() == [0.0, 0.0, 0.0] and g.K[0, [0, 2, 4]].tolist() == [0.0, 0.0, 0.0]
+    # the y channel mirrors x (phi_r -> -y), up to the roll and pitch inner loops' small difference
+    assert g.K[0, 1] == pytest.approx(-k[2], rel=5e-2)
+    ux, uy = g.uio
+    assert ux.predict and uy.predict and ux.d == d and uy.d == d
+    assert ux.fb == pytest.approx((k[0], k[1], k[4]))
+    assert uy.fb[0] == pytest.approx(ux.fb[0], rel=5e-2) and uy.fb[2] == pytest.approx(-ux.fb[2], rel=5e-2)
+    assert ux.A[4, 4] == pytest.approx(math.exp(-0.03 / g.gust_tc))
+    with pytest.raises(ConfigError):
+        design_lqg(inner, d, rho=0.0)
+
+
+def test_lqg_compensation_is_the_state_feedback_on_the_predicted_state(inner):
+    from mambo.design.uio import design_lqg
+
+    ux = design_lqg(inner, 4).uio[0]
+    ch = UIOChannel(ux)
+    rng = np.random.default_rng(2)
+    for _ in range(30):
+        ch.step(float(rng.normal(0, 1e-3)))
+        ch.sent(float(rng.normal(0, 0.02)))
+    ch.step(0.001)
+    xa = ch.ahead_state()
+    assert ch.ahead() == pytest.approx((xa[2], xa[3]))
+    k = ux.fb
+    assert ch.compensate() == pytest.approx(-(k[0] * xa[0] + k[1] * xa[1] + k[2] * xa[4]))
+
+
+def test_lqg_variant_brings_its_observers_to_the_station():
+    """``<v>+lqg``: the outer design carries the observers; the station's outer loop uses
+    them, the attack detector keeps the default observer."""
+    from experiments.variants import designs
+    from groundstation.station import DroneStation
+    from mambo.design.uio import OuterDesignLQG
+    from protocol.auth import CommandCodec
+
+    v = get_variant("inner-model+lqg")
+    assert v.lqg and v.uio and "inner-model+lqg" in variant_names()
+    _, outer, fsp = designs(v, 4, "fsp")
+    assert isinstance(outer, OuterDesignLQG) and outer.uio is not None
+    assert outer.delta != 0.5 or outer.K[1, 0] != design_outer().K[1, 0]
+    cfg = DroneConfig(uio=True, detector=True)
+    st = DroneStation(cfg, CommandCodec("1", bytes(range(32))), outer, fsp)
+    assert st.loop._ox is not None and st.loop._ox.fb is not None
+    assert st.detector is not None and st.detector._cx.obs.fb is None
+    # the recommended variant and the plain observer are untouched
+    _, o2, _ = designs(get_variant("inner-model+uio"), 4, "fsp")
+    assert not isinstance(o2, OuterDesignLQG)

@@ -71,6 +71,7 @@ from numpy.typing import NDArray
 
 from mambo import paper
 from mambo.design import _validate as v
+from mambo.design.outer_lqr import OuterDesign
 from mambo.errors import ConfigError, DesignError
 from mambo.vehicle.params import NOMINAL, VehicleParams
 
@@ -134,6 +135,15 @@ class UIODesign:
     comp_lead: float = 0.0
     """Time constant (s) of the lead on the compensation, c + comp_lead dc/dt: the inner
     attitude loop's slow pole (the angle follows the reference with that lag)."""
+    w_pole: float = 1.0
+    """Pole of the disturbance model, w[k+1] = w_pole w[k] + noise: 1 is the random walk,
+    exp(-T_s / T_w) a first-order Gauss-Markov process of correlation time T_w (the
+    Dryden gust through the drag, :func:`design_lqg`)."""
+    fb: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """State feedback of the compensation on the observer's state predicted to when the
+    command acts (:meth:`UIOChannel.ahead_state`): gains on (angle, rate, w); the
+    compensation is then ``-(fb . [angle, rate, w])`` instead of ``-w / (s g)``
+    (:func:`design_lqg`). (0, 0, 0): the plain cancellation."""
 
     @property
     def n(self) -> int:
@@ -227,6 +237,7 @@ def design_uio(
     predict: bool = False,
     lead: int = 0,
     comp_lead: float = 0.0,
+    w_pole: float = 1.0,
 ) -> UIODesign:
     """Design the unknown-input observer of one channel (module docstring for the equations).
 
@@ -258,6 +269,12 @@ def design_uio(
         The station's outer loop uses the observer as its predictor (:class:`UIODesign`).
     lead : int
         Ticks of extrapolation of the compensated disturbance (ramp model only).
+    comp_lead : float
+        Lead time constant on the compensation (s).
+    w_pole : float
+        Pole of the disturbance model in (0, 1]: 1 the random walk (default), exp(-T_s/T_w)
+        a Gauss-Markov disturbance of correlation time T_w (then ``q_w`` is its per-sample
+        innovation std, sigma_w sqrt(1 - w_pole^2) for a stationary std sigma_w).
 
     Returns
     -------
@@ -282,7 +299,10 @@ def design_uio(
     A = np.zeros((n, n))
     A[:4, :4] = A4
     A[:4, 4] = E4
-    A[4, 4] = 1.0
+    w_pole = float(w_pole)
+    if not (math.isfinite(w_pole) and 0.0 < w_pole <= 1.0):
+        raise ConfigError("w_pole", f"must be in (0, 1], got {w_pole!r}")
+    A[4, 4] = w_pole
     if ramp:
         A[4, 5] = float(Ts)
         A[5, 5] = 1.0
@@ -306,7 +326,7 @@ def design_uio(
                      accel_gain=sign * params.g, q_v=q_v, q_w=q_w, r_v=r_v,
                      spectral_radius=rho, ramp=bool(ramp), predict=bool(predict),
                      lead=int(lead) if ramp else 0, comp_lead=v.positive_float(comp_lead, "comp_lead")
-                     if comp_lead else 0.0)
+                     if comp_lead else 0.0, w_pole=w_pole)
 
 
 def design_uio_pair(inner: object, d: int, Ts: float = paper.T_s_o, **kw: float) -> tuple[UIODesign, UIODesign]:
@@ -324,7 +344,7 @@ class UIOChannel:
     """
 
     __slots__ = ("A", "B", "L", "x", "_u", "_i", "innovation", "predicted", "inv_gain", "n",
-                 "ramp", "lead", "Ts", "_kl", "_c_raw", "comp")
+                 "ramp", "lead", "Ts", "_kl", "_c_raw", "comp", "fb")
 
     def __init__(self, design: UIODesign, p0: float = 0.0) -> None:
         if not isinstance(design, UIODesign):
@@ -338,6 +358,7 @@ class UIOChannel:
         self.lead = design.lead
         self.Ts = design.Ts
         self._kl = design.comp_lead / design.Ts
+        self.fb = tuple(float(k) for k in design.fb) if any(design.fb) else None
         self._c_raw = 0.0
         self.comp = 0.0
         """The compensation of the last :meth:`compensate` (rad)."""
@@ -375,7 +396,13 @@ class UIOChannel:
 
     def compensate(self) -> float:
         """This tick's compensation (once per tick, after :meth:`step`): :attr:`compensation`
-        with the lead ``comp_lead`` (a backward difference)."""
+        with the lead ``comp_lead`` (a backward difference); with state feedback ``fb``
+        (:func:`design_lqg`): ``-(k_a angle + k_r rate + k_w w)`` of :meth:`ahead_state`."""
+        if self.fb is not None:
+            xa = self.ahead_state()
+            k = self.fb
+            self.comp = -(k[0] * xa[0] + k[1] * xa[1] + k[2] * xa[4])
+            return self.comp
         c = self.compensation
         out = c + self._kl * (c - self._c_raw) if self._kl else c
         self._c_raw = c
@@ -401,6 +428,15 @@ class UIOChannel:
             self.innovation = math.nan
         return self.innovation
 
+    def ahead_state(self) -> list[float]:
+        """The whole state the model expects when the command sent now starts acting (as
+        :meth:`ahead`)."""
+        x = self.x
+        m = len(self._u)
+        for j in range(1, m):
+            x = self._advance(x, self._u[(self._i + j) % m])
+        return x
+
     def ahead(self) -> tuple[float, float]:
         """(position, velocity) the model expects when the command sent now starts acting:
         the current estimate propagated through the d commands in flight (after :meth:`step`,
@@ -415,3 +451,172 @@ class UIOChannel:
         """Record the command sent at this tick (it acts d + 1 steps from now)."""
         self._u[self._i] = float(u) if math.isfinite(u) else 0.0
         self._i = (self._i + 1) % len(self._u)
+
+
+@dataclass(frozen=True, eq=False)
+class LQGDesign:
+    """Result of :func:`design_lqg`: the outer law's gains and the two observers.
+
+    Attributes
+    ----------
+    K : ndarray, shape (2, 6)
+        Gain of law (10) on ``[x - delta x_r, y - delta y_r, xdot, ydot, e_ix, e_iy]``
+        (rows phi_r, theta_r), as :attr:`mambo.design.outer_lqr.OuterDesign.K`.
+    uio : (UIODesign, UIODesign)
+        The (x, y) observers: Gauss-Markov disturbance, ``predict=True`` and the state
+        feedback ``fb`` on (angle, rate, w).
+    K_full : ndarray, shape (6,)
+        The x channel's LQR gain on [angle, rate, p, v, w, e_i].
+    poles : ndarray
+        Closed-loop eigenvalues of the x channel's state feedback (z-plane).
+    rho, q_i, q_vel, gust_tc, gust_sigma : float
+        The weights and the disturbance model used.
+    """
+
+    K: NDArray[np.float64]
+    uio: tuple[UIODesign, UIODesign]
+    K_full: NDArray[np.float64]
+    poles: NDArray[np.complex128]
+    rho: float
+    q_i: float
+    q_vel: float
+    gust_tc: float
+    gust_sigma: float
+    delta: float = paper.delta
+    """Reference weight of law (10), ``p - delta r`` (the paper's 0.5 leaves half of a step
+    to the integrator)."""
+
+
+def design_lqg(
+    inner: object,
+    d: int,
+    Ts: float = paper.T_s_o,
+    *,
+    rho: float = 0.1,
+    q_i: float = 1.0,
+    q_vel: float = 0.0,
+    gust_tc: float = 2.0,
+    gust_sigma: float = 1.0,
+    q_v: float = 0.01,
+    r_v: float = 5e-4,
+    delta: float = paper.delta,
+    params: VehicleParams = NOMINAL,
+) -> LQGDesign:
+    """An outer loop designed on the cascade: LQG through the delay (issue 15, gusts).
+
+    Law (10) with the paper's gains acts on position and velocity only; on the real cascade
+    (the inner attitude loop's slow pole at -3.6 rad/s) that leaves a mode of damping 0.15
+    at 3 rad/s which gusts excite. Here the whole channel state is fed back, predicted to
+    when the command acts. Per channel (x shown), at T_s^o, the lifted model of
+    :func:`channel_model` with the unknown acceleration as a Gauss-Markov state and the
+    integrator of (10)::
+
+        z = [angle, rate, p, v, w, e_i]
+        z[k+1] = A z[k] + B u[k-1-d],   w[k+1] = a w[k] + eta[k],   e_i[k+1] = e_i[k] - T_s p[k]
+        a = exp(-T_s / T_w),   std(eta) = (c/m) sigma_g sqrt(1 - a^2)
+
+    (T_w = L/V and sigma_g the Dryden gust's correlation time and rms; c/m the drag per
+    mass turns wind into acceleration). The LQR minimises
+
+        J = sum_k  p[k]^2 + q_vel v[k]^2 + q_i e_i[k]^2 + rho u[k]^2
+
+    (scipy's DARE; the w mode is uncontrollable but stable, so (A, B) is stabilisable),
+    u = -K_full z. The observer (:func:`design_uio` with ``w_pole = a``) estimates
+    [angle, rate, p, v, w] from mocap and the commands sent; :meth:`UIOChannel.ahead_state`
+    predicts it through the d commands in flight. The command is split over the station's
+    existing hooks:
+
+        law (10):       -(k_p (p_hat - delta r) + k_v v_hat + k_e e_i)       (K, predict=True)
+        compensation:   -(k_a angle_hat + k_r rate_hat + k_w w_hat)          (UIODesign.fb)
+
+    i.e. u = -K_full z_hat[k + d | k] with the reference through delta as in (10). This is
+    the H2-optimal (LQG) controller of the linear model with the gust's spectrum known,
+    except for the split of the integrator and the reference.
+
+    Parameters
+    ----------
+    inner : mambo.design.inner_lqr.InnerDesign
+    d : int
+        Delay in outer samples.
+    Ts : float
+        Outer sample time (s).
+    rho : float
+        Weight on the command (rad^-2 relative to m^2): smaller = stiffer, more tilt.
+    q_i, q_vel : float
+        Weights on the integrator (m^2 s^2) and the velocity (s^2).
+    gust_tc, gust_sigma : float
+        Correlation time (s) and rms (m/s) of the gust the design expects.
+    q_v, r_v : float
+        Observer: velocity process noise (m/s per sample), position noise (m).
+    delta : float
+        Reference weight of law (10) (``p - delta r``), in (0, 1].
+    params : VehicleParams
+
+    Returns
+    -------
+    LQGDesign
+    """
+    rho = v.positive_float(rho, "rho")
+    q_i = v.positive_float(q_i, "q_i")
+    if not (math.isfinite(q_vel) and q_vel >= 0.0):
+        raise ConfigError("q_vel", f"must be >= 0, got {q_vel!r}")
+    gust_tc = v.positive_float(gust_tc, "gust_tc")
+    gust_sigma = v.positive_float(gust_sigma, "gust_sigma")
+    delta = v.positive_float(delta, "delta")
+    Ts = v.sample_time(Ts, "Ts")
+    a = math.exp(-Ts / gust_tc)
+    q_w = (params.drag / params.m) * gust_sigma * math.sqrt(1.0 - a * a)
+    K_rows = np.zeros((2, 6))
+    obs = []
+    K_x = np.zeros(6)
+    poles = np.zeros(6, dtype=complex)
+    for axis in ("x", "y"):
+        A4, B4, E4 = channel_model(inner, axis, Ts, params)
+        A = np.zeros((6, 6))
+        A[:4, :4] = A4
+        A[:4, 4] = E4
+        A[4, 4] = a
+        A[5, 2] = -Ts
+        A[5, 5] = 1.0
+        B = np.zeros((6, 1))
+        B[:4, 0] = B4
+        Q = np.diag([0.0, 0.0, 1.0, q_vel, 0.0, q_i])
+        R = np.array([[rho]])
+        X = scipy.linalg.solve_discrete_are(A, B, Q, R)
+        K = np.linalg.solve(R + B.T @ X @ B, B.T @ X @ A)[0]
+        ev = np.linalg.eigvals(A - np.outer(B[:, 0], K))
+        if not float(np.max(np.abs(ev))) < 1.0:
+            raise DesignError(f"LQG state feedback not stable on {axis}")
+        u = design_uio(inner, axis, d, Ts, q_w=q_w, q_v=q_v, r_v=r_v, params=params, predict=True, w_pole=a)
+        obs.append(UIODesign(**{**{f: getattr(u, f) for f in u.__dataclass_fields__},
+                                "fb": (float(K[0]), float(K[1]), float(K[4]))}))
+        if axis == "x":
+            K_rows[1, 0], K_rows[1, 2], K_rows[1, 4] = K[2], K[3], K[5]
+            K_x, poles = K, ev
+        else:
+            K_rows[0, 1], K_rows[0, 3], K_rows[0, 5] = K[2], K[3], K[5]
+    return LQGDesign(K=K_rows, uio=(obs[0], obs[1]), K_full=K_x, poles=poles, rho=rho, q_i=q_i, q_vel=q_vel,
+                     gust_tc=gust_tc, gust_sigma=gust_sigma, delta=delta)
+
+
+def outer_with_lqg(outer: OuterDesign, lqg: LQGDesign) -> OuterDesignLQG:
+    """The outer design ``outer`` (:class:`mambo.design.outer_lqr.OuterDesign`) with law
+    (10)'s gain replaced by ``lqg.K`` and the observers attached (``.uio``: the station's
+    outer loop uses them instead of the default observer of ``drones.<id>.uio``; the attack
+    detector keeps its own default observer). The other fields (poles, PID form) stay
+    those of ``outer``."""
+    if not isinstance(outer, OuterDesign):
+        raise ConfigError("outer", f"must be an OuterDesign, got {type(outer).__name__}")
+    fields = {f: getattr(outer, f) for f in outer.__dataclass_fields__}
+    fields["K"] = np.array(lqg.K, dtype=float)
+    fields["delta"] = lqg.delta
+    return OuterDesignLQG(**fields, uio=lqg.uio)
+
+
+
+@dataclass(frozen=True, eq=False)
+class OuterDesignLQG(OuterDesign):
+    """An :class:`~mambo.design.outer_lqr.OuterDesign` carrying the observers of
+    :func:`design_lqg` (``uio``), made by :func:`outer_with_lqg`."""
+
+    uio: tuple[UIODesign, UIODesign] | None = None
