@@ -71,7 +71,8 @@ def rss_mb(pid: int) -> float | None:
 class _Relay:
     """The hostile UDP link in a thread (its own asyncio loop)."""
 
-    def __init__(self, link: dict[str, Any], upstream: tuple[str, int], seed: int) -> None:
+    def __init__(self, link: dict[str, Any], upstream: tuple[str, int], seed: int, *,
+                 realtime: bool = False) -> None:
         import numpy as np
 
         from protocol.link import LinkConfig, LinkModel
@@ -85,7 +86,19 @@ class _Relay:
         self._stop: asyncio.Event | None = None
         ready = threading.Event()
 
+        self.policy = "other"
+        """Scheduling of the relay thread: with ``realtime`` SCHED_FIFO 50 like the processes
+        (the link is the network, not this host's CPU: at stock priority the thread starved
+        for 2.5 s beside real-time processes and the drone's watchdog landed it)."""
+
         def main() -> None:
+            if realtime:
+                try:
+                    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))  # this thread only
+                    self.policy = "fifo:50"
+                except (OSError, AttributeError):
+                    self.policy = "other (SCHED_FIFO refused)"
+
             async def amain() -> None:
                 self._stop = asyncio.Event()
                 await self.relay.open()
@@ -128,6 +141,8 @@ class Rig:
     standby: bool = False
     sb: subprocess.Popen[bytes] | None = None
     samples: deque[tuple[float, str, dict[str, Any]]] = field(default_factory=lambda: deque(maxlen=30_000))
+    listeners: list[Callable[[float, str, dict[str, Any]], None]] = field(default_factory=list)
+    """Called with every parsed sample (t received, source, line) as :meth:`pump` collects it."""
     realtime: bool = field(default_factory=lambda: os.environ.get("MAMBO_RIG_REALTIME", "") == "1")
     """Run both processes with ``--realtime`` (their ``[realtime]`` defaults: SCHED_FIFO 50,
     memory locked); default from the environment, ``MAMBO_RIG_REALTIME=1``."""
@@ -145,7 +160,7 @@ class Rig:
         self.relay: _Relay | None = None
         cmd_udp = "auto"
         if self.link is not None:
-            self.relay = _Relay(self.link, ("127.0.0.1", port + 1), self.seed)
+            self.relay = _Relay(self.link, ("127.0.0.1", port + 1), self.seed, realtime=self.realtime)
             cmd_udp = f"{self.relay.listen[0]}:{self.relay.listen[1]}"
         self.emu_cfg = self.out / "emulator.toml"
         _write_private(self.emu_cfg, f"seed = {self.seed}\n[drone]\nid = \"1\"\nkey = \"{self.key}\"\n"
@@ -189,7 +204,7 @@ class Rig:
         rec = ["--record", str(self.out / "standby.mcap")] if self.record else []
         self.sb = subprocess.Popen([sys.executable, "-m", "groundstation.cli", "run", "--config", str(self.gs_cfg),
                                     "--standby", "--listen", self.ep_sb, "--connect", self.ep,
-                                    "--connect", self.ep_drone, *rec],
+                                    "--connect", self.ep_drone, *rec, *(["--realtime"] if self.realtime else [])],
                                    env=self.env, stdout=self._log("standby"), stderr=subprocess.STDOUT)
 
     def start(self) -> None:
@@ -293,6 +308,8 @@ class Rig:
                 line["epoch"] = _drone_epoch(payload)
             self.latest[line["source"]] = line
             self.samples.append((t_rx, line["source"], line))
+            for fn in self.listeners:
+                fn(t_rx, line["source"], line)
 
     def ask(self, op: str, args: dict[str, Any] | None = None, timeout: float = 3.0) -> tuple[int, Any]:
         from groundstation.commands.operator import request
@@ -440,6 +457,67 @@ def _drone_epoch(payload: bytes) -> int | None:
 # ------------------------------------------------------------------------------------------
 
 
+HOVER_SETTLE: float = 4.0
+"""Seconds after the scenario starts or its reference last changed before the drone counts as
+hovering settled (the paper's steps settle in ~3 s)."""
+
+
+class HoverError:
+    """Streaming hover error of the true position (drone telemetry ``x, y, z``) against the
+    station's reference, over the *hover* segments only: while a scenario plays (``start``)
+    and its reference (station telemetry ``x_ref, y_ref``; altitude ``z_ref`` of the
+    take-off) has been constant for at least ``settle`` s (since the scenario started or the
+    reference last changed). In the paper scenario: 4-25 s, 29-30 s, 34-35 s, 39-45 s of
+    each cycle (29 s). Bounded memory: sums and the worst only."""
+
+    def __init__(self, settle: float = HOVER_SETTLE) -> None:
+        self.settle = settle
+        self.n = 0
+        self.sq = 0.0
+        self.worst = 0.0
+        self.seconds = 0.0
+        self._ref: tuple[float, float] | None = None
+        self._since = math.inf
+        self._z = math.nan
+        self._last_t: float | None = None
+
+    def start(self, t: float, z_ref: float) -> None:
+        """A scenario starts at ``t`` (s, monotonic) with altitude reference ``z_ref`` (m)."""
+        self._since, self._z, self._ref, self._last_t = t, float(z_ref), None, None
+
+    def stop(self) -> None:
+        self._since, self._last_t = math.inf, None
+
+    def feed(self, t: float, source: str, line: dict[str, Any]) -> None:
+        """One sample (t s received, 'station' or 'drone', the parsed line)."""
+        if source == "station":
+            try:
+                ref = (float(line["x_ref"]), float(line["y_ref"]))
+            except (KeyError, TypeError, ValueError):
+                return
+            if self._ref is not None and math.dist(ref, self._ref) > 1e-6 and self._since != math.inf:
+                self._since = t  # the reference stepped: settle again
+            self._ref = ref
+            return
+        if source != "drone" or self._ref is None or t - self._since < self.settle:
+            self._last_t = None
+            return
+        try:
+            e = math.dist((self._ref[0], self._ref[1], self._z), (float(line["x"]), float(line["y"]), float(line["z"])))
+        except (KeyError, TypeError, ValueError):
+            return
+        self.n += 1
+        self.sq += e * e
+        self.worst = max(self.worst, e)
+        if self._last_t is not None:
+            self.seconds += min(t - self._last_t, 0.5)
+        self._last_t = t
+
+    @property
+    def rms(self) -> float:
+        return math.sqrt(self.sq / self.n) if self.n else math.nan
+
+
 @dataclass
 class SoakResult:
     duration: float
@@ -448,6 +526,15 @@ class SoakResult:
     rows: list[tuple[str, str, str]]
     """(check, value, bound) of the summary table."""
     link: dict[str, Any]
+    hover_rms: float = math.nan
+    """RMS (m) of the 3-D hover error (:class:`HoverError`), NaN without hover samples."""
+    hover_max: float = math.nan
+    hover_s: float = 0.0
+
+    def to_json(self) -> dict[str, Any]:
+        return {"duration": self.duration, "cycles": self.cycles, "violations": self.violations,
+                "rows": [list(r) for r in self.rows], "link": self.link, "hover_rms": self.hover_rms,
+                "hover_max": self.hover_max, "hover_s": self.hover_s}
 
 
 def _slope(points: list[tuple[float, float]]) -> float:
@@ -463,7 +550,7 @@ def _slope(points: list[tuple[float, float]]) -> float:
 
 def soak(out: Path, duration: float, *, link: dict[str, Any] | None = None, seed: int = 1,
          rss_slope_max: float = 20.0, late_max_ms: float = 250.0, track_max: float = 1.2,
-         track_mean_max: float = 0.25,
+         track_mean_max: float = 0.25, realtime: bool | None = None,
          say: Callable[[str], None] = print) -> SoakResult:
     """Fly take-off, the paper scenario, land, again and again for ``duration`` s through a
     hostile command link; check continuously (see the module docstring of
@@ -487,7 +574,11 @@ def soak(out: Path, duration: float, *, link: dict[str, Any] | None = None, seed
             violations.append(msg)
             say(f"soak: VIOLATION {msg}")
 
-    with Rig(out, link=link, seed=seed) as rig:
+    hover = HoverError()
+    rt = {} if realtime is None else {"realtime": realtime}  # None: MAMBO_RIG_REALTIME decides
+    with Rig(out, link=link, seed=seed, **rt) as rig:
+        rig.listeners.append(hover.feed)
+
         def check() -> None:
             nonlocal worst_balance_link, worst_balance_drone, crashed
             for who, ok in rig.alive().items():
@@ -522,7 +613,7 @@ def soak(out: Path, duration: float, *, link: dict[str, Any] | None = None, seed
         end = t_start + duration
         while time.monotonic() < end and not violations:
             try:
-                rig.takeoff()
+                z_ref = float(rig.takeoff()["z"])
             except RuntimeError as exc:
                 violate(str(exc))
                 break
@@ -531,6 +622,7 @@ def soak(out: Path, duration: float, *, link: dict[str, Any] | None = None, seed
                 violate(f"scenario refused: {getattr(rep, 'message', rep)}")
                 break
             t_sc = time.monotonic()
+            hover.start(t_sc, z_ref)
             errs: list[float] = []
             while time.monotonic() < t_sc + paper.SCENARIO_END and not violations:
                 rig.pump(2.0)
@@ -542,6 +634,7 @@ def soak(out: Path, duration: float, *, link: dict[str, Any] | None = None, seed
                     errs.append(e)
                     if e > track_max:
                         violate(f"tracking error {e:.2f} m > {track_max} m")
+            hover.stop()
             if not rig.land():
                 violate(f"did not land: drone {rig.drone_mode()}, station {rig.station_mode()}")
                 break
@@ -561,6 +654,7 @@ def soak(out: Path, duration: float, *, link: dict[str, Any] | None = None, seed
                 f"em {rss['em'][-1][1] if rss['em'] else 0:.0f} MB")
         link_stats = rig.relay.stats() if rig.relay is not None else {}
         sched = {who: _policy_of(p) for who, p in (("gs", rig.gs), ("em", rig.em))}
+        relay_policy = rig.relay.policy if rig.relay is not None else "-"
         drone_link = dict(rig.latest.get("drone", {}).get("link", {}))
         extra = rig.latest.get("drone", {})
     elapsed = time.monotonic() - t_start
@@ -583,6 +677,8 @@ def soak(out: Path, duration: float, *, link: dict[str, Any] | None = None, seed
         ("worst tracking error (after 3 s of scenario; steps of the reference included)",
          f"{worst_track:.3f} m", f"<= {track_max} m"),
         ("worst per-cycle mean tracking error", f"{worst_mean:.3f} m", f"<= {track_mean_max} m"),
+        (f"hover error RMS / max (true 3-D position vs reference, {hover.settle:g} s settled; "
+         f"{hover.seconds:.0f} s of hover)", f"{100 * hover.rms:.2f} / {100 * hover.worst:.2f} cm", ""),
         ("link sent / delivered / duplicated / lost (loss, queue)",
          f"{link_stats.get('sent')} / {link_stats.get('delivered')} / {link_stats.get('duplicated')} / "
          f"{link_stats.get('drop_loss')}, {link_stats.get('drop_queue')}", "sent = delivered - dup + lost"),
@@ -594,9 +690,10 @@ def soak(out: Path, duration: float, *, link: dict[str, Any] | None = None, seed
         ("drone balance (worst difference)", str(worst_balance_drone), "0"),
         ("drone jitter buffer lost / late", f"{drone_link.get('jb_lost')} / {drone_link.get('jb_late')}", ""),
         ("emulator catch-up / skipped ticks", f"{extra.get('catchup_ticks')} / {extra.get('skipped_ticks')}", ""),
-        ("scheduling station / emulator (main thread)", f"{sched['gs']} / {sched['em']}", ""),
+        ("scheduling station / emulator (main thread) / link relay thread",
+         f"{sched['gs']} / {sched['em']} / {relay_policy}", ""),
     ]
-    return SoakResult(elapsed, cycles, violations, rows, link)
+    return SoakResult(elapsed, cycles, violations, rows, link, hover.rms, hover.worst, hover.seconds)
 
 
 def _policy_of(p: subprocess.Popen[bytes] | None) -> str:
@@ -616,10 +713,27 @@ def _rss_range(pts: list[tuple[float, float]]) -> str:
     return f"{pts[0][1]:.1f} -> {pts[-1][1]:.1f} MB" if pts else "n/a"
 
 
-def summary_table(res: SoakResult) -> str:
-    lines = ["| check | value | bound |", "|---|---|---|"]
-    lines += [f"| {a} | {b} | {c} |" for a, b, c in res.rows]
-    lines.append(f"| violations | {len(res.violations)} | 0 |")
+def summary_table(res: SoakResult, against: dict[str, Any] | None = None) -> str:
+    """The markdown summary; ``against``: a clean-link run's :meth:`SoakResult.to_json`
+    (``mambo-lab soak --clean-link`` writes it to ``summary.json``), shown as a column."""
+    if against is None:
+        lines = ["| check | value | bound |", "|---|---|---|"]
+        lines += [f"| {a} | {b} | {c} |" for a, b, c in res.rows]
+    else:
+        other = {str(r[0]): str(r[1]) for r in against.get("rows", [])}
+        lines = ["| check | value | clean link | bound |", "|---|---|---|---|"]
+        for a, b, c in res.rows:
+            key = a.split(" (true 3-D")[0]
+            o = next((v for k, v in other.items() if k.split(" (true 3-D")[0] == key), "")
+            if key.startswith("hover error RMS"):
+                o = f"{o} ({against.get('hover_s', 0):.0f} s of hover)"
+            lines.append(f"| {a} | {b} | {o} | {c} |")
+        h, hc = res.hover_rms, float(against.get("hover_rms", math.nan))
+        lines.append(f"| hover RMS hostile / clean | {h / hc:.2f} x | | |" if hc > 0 else "| hover RMS hostile / clean | n/a | | |")
+        lines.append(f"| clean-link run: duration / cycles / violations | {against.get('duration', 0):.0f} s / "
+                     f"{against.get('cycles')} / {len(against.get('violations', []))} | | |")
+    lines.append(f"| violations | {len(res.violations)} | 0 |" if against is None
+                 else f"| violations | {len(res.violations)} | {len(against.get('violations', []))} | 0 |")
     lines.append("")
     lines.append("link: " + json.dumps(res.link, sort_keys=True))
     return "\n".join(lines)

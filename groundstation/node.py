@@ -65,6 +65,10 @@ SEPARATION_HORIZON = 1.0
 (the delay tau and the braking distance at the tilt limit, ~0.12 s + v / 2 m/s^2)."""
 AUTO_START = 2
 """Redundancy of ``"auto"`` before the drone has reported any loss (42 B packets)."""
+REPLAY_MAX = 0.4
+"""Oldest snapshot (s) whose missed ticks a takeover replays with the last command held
+(:meth:`StationNode._replay_held`): below the drone's 0.5 s command watchdog, after which
+it levels instead of holding the command."""
 
 
 def auto_redundancy(loss: float, n_tau: int) -> int:
@@ -483,9 +487,48 @@ class StationNode:
 
     def restore(self, now: float, st: StationState, age: float = 0.0, *, seq_jump: int = 0) -> None:
         """Fly on from another station's snapshot (:meth:`DroneStation.restore`); ValueError
-        when it does not fit. The "auto" redundancy goes on adapting from the drone's reports."""
+        when it does not fit. The "auto" redundancy goes on adapting from the drone's reports.
+
+        A snapshot older than the stall bound (a takeover: the active station's samples
+        stopped ``takeover_after`` ago) continues the mirrored predictor over the ticks
+        nobody ran (:meth:`_replay_held`) instead of restarting it from fresh mocap, when
+        the drone held the last command meanwhile (within :data:`REPLAY_MAX`) and this
+        station's mocap is fresh."""
         self.station.restore(now, st, age, seq_jump=seq_jump)
+        self._replay_held(now, st, age)
         self._events.extend(self.station.take_events())
+
+    def _replay_held(self, now: float, st: StationState, age: float) -> int:
+        """The ticks between the snapshot and ``now`` that no station ran: the drone's jitter
+        buffer held the last command of the old station over them (``on_missing = "hold"``,
+        until its watchdog at 0.5 s), so the predictor and the derivative memory advance
+        over them with that command held (:meth:`OuterLoop.override`, integrators frozen),
+        fed the position measured now carried back at its velocity; the first command of
+        this station then continues the old one's trajectory, with the commands in flight
+        still in the predictor. Returns the ticks replayed (0: nothing done, the
+        restore's resync from fresh mocap stands)."""
+        s = self.station
+        if not s._resync or age > REPLAY_MAX:
+            return 0
+        f = s.filter
+        if f.last is None or f.tier(now) != MocapTier.FRESH:
+            return 0
+        lp = st.loop
+        if lp.ox is not None and lp.oy is not None:  # the totals sent, compensation included
+            theta = lp.ox.u[(lp.ox.i - 1) % len(lp.ox.u)]
+            phi = lp.oy.u[(lp.oy.i - 1) % len(lp.oy.u)]
+        elif lp.fx is not None and lp.fy is not None:
+            theta, phi = lp.fx.u, lp.fy.u
+        else:
+            return 0  # no predictor: nothing in flight to continue
+        n = max(0, round(age / s.period) - 1)
+        bx, by = f.bridged(now)
+        vx, vy = f.velocity()
+        for j in range(n, 0, -1):  # the oldest missed tick first
+            back = j * s.period
+            s.loop.override(bx - vx * back, by - vy * back, phi, theta, commit=True)
+        s._resync = False
+        return n
 
     def shadow(self) -> tuple[tuple[Record, ...], tuple[Event, ...]]:
         """A standby's turn instead of :meth:`tick`: the recording items and events of the

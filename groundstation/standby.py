@@ -19,9 +19,13 @@ last mirrored state (:meth:`groundstation.node.StationNode.restore`; the snapsho
 accounted for: mode timers, scenario progress and the session clock of ``t_send`` continue
 where the active one would be), the command seq jumps :data:`SEQ_JUMP` ahead, the epoch is
 one above the highest mirrored one, and it declares the queryable and the token and flies
-on. The predictor is restarted from fresh mocap at the first tick (the snapshot is older
-than the stall bound of :attr:`groundstation.station.DroneStation.gap_periods`: the designed
-stall path, integrators kept).
+on. The mirrored predictor is continued over the ticks nobody ran, with the old station's
+last command held as the drone's jitter buffer held it
+(:meth:`groundstation.node.StationNode.restore`), so the first command of the new station
+continues the old trajectory with the commands in flight; only without fresh mocap or for a
+snapshot older than :data:`groundstation.node.REPLAY_MAX` does it restart from fresh mocap
+(the designed stall path, integrators kept). A standby holds off for
+:data:`FOLLOW_HOLDOFF` after its own stall and after stepping down.
 
 Split brain: the drone refuses commands of a lower epoch than the one it follows (counted as
 ``codec_fenced``; :class:`protocol.auth.CommandCodec`) and, further below, seqs more than its
@@ -57,9 +61,16 @@ STATE_MAX_BYTES = 16384
 """Longest state sample accepted (a hover state is ~0.9 kB; a scenario's points travel too)."""
 MAX_POINTS = 400
 """Scenario points carried in a state sample (the built-in paper scenario has 9)."""
-SEQ_JUMP = 1000
-"""Seqs a station skips when it takes over (30 s of ticks): the old station, if it resumes,
-is then far below the drone's replay window as well as below its epoch."""
+SEQ_JUMP = 30
+"""Seqs a station skips when it takes over (0.9 s of ticks). The old station, if it resumes,
+is refused by its lower epoch (and a higher epoch starts a fresh replay window at the
+drone: the seq is no fence). The jump stays within the drone's jitter-buffer consistency
+tolerance (:class:`protocol.jitter_buffer.JitterBuffer`: a packet whose seq and send time
+disagree by more than ~1 s is refused, ``resync_after`` = 10 in a row reset the buffer):
+with the former 1000 the new station's first 9 commands were refused there and its first
+command played out ~395 ms after it was sent instead of ~125 ms (the drone held the old
+station's last command meanwhile). The seqs skipped are counted as lost by the buffer,
+which holds the last command over them, as for the ticks nobody ran."""
 COUNTER_LEN = 8
 
 
@@ -371,36 +382,75 @@ class StateCodec:
 # ------------------------------------------------------------------------------------------
 
 
+FOLLOW_HOLDOFF = 1.0
+"""Seconds after its own stall (a gap of more than ``takeover_after`` between two looks,
+:meth:`Follower.due`) or after it stepped down (:meth:`Follower.reset`) during which a
+standby does not take over: its receive threads are still handing over what queued meanwhile
+(seen: 100+ ms with nothing new after a SIGCONT at SCHED_FIFO), so the silence it measures
+is its own. Without it a station resumed from a 2.5 s SIGSTOP stepped down and took over
+again 100 ms later from a state sample of the backlog; the drone, following its higher
+epoch, dropped its (old-seq) commands as late and landed on its watchdog."""
+
+
 @dataclass(slots=True)
 class Follower:
     """What a standby knows of the active station: the newest state per drone and when it
-    came (s, the daemon's clock). ``due(now)`` once the samples stopped for
+    was current (s, the daemon's clock). ``due(now)`` once the samples stopped for
     ``takeover_after`` s (only after at least one was seen: a standby never starts flying a
-    drone nobody was flying)."""
+    drone nobody was flying; never within :data:`FOLLOW_HOLDOFF` of its own stall or of a
+    :meth:`reset`).
+
+    ``t_rx[drone]`` is the *effective* receive time of the newest sample: its session clock
+    ``t_send`` plus the smallest ``t_rx - t_send`` seen for that drone (the freshest
+    sample's latency; the session clock is continued across takeovers), so a sample that
+    arrives late (a backlog after our own stall, a congested link) counts as old as it is:
+    the silence and the restore's age are the snapshot's true age, never less."""
 
     me: str
     takeover_after: float
     latest: dict[str, StationState] = field(default_factory=dict)
     t_rx: dict[str, float] = field(default_factory=dict)
     ignored_own: int = 0
+    offset: dict[str, float] = field(default_factory=dict)
+    """Per drone: the smallest ``t_rx - t_send`` seen (s; kept across :meth:`reset`)."""
+    holdoffs: int = 0
+    """Hold-offs started (own stalls and resets)."""
+    _last_look: float | None = None
+    _quiet_until: float = -math.inf
+    _holdoff_pending: bool = False
 
     def on_state(self, t_rx: float, st: StationState) -> bool:
         """Record a state sample (authenticated already); False for our own."""
         if st.station == self.me:
             self.ignored_own += 1
             return False
+        off = min(self.offset.get(st.drone, math.inf), t_rx - st.t_send)
+        self.offset[st.drone] = off
+        t_eff = st.t_send + off
+        prev = self.latest.get(st.drone)
+        if prev is not None and self.t_rx.get(st.drone, -math.inf) > t_eff:
+            return True  # older than the one we have (reordered): keep the newer
         self.latest[st.drone] = st
-        self.t_rx[st.drone] = t_rx
+        self.t_rx[st.drone] = t_eff
         return True
 
     def last_rx(self) -> float:
         return max(self.t_rx.values(), default=-math.inf)
 
     def silent(self, now: float) -> float:
-        """Seconds since the newest state sample (inf before any)."""
+        """Seconds since the newest state sample was current (inf before any)."""
         return now - self.last_rx()
 
     def due(self, now: float) -> bool:
+        """Take over now? Called once per standby tick (a gap between two calls longer than
+        ``takeover_after`` is our own stall: hold off)."""
+        last, self._last_look = self._last_look, now
+        if self._holdoff_pending or (last is not None and now - last > self.takeover_after):
+            self._holdoff_pending = False
+            self._quiet_until = now + FOLLOW_HOLDOFF
+            self.holdoffs += 1
+        if now < self._quiet_until:
+            return False
         return bool(self.t_rx) and self.silent(now) > self.takeover_after
 
     def epoch(self) -> int:
@@ -408,8 +458,12 @@ class Follower:
         return max((s.epoch for s in self.latest.values()), default=0)
 
     def reset(self) -> None:
+        """Forget the followed state (we took over, or stepped down: then hold off at the
+        next look)."""
         self.latest.clear()
         self.t_rx.clear()
+        self._last_look = None
+        self._holdoff_pending = True
 
 
 # ------------------------------------------------------------------------------------------

@@ -111,9 +111,10 @@ def test_a_restored_station_flies_on_exactly_as_the_original(design):
 
 
 def test_an_old_snapshot_restarts_the_predictor_from_fresh_mocap(design):
-    """A snapshot older than the stall bound (a takeover 100+ ms after the last sample): the
-    mode timer and scenario progress include its age, the predictor restarts at the fresh
-    measurement (no jump), integrators kept."""
+    """A snapshot older than the stall bound restored into the station core alone
+    (DroneStation.restore): the mode timer and scenario progress include its age, the
+    predictor restarts at the fresh measurement (no jump), integrators kept. (The daemon's
+    takeover, StationNode.restore, continues the predictor instead when it can: next test.)"""
     a, sim, t = _flying(design)
     st = a.snapshot(t, "aaaa", a.epoch)
     b = DroneStation(DroneConfig(), CommandCodec("1", KEY, 2), design)
@@ -127,6 +128,61 @@ def test_an_old_snapshot_restarts_the_predictor_from_fresh_mocap(design):
     b.tick(t)
     assert abs(b.out.x_pred - f.x) < 1e-9 and abs(b.out.y_pred - f.y) < 1e-9
     assert b.loop.integrators != (0.0, 0.0)
+
+
+def _lost_run(a: DroneStation, sim: _Sim, t: float, n: int) -> tuple[float, list[MocapFrame]]:
+    """The old station ticks on for ``n`` ticks with every command lost (its predictor then
+    holds the last command sent, as the drone's jitter buffer does): the reference for what
+    a takeover after ``n`` missed ticks should predict. Returns t and the frames fed."""
+    def lost(*_a: object, **_k: object) -> bytes:
+        raise ProtocolError("lost")
+
+    a.codec.encode = lost  # type: ignore[method-assign]
+    frames = []
+    for _ in range(n):
+        t += T
+        f = sim.frame(t)
+        frames.append(f)
+        a.on_mocap(t, f)
+        a.on_drone_telemetry(t, _tel("flight"))
+        a.tick(t)
+    return t, frames
+
+
+def test_a_takeover_continues_the_predictor_over_the_missed_ticks(design):
+    """The real takeover path (StationNode.restore, 4 ticks = 120 ms after the last
+    sample): the mirrored predictor is continued over the 3 ticks nobody ran with the old
+    station's last command held (what the drone did), not restarted at the measurement: its
+    first prediction is the one the old station would have made with its commands lost (to
+    the extrapolated measurement), the commands in flight included. Beyond REPLAY_MAX (the
+    drone's watchdog levels it) or on stale mocap: the resync from fresh mocap as before."""
+    from groundstation.config import HealthConfig
+    from groundstation.node import REPLAY_MAX, StationNode
+
+    a, sim, t0 = _flying(design)
+    st = a.snapshot(t0, "aaaa", a.epoch)
+    frames0 = [sim.frame(t0 - 0.3 + k * T) for k in range(10)]  # the standby's own mocap before
+    t, frames = _lost_run(a, sim, t0, 4)
+    late = [sim.frame(t0 + k * T) for k in range(1, round(REPLAY_MAX / T) + 2)]
+    preds = {}
+    for age, fresh in ((4 * T, True), (4 * T, False), (REPLAY_MAX + T, True)):
+        b = StationNode(DroneConfig(), KEY, design, HealthConfig(), period=T)
+        for f in frames0 + (late if age > REPLAY_MAX else frames if fresh else []):
+            b.on_mocap(f.t, f)
+            b.on_telemetry(f.t, _tel("flight"))
+        now = t if age < REPLAY_MAX else late[-1].t
+        b.restore(now, st, age, seq_jump=SEQ_JUMP)
+        out = b.tick(now)
+        assert out.command is not None
+        preds[(round(age, 3), fresh)] = (b.station.out, b.station.filter.last)
+    xp, yp = preds[(round(4 * T, 3), True)][0][2:]
+    err = math.hypot(xp - a.out.x_pred, yp - a.out.y_pred)
+    in_flight = math.hypot(a.out.x_pred - frames[-1].x, a.out.y_pred - frames[-1].y)
+    assert err < 2e-4 and in_flight > 20 * err, (err, in_flight)
+    o, g = preds[(round(REPLAY_MAX + T, 3), True)]  # resync: the predictor at the measurement
+    assert abs(o.x_pred - g.x) < 1e-9 and abs(o.y_pred - g.y) < 1e-9
+    o, g = preds[(round(4 * T, 3), False)]  # stale mocap: level hover until a fresh frame
+    assert (o.phi_r, o.theta_r) == (0.0, 0.0)
 
 
 def test_a_state_that_does_not_fit_is_refused_and_changes_nothing(design):
@@ -182,6 +238,82 @@ def test_the_follower_takes_over_only_after_silence_and_never_for_its_own_sample
     assert not f.due(100.0) and f.ignored_own == 1
     assert f.on_state(1.0, a.snapshot(t, "them", 3))
     assert not f.due(1.09) and f.due(1.11) and f.epoch() == 3
+
+
+def test_the_follower_holds_off_after_its_own_stall_and_after_stepping_down(design):
+    """A station resumed from its own stall (or one that just stepped down) hears the active
+    one's samples late, in a burst, then nothing while its receive threads catch up: it does
+    not take over for FOLLOW_HOLDOFF (it did, 100 ms after stepping down, from a backlog
+    sample, and the drone landed). A sample that arrives late counts as old as its session
+    clock says (the smallest latency seen), so a restore's age is never too small."""
+    from groundstation.standby import FOLLOW_HOLDOFF
+
+    def first_due(f: Follower, t0: float, t1: float) -> float:
+        """Look every tick (as the daemon does) from t0; the first time due, else inf."""
+        n = 0
+        while t0 + n * T <= t1:
+            if f.due(t0 + n * T):
+                return t0 + n * T
+            n += 1
+        return math.inf
+
+    a, _sim, t = _flying(design)
+    st = a.snapshot(t, "them", 3)
+    f = Follower("me", 0.1)
+    f.on_state(10.0, st)  # the latency reference: t_rx - t_send
+    off = 10.0 - st.t_send
+    assert math.isclose(first_due(f, 10.0, 11.0), 10.12)
+    # a 2 s stall of ours: the backlog comes in late; the newest is 0.2 s old by its clock
+    late = a.snapshot(t + 1.9, "them", 3)
+    f.on_state(12.1, late)
+    assert math.isclose(f.t_rx["1"], late.t_send + off) and math.isclose(f.silent(12.1), 0.2)
+    due = first_due(f, 12.1, 14.0)  # our own stall: hold off, then nothing came: take over
+    assert 12.1 + FOLLOW_HOLDOFF <= due < 12.1 + FOLLOW_HOLDOFF + 2 * T, due
+    f.reset()  # stepped down / took over: hold off at the next look
+    f.on_state(20.0, a.snapshot(t + 9.9, "them", 4))
+    due = first_due(f, 20.03, 22.0)
+    assert 20.03 + FOLLOW_HOLDOFF <= due < 20.03 + FOLLOW_HOLDOFF + 2 * T, due
+    assert f.holdoffs == 2
+
+
+def test_the_drone_plays_the_new_stations_first_command_on_time(design):
+    """A takeover 120 ms after the last sample: the drone's jitter buffer (as the emulator
+    runs it: tau = n_tau periods, hold on a missing command) holds the old station's last
+    command over the gap and plays the new station's first command ~tau after it was sent,
+    refusing none (the seq jump stays consistent with the send time: with a 1000-seq jump
+    the first 9 were refused and it played ~395 ms after)."""
+    from protocol.jitter_buffer import JitterBuffer
+
+    cfg = DroneConfig()
+    a, sim, t = _flying(design, epoch=7)
+    drone, jb = CommandCodec("1", KEY), JitterBuffer(cfg.n_tau * T, T)
+    for _ in range(20):
+        t += T
+        a.on_mocap(t, sim.frame(t))
+        a.on_drone_telemetry(t, _tel("flight"))
+        jb.push(t + 0.002, drone.decode(a.tick(t)[0]))
+        jb.current(t + 0.002)
+    st = a.snapshot(t, "aaaa", a.epoch)
+    age = 4 * T
+    b = DroneStation(DroneConfig(), CommandCodec("1", KEY, 2), design, epoch=8)
+    b.on_mocap(t + age, sim.frame(t + age))
+    b.on_drone_telemetry(t + age, _tel("flight"))
+    b.restore(t + age, st, age, seq_jump=SEQ_JUMP)
+    t_first, first, applied = t + age, None, None
+    for k in range(40):
+        now = t_first + k * T
+        if k:
+            b.on_mocap(now, sim.frame(now))
+            b.on_drone_telemetry(now, _tel("flight", epoch=8))
+        cmd = drone.decode(b.tick(now)[0])
+        first = first if first is not None else cmd.seq
+        jb.push(now + 0.002, cmd)
+        for i in range(6):  # the drone's 5 ms inner ticks
+            sp = jb.current(now + 0.002 + 0.005 * i)
+            if applied is None and sp.seq == first:
+                applied = now + 0.002 + 0.005 * i
+    assert jb.stats.rejected == 0 and jb.resyncs == 0
+    assert applied is not None and applied - t_first < cfg.n_tau * T + 0.02, applied - t_first
 
 
 def test_the_old_station_is_fenced_by_the_drone_and_steps_down(design):
@@ -248,7 +380,10 @@ def _stall_takeover(rig: Rig, logs: dict[str, str]) -> tuple[float, float, float
     assert rig.active_station() == new, "no takeover logged"
     assert fig["epoch_after"] > fig["epoch_before"] > 0, fig
     assert fig["takeover_s"] < 0.45, fig  # the goal is < 0.3 s; a loaded machine adds latency
-    assert fig["deviation_m"] < 0.10, fig  # the goal is < 3 cm (figures in docs/faults.md)
+    # the goal is < 3 cm: 0.7-3.3 cm over 24 takeovers, 1.1-1.6 cm under a CPU hog on both
+    # cores (docs/faults.md); before the predictor continued over the missed ticks and the
+    # seq jump fit the drone's jitter buffer: 1.0-6.0 cm
+    assert fig["deviation_m"] < 0.05, fig
     assert modes and all(m == "flight" for m in modes), sorted(set(modes))
     # the old station resumes: it steps down, the drone stays with the new one
     assert rig.wait(lambda: len(rig.log_events(logs[old], " stepped_down ")) > steps0, 10.0), \
@@ -274,8 +409,8 @@ def test_standby_takes_over_a_stalled_station_and_the_old_one_steps_down(tmp_pat
     requests now reach the new active station. (On a loaded host the active one may stall
     beyond takeover_after on its own: a real takeover too; the test stops whichever is
     active.)"""
-    # as deployed (deploy/systemd: --realtime): stock priority on a loaded CI machine gave a
-    # 15 cm deviation once (takeover 0.19 s); SCHED_FIFO: 1.4-2.7 cm over 4 takeovers
+    # as deployed (deploy/systemd: --realtime, the standby too): stock priority on a loaded
+    # CI machine gave a 15 cm deviation once (takeover 0.19 s)
     with Rig(tmp_path / "rig", standby=True, realtime=True) as rig:
         _stall_takeover(rig, {"gs": "groundstation", "sb": "standby"})
         assert rig.land()
@@ -296,7 +431,7 @@ def test_standby_kill_and_restart_mid_flight(tmp_path):
         fig2 = rig.takeover(x, y, z, t1, settle=2.5)
         _report(f"kill -9 of the active station ({killed})", **fig2)
         assert fig2["epoch_after"] > fig["epoch_after"], fig2
-        assert fig2["takeover_s"] < 0.45 and fig2["deviation_m"] < 0.10, fig2
+        assert fig2["takeover_s"] < 0.45 and fig2["deviation_m"] < 0.05, fig2
         assert rig.active_station() != killed
         assert rig.drone_mode() == "flight" and rig.station_mode() == "flight"
         # restarted mid-flight, the killed station rejoins as a standby: it follows, never flies
@@ -321,7 +456,9 @@ def test_a_second_active_station_started_by_mistake_takes_nothing_over(tmp_path)
 
     from protocol.zenoh_transport import free_tcp_port
 
-    with Rig(tmp_path / "rig") as rig:
+    # as deployed (--realtime; the second one too): at stock priority under a CPU hog on both
+    # cores the flying station itself let the drone drift 44 cm while the second one started
+    with Rig(tmp_path / "rig", realtime=True) as rig:
         ref = rig.takeoff()
         x, y, z = float(ref["x"]), float(ref["y"]), float(ref["z"])
         rig.pump(1.0)
@@ -329,10 +466,10 @@ def test_a_second_active_station_started_by_mistake_takes_nothing_over(tmp_path)
         t0 = time.monotonic()
         second = subprocess.Popen(
             [sys.executable, "-m", "groundstation.cli", "run", "--config", str(rig.gs_cfg), "--listen",
-             f"tcp/127.0.0.1:{free_tcp_port()}", "--connect", rig.ep, "--connect", rig.ep_drone],
+             f"tcp/127.0.0.1:{free_tcp_port()}", "--connect", rig.ep, "--connect", rig.ep_drone, "--realtime"],
             env=rig.env, stdout=rig._log("second"), stderr=subprocess.STDOUT)
         try:
-            assert rig.wait(lambda: bool(rig.log_events("second", " started ")), 30.0)
+            assert rig.wait(lambda: bool(rig.log_events("second", " started ")), 60.0)  # start-up: slow under load
             rig.pump(3.0)
             assert not rig.log_events("groundstation", "stepped_down")
             assert rig.drone_mode() == "flight" and rig.station_mode() == "flight"
