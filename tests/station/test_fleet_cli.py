@@ -4,7 +4,8 @@
 - real processes on loopback: ``groundstation fleet-config --drones 4`` plus a fifth
   section by hand (``fl-004``, a drone with no emulator entry), the key of ``fl-003`` made
   wrong in the station's file, ``drone-emulator run --fleet 4`` and ``groundstation run``;
-  then the CLI as an operator runs it: ``takeoff --drone all`` (the three good drones
+  then the CLI as an operator runs it (the commands in subprocesses, the polls of the view
+  in this process): ``takeoff --drone all`` (the three good drones
   airborne, ``fl-003`` and ``fl-004`` refused, each on its own line, rc 1), a separate
   ``goto`` per drone, ``goto --drone all`` refused before anything is sent, ``fleet --json``
   showing all five with the two failed ones first and the three flying at their targets,
@@ -72,14 +73,29 @@ def _gs(args: list[str], env: dict[str, str], cwd: Path, timeout: float = 60.0) 
     return subprocess.run([*GS, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
 
 
-def _fleet(common: list[str], env: dict[str, str], cwd: Path, drone: str = "all") -> dict[str, dict[str, Any]]:
-    r = _gs(["fleet", "--drone", drone, "--json", *common], env, cwd)
-    assert r.returncode in (0, 1), r.stderr
-    view = json.loads(r.stdout)
+def _gs_here(args: list[str]) -> tuple[int, str, str]:
+    """The same command line in this process (the polls: no interpreter start-up each time
+    on a loaded machine); (rc, stdout, stderr)."""
+    import contextlib
+    import io
+
+    from groundstation.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        rc = main(args)
+    return rc, out.getvalue(), err.getvalue()
+
+
+def _fleet(common: list[str], drone: str = "all") -> dict[str, dict[str, Any]]:
+    rc, out, err = _gs_here(["fleet", "--drone", drone, "--json", *common])
+    assert rc in (0, 1), err
+    view = json.loads(out)
     return {d["drone"]: d for d in view["drones"]} | {"_order": [d["drone"] for d in view["drones"]]}  # type: ignore[dict-item]
 
 
-def test_takeoff_goto_land_a_fleet_with_one_wrong_key_and_one_missing_drone(tmp_path: Path) -> None:
+def test_takeoff_goto_land_a_fleet_with_one_wrong_key_and_one_missing_drone(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     from protocol.auth import generate_key
     from protocol.zenoh_transport import free_tcp_port
 
@@ -89,6 +105,8 @@ def test_takeoff_goto_land_a_fleet_with_one_wrong_key_and_one_missing_drone(tmp_
     env = dict(os.environ, MAMBO_KEY_DIR=str(tmp_path / "keys"),
                PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     env.pop("MAMBO_DRONE_KEY", None)
+    monkeypatch.setenv("MAMBO_KEY_DIR", env["MAMBO_KEY_DIR"])  # the in-process commands' seq files
+    monkeypatch.delenv("MAMBO_DRONE_KEY", raising=False)
     r = _gs(["fleet-config", "--drones", "4", "--id-prefix", "fl", "--fleet-key-file", str(kf), "--out", str(out)],
             env, tmp_path)
     assert r.returncode == 0, r.stderr
@@ -101,28 +119,32 @@ def test_takeoff_goto_land_a_fleet_with_one_wrong_key_and_one_missing_drone(tmp_
     port = free_tcp_port()
     ep = f"tcp/127.0.0.1:{port}"
     common = ["--config", str(out), "--connect", ep]
-    gs = subprocess.Popen([*GS, "--log-level", "WARNING", "run", "--config", str(out), "--listen", ep],
+    # as deployed (deploy/systemd: --realtime): at stock priority on a machine loaded ~10x its
+    # cores the station's ticks ran 1.2 s late and the drones crashed before the view
+    gs = subprocess.Popen([*GS, "--log-level", "WARNING", "run", "--config", str(out), "--listen", ep, "--realtime"],
                           cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     emu = subprocess.Popen([sys.executable, "-m", "drone_emulator", "run", "--fleet", "4", "--id", "fl",
-                            "--fleet-key-file", str(kf), "--connect", ep, "--log-level", "WARNING"],
+                            "--fleet-key-file", str(kf), "--connect", ep, "--log-level", "WARNING", "--realtime"],
                            cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     good = ["fl-000", "fl-001", "fl-002"]
     try:
-        # goto for several is refused before anything is sent
-        r = _gs(["goto", "--drone", "all", "--x", "0", "--y", "0", *common], env, tmp_path)
-        assert r.returncode == 2 and "one go-to target for all drones" in r.stderr, r.stderr
+        # goto for several is refused before anything is sent (while the processes start)
+        refused = subprocess.Popen([*GS, "goto", "--drone", "all", "--x", "0", "--y", "0", *common], cwd=tmp_path,
+                                   env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        o, e = refused.communicate(timeout=60)
+        assert refused.returncode == 2 and o == "" and "one go-to target for all drones" in e, e
 
         # the station up and the good drones heard, with fresh mocap
         deadline = time.monotonic() + 45.0
         while True:
             assert gs.poll() is None and emu.poll() is None, (gs.poll(), emu.poll())
-            r = _gs(["fleet", "--drone", ",".join(good), "--json", *common], env, tmp_path)
-            if r.returncode == 0:
-                view = json.loads(r.stdout)
+            rc, out_, err_ = _gs_here(["fleet", "--drone", ",".join(good), "--json", *common])
+            if rc == 0:
+                view = json.loads(out_)
                 if all(d["data"].get("drone_seen_s") is not None and d["data"].get("mocap") == "fresh"
                        for d in view["drones"]):
                     break
-            assert time.monotonic() < deadline, (r.stdout, r.stderr)
+            assert time.monotonic() < deadline, (out_, err_)
             time.sleep(0.5)
 
         # take-off of all: the good ones airborne (retried on "no fresh mocap" as the other
@@ -154,7 +176,7 @@ def test_takeoff_goto_land_a_fleet_with_one_wrong_key_and_one_missing_drone(tmp_
         assert first.returncode == 1
 
         # separate go-tos, 0.3 m in +x from where each is
-        view = _fleet(common, env, tmp_path)
+        view = _fleet(common)
         targets = {}
         for d in good:
             row = view[d]
@@ -171,7 +193,7 @@ def test_takeoff_goto_land_a_fleet_with_one_wrong_key_and_one_missing_drone(tmp_
         # the view: all five, the two failed ones first, the three flying at their targets
         deadline = time.monotonic() + 20.0
         while True:
-            view = _fleet(common, env, tmp_path)
+            view = _fleet(common)
             order = view["_order"]
             assert sorted(order) == [*good, "fl-003", "fl-004"], order
             assert set(order[:2]) == {"fl-003", "fl-004"}, order
@@ -186,17 +208,20 @@ def test_takeoff_goto_land_a_fleet_with_one_wrong_key_and_one_missing_drone(tmp_
                 break
             assert time.monotonic() < deadline, rows
             time.sleep(0.5)
-        r = _gs(["status", "--drone", "all", *common], env, tmp_path)  # the table: worst first
-        assert r.returncode == 0, r.stderr
-        table = r.stdout.splitlines()
-        assert table[0].startswith("5 drones: 2 alarm"), r.stdout
-        assert {table[3].split()[0], table[4].split()[0]} == {"fl-003", "fl-004"}, r.stdout
+        rc, out_, err_ = _gs_here(["status", "--drone", "all", *common])  # the table: worst first
+        assert rc == 0, err_
+        table = out_.splitlines()
+        assert table[0].startswith("5 drones: 2 alarm"), out_
+        assert {table[3].split()[0], table[4].split()[0]} == {"fl-003", "fl-004"}, out_
+        rc, out_, err_ = _gs_here(["fleet", "--watch", "0.2", "--count", "2", *common])  # refreshed: two views
+        assert rc == 0, err_
+        assert sum(ln.startswith("5 drones: ") for ln in out_.splitlines()) == 2, out_
 
         # land the three (a range); the two on the ground stay as they are
         r = _gs(["land", "--drone", "fl-000..fl-002", *common], env, tmp_path)
         assert r.returncode == 0, r.stderr
         assert [ln.split(":")[0] for ln in r.stdout.splitlines()] == [f"drone {d}" for d in good], r.stdout
-        view = _fleet(common, env, tmp_path, "fl-000..fl-002")
+        view = _fleet(common, "fl-000..fl-002")
         assert all(view[d]["data"]["mode"] in ("landing", "idle") for d in good), view
     finally:
         for p in (emu, gs):
