@@ -1,6 +1,7 @@
 """Operator commands for several drones and the fleet view (issue 14.4), in real processes.
 
-- pure: ``--drone`` selections (all, lists, ranges) and the fleet view's rows, worst first;
+- pure: ``--drone`` selections (all, lists, ranges), the fleet view's rows, worst first, and
+  what several drones may not share (one go-to target, one absolute scenario: ``{id}``);
 - real processes on loopback: ``groundstation fleet-config --drones 4`` plus a fifth
   section by hand (``fl-004``, a drone with no emulator entry), the key of ``fl-003`` made
   wrong in the station's file, ``drone-emulator run --fleet 4`` and ``groundstation run``;
@@ -235,3 +236,27 @@ def test_takeoff_goto_land_a_fleet_with_one_wrong_key_and_one_missing_drone(
                 p.communicate()
     assert gs.returncode == 0, gs.stderr
     assert emu.returncode == 0, emu.stderr
+
+
+def test_a_scenario_per_drone_through_id(tmp_path: Path) -> None:
+    """``scenario --drone a,b 'plans/{id}.toml'``: each drone's own file travels as its points;
+    without ``{id}``, or for ``goto``, several drones are refused before anything is sent."""
+    from groundstation.cli import build_parser
+    from groundstation.commands.operator import build_args, check_several
+    from mambo.errors import ConfigError
+
+    for did, x in (("a", 0.5), ("b", -0.5)):
+        (tmp_path / f"{did}.toml").write_text(
+            f'name = "hop-{did}"\nkind = "linear"\nz = 1.0\n\n[[point]]\nt = 0.0\nx = {x}\ny = 0.0\n\n'
+            f"[[point]]\nt = 4.0\nx = {x + 0.2}\ny = 0.0\n")
+    args = build_parser(["scenario"]).parse_args(["scenario", "--drone", "a,b", str(tmp_path / "{id}.toml")])
+    check_several(args)
+    pa, pb = build_args(args, "a")["points"], build_args(args, "b")["points"]
+    assert pa[1] == 0.5 and pb[1] == -0.5 and pa[5] == 0.7, (pa, pb)
+    for argv in (["scenario", "--drone", "a,b", "paper"], ["scenario", "--drone", "all"],
+                 ["goto", "--drone", "d1..d2", "--x", "0", "--y", "0"]):
+        args = build_parser([argv[0]]).parse_args(argv)
+        with pytest.raises(ConfigError, match="--drone"):
+            check_several(args)
+    one = build_parser(["goto"]).parse_args(["goto", "--drone", "d1", "--x", "0", "--y", "0"])
+    check_several(one)  # one drone: fine
