@@ -108,9 +108,9 @@ def test_takeoff_goto_land_a_fleet_with_one_wrong_key_and_one_missing_drone(
     env.pop("MAMBO_DRONE_KEY", None)
     monkeypatch.setenv("MAMBO_KEY_DIR", env["MAMBO_KEY_DIR"])  # the in-process commands' seq files
     monkeypatch.delenv("MAMBO_DRONE_KEY", raising=False)
-    r = _gs(["fleet-config", "--drones", "4", "--id-prefix", "fl", "--fleet-key-file", str(kf), "--out", str(out)],
-            env, tmp_path)
-    assert r.returncode == 0, r.stderr
+    rc, _o, err = _gs_here(["fleet-config", "--drones", "4", "--id-prefix", "fl", "--fleet-key-file", str(kf),
+                            "--out", str(out)])
+    assert rc == 0, err
     text = out.read_text()
     head, sep, rest = text.partition("[drones.fl-003]\n")
     rest = rest.replace('key = "', f'key = "{generate_key().hex()}"  # wrong: was "', 1)
