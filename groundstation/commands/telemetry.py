@@ -34,8 +34,9 @@ from protocol.ids import check_drone_id
 DESCRIPTION = """\
 Subscribe to live telemetry: the station's samples (every 30 ms tick) and the drones' own
 (seen directly and as forwarded by the station, one kept per drone time t). Without --json
-a table refreshing in place (positions vs references, modes, mocap tier, lateness, command
-loss); with --json one JSON object per line (a contract: docs/groundstation.md)."""
+a table refreshing in place, one row per drone, the worst first (positions vs references,
+modes, mocap tier, lateness, command loss; 'groundstation fleet' for alarms and position
+errors); with --json one JSON object per line (a contract: docs/groundstation.md)."""
 
 EXAMPLES = """\
 examples:
@@ -99,23 +100,34 @@ COLUMNS = (
 """The live view's columns: (name, unit)."""
 
 
+MODE_RANK = {"estop": 3, "landing": 2, "takeoff": 1}
+"""How bad a station mode is for the view's order (others 0)."""
+TIER_RANK = {"land": 4, "level": 3, "hold": 2, "none": 1}
+"""How bad a mocap tier is for the view's order (``fresh`` 0)."""
+
+
 def rows(state: dict[str, dict[str, dict]]) -> list[list[str]]:
-    """One row of formatted cells per drone (the columns of :data:`COLUMNS`)."""
+    """One row of formatted cells per drone (the columns of :data:`COLUMNS`), the worst
+    first: mocap tier (land > level > hold > none > fresh), then station mode (estop >
+    landing > takeoff), then command loss, then the id (a fleet's trouble on top)."""
     out = []
+    keys = []
     for did in sorted(state):
         s = state[did].get("station", {})
         d = state[did].get("drone", {})
         link = d.get("link") or {}
         lost = link.get("jb_lost", link.get("lost"))
         ok = (link.get("jb_applied", link.get("applied")) or 0) + (link.get("jb_recovered", link.get("recovered")) or 0)
-        loss = f"{100 * lost / (lost + ok):.1f}" if isinstance(lost, (int, float)) and lost + ok > 0 else "-"
+        frac = lost / (lost + ok) if isinstance(lost, (int, float)) and lost + ok > 0 else 0.0
+        loss = f"{100 * frac:.1f}" if isinstance(lost, (int, float)) and lost + ok > 0 else "-"
+        keys.append((-TIER_RANK.get(str(s.get("mocap")), 0), -MODE_RANK.get(str(s.get("mode")), 0), -frac, did))
         out.append([
             did, str(s.get("mode", "-")), str(d.get("mode", "-")), str(s.get("mocap", "-")),
             _f(s.get("x")).strip(), _f(s.get("x_ref")).strip(), _f(s.get("y")).strip(), _f(s.get("y_ref")).strip(),
             _f(d.get("z", s.get("z"))).strip(), _f(s.get("phi_r")).strip(), _f(s.get("theta_r")).strip(),
             _f(s.get("late_ms"), 6, 2).strip(), loss,
         ])
-    return out
+    return [r for _k, r in sorted(zip(keys, out, strict=True), key=lambda kr: kr[0])]
 
 
 def render(state: dict[str, dict[str, dict]], bad: int) -> str:

@@ -260,3 +260,13 @@ def test_a_scenario_per_drone_through_id(tmp_path: Path) -> None:
             check_several(args)
     one = build_parser(["goto"]).parse_args(["goto", "--drone", "d1", "--x", "0", "--y", "0"])
     check_several(one)  # one drone: fine
+
+
+def test_the_telemetry_view_lists_the_worst_first() -> None:
+    from groundstation.commands.telemetry import rows
+
+    st = {"a": {"station": {"mode": "flight", "mocap": "fresh"}},
+          "b": {"station": {"mode": "landing", "mocap": "fresh"}},
+          "c": {"station": {"mode": "flight", "mocap": "hold"}},
+          "d": {"station": {"mode": "flight", "mocap": "fresh"}, "drone": {"link": {"jb_lost": 5, "jb_applied": 95}}}}
+    assert [r[0] for r in rows(st)] == ["c", "b", "d", "a"]
