@@ -36,8 +36,10 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import os
 import secrets
 import signal
+import sys
 import time
 from collections.abc import Callable
 from typing import Any
@@ -60,7 +62,7 @@ from groundstation.events import (
 )
 from groundstation.mocap_filter import MocapTier
 from groundstation.node import StationCore, StationNode, TickOutput, scalars
-from groundstation.pacing import Pacer
+from groundstation.pacing import LatenessStats, Pacer
 from groundstation.scenarios import ScenarioError, ScenarioLibrary
 from groundstation.transport import Query, StationTransport, ZenohStationTransport, forwarded_key
 from mambo.clock import Clock, WallClock
@@ -72,6 +74,36 @@ from protocol.wire import encode_message
 log = logging.getLogger("groundstation")
 
 __all__ = ["Daemon", "forwarded_key", "level_of", "log_event", "run_daemon"]
+
+
+GIL_SWITCH_INTERVAL = 0.0005
+"""``sys.setswitchinterval`` of ``groundstation run`` (s; CPython's default 0.005): how long
+the loop thread waits for the GIL held by a zenoh receive thread before it asks for it. Under
+a flood the receive threads run Python callbacks back to back and re-take the GIL at once, so
+every wake-up of the loop waited up to the whole interval (docs/security.md, the flood row;
+``bench/bench_flood.py`` measures both). The environment variable
+``MAMBO_GIL_SWITCH_INTERVAL`` (s) overrides it, for that benchmark."""
+
+LATE_EDGES_MS = (0.1, 0.2, 0.3, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 5.0, 7.5, 10.0, 20.0, 30.0, 100.0, 1000.0)
+"""Edges (ms) of the cumulative lateness counts in ``status`` (``late_below_ms``)."""
+
+
+def late_below(stats: LatenessStats) -> str:
+    """Ticks since start whose lateness was below each of :data:`LATE_EDGES_MS` (exact at
+    the histogram's 10 us / 1 ms bins), as ``"0.1:n 0.2:n ..."`` (reply data are scalars):
+    two ``status`` replies give the quantiles of the window between them
+    (``bench/bench_flood.py``: the ticks during a flood)."""
+    out: list[str] = []
+    fine, coarse = stats.fine, stats.coarse
+    nf = len(fine)
+    for e in LATE_EDGES_MS:
+        i = round(e * 1e-3 / stats.FINE)
+        if i <= nf:
+            n = sum(fine[:i])
+        else:
+            n = sum(fine) + sum(coarse[:round((e * 1e-3 - nf * stats.FINE) / stats.COARSE)])
+        out.append(f"{e:g}:{n}")
+    return " ".join(out)
 
 
 SHUTDOWN_TIMEOUT = 8.0
@@ -544,6 +576,7 @@ class Daemon:
         extra: dict[str, Any] | None = None
         if req.op == Op.STATUS:
             extra = dict(self.pacer.stats())
+            extra["late_below_ms"] = late_below(self.pacer.late)
             extra["uptime_s"] = round(now - self.started, 1)
             extra["recording"] = self.recorder is not None
             err = getattr(self.recorder, "error", None)
@@ -688,5 +721,10 @@ def run_daemon(cfg: StationConfig, *, standby: bool = False) -> int:
     """Build and run the daemon in a fresh asyncio loop (``standby``: groundstation.standby)."""
     if cfg.log_format == "json":
         use_json_logs()
+    try:
+        switch = float(os.environ.get("MAMBO_GIL_SWITCH_INTERVAL", "") or GIL_SWITCH_INTERVAL)
+    except ValueError:
+        switch = GIL_SWITCH_INTERVAL
+    sys.setswitchinterval(switch)
     d = Daemon(cfg, standby=standby)
     return asyncio.run(d.run())

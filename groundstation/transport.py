@@ -166,6 +166,7 @@ class ZenohStationTransport:
             encoding_of,
             open_session,
             telemetry_publisher,
+            wire_prefix,
         )
 
         mocap = set(zenoh_mocap)
@@ -189,13 +190,15 @@ class ZenohStationTransport:
             self._subs[did, "tel"] = AsyncSubscriber(
                 self.session, ks.telemetry_drone, maxsize=64, loop=loop,
                 max_bytes=SEAL_MAX_BYTES[DroneTelemetry], accept=tel_ok,
-                counter=ctr, rate=TELEMETRY_RATE_MAX if key else 0.0, burst=100.0)
+                counter=ctr, rate=TELEMETRY_RATE_MAX if key else 0.0, burst=100.0,
+                prefix=wire_prefix(DroneTelemetry) if key else b"")
             if did in mocap:
                 mocap_ok = SealCodec(MocapFrame, did, key).verify if key else None
                 self._subs[did, "mocap"] = AsyncSubscriber(
                     self.session, ks.mocap, maxsize=256, loop=loop,
                     max_bytes=SEAL_MAX_BYTES[MocapFrame], accept=mocap_ok,
-                    counter=ctr, rate=MOCAP_RATE_MAX if key else 0.0, burst=240.0)
+                    counter=ctr, rate=MOCAP_RATE_MAX if key else 0.0, burst=240.0,
+                    prefix=wire_prefix(MocapFrame) if key else b"")
             self._tokens.append(declare_token(self.session, ks.liveliness("ground")))
         self._queryable = AsyncQueryable(self.session, f"{self.prefix}/*/ctl", loop=loop,
                                          max_bytes=QUERY_MAX_BYTES)

@@ -275,6 +275,22 @@ def free_tcp_port() -> int:
         return port
 
 
+def wire_prefix(cls: type[object]) -> bytes:
+    """The first bytes of every message of ``cls`` that :func:`protocol.wire.encode_message`
+    writes: the canonical msgpack array header of its length, the version and the type id
+    (3 to 5 bytes). :func:`protocol.wire.decode_message` would also accept non-canonical
+    msgpack for them, which no sender of ours produces; a receiver that refuses anything
+    else before its MAC check (:class:`AsyncSubscriber` ``prefix``) loses no sample of
+    ours."""
+    import msgpack
+
+    from protocol.wire import VERSION, schema
+
+    sch = schema(cls)
+    return bytes(msgpack.Packer().pack_array_header(len(sch.wire_names) + 2)
+                 + msgpack.packb(VERSION) + msgpack.packb(sch.type_id))
+
+
 @dataclass(frozen=True, slots=True)
 class Received:
     """One sample handed to asyncio."""
@@ -419,7 +435,10 @@ class AsyncSubscriber(_Bridge[Received]):
     than ``max_bytes`` (0: no limit) is counted in ``oversize`` and dropped (its payload is
     never copied out of zenoh); ``accept`` (optional, pure and thread-safe, e.g.
     :meth:`protocol.auth.SealCodec.verify`) refuses forgeries (``refused``), so a flood of
-    garbage cannot push good samples out of the bounded queue.
+    garbage cannot push good samples out of the bounded queue; ``prefix`` (optional, e.g.
+    :func:`wire_prefix`) refuses, before ``accept``, a sample that does not start with the
+    bytes every valid one starts with (also counted in ``refused``): the cheapest reject for
+    random garbage, whose flood then costs the callback no MAC.
 
     Authenticated samples, i.e. the one legitimate source of a sealed key (issue 12):
     ``counter`` (optional, e.g. :func:`protocol.auth.seal_counter`) makes the callback
@@ -441,10 +460,12 @@ class AsyncSubscriber(_Bridge[Received]):
         counter: Callable[[bytes], int] | None = None,
         rate: float = 0.0,
         burst: float = 0.0,
+        prefix: bytes = b"",
     ) -> None:
         super().__init__(maxsize, loop)
         self.key = key
         self.max_bytes = max_bytes
+        self.prefix = prefix
         self.stale = 0
         """Authentic samples refused in the callback: counter not above the highest let through."""
         self.rate_limited = 0
@@ -459,6 +480,11 @@ class AsyncSubscriber(_Bridge[Received]):
                 refuse(True)
                 return
             data = payload.to_bytes()
+            # the cheapest reject first: random garbage fails the fixed header (~0.5 us)
+            # long before a MAC (~5 us) would be computed for it
+            if prefix and not data.startswith(prefix):
+                refuse(False)
+                return
             if accept is not None and not accept(data):
                 refuse(False)
                 return

@@ -89,12 +89,14 @@ ATTACKER = textwrap.dedent('''
         out["sent"] = paced(pub, lambda i: c.encode(Command(
             seq0 + i, time.monotonic() - t0, 0.0, 0.0, arg["z"], arg["flags"], epoch=arg["epoch"])),
             arg["n"], 33.0)
-    elif mode == "flood":
+    elif mode == "flood":  # random bytes, or random bytes behind a valid header (the MAC path)
         pub = s.declare_publisher("mambo/1/mocap")
+        head = bytes.fromhex(arg.get("prefix", ""))
+        junk = [head + os.urandom(arg.get("size", 40) - len(head)) for _ in range(1000)]
         n, t0 = 0, time.monotonic()
         while time.monotonic() - t0 < arg["seconds"]:
-            for _ in range(1000):
-                pub.put(os.urandom(40))
+            for p in junk:
+                pub.put(p)
             n += 1000
         out["garbage"] = n
         out["garbage_rate"] = n / (time.monotonic() - t0)
@@ -203,23 +205,33 @@ def test_attacks_while_hovering(rig: Rig) -> None:
     assert out["replies"] == [[False], [False], [True], [False]]  # only the fresh status
     flying()
 
-    # 4. garbage flood on the mocap key (as fast as a Python publisher goes)
-    lines0, st0, t0 = _log_lines(rig), rig.status(), time.monotonic()
-    out = _attack(rig, "flood", seconds=5.0)
-    rig.pump(1.0)
-    lines1, st1 = _log_lines(rig), rig.status()
-    dev = rig.deviation(*pos, t0)
-    forged = st1["mocap_forged"] - st0["mocap_forged"]
-    _report("garbage flood", sent=out["garbage"], rate_per_s=out["garbage_rate"], reached_station=forged,
-            accepted=0 if st1["bad_mocap"] - st0["bad_mocap"] == forged else "?",
-            log_lines=lines1 - lines0, worst_deviation_m=dev, late_p99_ms=st1["late_p99_ms"],
-            late_max_ms=st1["late_max_ms"], late_p99_last_5s_ms=st1["late_p99_recent_ms"],
-            late_max_last_5s_ms=st1["late_max_recent_ms"], mocap=st1["mocap"])
-    assert forged > 0 and st1["bad_mocap"] - st0["bad_mocap"] == forged  # all refused
-    assert lines1 - lines0 < 50  # throttled, not one per rejected sample
-    assert dev < 0.1 and st1["late_p99_ms"] < 30.0 and st1["mocap"] == "fresh"
-    assert st1["late_p99_recent_ms"] < 30.0  # during the flood (docs/security.md: ~0.6 ms)
-    flying()
+    # 4. garbage floods on the mocap key (as fast as a Python publisher goes): random 40-byte
+    # samples (refused by the header check), then 116-byte ones behind a valid header (each
+    # costs the callback a MAC). The lateness figures of docs/security.md are bench_flood's
+    # (several attackers, 0.5 M puts/s); here the behaviour, with a sanity bound on timing.
+    from protocol.messages import MocapFrame
+    from protocol.zenoh_transport import wire_prefix
+
+    for what, arg in (("garbage flood", {"seconds": 5.0}),
+                      ("header+garbage flood", {"seconds": 3.0, "size": 116, "prefix": wire_prefix(MocapFrame).hex()})):
+        lines0, st0, t0 = _log_lines(rig), rig.status(), time.monotonic()
+        out = _attack(rig, "flood", **arg)
+        rig.pump(1.0)
+        lines1, st1 = _log_lines(rig), rig.status()
+        dev = rig.deviation(*pos, t0)
+        forged = st1["mocap_forged"] - st0["mocap_forged"]
+        _report(what, sent=out["garbage"], rate_per_s=out["garbage_rate"], reached_station=forged,
+                accepted=0 if st1["bad_mocap"] - st0["bad_mocap"] == forged else "?",
+                log_lines=lines1 - lines0, worst_deviation_m=dev, ticks=st1["ticks"] - st0["ticks"],
+                late_p99_last_5s_ms=st1["late_p99_recent_ms"], late_max_last_5s_ms=st1["late_max_recent_ms"],
+                mocap=st1["mocap"])
+        assert forged > 0 and st1["bad_mocap"] - st0["bad_mocap"] == forged  # all refused: 0 accepted
+        assert lines1 - lines0 < 50  # throttled, not one per rejected sample
+        assert dev < 0.05 and st1["mocap"] == "fresh"  # issue 12: < 5 cm during every attack
+        # the loop ticked on: no long gap (a sanity bound; bench/bench_flood.py measures p99)
+        assert st1["ticks"] - st0["ticks"] > 0.8 * (time.monotonic() - t0) / 0.03
+        assert st1["late_p99_recent_ms"] < 30.0
+        flying()
 
     # 5. 64 KiB payloads: never copied out of zenoh nor queued by us; two bursts from two
     # attacker connections
@@ -403,3 +415,79 @@ def test_replays_across_restarts_and_fencing(zrig: Rig) -> None:
 SEAL_GAP = 2.5
 """Seconds between the recording and the station's restart: more than SEAL_FRESHNESS."""
 
+
+
+async def test_header_gate_refuses_garbage_before_the_mac() -> None:
+    """The cheapest reject (issue 12, flood): a sample without the fixed header of a sealed
+    mocap frame is refused before its MAC is computed; one with the header but a wrong MAC
+    by the MAC; an authentic frame passes. Two real zenoh sessions on loopback."""
+    import asyncio
+
+    from protocol.auth import SealCodec, seal_counter, seal_counter0
+    from protocol.messages import MocapFrame
+    from protocol.zenoh_transport import AsyncSubscriber, free_tcp_port, open_session, wire_prefix
+
+    key = bytes(range(32))
+    seal = SealCodec(MocapFrame, "1", key, counter0=seal_counter0(time.time()))
+    verify = SealCodec(MocapFrame, "1", key).verify
+    macs = []
+
+    def accept(data: bytes) -> bool:
+        macs.append(len(data))
+        return verify(data)
+
+    head = wire_prefix(MocapFrame)
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    a, b = open_session(listen=[ep]), open_session(connect=[ep])
+    try:
+        sub = AsyncSubscriber(a, "mambo/1/mocap", loop=asyncio.get_running_loop(), max_bytes=512,
+                              accept=accept, counter=seal_counter, prefix=head)
+        pub = b.declare_publisher("mambo/1/mocap")
+        await asyncio.sleep(0.5)
+        good = [seal.encode(MocapFrame(i, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0)) for i in range(10)]
+        assert all(g.startswith(head) for g in good)
+        for i in range(100):
+            pub.put(os.urandom(40))
+            pub.put(head + os.urandom(113))
+            if i % 10 == 0:
+                pub.put(good[i // 10])
+        t_end = time.monotonic() + 5.0
+        while time.monotonic() < t_end and sub.refused + sub.received < 210:
+            await asyncio.sleep(0.02)
+        got = sub.drain()
+        _report("header gate", refused=sub.refused, macs_computed=len(macs), queued=len(got))
+        assert sub.refused == 200 and len(got) == 10
+        assert len(macs) == 110  # the 100 header-less samples cost no MAC
+        sub.close()
+    finally:
+        b.close()
+        a.close()
+
+
+def test_zenoh_source_info_is_the_publishers_claim() -> None:
+    """Why the flood limit is not per zenoh source (docs/security.md, "Per-source rate
+    limit"): a sample's ``source_info`` is None unless the publisher sets it, and a third
+    session can set another session's publisher id; the receiver cannot tell."""
+    from protocol.zenoh_transport import free_tcp_port, open_session
+
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    rx, honest, mallory = open_session(listen=[ep]), open_session(connect=[ep]), open_session(connect=[ep])
+    try:
+        import zenoh
+
+        got: list = []
+        sub = rx.declare_subscriber("mambo/1/mocap", lambda s: got.append(s.source_info))
+        pub_h = honest.declare_publisher("mambo/1/mocap")
+        pub_m = mallory.declare_publisher("mambo/1/mocap")
+        time.sleep(0.5)
+        pub_h.put(b"x")
+        pub_m.put(b"y", source_info=zenoh.SourceInfo(pub_h.id, 1))
+        t_end = time.monotonic() + 5.0
+        while len(got) < 2 and time.monotonic() < t_end:
+            time.sleep(0.02)
+        assert len(got) == 2 and got[0] is None  # nothing by default
+        assert str(got[1].source_id) == str(pub_h.id) != str(pub_m.id)  # the honest one's id, forged
+        sub.undeclare()
+    finally:
+        for s in (mallory, honest, rx):
+            s.close()
