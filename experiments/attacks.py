@@ -419,3 +419,89 @@ def _gust_figure(path: Path, doc: dict[str, Any]) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def hover_linear(variant: str, d: int = 4, *, seconds: float = 300.0, seed: int = 1,
+                 tilt_max: float = 0.2, noise: float = 3e-4) -> tuple[float, float]:
+    """(position rms, command rms) per axis (mean of x and y) of the station's real outer
+    loop (:class:`groundstation.outer_loop.OuterLoop` with the variant's predictor and
+    observers) hovering on the *linear* channel model (:func:`mambo.design.uio.channel_model`,
+    commands delayed d + 1 ticks) in the gust of the gust table (Gauss-Markov wind, 1 m/s
+    rms, L/V = 2 s, through the drag): the same model as
+    :func:`mambo.design.uio.lqg_gust_frontier`, so the designs sit on its axes."""
+    import numpy as np
+
+    from experiments.variants import designs, get_variant
+    from groundstation.config import DroneConfig
+    from groundstation.outer_loop import OuterLoop
+    from groundstation.station import uio_designs
+    from mambo.design.uio import channel_model
+    from mambo.vehicle.params import NOMINAL
+
+    v = get_variant(variant)
+    inner, outer, fsp = designs(v, d, "fsp")
+    uio = getattr(outer, "uio", None) or (uio_designs(DroneConfig(), d, paper.T_s_o) if v.uio else None)
+    loop = OuterLoop(outer, fsp, tilt_max=tilt_max, uio=uio)
+    Ts = paper.T_s_o
+    chans = [channel_model(inner, ax) for ax in ("x", "y")]
+    cm = NOMINAL.drag / NOMINAL.m
+    a = math.exp(-Ts / (2.0 / 1.0))
+    b = GUST[0] * math.sqrt(1.0 - a * a)
+    rng = np.random.default_rng(seed)
+    st = [np.zeros(4), np.zeros(4)]
+    wind = rng.normal(0.0, GUST[0], 2)
+    q: deque[tuple[float, float]] = deque([(0.0, 0.0)] * (d + 1))
+    n = int(seconds / Ts)
+    P = np.zeros((n, 2))
+    U = np.zeros((n, 2))
+    for k in range(n):
+        out = loop.step(st[0][2] + rng.normal(0.0, noise), st[1][2] + rng.normal(0.0, noise), 0.0, 0.0)
+        q.append((out.theta_r, out.phi_r))
+        u = q.popleft()
+        for i, (A, B, E) in enumerate(chans):
+            st[i] = A @ st[i] + B * u[i] + E * cm * wind[i]
+        wind = a * wind + b * rng.normal(0.0, 1.0, 2)
+        P[k] = st[0][2], st[1][2]
+        U[k] = out.theta_r, out.phi_r
+    m = slice(int(20.0 / Ts), None)
+    return float(P[m].std(0).mean()), float(U[m].std(0).mean())
+
+
+def gust_frontier_figure(path: Path, *, seconds: float = 300.0) -> dict[str, Any]:
+    """``resilience-gust-frontier.png``: the LQG frontier (position rms against command
+    rms, :func:`mambo.design.uio.lqg_gust_frontier`) at n_tau = 0, 4, 8 with the drone's
+    inner loop, and at n_tau = 4 with the ``separated`` one, and where the station's
+    designs hover on the same linear model (:func:`hover_linear`). Returns the numbers."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from experiments.variants import ATTITUDE_WEIGHT_SCALE
+    from groundstation.station import inner_design
+    from mambo.design.uio import lqg_gust_frontier
+
+    rhos = (3.0, 1.0, 0.3, 0.1, 0.03, 0.01, 0.003)
+    curves = {f"LQG bound, n_tau = {d}": lqg_gust_frontier(inner_design(), d, rhos) for d in (0, 4, 8)}
+    curves["LQG bound, n_tau = 4, separated inner loop"] = lqg_gust_frontier(
+        inner_design(ATTITUDE_WEIGHT_SCALE), 4, rhos)
+    points = {v: hover_linear(v, 4, seconds=seconds) for v in ("inner-model", "inner-model+uio", "inner-model+lqg")}
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for i, (lab, c) in enumerate(curves.items()):
+        ax.plot([1e3 * u for _, _, u in c], [1e2 * p for _, p, _ in c], "-o" if "separated" not in lab else "--o",
+                ms=3, color=f"C{i}", label=lab)
+    for j, (vname, (p, u)) in enumerate(points.items()):
+        ax.plot(1e3 * u, 1e2 * p, "s", ms=8, color=f"C{4 + j}", label=f"{vname} (n_tau = 4)")
+    ax.axvline(200, color="k", lw=0.8, ls=":", label="tilt_max 0.2 rad")
+    ax.set_xlabel("command rms (mrad)")
+    ax.set_ylabel("hover position rms per axis (cm)")
+    ax.set_xlim(0, 330)
+    ax.set_ylim(0, 10)
+    ax.set_title("Dryden 1 m/s rms, linear model: the best any linear station can do")
+    ax.legend(fontsize=7)
+    ax.grid(True, alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return {"curves": {k: [list(x) for x in v] for k, v in curves.items()},
+            "points": {k: list(v) for k, v in points.items()}}

@@ -127,7 +127,8 @@ def designs(variant: Variant, delay: int, compensation: str, *, d_predictor: int
 
         w = LQG_WEIGHTS
         outer = outer_with_lqg(outer, design_lqg(inner, d if compensation == "fsp" else 0, outer.Ts, rho=w["rho"],
-                                                 q_i=w["q_i"], q_vel=w.get("q_vel", 0.0), delta=w["delta"]))
+                                                 q_i=w["q_i"], q_vel=w.get("q_vel", 0.0), delta=w["delta"],
+                                                 q_v=w.get("q_v", 0.01)))
     if compensation == "none" or d <= 0:
         return inner, outer, None
     a = alpha if alpha is not None else ALPHA_BY_DELAY.get(d, DEFAULT_ALPHA)

@@ -178,3 +178,38 @@ def test_watermark_statistic_ignores_an_attitude_trim():
             assert min(zs) > 3.0 and "replay" not in det.kinds
         else:
             assert "replay" in det.kinds
+
+
+def test_clean_run_writes_each_flight_as_it_lands_and_resumes(tmp_path, monkeypatch):
+    """run_clean appends one JSON line per finished flight (a run that dies keeps them) and
+    does not fly again the seeds already in the file."""
+    import json
+
+    import experiments.attacks as A
+
+    flown = []
+
+    def fake(case):
+        flown.append(case.seed)
+        if case.seed == 12:
+            raise RuntimeError("worker died")
+        return {"seed": case.seed, "gust": case.gust, "wind": 0.0, "crashed": False,
+                "alarms": [[5.0, "residual"]] if case.seed == 11 else [], "flight_ticks": 120000,
+                "max_chi2": 20.0, "max_cusum": 1.0, "min_z": 5.0, "max_flow": 0.01, "max_age_ms": 120.0}
+
+    monkeypatch.setattr(A, "_clean_flight", fake)
+    cases = A.clean_cases(0.1, seed0=10)
+    assert [c.seed for c in cases] == [10, 11, 12, 13]
+    out, log = tmp_path / "clean.jsonl", tmp_path / "progress.log"
+    with pytest.raises(RuntimeError):
+        A.run_clean(cases, out, workers=1, log=log)
+    assert [json.loads(x)["seed"] for x in out.read_text().splitlines()] == [10, 11]
+    assert "stopped by RuntimeError" in log.read_text()
+    monkeypatch.setattr(A, "_clean_flight", lambda c: {**fake(c), "seed": c.seed} if c.seed != 12 else
+                        {"seed": 12, "gust": 0.0, "wind": 0.0, "crashed": False, "alarms": [], "flight_ticks": 120000,
+                         "max_chi2": 1.0, "max_cusum": 0.0, "min_z": 6.0, "max_flow": 0.0, "max_age_ms": 120.0})
+    flown.clear()
+    recs = A.run_clean(cases, out, workers=1, log=log)
+    assert [r["seed"] for r in recs] == [10, 11, 12, 13] and flown == [13]
+    fa = A.false_alarms(recs)
+    assert fa["flights"] == 4 and fa["hours"] == pytest.approx(4 * 1.0) and fa["per_hour"] == pytest.approx(0.25)

@@ -620,3 +620,83 @@ class OuterDesignLQG(OuterDesign):
     :func:`design_lqg` (``uio``), made by :func:`outer_with_lqg`."""
 
     uio: tuple[UIODesign, UIODesign] | None = None
+
+
+def lqg_gust_frontier(
+    inner: object,
+    d: int,
+    rhos: tuple[float, ...] = (1.0, 0.3, 0.1, 0.03, 0.01, 0.003),
+    Ts: float = paper.T_s_o,
+    *,
+    gust_tc: float = 2.0,
+    gust_sigma: float = 1.0,
+    r_v: float = 5e-4,
+    params: VehicleParams = NOMINAL,
+) -> list[tuple[float, float, float]]:
+    """The best hover a linear station can do in Dryden gusts: the LQG frontier.
+
+    One channel (x), the lifted model of :func:`channel_model` with the command delayed by
+    ``d + 1`` samples (a delay line in the state), the gust's wind as a Gauss-Markov state
+    (``w = (c/m) wind``, correlation time ``gust_tc``, rms ``gust_sigma``) and mocap noise
+    ``r_v``. For each weight rho the H2-optimal controller (Kalman filter + LQR minimising
+    E[p^2] + rho E[u^2], the separation principle) is closed on the model and the stationary
+    covariance solved from the discrete Lyapunov equation
+    ``S = A_cl S A_cl^T + G_cl W G_cl^T``. No linear controller with the same information
+    has a smaller position rms for that command rms: the pairs (u_rms, p_rms) are a lower
+    bound for any design (law (10), the observer's cancellation, :func:`design_lqg`).
+
+    Parameters
+    ----------
+    inner : mambo.design.inner_lqr.InnerDesign
+    d : int
+        Delay in outer samples.
+    rhos : tuple of float
+        Command weights to evaluate.
+    Ts : float
+    gust_tc, gust_sigma : float
+        Correlation time (s) and rms (m/s) of the gust.
+    r_v : float
+        Position noise (m).
+    params : VehicleParams
+
+    Returns
+    -------
+    list of (rho, p_rms, u_rms)
+        Position rms (m) and command rms (rad) of the optimum, per rho.
+    """
+    A4, B4, E4 = channel_model(inner, "x", Ts, params)
+    cm = params.drag / params.m
+    a = math.exp(-Ts / gust_tc)
+    b = gust_sigma * math.sqrt(1.0 - a * a)
+    nd = int(d) + 1
+    n = 5 + nd
+    A = np.zeros((n, n))
+    A[:4, :4] = A4
+    A[:4, 4] = E4 * cm
+    A[4, 4] = a
+    A[:4, 5 + int(d)] = B4
+    B = np.zeros((n, 1))
+    B[5, 0] = 1.0
+    for j in range(1, nd):
+        A[5 + j, 5 + j - 1] = 1.0
+    G = np.zeros((n, 1))
+    G[4, 0] = b
+    C = np.zeros((1, n))
+    C[0, 2] = 1.0
+    V = np.array([[r_v * r_v]])
+    P = scipy.linalg.solve_discrete_are(A.T, C.T, G @ G.T + 1e-12 * np.eye(n), V)
+    L = P @ C.T @ np.linalg.inv(C @ P @ C.T + V)
+    out = []
+    Q = np.zeros((n, n))
+    Q[2, 2] = 1.0
+    for rho in rhos:
+        R = np.array([[float(rho)]])
+        X = scipy.linalg.solve_discrete_are(A, B, Q, R)
+        K = np.linalg.solve(R + B.T @ X @ B, B.T @ X @ A)
+        # x+ = A x - B K xh;  xh+ = A xh - B K xh + L C A (x - xh)  (filter form, y = C x)
+        Acl = np.block([[A, -B @ K], [L @ C @ A, A - B @ K - L @ C @ A]])
+        Gw = np.vstack([G, L @ C @ G])
+        Gv = np.vstack([np.zeros((n, 1)), L])
+        S = scipy.linalg.solve_discrete_lyapunov(Acl, Gw @ Gw.T + Gv @ V @ Gv.T)
+        out.append((float(rho), math.sqrt(S[2, 2]), math.sqrt(float((K @ S[n:, n:] @ K.T)[0, 0]))))
+    return out
