@@ -294,7 +294,7 @@ class FleetRuntime:
                         st.tick_errors += 1
                     floor = seal_counter0(time.time())
                     if rc.mocap:
-                        for i, seq, tc, pose in fm.sample(tk, f.S):
+                        for i, seq, tc, pose in fm.sample(tk, f.S if f.batched else f.true_states().T):
                             self._put(pub_moc[i], "mocap_out", seal.encode, i, seq, tc + t0, pose, floor)
                     lates.append(late)
                     members = range((-k) % every, n, every)  # staggered telemetry
