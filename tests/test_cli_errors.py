@@ -273,7 +273,7 @@ def _check_help(path: tuple[str, ...], parser: Any) -> None:
 
 
 @pytest.mark.parametrize("name", ["run", "takeoff", "land", "goto", "scenario", "estop", "status",
-                                  "reset", "telemetry", "design", "router", "fleet-config"])
+                                  "reset", "telemetry", "design", "router", "fleet-config", "fleet"])
 def test_groundstation_help(name: str) -> None:
     from groundstation.cli import build_parser
 
