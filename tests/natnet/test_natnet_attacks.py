@@ -457,9 +457,10 @@ COMMAND_AGE_BUG = (
                  marks=[pytest.mark.soak, pytest.mark.xfail(strict=True, reason=COMMAND_AGE_BUG)]),
     pytest.param("replay last 10 s, spliced", id="replay10s-spliced",
                  marks=[pytest.mark.soak, pytest.mark.xfail(strict=True, reason=COMMAND_AGE_BUG + (
-                     " And with that fixed (applied to a private copy): a replay spliced in "
-                     "without a jump was caught after 5.2 s by the flow test, not by the "
-                     "watermark, the drone 2.1 m off: the 3-s goal is missed live."))]),
+                     " And with that fixed (applied to a private copy, 4 runs): a replay "
+                     "spliced in without a jump was caught in 0.07 / 0.07 s (residual), "
+                     "0.96 s (watermark) and once only after 5.2 s (flow; the watermark "
+                     "silent, the drone 2.1 m off): the 3-s goal is not met reliably live."))]),
 ])
 def test_spoof_in_the_path_is_detected(tmp_path: Path, name: str) -> None:
     """(b) Frames the station cannot tell apart by source (an attacker in the path),
