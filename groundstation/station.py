@@ -385,7 +385,11 @@ class DroneStation:
         self.drone_extra = dict(tel.extra)
         self.drone_pos = (tel.x, tel.y, tel.z)
         if self.detector is not None and self.mode in FLYING:
-            self._attack_events(now, self.detector.link(now, self.drone_link, self.drone_extra))
+            extra = self.drone_extra
+            ts = extra.get("cmd_t_send")
+            if isinstance(ts, (int, float)) and self.t0:  # the command's session clock -> ours
+                extra = {**extra, "cmd_t_send": float(ts) + self.t0}
+            self._attack_events(now, self.detector.link(now, self.drone_link, extra))
         if tel.mode == DroneMode.CRASHED and not self.crashed:
             self.crashed = True
             why = tel.extra.get("crash_reason")
