@@ -75,9 +75,17 @@ def bench_detector_alone(n: int = N, watermark: float = 0.015) -> float:
     return (time.process_time() - t0) / n * 1e6
 
 
-def station(**kw: object) -> DroneStation:
+def station(lqg: bool = False, **kw: object) -> DroneStation:
+    """A station in flight; ``lqg``: the outer design of ``--variant inner-model+lqg``
+    (its observers with their state feedback, :func:`mambo.design.uio.design_lqg`)."""
     cfg = DroneConfig(**kw)  # type: ignore[arg-type]
-    st = DroneStation(cfg, CommandCodec(cfg.id, b"k" * 32, 2))
+    if lqg:
+        from experiments.variants import designs, get_variant
+
+        _, outer, fsp = designs(get_variant("inner-model+lqg"), cfg.n_tau, "fsp")
+        st = DroneStation(cfg, CommandCodec(cfg.id, b"k" * 32, 2), outer, fsp)
+    else:
+        st = DroneStation(cfg, CommandCodec(cfg.id, b"k" * 32, 2))
     st.mode = StationMode.FLIGHT
     st.refs.goto(0.0, 0.0, 1.0)
     return st
@@ -102,7 +110,9 @@ def main() -> None:
     print(f"| detector + watermark 15 mrad | {statistics.median(bench_detector_alone() for _ in range(REPEAT)):.1f} |")
     rows = {"baseline (fsp)": {}, "uio": {"uio": True}, "detector": {"detector": True},
             "detector + watermark": {"detector": True, "watermark": 0.015},
-            "uio + detector + watermark": {"uio": True, "detector": True, "watermark": 0.015}}
+            "uio + detector + watermark": {"uio": True, "detector": True, "watermark": 0.015},
+            "lqg (+lqg observers)": {"uio": True, "lqg": True},
+            "lqg + detector + watermark": {"uio": True, "lqg": True, "detector": True, "watermark": 0.015}}
     base = None
     print("\n| DroneStation.tick | us per tick (median) | vs baseline |\n|---|---|---|")
     for name, kw in rows.items():
