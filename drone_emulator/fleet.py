@@ -10,10 +10,11 @@ over its numerical parts and leaves it its discrete logic:
   the sensors (noise, biases, heating, delays, slow-sensor sampling), the steady-state
   Kalman update of Sec. IV (mat-mat products with the same A_d, B_d, C_d, K_inf), and the
   inner LQR (7) + mixer + saturation;
-- per drone, unchanged: ``Drone.tick`` itself runs for every member with views in place of
-  its plant, sensors, estimator and inner loop, so the link stage, the jitter buffer, the
-  command flags, the watchdog tiers, the velocity hold and the flight modes are the
-  single-drone code; so are ``receive_command``, ``operator`` and ``telemetry``.
+- per drone: ``Fleet._member_tick`` runs ``Drone.tick``'s statements for every member (less
+  the calls its views make no-ops: plant advance, sensor sample, estimator step) with views
+  in place of its plant, sensors, estimator and inner loop, so the link stage, the jitter
+  buffer, the command flags, the watchdog tiers, the velocity hold and the flight modes are
+  the single-drone objects; so are ``receive_command``, ``operator`` and ``telemetry``.
 
 Random numbers: each drone's generators (spawned by ``Drone``) are drawn in the order the
 single-drone path draws them: the plant generator for the gusts (only while not crashed),
@@ -32,13 +33,17 @@ start pose and flight volume (``plant.x0``, ``y0``, ``z0``, ``psi0``, ``x_range`
 ``estimator`` and ``inner`` attributes are views onto the batch (hot values direct, the
 rest synced into the member's own objects on first read of an attribute).
 
-Cost (bench/bench_fleet.py, hovering, commands streaming, measured on the 2-core machine
-while it ran other sessions' work at load 9-10): thread CPU per fleet tick 1.0 ms at N = 1,
-1.8 ms at N = 50, 2.8 ms at N = 100 (p10 2.3 ms), 5.5 ms at N = 200, against 71 us per lone
-``Drone.tick``: 2.5x less CPU than N lone drones from N = 100 on, and more than them below
-N ~ 15 (hence ``BATCH_MIN``). About 40 % of a tick is the 20 RK4 derivative evaluations
-(numpy-call overhead, flat in N), 35 % the members' own ``Drone.tick`` (jitter buffer and
-flight modes, ~12 us each, linear in N).
+Cost (``bench/bench_fleet.py --against 7753f47``: hovering, commands streaming, thread CPU
+per fleet tick, medians of 5 repeats, this code and the previous one alternating in one run
+on the 2-core machine at load 10-11): 2.0 / 2.5 / 4.2 ms at N = 50 / 100 / 200, 0.81 / 0.77
+/ 0.73 of the previous code (repeat spread 0.65-0.91), the same states bit for bit; 2.9x less
+CPU than N lone ``Drone.tick`` at N = 100, more than them below N ~ 15 (hence
+``BATCH_MIN``). Where a tick goes at N = 100 (load ~16): the plant ~35 % (20 RK4 derivative
+evaluations of ~55 ufunc calls each into preallocated arrays: numpy's per-call overhead,
+flat in N), the members' own logic ~33 % (``JitterBuffer.current`` and
+``FlightModes.update`` most of it, linear in N), the sensors ~15 % (each drone's own
+generator: 100 ``standard_normal(12)`` calls alone are ~80 us), inner loop and estimator
+~13 %. The goal of <= 1.5 ms at N = 100 is not met by this representation.
 
 Pure step object: explicit state, ``now`` passed in, generators passed in, no I/O, no clock.
 """
