@@ -133,7 +133,7 @@ def test_fleet_process_flies_one_member_and_keeps_the_others_apart(tmp_path) -> 
     from drone_emulator.runtime import drone_ctl_key
     from protocol.auth import OperatorCodec, SealCodec, generate_key
     from protocol.keys import KeySpace
-    from protocol.messages import DroneTelemetry, OperatorReply, OperatorRequest
+    from protocol.messages import DroneTelemetry, MocapFrame, OperatorReply, OperatorRequest
     from protocol.wire import decode_message
     from protocol.zenoh_transport import free_tcp_port, open_session
 
@@ -154,6 +154,7 @@ def test_fleet_process_flies_one_member_and_keeps_the_others_apart(tmp_path) -> 
     keys = {i: member_key(fleet_key, i) for i in ids}
     session = open_session(connect=[f"tcp/127.0.0.1:{port}"])
     tel: dict[str, list[DroneTelemetry]] = {i: [] for i in ids}
+    moc: dict[str, list[MocapFrame]] = {i: [] for i in ids}
     lock = threading.Lock()
     subs = []
 
@@ -165,6 +166,14 @@ def test_fleet_process_flies_one_member_and_keeps_the_others_apart(tmp_path) -> 
                 tel[i].append(codec.decode(sample.payload.to_bytes()))
         return cb
 
+    def on_moc(i: str):
+        codec = SealCodec(MocapFrame, i, keys[i])
+
+        def cb(sample) -> None:
+            with lock:
+                moc[i].append(codec.decode(sample.payload.to_bytes()))
+        return cb
+
     def query(key: str, payload: bytes) -> OperatorReply:
         for r in session.get(key, payload=payload, timeout=3.0):
             if r.ok is not None:
@@ -174,6 +183,7 @@ def test_fleet_process_flies_one_member_and_keeps_the_others_apart(tmp_path) -> 
     try:
         for i in ids:
             subs.append(session.declare_subscriber(KeySpace(i).telemetry_drone, on_tel(i)))
+            subs.append(session.declare_subscriber(KeySpace(i).mocap, on_moc(i)))
         t_end = time.monotonic() + 30.0
         while time.monotonic() < t_end:
             assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
@@ -212,6 +222,11 @@ def test_fleet_process_flies_one_member_and_keeps_the_others_apart(tmp_path) -> 
         with lock:
             last = {i: tel[i][-1] for i in ids}
         assert last[fly].mode in ("takeoff", "flight") and last[fly].z > 0.2, last[fly]
+        with lock:  # mocap sees each member where it is (unbatched fleet of 3 included)
+            frames = {i: moc[i][-1] for i in ids}
+        assert abs(frames[fly].z - last[fly].z) < 0.1, (frames[fly], last[fly])
+        for i in ("fl-000", "fl-002"):
+            assert abs(frames[i].z) < 0.01 and abs(frames[i].x - homes[i][0]) < 0.01
         assert last["fl-000"].mode == "idle" and last["fl-002"].mode == "idle"
         assert last[fly].link["codec_accepted"] >= 30
         assert last["fl-000"].link["codec_accepted"] == 0
