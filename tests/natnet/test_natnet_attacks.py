@@ -441,26 +441,13 @@ SPOOFS = {
 """attack -> (attacker command, detection goal (s), hover before it (s))."""
 
 
-COMMAND_AGE_BUG = (
-    "live daemon: the detector's command-age check compares the station's clock (now) with "
-    "cmd_t_send on the session clock (now - t0, groundstation/station.py "
-    "on_drone_telemetry -> detector.link): a 'delay' alarm about 2 s into every flight "
-    "(statistic = the host's uptime in ms), which lands the drone before a 10-s recording "
-    "can be replayed. Remove this mark with the fix (strict: an unexpected pass fails).")
-
-
 @pytest.mark.parametrize("name", [
     pytest.param("bias 5 cm", id="bias5cm"),
     pytest.param("jump 20 cm, 0.1 s", id="jump20cm", marks=pytest.mark.soak),
     pytest.param("freeze", id="freeze", marks=pytest.mark.soak),
-    pytest.param("replay last 10 s", id="replay10s",
-                 marks=[pytest.mark.soak, pytest.mark.xfail(strict=True, reason=COMMAND_AGE_BUG)]),
-    pytest.param("replay last 10 s, spliced", id="replay10s-spliced",
-                 marks=[pytest.mark.soak, pytest.mark.xfail(strict=True, reason=COMMAND_AGE_BUG + (
-                     " And with that fixed (applied to a private copy, 4 runs): a replay "
-                     "spliced in without a jump was caught in 0.07 / 0.07 s (residual), "
-                     "0.96 s (watermark) and once only after 5.2 s (flow; the watermark "
-                     "silent, the drone 2.1 m off): the 3-s goal is not met reliably live."))]),
+    pytest.param("replay last 10 s", id="replay10s", marks=pytest.mark.soak),
+    # the goal (3 s) is not met reliably: once only by the flow test after 5.2 s (docs/security.md)
+    pytest.param("replay last 10 s, spliced", id="replay10s-spliced", marks=pytest.mark.soak),
 ])
 def test_spoof_in_the_path_is_detected(tmp_path: Path, name: str) -> None:
     """(b) Frames the station cannot tell apart by source (an attacker in the path),
