@@ -491,3 +491,17 @@ def test_zenoh_source_info_is_the_publishers_claim() -> None:
     finally:
         for s in (mallory, honest, rx):
             s.close()
+
+
+def test_late_below_counts_give_window_quantiles() -> None:
+    """``status``'s ``late_below_ms`` (the flood bench's windowed lateness): cumulative tick
+    counts below each edge, exact at the histogram's bins, above 10 ms too."""
+    from groundstation.daemon import late_below
+    from groundstation.pacing import LatenessStats
+
+    st = LatenessStats()
+    for late in [0.00005] * 90 + [0.0015] * 8 + [0.004, 0.025]:
+        st.add(late)
+    got = dict(kv.split(":") for kv in late_below(st).split())
+    assert got["0.1"] == "90" and got["1"] == "90" and got["2"] == "98" and got["5"] == "99"
+    assert got["20"] == "99" and got["30"] == "100" and got["1000"] == "100"
