@@ -326,8 +326,9 @@ class ModesSection(Settings):
     flight_time_limit: Annotated[Seconds, Field(gt=0.0, le=3600.0)] = paper.MAX_FLIGHT_TIME
     """Battery: land after this much flight (the Mambo flies at most ~2 min, Sec. II-A)."""
     failsafe_hold: bool = True
-    """In the watchdog tiers (level, then the failsafe landing) hold the horizontal velocity
-    at zero on the drone's own optical-flow estimate (PI below) instead of only levelling."""
+    """In the watchdog tiers (level, then the failsafe landing), and while the station's
+    commands carry HOLD (stale mocap, a detected attack), hold the horizontal velocity at zero
+    on the drone's own optical-flow estimate (PI below) instead of only levelling."""
     failsafe_hold_kp: Annotated[float, Expect("a gain in rad/(m/s)"), Field(ge=0.0, le=2.0)] = 0.172
     """Velocity-hold proportional gain (rad per m/s): ``mambo.design.velocity_hold``
     (omega 1.2 rad/s, zeta 0.9; cascade poles -1.16, -1.30 +- 1.64j rad/s)."""

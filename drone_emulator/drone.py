@@ -201,7 +201,10 @@ class Drone:
                 tp, tt = self._trim
                 self._trim = (tp + a * (sp.phi_r - tp), tt + a * (sp.theta_r - tt))
             self.holding = False
-        elif hold is not None and m.failsafe in _HOLD_TIERS and m.motors_on:
+        elif hold is not None and m.motors_on and (
+                m.failsafe in _HOLD_TIERS or (use_cmd and sp.status != SetpointStatus.NONE)):
+            # the watchdog's tiers, or the station's HOLD (stale mocap, an attack): hold the
+            # velocity at zero on the drone's own estimate instead of only levelling
             if not self.holding:
                 tmax = self.config.modes.failsafe_hold_trim_max
                 tp, tt = self._trim
@@ -220,7 +223,8 @@ class Drone:
 
     def _flags(self, now: float, flags: CommandFlags, z_r: float | None) -> None:
         """Mode flags of a command taking effect (docs/protocol.md): ESTOP, LAND, TAKEOFF
-        (arms and takes off to z_r if given); HOLD is applied per tick (level attitude)."""
+        (arms and takes off to z_r if given); HOLD is applied per tick (velocity hold on the
+        drone's own estimate, as in the watchdog tiers; level attitude without ``failsafe_hold``)."""
         z = self.estimator.s[0]
         try:
             if flags & CommandFlags.ESTOP:

@@ -552,7 +552,8 @@ class Fleet:
                 tp, tt = d._trim
                 d._trim = (tp + a * (sp.phi_r - tp), tt + a * (sp.theta_r - tt))
             d.holding = False
-        elif hold is not None and m.failsafe in _HOLD_TIERS and m.motors_on:
+        elif hold is not None and m.motors_on and (
+                m.failsafe in _HOLD_TIERS or (use_cmd and sp.status != SetpointStatus.NONE)):
             if not d.holding:
                 tmax = self._trim_max
                 tp, tt = d._trim

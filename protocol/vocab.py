@@ -21,7 +21,9 @@ class CommandFlags(enum.IntFlag):
     LAND = 0x04
     """Land: the drone descends and disarms on touchdown; phi_r, theta_r still applied."""
     HOLD = 0x08
-    """Hold: ignore phi_r, theta_r and level the attitude (hover in place)."""
+    """Hold: ignore phi_r, theta_r and hover in place on the drone's own estimate (the
+    emulator holds its velocity at zero, as in its watchdog tiers; level without
+    ``failsafe_hold``)."""
     ESTOP = 0x10
     """Emergency stop: cut the motors immediately (acted upon at arrival, not at playout)."""
     SCENARIO = 0x20

@@ -253,7 +253,9 @@ def test_command_flags_drive_the_modes():
     assert d.mode == "takeoff" and d.modes.z_target == 0.8
     assert sim.run_until(lambda: (send(ARM, z=0.8) or d.mode == "flight"), 15.0)
     send(ARM | HOLD, phi=0.2, z=0.8, n=10)
-    assert d.phi_r == 0.0  # HOLD: attitude references ignored, level
+    # HOLD: attitude references ignored; the drone holds its velocity at zero on its own
+    # estimate (as in its watchdog tiers) instead of only levelling
+    assert d.holding and abs(d.phi_r) < 0.02, d.phi_r
     send(ARM, phi=0.05, z=0.8, n=10)
     assert abs(d.phi_r - 0.05) < 1e-9
     send(ARM | LAND, n=10)
