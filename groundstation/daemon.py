@@ -34,6 +34,7 @@ both.
 from __future__ import annotations
 
 import asyncio
+import errno
 import json
 import logging
 import os
@@ -307,6 +308,7 @@ class Daemon:
     async def _open(self) -> None:
         zenoh_mocap = [did for did, n in self.nodes.items() if n.config.mocap == "zenoh"]
         await self.transport.open(list(self.nodes), zenoh_mocap)
+        self._pin_io_threads()
         udp = getattr(self.transport, "udp", None)
         if udp is not None:
             log_event(logging.INFO, "command_udp", local=f"{udp.local[0]}:{udp.local[1]}")
@@ -318,6 +320,34 @@ class Daemon:
         if self.cfg.foxglove_port:
             self._open_live()
         self._open_mirror()
+
+    def _pin_io_threads(self, quiet: bool = False) -> bool:
+        """``realtime.io_cpus``: every thread but the loop's (the zenoh session's, started by
+        ``open``, and any started later) to those CPUs. False when off or refused."""
+        cpus = self.cfg.realtime.io_cpus
+        if not cpus or not isinstance(self.transport, ZenohStationTransport):
+            return False
+        from mambo.rt import pin_other_threads
+
+        try:
+            n = pin_other_threads(cpus)
+        except OSError as exc:
+            log_event(logging.WARNING, "io_cpus_refused", cpus=",".join(map(str, cpus)),
+                      error=errno.errorcode.get(exc.errno or 0, str(exc.errno)))
+            return False
+        if not quiet:
+            log_event(logging.INFO, "io_cpus", cpus=",".join(map(str, cpus)), threads=n)
+        return True
+
+    async def _repin_io_threads(self) -> None:
+        """Threads started after ``open`` (a link's receive thread, an executor's) are pinned
+        too: the same pass 1 s after start, then every 5 s (~12 threads, tens of us)."""
+        delay = 1.0
+        while True:
+            await asyncio.sleep(delay)
+            if not self._pin_io_threads(quiet=True):
+                return
+            delay = 5.0
 
     def _open_recorder(self) -> None:
         from pathlib import Path
@@ -396,6 +426,8 @@ class Daemon:
             connect=",".join(self.cfg.connect) or "-", period_ms=1e3 * self.cfg.period,
         )
         tasks = self._tasks = [asyncio.create_task(self._serve_queries(), name="queries")]
+        if self.cfg.realtime.io_cpus:
+            tasks.append(asyncio.create_task(self._repin_io_threads(), name="io-cpus"))
         for node in self.nodes.values():
             if node.config.mocap == "natnet":
                 tasks.append(asyncio.create_task(self._start_natnet(node), name=f"natnet-{node.id}"))

@@ -47,6 +47,7 @@ import gc
 import logging
 import os
 import resource
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -112,6 +113,13 @@ class RealtimeConfig(Settings):
     "Rhythm under load" measures both)."""
     cpus: Cpus = ()
     """CPU affinity of the process (every thread created later inherits it); empty: leave it."""
+    io_cpus: Cpus = ()
+    """CPU affinity of the threads the zenoh session starts (receive, transmit, timers), set
+    once it is open (:func:`pin_other_threads`); the loop thread keeps ``cpus``. On a 2-core
+    host ``[1]`` keeps the receive work of a flood off the CPU the loop wakes on and halves
+    its cost per refused sample (docs/security.md). Applied whether or not ``enabled`` (an
+    affinity needs no privilege); the ground station only (the emulator ignores it); empty:
+    leave them."""
     lock_memory: bool = True
     """``mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT)``: no page is ever swapped out;
     needs CAP_IPC_LOCK or an unlimited RLIMIT_MEMLOCK (systemd ``LimitMEMLOCK=infinity``)."""
@@ -331,6 +339,25 @@ def at_loop_start(action: Callable[[], object]) -> None:
         current.actions.append(action)
         return
     asyncio.set_event_loop_policy(_AtLoopStart([action], current))
+
+
+def pin_other_threads(cpus: tuple[int, ...], keep: int | None = None, host: Host | None = None) -> int:
+    """Set the CPU affinity of every thread of this process but ``keep`` (default: the
+    caller, the loop thread) to ``cpus``; returns how many were pinned. A thread that ended
+    meanwhile is skipped; a CPU outside the host's set raises OSError (the caller logs it)."""
+    h = host or Host()
+    me = threading.get_native_id() if keep is None else keep
+    n = 0
+    for name in os.listdir("/proc/self/task"):
+        tid = int(name)
+        if tid == me:
+            continue
+        try:
+            h.sched_setaffinity(tid, set(cpus))
+        except ProcessLookupError:
+            continue
+        n += 1
+    return n
 
 
 def describe_thread(tid: int = 0) -> str:

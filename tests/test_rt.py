@@ -14,6 +14,7 @@ import os
 import resource
 import subprocess
 import sys
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -312,3 +313,72 @@ def test_gc_freeze_again_when_the_loop_starts() -> None:
     assert asyncio.run(main()) == 2  # frozen before the shell's first await returned
     assert asyncio.run(main()) == 2  # once only
     assert type(asyncio.get_event_loop_policy()) is type(before)
+
+
+def test_pin_other_threads_pins_all_but_the_caller() -> None:
+    import threading
+
+    from mambo.rt import pin_other_threads
+
+    calls: list[tuple[int, set[int]]] = []
+    host = _host(sched_setaffinity=lambda tid, cpus: calls.append((tid, set(cpus))))
+    stop = threading.Event()
+    t = threading.Thread(target=stop.wait)
+    t.start()
+    try:
+        n = pin_other_threads((0,), host=host)
+    finally:
+        stop.set()
+        t.join()
+    me = threading.get_native_id()
+    assert n == len(calls) >= 1 and all(c == {0} for _tid, c in calls)
+    assert me not in [tid for tid, _ in calls] and t.native_id in [tid for tid, _ in calls]
+
+
+def test_station_pins_its_zenoh_threads_to_io_cpus(tmp_path: Path) -> None:
+    """``realtime.io_cpus``: a real ``groundstation run`` pins the threads its zenoh session
+    started; its loop thread keeps the process's CPUs."""
+    import signal
+
+    from protocol.zenoh_transport import free_tcp_port
+
+    cpus = sorted(os.sched_getaffinity(0))
+    io = cpus[-1]
+    root = Path(__file__).resolve().parents[1]
+    cfg = tmp_path / "gs.toml"
+    cfg.write_text(f"[station]\nstatus_every = 0.0\n[realtime]\nio_cpus = [{io}]\n[drones.1]\nkey = \"{'ab' * 32}\"\n")
+    env = dict(os.environ, MAMBO_KEY_DIR=str(tmp_path / "keys"),
+               PYTHONPATH=str(root) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    log = tmp_path / "gs.log"
+    with open(log, "w") as f:
+        p = subprocess.Popen([sys.executable, "-m", "groundstation.cli", "run", "--config", str(cfg),
+                              "--listen", f"tcp/127.0.0.1:{free_tcp_port()}"],
+                             env=env, cwd=root, stdout=f, stderr=subprocess.STDOUT)
+    try:
+        t_end = time.monotonic() + 60
+        while "io_cpus" not in log.read_text():
+            assert p.poll() is None and time.monotonic() < t_end, log.read_text()
+            time.sleep(0.2)
+
+        def allowed(tid: str) -> str:
+            for line in Path(f"/proc/{p.pid}/task/{tid}/status").read_text().splitlines():
+                if line.startswith("Cpus_allowed_list:"):
+                    return line.split(":", 1)[1].strip()
+            return ""
+
+        t_end = time.monotonic() + 15  # threads started later are pinned by a pass 1 s later
+        while True:
+            others = {allowed(t) for t in os.listdir(f"/proc/{p.pid}/task") if int(t) != p.pid}
+            if others == {str(io)} or time.monotonic() > t_end:
+                break
+            time.sleep(0.5)
+        assert others == {str(io)}, (others, log.read_text())
+        if len(cpus) > 1:
+            assert allowed(str(p.pid)) != str(io)  # the loop thread keeps every CPU
+        assert "io_cpus_refused" not in log.read_text()
+    finally:
+        p.send_signal(signal.SIGTERM)
+        try:
+            p.wait(20)
+        except subprocess.TimeoutExpired:
+            p.kill()
