@@ -149,8 +149,9 @@ def detection(r: Result) -> dict[str, Any]:
 def clean_cases(hours: float, *, seed0: int, variant: str = "inner-model", watermark: float = WATERMARK,
                 run_s: float = CLEAN_RUN) -> list[Case]:
     """Clean flights (no attack) of ``run_s`` each, alternating :data:`CLEAN_GUSTS`, seeds
-    ``seed0, seed0 + 1, ...``, enough for ``hours`` of armed flight (~95 % of run_s)."""
-    n = max(1, math.ceil(hours * 3600.0 / (0.95 * run_s))) if hours > 0 else 0
+    ``seed0, seed0 + 1, ...``, enough for ``hours`` of armed flight (~90 % of run_s: 322
+    flights of 118 s gave 9.68 armed hours, 92 %)."""
+    n = max(1, math.ceil(hours * 3600.0 / (0.90 * run_s))) if hours > 0 else 0
     out = []
     for i in range(n):
         g, w = CLEAN_GUSTS[i % len(CLEAN_GUSTS)]
