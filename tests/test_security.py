@@ -476,7 +476,7 @@ def test_zenoh_source_info_is_the_publishers_claim() -> None:
         import zenoh
 
         got: list = []
-        sub = rx.declare_subscriber("mambo/1/mocap", lambda s: got.append(s.source_info))
+        sub = rx.declare_subscriber("mambo/1/mocap", lambda s: got.append((bytes(s.payload), s.source_info)))
         pub_h = honest.declare_publisher("mambo/1/mocap")
         pub_m = mallory.declare_publisher("mambo/1/mocap")
         time.sleep(0.5)
@@ -485,8 +485,9 @@ def test_zenoh_source_info_is_the_publishers_claim() -> None:
         t_end = time.monotonic() + 5.0
         while len(got) < 2 and time.monotonic() < t_end:
             time.sleep(0.02)
-        assert len(got) == 2 and got[0] is None  # nothing by default
-        assert str(got[1].source_id) == str(pub_h.id) != str(pub_m.id)  # the honest one's id, forged
+        by = dict(got)  # the two sessions' samples may arrive in either order
+        assert len(got) == 2 and by[b"x"] is None  # nothing by default
+        assert str(by[b"y"].source_id) == str(pub_h.id) != str(pub_m.id)  # the honest one's id, forged
         sub.undeclare()
     finally:
         for s in (mallory, honest, rx):
