@@ -76,9 +76,12 @@ UIO_SUFFIX = "+uio"
 """``<variant>+uio``: the variant with the station's unknown-input observer."""
 LQG_SUFFIX = "+lqg"
 """``<variant>+lqg``: the variant with the LQG outer loop through the observer."""
-LQG_WEIGHTS: dict[str, float] = {"rho": 0.1, "q_i": 1.0, "q_vel": 0.3, "delta": 0.85}
+LQG_WEIGHTS: dict[str, float] = {"rho": 0.02, "q_i": 1.0, "q_vel": 0.3, "delta": 0.85, "q_v": 0.07}
 """Weights of the ``+lqg`` outer loop (:func:`mambo.design.uio.design_lqg`; the gust model
-is the Dryden of the gust table, 1 m/s rms, L/V = 2 s)."""
+is the Dryden of the gust table, 1 m/s rms, L/V = 2 s) and its observer's ``q_v``: chosen on
+seed 1 from a grid (docs/resilience.md) as the one that keeps gusts <= 1.3x today's calm IAE
+*and* every delay-mismatch point no worse than today (q_v = 0.01, rho = 0.1 had 1.21x but
+2.7 / 6.9 for a delay over-estimated by 2 samples at n_tau = 4 / 8)."""
 
 
 def variant_names() -> list[str]:
