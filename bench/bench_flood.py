@@ -1,7 +1,7 @@
 """Garbage flood on the mocap key while a drone hovers: the station's tick (issue 12).
 
     python bench/bench_flood.py [--seconds 10] [--attackers 3] [--attacker-nice -20]
-                                [--rx-cpus 1] [--size 40 | --header --size 116]
+                                [--rx-cpus 1 | --io-cpus 1] [--size 40 | --header --size 116]
                                 [--variants as-is,switch5ms] [--repeats 1]
 
 The real station and emulator as processes (``experiments.soak.Rig``, ``--realtime`` as
@@ -23,7 +23,8 @@ zenoh runtime, which runs the receive callbacks) to those CPUs; without it the s
 receive threads, at SCHED_FIFO 50, take the CPU the attackers need and the offered rate
 stays at 0.2-0.35 M puts/s here; with ``--rx-cpus 1`` the attackers get CPU 0 and offer
 ~0.4-0.5 M puts/s (the station's cost per garbage sample also halves: fewer cross-CPU GIL
-hand-overs).
+hand-overs). ``--io-cpus``: the same through the station's own setting (``[realtime]
+io_cpus``, :func:`mambo.rt.pin_other_threads`), as a deployment would configure it.
 
 Measured per run: the offered rate (puts/s summed over the attackers, counted at the
 attacker), what reached the station's callback (``mocap_forged`` + ``mocap_oversize`` in
@@ -151,7 +152,8 @@ work)."""
 
 
 def one_run(out: Path, args: argparse.Namespace, variant: str) -> dict[str, Any]:
-    rig = Rig(out, realtime=not args.stock)
+    io = f"\n[realtime]\nio_cpus = [{args.io_cpus}]" if args.io_cpus else ""
+    rig = Rig(out, realtime=not args.stock, station=io)
     rig.env.update(VARIANTS[variant])
     rig.start()
     try:
@@ -240,6 +242,7 @@ def main() -> None:
     ap.add_argument("--size", type=int, default=40)
     ap.add_argument("--variants", default="as-is,switch5ms", help=f"station variants, one run each: {', '.join(VARIANTS)}")
     ap.add_argument("--rx-cpus", default="", help="pin the station's threads but the loop to these CPUs")
+    ap.add_argument("--io-cpus", default="", help="the station's own [realtime] io_cpus setting, e.g. 1 (as deployed)")
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--stock", action="store_true", help="station and emulator at stock priority")
     args = ap.parse_args()
