@@ -206,9 +206,12 @@ class DroneStation:
     """A tick more than this many outer periods after the previous one ends a *gap* (the
     station itself stalled: a loaded host, SIGSTOP, a swapped-out process). After a gap
     the predictor and the derivative memory restart from the first fresh mocap frame
-    (:meth:`OuterLoop.resync`; level hover until then) and, for ``stale_hold`` s, stale
-    mocap or silent drone telemetry are the station's own fault, not the drone's: no
-    landing for them unless they are still stale after that grace."""
+    (:meth:`OuterLoop.resync`; hold until then) and, for ``stale_land`` s, stale mocap
+    or silent drone telemetry are the station's own fault, not the drone's: no landing for
+    them unless they are still stale after that grace (as long as the station would have
+    waited for a frame without the stall; the drone holds in place meanwhile, HOLD). A
+    0.25 s grace (``stale_hold``) landed the drone when zenoh delivered nothing for ~1 s
+    after a 2 s SIGSTOP (1 run in 2-4 of tests/station/test_faults.py)."""
 
     def __init__(
         self,
@@ -755,12 +758,12 @@ class DroneStation:
             self.events.append(HealthWarning(
                 now, self.drone_id, "stall",
                 f"no tick for {gap:.2f} s (the station stalled): the predictor restarts from fresh "
-                f"mocap, level hover until then; landing only if mocap is still stale after "
-                f"{self.filter.stale_hold:g} s"))
+                f"mocap, holding until then; landing only if mocap is still stale after "
+                f"{self.filter.stale_land:g} s"))
 
     def in_gap_grace(self, now: float) -> bool:
-        """True for ``stale_hold`` s after a gap of the station's own ticks."""
-        return now - self._gap_at <= self.filter.stale_hold
+        """True for ``stale_land`` s after a gap of the station's own ticks."""
+        return now - self._gap_at <= self.filter.stale_land
 
     def _encode(self, now: float, phi: float, theta: float, zr: float | None, flags: CommandFlags) -> bytes | None:
         """Encode the next command; seq and counters advance only when it succeeds. Nothing

@@ -90,8 +90,8 @@ class _Core:
 
 def test_the_core_holds_when_mocap_is_back_within_the_hold_tier(design):
     """The first tick after a 2 s gap may come before any fresh input (receive threads not
-    yet through their backlog): the core levels the drone rather than landing it, and flies
-    on once fresh mocap is back within ``stale_hold``."""
+    yet through their backlog): the core holds the drone rather than landing it, and flies
+    on once fresh mocap is back (within ``stale_land`` of the resume)."""
     c = _Core(design)
     c.t += 2.0  # no tick, no input for 2 s
     c.s.tick(c.t)  # mocap 2 s old (tier land), drone telemetry 2 s old: not our drone's fault
@@ -103,12 +103,27 @@ def test_the_core_holds_when_mocap_is_back_within_the_hold_tier(design):
     assert abs(c.s.out.phi_r) < 0.05 and abs(c.s.out.theta_r) < 0.05
 
 
+def test_the_core_holds_while_inputs_are_late_after_its_stall_then_flies_on(design):
+    """After a 2 s gap zenoh may deliver nothing for ~1 s more (seen with real processes):
+    within ``stale_land`` of the resume the core holds (HOLD), and flies on when mocap is
+    back."""
+    c = _Core(design)
+    c.t += 2.0
+    c.s.tick(c.t)
+    c.tick(1.0, "flight", mocap=False)  # no mocap, and no telemetry either would be alike
+    assert c.s.mode == "flight" and c.s.flags & CommandFlags.HOLD
+    c.tick(1.0, "flight")
+    assert c.s.mode == "flight" and not c.s.flags & CommandFlags.HOLD
+
+
 def test_the_core_lands_when_mocap_stays_stale_after_the_grace(design):
     c = _Core(design)
     c.t += 2.0
     c.s.tick(c.t)
     assert c.s.mode == "flight"
-    c.tick(0.4, "flight", mocap=False)  # mocap does not come back: a real loss, landing
+    c.tick(1.2, "flight", mocap=False)  # within the grace (stale_land after the resume)
+    assert c.s.mode == "flight"
+    c.tick(0.5, "flight", mocap=False)  # still nothing 1.7 s after: a real loss, landing
     assert c.s.mode == "landing" and c.s.reason == "mocap lost"
 
 
