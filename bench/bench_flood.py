@@ -169,7 +169,7 @@ def one_run(out: Path, args: argparse.Namespace, variant: str) -> dict[str, Any]
         head = b""
         if args.header:  # behind the fixed header of a sealed frame: every sample costs a MAC
             from protocol.messages import MocapFrame
-            from protocol.zenoh_transport import wire_prefix
+            from protocol.wire import wire_prefix
 
             head = wire_prefix(MocapFrame)
         script = out / "flood_attacker.py"

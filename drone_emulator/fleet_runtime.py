@@ -62,18 +62,13 @@ from mambo.clock import Clock, WallClock
 from mambo.errors import ConfigError, MamboError
 from mambo.schedule import DeadlineSchedule
 from protocol.auth import (
-    COUNTER_LEN,
-    COUNTER_MAX,
     MAX_COMMAND_BYTES,
-    SEAL_DOMAINS,
     OperatorCodec,
     SealCodec,
-    mac,
     request_refusal,
     seal_counter0,
 )
 from protocol.auth_keys import resolve_drone_key
-from protocol.ids import check_drone_id
 from protocol.keys import (  # noqa: F401 - FLEET_MAX, read_fleet_key re-exported
     FLEET_MAX,
     KeySpace,
@@ -109,9 +104,6 @@ class MocapSealer:
 
     def __init__(self, ids: list[str], keys: list[bytes], counter0: int) -> None:
         self.codecs = [SealCodec(MocapFrame, i, k, counter0=counter0) for i, k in zip(ids, keys, strict=True)]
-        self._ids = [check_drone_id(i).encode() for i in ids]
-        self._keys = list(keys)
-        self._domain = SEAL_DOMAINS[MocapFrame]
         sch = schema(MocapFrame)
         self._tid = sch.type_id
         self._fast = tuple(sch.wire_names) == _MOCAP_WIRE
@@ -125,14 +117,9 @@ class MocapSealer:
         if not (self._fast and abs(x) <= pm and abs(y) <= pm and abs(z) <= pm
                 and 0.81 <= n2 <= 1.21 and math.isfinite(t) and 0 <= seq <= SEQ_MAX):
             return c.encode(MocapFrame(seq, t, x, y, z, qw, qx, qy, qz, True), floor=floor)
-        ctr = c.counter
-        if floor > ctr:
-            ctr = floor & COUNTER_MAX
-        c.counter = (ctr + 1) & COUNTER_MAX
         body: bytes = msgpack.packb([VERSION, self._tid, seq, t, x, y, z, qw, qx, qy, qz, True],
                                     use_bin_type=True)
-        signed = body + ctr.to_bytes(COUNTER_LEN, "big")
-        return signed + mac(self._keys[i], self._domain, self._ids[i], signed)
+        return c.seal_body(body, floor=floor)
 
 
 log = logging.getLogger("drone_emulator.fleet")

@@ -50,9 +50,7 @@ sigmas, and it was the source of every false alarm of the residual test on clean
 (docs/resilience.md). The detector notes the receipt time of every raw frame
 (:meth:`AttackDetector.frame`, on the station clock) and, per tick, corrects the measured
 position to the mean age: ``y_c = y + v_hat (a - a_bar)`` with ``a = now - t_receipt``,
-``a_bar`` its running mean (``age_avg_ticks``) and ``v_hat`` the observer's velocity; what
-remains of the timing jitter (``age_jitter``) enters the innovation variance as
-``S + (v_hat age_jitter)^2`` per axis.
+``a_bar`` its running mean (``age_avg_ticks``) and ``v_hat`` the observer's velocity.
 
 After a tick without a fresh frame (a dropout: the station sends level commands and the
 drone holds on its own estimate, so the model's input is unknown) the residual, CUSUM and
@@ -134,9 +132,6 @@ class DetectorConfig:
     """Correct each tick's measurement to the mean frame age (module docstring)."""
     age_avg_ticks: int = 100
     """Horizon (ticks) of the running mean of the frame age."""
-    age_jitter: float = 0.0
-    """Residual timing jitter (s) of the measurement after the age correction, in the
-    innovation variance S + (v_hat age_jitter)^2; 0: S alone."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -425,12 +420,7 @@ class AttackDetector:
                 self._watermark_test(now, cx.wm_residual(theta), cy.wm_residual(phi), armed and not quiet, out)
         if not (math.isfinite(rx) and math.isfinite(ry)):
             return out
-        if cfg.age_jitter > 0.0 and math.isfinite(vx) and math.isfinite(vy):
-            j2 = cfg.age_jitter * cfg.age_jitter
-            nx = rx / math.sqrt(cx.sigma * cx.sigma + vx * vx * j2)
-            ny = ry / math.sqrt(cy.sigma * cy.sigma + vy * vy * j2)
-        else:
-            nx, ny = rx / cx.sigma, ry / cy.sigma
+        nx, ny = rx / cx.sigma, ry / cy.sigma
         self._q.append(nx * nx + ny * ny)
         qs = sum(self._q)
         self.chi2 = qs

@@ -846,7 +846,6 @@ class DroneStation:
         refused = sum(self._since_takeoff(k) for k in self.REJECT_COUNTERS)
         return refused >= 5 and self._since_takeoff("codec_accepted") == 0
 
-
     # -- mirrored state (a standby station, groundstation.standby) ---------------------------
 
     def snapshot(self, now: float, station: str, epoch: int = 0) -> StationState:

@@ -158,6 +158,7 @@ class ZenohStationTransport:
                 self.udp_error = f"{self.command_udp[0]}:{self.command_udp[1]}: {exc.strerror or exc}"
         from protocol.auth import SEAL_MAX_BYTES, SealCodec, seal_counter
         from protocol.messages import DroneTelemetry, MocapFrame
+        from protocol.wire import wire_prefix
         from protocol.zenoh_transport import (
             AsyncQueryable,
             AsyncSubscriber,
@@ -166,7 +167,6 @@ class ZenohStationTransport:
             encoding_of,
             open_session,
             telemetry_publisher,
-            wire_prefix,
         )
 
         mocap = set(zenoh_mocap)

@@ -632,11 +632,17 @@ class SealCodec(Generic[_S]):
         in µs, ``seal_counter0(time.time())``, makes the counter a freshness timestamp)."""
         if type(msg) is not self.cls:
             raise ProtocolError(f"expected {self.cls.__name__}, got {type(msg).__name__}")
+        return self.seal_body(encode_message(msg), floor=floor)
+
+    def seal_body(self, body: bytes, *, floor: int = 0) -> bytes:
+        """Seal ``body``, the ``encode_message`` bytes of a ``cls`` message already encoded
+        (a sender's fast path that builds no message object, e.g. the emulator fleet's
+        mocap); the counter as in :meth:`encode`. The body is not checked."""
         if floor > self.counter:
             self.counter = floor & COUNTER_MAX
         ctr = self.counter.to_bytes(COUNTER_LEN, "big")
         self.counter = (self.counter + 1) & COUNTER_MAX
-        signed = encode_message(msg) + ctr
+        signed = body + ctr
         return signed + mac(self._key, self._domain, self._id, signed)
 
     def verify(self, data: bytes) -> bool:

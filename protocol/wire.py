@@ -445,6 +445,17 @@ def schema(cls: type[object]) -> Schema:
 # ============================================================================================
 
 
+def wire_prefix(cls: type[object]) -> bytes:
+    """The first bytes of every message of ``cls`` that :func:`encode_message` writes: the
+    canonical msgpack array header of its length, the version and the type id (3 to 5
+    bytes). :func:`decode_message` would also accept non-canonical msgpack for them, which
+    no sender of ours produces; a receiver that refuses anything else before its MAC check
+    (:class:`protocol.zenoh_transport.AsyncSubscriber` ``prefix``) loses no sample of ours."""
+    sch = schema(cls)
+    return bytes(msgpack.Packer().pack_array_header(len(sch.wire_names) + 2)
+                 + msgpack.packb(VERSION) + msgpack.packb(sch.type_id))
+
+
 def encode_message(msg: Message) -> bytes:
     """Encode a non-command message to bytes. Raises ProtocolError if the message is invalid
     (the same checks as the receiver applies), so a sender never emits what peers reject."""

@@ -275,22 +275,6 @@ def free_tcp_port() -> int:
         return port
 
 
-def wire_prefix(cls: type[object]) -> bytes:
-    """The first bytes of every message of ``cls`` that :func:`protocol.wire.encode_message`
-    writes: the canonical msgpack array header of its length, the version and the type id
-    (3 to 5 bytes). :func:`protocol.wire.decode_message` would also accept non-canonical
-    msgpack for them, which no sender of ours produces; a receiver that refuses anything
-    else before its MAC check (:class:`AsyncSubscriber` ``prefix``) loses no sample of
-    ours."""
-    import msgpack
-
-    from protocol.wire import VERSION, schema
-
-    sch = schema(cls)
-    return bytes(msgpack.Packer().pack_array_header(len(sch.wire_names) + 2)
-                 + msgpack.packb(VERSION) + msgpack.packb(sch.type_id))
-
-
 @dataclass(frozen=True, slots=True)
 class Received:
     """One sample handed to asyncio."""
@@ -436,7 +420,7 @@ class AsyncSubscriber(_Bridge[Received]):
     never copied out of zenoh); ``accept`` (optional, pure and thread-safe, e.g.
     :meth:`protocol.auth.SealCodec.verify`) refuses forgeries (``refused``), so a flood of
     garbage cannot push good samples out of the bounded queue; ``prefix`` (optional, e.g.
-    :func:`wire_prefix`) refuses, before ``accept``, a sample that does not start with the
+    :func:`protocol.wire.wire_prefix`) refuses, before ``accept``, a sample that does not start with the
     bytes every valid one starts with (also counted in ``refused``): the cheapest reject for
     random garbage, whose flood then costs the callback no MAC.
 

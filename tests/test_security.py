@@ -210,7 +210,7 @@ def test_attacks_while_hovering(rig: Rig) -> None:
     # costs the callback a MAC). The lateness figures of docs/security.md are bench_flood's
     # (several attackers, 0.5 M puts/s); here the behaviour, with a sanity bound on timing.
     from protocol.messages import MocapFrame
-    from protocol.zenoh_transport import wire_prefix
+    from protocol.wire import wire_prefix
 
     for what, arg in (("garbage flood", {"seconds": 5.0}),
                       ("header+garbage flood", {"seconds": 3.0, "size": 116, "prefix": wire_prefix(MocapFrame).hex()})):
@@ -425,7 +425,8 @@ async def test_header_gate_refuses_garbage_before_the_mac() -> None:
 
     from protocol.auth import SealCodec, seal_counter, seal_counter0
     from protocol.messages import MocapFrame
-    from protocol.zenoh_transport import AsyncSubscriber, free_tcp_port, open_session, wire_prefix
+    from protocol.wire import wire_prefix
+    from protocol.zenoh_transport import AsyncSubscriber, free_tcp_port, open_session
 
     key = bytes(range(32))
     seal = SealCodec(MocapFrame, "1", key, counter0=seal_counter0(time.time()))

@@ -118,8 +118,9 @@ def rows(state: dict[str, dict[str, dict]]) -> list[list[str]]:
         link = d.get("link") or {}
         lost = link.get("jb_lost", link.get("lost"))
         ok = (link.get("jb_applied", link.get("applied")) or 0) + (link.get("jb_recovered", link.get("recovered")) or 0)
-        frac = lost / (lost + ok) if isinstance(lost, (int, float)) and lost + ok > 0 else 0.0
-        loss = f"{100 * frac:.1f}" if isinstance(lost, (int, float)) and lost + ok > 0 else "-"
+        known = isinstance(lost, (int, float)) and lost + ok > 0
+        frac = lost / (lost + ok) if known else 0.0
+        loss = f"{100 * frac:.1f}" if known else "-"
         keys.append((-TIER_RANK.get(str(s.get("mocap")), 0), -MODE_RANK.get(str(s.get("mode")), 0), -frac, did))
         out.append([
             did, str(s.get("mode", "-")), str(d.get("mode", "-")), str(s.get("mocap", "-")),
