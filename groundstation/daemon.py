@@ -597,6 +597,10 @@ class Daemon:
         q.reply(encode_message(reply))
 
     def _apply(self, node: StationNode, now: float, req: OperatorRequest) -> OperatorReply:
+        if req.op in (Op.FORMATION, Op.FLEET_STATUS):  # requests about the whole fleet
+            from groundstation.fleet_ops import apply_fleet_op
+
+            return apply_fleet_op(self, node, now, req)
         scenario = None
         if req.op == Op.SCENARIO:
             try:

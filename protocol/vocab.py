@@ -46,6 +46,11 @@ class Op(enum.StrEnum):
     STATUS = "status"
     RESET = "reset"
     """Acknowledge a crash (the station refuses take-off after one until this)."""
+    FORMATION = "formation"
+    """Fleet: move several drones into a formation on one clock (all or none;
+    :mod:`groundstation.fleet_ops`)."""
+    FLEET_STATUS = "fleet_status"
+    """Fleet: one reply with a status row for every drone the station serves."""
 
 
 class DroneMode(enum.StrEnum):
