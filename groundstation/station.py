@@ -656,6 +656,10 @@ class DroneStation:
         tier = f.tier(now)
         if tier != self.tier:
             self.events.append(MocapTierChanged(now, self.drone_id, self.tier, tier))
+            if tier in (MocapTier.LEVEL, MocapTier.LAND) and self.mode in FLYING:
+                # past the bridge: the drone moves on its own (HOLD) while the position we
+                # control on is frozen; fresh frames restart the predictor as after a stall
+                self._resync = True
             self.tier = tier
         self._advance_mode(now, tier)
         det = self.detector
@@ -691,7 +695,7 @@ class DroneStation:
                 out = self.loop.override(g.x, g.y, 0.0, 0.0, commit=False)
                 flags |= F.HOLD
             elif tier == MocapTier.FRESH or (tier == MocapTier.HOLD and not self._resync):
-                if self._resync:  # the first fresh frame after a gap of ours
+                if self._resync:  # the first fresh frame after a gap of ours or of mocap's
                     self._resync = False
                     self.loop.resync(g.x, g.y)
                 bx, by = f.bridged(now)  # carried over a marker dropout, not frozen

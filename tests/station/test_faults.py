@@ -127,6 +127,35 @@ def test_the_core_lands_when_mocap_stays_stale_after_the_grace(design):
     assert c.s.mode == "landing" and c.s.reason == "mocap lost"
 
 
+def test_the_core_restarts_its_predictor_when_mocap_returns_after_a_level_hover(design):
+    """Mocap silent for 0.4 s (past ``stale_hold``: a level hover, HOLD) while the drone
+    moved 6 cm (an emulator stall, a blackout): when frames return, the predictor and the
+    derivative memory restart at the fresh measurement, as after a stall of the station
+    itself. Before: the frozen-then-jumping position went through the predictor's filter
+    and the derivative: x_pred swung 10-15 cm beyond the drone and the station sent ~4
+    saturated ticks of each sign (real processes, SIGSTOP of the emulator 0.4 s)."""
+    c = _Core(design)
+    c.tick(0.4, "flight", mocap=False)
+    assert c.s.flags & CommandFlags.HOLD and c.s.tier == "level"
+    x0 = 0.06  # where the drone is now, moving back at 0.1 m/s
+    tm = DroneConfig().tilt_max
+    worst = 0.0
+    for k in range(20):
+        c.t += T
+        c.seq += 1
+        x = x0 - 0.1 * k * T
+        c.s.on_mocap(c.t, MocapFrame(c.seq, c.t, x, -x, 1.0, 1.0, 0.0, 0.0, 0.0))
+        c.s.on_drone_telemetry(c.t, _tel("flight"))
+        c.s.tick(c.t)
+        o = c.s.out
+        worst = max(worst, abs(o.x_pred - x), abs(o.y_pred + x))
+        # x'' = g theta, y'' = -g phi: never saturated away from the hover point (0, 0)
+        assert not (abs(o.theta_r) >= tm - 1e-9 and o.theta_r * x > 0), (k, o)
+        assert not (abs(o.phi_r) >= tm - 1e-9 and o.phi_r * x > 0), (k, o)  # y = -x
+    assert c.s.mode == "flight" and not c.s.flags & CommandFlags.HOLD
+    assert worst < 0.04, worst
+
+
 # -- real processes ---------------------------------------------------------------------------
 
 import os  # noqa: E402
