@@ -48,6 +48,14 @@ BENCHES: dict[str, tuple[str, str, list[str], list[str], str]] = {
         "bench_emulator.py", "Emulator core and virtual-time speed",
         ["--seconds", "20", "--drones", "10"], ["--seconds", "5", "--drones", "10"],
         "one drone's tick and its parts, the virtual-time speed factor, a fleet of 10."),
+    "rotorpy": (
+        "bench_rotorpy.py", "Closed loop vs rotorpy (virtual time)",
+        ["--repeats", "3"], ["--seconds", "3", "--repeats", "1"],
+        "this project's whole closed loop (station node + emulator core, the paper case), the "
+        "real daemon in virtual time, the emulator core alone and the plant alone (the same "
+        "flight's packets and thrusts replayed), against rotorpy's stock multirotor and SE3 "
+        "controller over the same simulated time (`pip install -e '.[bench]'`; without rotorpy "
+        "its rows are left out); simulated seconds per wall second, medians over repeats."),
     "loop_timing": (
         "bench_loop_timing.py", "Station pacer and tick work (short)",
         ["--duration", "30", "--drones", "1", "--zenoh"], ["--duration", "10", "--drones", "1", "--zenoh"],
@@ -73,7 +81,7 @@ def machine() -> list[str]:
         pass
     u = platform.uname()
     vers = []
-    for pkg in ("numpy", "scipy", "eclipse-zenoh", "pydantic", "control"):
+    for pkg in ("numpy", "scipy", "eclipse-zenoh", "pydantic", "control", "rotorpy"):
         try:
             vers.append(f"{pkg} {metadata.version(pkg)}")
         except metadata.PackageNotFoundError:

@@ -139,7 +139,7 @@ class Result:
         }
 
 
-def _emulator_config(case: Case) -> EmulatorConfig:
+def emulator_config(case: Case) -> EmulatorConfig:
     """Emulator configuration of a case (validated by EmulatorConfig.from_dict)."""
     variant = get_variant(case.variant)
     data: dict[str, dict] = {
@@ -191,7 +191,7 @@ def run_case(case: Case) -> Result:
                                 d_predictor=case.d_predictor)
     ss = np.random.SeedSequence(case.seed)
     r_drone, r_link = (np.random.default_rng(s) for s in ss.spawn(2))
-    cfg = _emulator_config(case)
+    cfg = emulator_config(case)
     drone = Drone(cfg, r_drone, clock_offset=case.clock_offset, clock_drift=case.clock_drift)
     mocap = MocapEmulator(cfg, r_drone.spawn(1)[0])
     link = LinkModel(_link_config(case), r_link)
