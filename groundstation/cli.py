@@ -24,6 +24,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "status": ("groundstation.commands.operator", "query the daemon's status"),
     "reset": ("groundstation.commands.operator", "acknowledge a crash (take-off is refused after one until then)"),
     "fleet": ("groundstation.commands.operator", "the fleet view: one row per drone, the worst first (status --drone all)"),
+    "formation": ("groundstation.commands.formation", "move several drones into a formation on one clock (all or none)"),
     "telemetry": ("groundstation.commands.telemetry", "subscribe to live telemetry"),
     "design": ("groundstation.commands.design", "print every designed quantity (gains, poles, FSP)"),
     "router": ("groundstation.commands.router", "run a zenoh router between hosts (the station, drones and CLI connect to it as clients)"),
@@ -37,6 +38,7 @@ EPILOG = f"""examples:
   groundstation status --drone 1 --json
   groundstation takeoff --drone all          # several: --drone 1,2,5 or --drone fc-000..fc-009
   groundstation fleet --watch 1              # one row per drone, the worst first
+  groundstation formation --drone all circle --radius 1.2
   groundstation design --json                # every designed gain, pole and predictor
 
 'groundstation COMMAND --help' describes a command and its options.

@@ -42,6 +42,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from groundstation.references import Scenario
 from mambo import paper
 from mambo.errors import ConfigError
 
@@ -574,3 +575,41 @@ class SeparationMonitor:
     def pairs(self) -> frozenset[tuple[int, int]]:
         """The pairs flagged by the last :meth:`step`."""
         return frozenset(self._flagged)
+
+
+# ============================================================================================
+# per-drone scenarios of a plan (the station's formation command)
+# ============================================================================================
+
+
+def plan_points(start: npt.ArrayLike, goals: npt.ArrayLike, limits: Limits | None = None) -> FleetPlan:
+    """A one-transition plan taking drone ``i`` from ``start[i]`` to ``goals[i]`` ((n, 3), m)
+    with the shared minimum-jerk law (no assignment: each drone to its own point)."""
+    lim = limits or Limits()
+    a = np.array(start, dtype=float)
+    b = np.array(goals, dtype=float)
+    if a.ndim != 2 or a.shape[1] != 3 or a.shape[0] < 1 or b.shape != a.shape:
+        raise ConfigError("points", f"need one (x, y, z) per drone: got {b.shape} for {a.shape[0]} drones")
+    if not np.all(np.isfinite(b)):
+        raise ConfigError("points", "must be finite")
+    duration = min_jerk_duration(np.linalg.norm(b - a, axis=1), lim)
+    return FleetPlan((Transition(0.0, duration, a.copy(), b.copy()),), (tuple(range(a.shape[0])),), lim)
+
+
+def plan_scenarios(fp: FleetPlan, ids: Sequence[str], name: str = "formation") -> dict[str, Scenario]:
+    """Each drone's part of ``fp`` as a ``minjerk`` :class:`groundstation.references.Scenario`
+    (drone id -> scenario, ``ids`` in the plan's drone order), all from t = 0: the points are
+    the starts and ends of its transitions, so every drone plays the plan's own law (same
+    ``s(t)``), with its velocity and acceleration."""
+    if len(ids) != fp.n:
+        raise ConfigError("ids", f"{len(ids)} ids for a plan of {fp.n} drones")
+    out: dict[str, Scenario] = {}
+    for i, did in enumerate(ids):
+        pts: list[tuple[float, float, float, float]] = []
+        for tr in fp.transitions:
+            for t, p in ((tr.t0, tr.start[i]), (tr.t0 + tr.duration, tr.goal[i])):
+                q = (float(t), float(p[0]), float(p[1]), float(p[2]))
+                if not pts or q[0] > pts[-1][0] + 1e-9:
+                    pts.append(q)
+        out[did] = Scenario(tuple(pts), kind="minjerk", name=name[:64])
+    return out

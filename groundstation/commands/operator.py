@@ -14,6 +14,7 @@ import math
 import re
 import sys
 import time
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -252,6 +253,9 @@ def configure(parser: argparse.ArgumentParser, name: str) -> None:
                         help="seconds to wait for the daemon's reply")
     parser.add_argument("--json", action="store_true", help="print the reply as one JSON object (default: text)")
     if name in ("status", "fleet"):
+        parser.add_argument("--per-drone", action="store_true",
+                            help="several drones: one status request per drone (default: one fleet_status "
+                            "request per station, per-drone polls only against a station without it)")
         parser.add_argument("--watch", type=positive_float, default=None, metavar="S",
                             help="refresh the fleet view every S s until ^C or --count (default: once)")
         parser.add_argument("--count", type=non_negative_int, default=0, metavar="N",
@@ -363,6 +367,8 @@ def request(
     session: Any = None,
     served: set[str] | None = None,
     deadline: float | None = None,
+    sign: Callable[[Any], Any] | None = None,
+    binding: dict[str, tuple[int, float, float]] | None = None,
 ) -> tuple[int, Any]:
     """Send one request; (exit code, OperatorReply or error text).
 
@@ -370,7 +376,12 @@ def request(
     serve ``drone`` (rc 2 with the ids it serves) before the key is even looked up.
     ``served``: the drone ids already found served (a fan-out probes once for all);
     ``deadline``: a ``time.monotonic()`` instant after which no reply is awaited (a fan-out's
-    shared bound; default: ``timeout`` s from now)."""
+    shared bound; default: ``timeout`` s from now). ``sign``: applied to the request
+    before it is authenticated (a formation's per-drone tags); ``binding``: a cache (drone
+    id -> the station's epoch, its clock and ours when it said so) filled by the ``status``
+    that binds a request, used to bind the next one without asking again (a watched fleet
+    view: one request per refresh); a refusal as bound to another instance or expired
+    drops it and asks again."""
     import zenoh
 
     from protocol.auth import OperatorCodec
@@ -413,7 +424,10 @@ def request(
 
         def ask(op_: str, args: dict[str, Any], bind: int = 0, expires: float = math.inf) -> list[Any]:
             seq = next_operator_seq(seq_file(drone), time.time())
-            payload = codec.encode(OperatorRequest(seq, time.monotonic(), op_, args, bind, expires))
+            req = OperatorRequest(seq, time.monotonic(), op_, args, bind, expires)
+            if sign is not None and op_ != "status":
+                req = sign(req)
+            payload = codec.encode(req)
             out = []
             left = max(0.5 if deadline is None else 0.05, end - time.monotonic())
             for rep in session.get(ks.ctl, payload=payload, timeout=left, target=zenoh.QueryTarget.ALL,
@@ -426,20 +440,34 @@ def request(
                     continue
             return out
 
-        replies = ask("status", {})  # unbound: tells the station's epoch and clock
-        if op != "status":
-            # issue 12: bind the request to the active station's epoch, expiring on its clock
-            # (the status reply is not authenticated: a forged one only gets this request refused)
-            live = [r for r in replies if r.ok and isinstance(r.data.get("epoch"), int)
-                    and isinstance(r.data.get("now"), (int, float))]
-            live.sort(key=lambda r: (r.data.get("role") == "standby", -int(r.data["epoch"])))
-            if live:
-                from protocol.auth import REQUEST_TTL
+        from protocol.auth import REQUEST_TTL
 
-                st = live[0].data
-                replies = ask(op, op_args, int(st["epoch"]), float(st["now"]) + REQUEST_TTL)
-            elif not [r for r in replies if not r.ok]:  # no usable status: unbound (refused, says why)
-                replies = ask(op, op_args)
+        replies: list[Any] = []
+        cached = binding.get(drone) if binding is not None and op != "status" else None
+        if cached is not None:  # bound as the last status said, its clock carried on by ours
+            ep, st_now, ours = cached
+            replies = ask(op, op_args, ep, st_now + (time.monotonic() - ours) + REQUEST_TTL)
+            if not any(r.ok for r in replies) and (
+                    not replies or any(r.data.get("code") in ("other_instance", "expired") for r in replies)):
+                assert binding is not None
+                binding.pop(drone, None)  # a restarted station, a stale clock: ask again
+                cached = None
+        if cached is None:
+            t_ask = time.monotonic()
+            replies = ask("status", {})  # unbound: tells the station's epoch and clock
+            if op != "status":
+                # issue 12: bind the request to the active station's epoch, expiring on its clock
+                # (the status reply is not authenticated: a forged one only gets this request refused)
+                live = [r for r in replies if r.ok and isinstance(r.data.get("epoch"), int)
+                        and isinstance(r.data.get("now"), (int, float))]
+                live.sort(key=lambda r: (r.data.get("role") == "standby", -int(r.data["epoch"])))
+                if live:
+                    st = live[0].data
+                    if binding is not None:
+                        binding[drone] = (int(st["epoch"]), float(st["now"]), t_ask)
+                    replies = ask(op, op_args, int(st["epoch"]), float(st["now"]) + REQUEST_TTL)
+                elif not [r for r in replies if not r.ok]:  # no usable status: unbound (refused, says why)
+                    replies = ask(op, op_args)
         if not replies:
             return EXIT_UNREACHABLE, f"no reply from the ground station for drone {drone} within {timeout:g} s"
         # prefer the reply of a station that serves this drone
@@ -573,6 +601,55 @@ def _fleet_view(ids: list[str], got: dict[str, tuple[int, Any]], as_json: bool) 
                        "drones": [dict(_as_json(rw.drone, *got[rw.drone]), row=rw.as_dict()) for rw in rows]})
 
 
+@dataclass(frozen=True, slots=True)
+class _Row:
+    """A drone's row of a ``fleet_status`` reply (a reply-like outcome for the view)."""
+
+    data: dict[str, Any]
+    message: str = "ok"
+    ok: bool = True
+
+
+def poll_fleet(ids: list[str], ask_fleet: Callable[[str, int], tuple[int, Any]],
+               ask_each: Callable[[list[str]], dict[str, tuple[int, Any]]]) -> dict[str, tuple[int, Any]]:
+    """The fleet view's statuses of ``ids``: one ``fleet_status`` request (and its pages)
+    per station, through the first drone not yet covered (``ask_fleet(via, offset)``: exit
+    code, reply); the drones it did not cover, and all of them from the first station that
+    refuses the op (an older station: 'unsupported', or a malformed request), or a reply that
+    does not unpack, by per-drone ``status`` polls (``ask_each``). Drone id -> (exit code,
+    reply-like), in the order of ``ids``."""
+    from groundstation.fleet_ops import unpack_status
+
+    got: dict[str, tuple[int, Any]] = {}
+    pending = list(ids)
+    while pending:
+        via = pending[0]
+        rows: dict[str, dict[str, Any]] = {}
+        off: Any = 0
+        ok = True
+        while isinstance(off, int):
+            code, r = ask_fleet(via, off)
+            if code != EXIT_OK or isinstance(r, str):
+                ok = False
+                break
+            try:
+                rows.update(unpack_status(r.data))
+            except ConfigError:
+                ok = False
+                break
+            nxt = r.data.get("next")
+            off = nxt if isinstance(nxt, int) and nxt > off else None
+        if not ok or via not in rows:
+            break
+        for d in pending:
+            if d in rows:
+                got[d] = (EXIT_OK, _Row(rows[d]))
+        pending = [d for d in pending if d not in got]
+    if pending:
+        got.update(ask_each(pending))
+    return {d: got[d] for d in ids}
+
+
 def run_many(args: argparse.Namespace, cfg: StationConfig, connect: list[str]) -> int:
     """``--drone all`` / a list: the fan-out, one line per drone, the worst exit code."""
     from protocol.keys import KeySpace
@@ -608,9 +685,27 @@ def run_many(args: argparse.Namespace, cfg: StationConfig, connect: list[str]) -
             except ConfigError as exc:
                 early[did] = (EXIT_USAGE, f"error: {exc}")
         shown = 0
+        binding: dict[str, tuple[int, float, float]] = {}
         while True:
-            got = fan_out([d for d in ids if d in per], op, per, cfg=cfg, connect=connect, session=session,
-                          served=served, timeout=args.timeout)
+            asked = [d for d in ids if d in per]
+            if op == "status" and not getattr(args, "per_drone", False):
+                # the fleet view: one fleet_status per station and refresh (per-drone polls
+                # against a station that does not have it)
+                deadline = time.monotonic() + args.timeout
+
+                def ask_fleet(via: str, off: int, dl: float = deadline) -> tuple[int, Any]:
+                    return request(via, "fleet_status", {"offset": off} if off else {}, cfg=cfg, connect=connect,
+                                   timeout=args.timeout, session=session, served=served, deadline=dl,
+                                   binding=binding)
+
+                def ask_each(rest: list[str], dl: float = deadline) -> dict[str, tuple[int, Any]]:
+                    return fan_out(rest, "status", per, cfg=cfg, connect=connect, session=session,
+                                   served=served, timeout=max(0.5, dl - time.monotonic()))
+
+                got = poll_fleet(asked, ask_fleet, ask_each) if asked else {}
+            else:
+                got = fan_out(asked, op, per, cfg=cfg, connect=connect, session=session,
+                              served=served, timeout=args.timeout)
             got = {d: early[d] if d in early else got[d] for d in ids}
             if op != "status":
                 break
