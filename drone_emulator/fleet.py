@@ -58,6 +58,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from drone_emulator import kernels as kn
 from drone_emulator.config import EmulatorConfig
 from drone_emulator.drone import _APPLIED, _HOLD_TIERS, TICK, TRIM_TAU, Drone, _designs
 from drone_emulator.estimator import (
@@ -131,160 +132,6 @@ class _DelayN:
         if len(self.q) > self.n:
             return self.q.popleft()
         return self.q[0]
-
-
-# -- batched kernels (each mirrors a scalar function, same operation order) -----------------
-class _Rk4:
-    """Preallocated buffers and views of the batched RK4 of eq. (1) for N drones: every
-    numpy call writes into a fixed array (no temporaries), so a derivative evaluation is
-    ~55 ufunc calls whatever N (the cost at N = 100 is their call overhead)."""
-
-    def __init__(self, n: int, p: Any) -> None:
-        e = np.empty
-        self.S = e((12, n))
-        """The state the sub-steps integrate (the fleet's ``S`` is this array)."""
-        self.S0 = e((12, n))
-        self.Y = e((12, n))
-        self.Sn = e((12, n))
-        self.T = e((12, n))
-        self.K = [e((12, n)) for _ in range(4)]
-        self.TR = e((7, n))  # cf, sf, st, sp, cf, ct, cp
-        self.COL = e((3, n))
-        self.W = e((5, n))   # wx, wy, wz, wx, wy
-        self.WD = e((3, n))
-        self.R = e((3, n))
-        self.PP = e((2, n))
-        self.CT = e((2, n))
-        self.A1 = e((2, n))
-        self.A2 = e((2, n))
-        self.t = [e(n) for _ in range(4)]
-        self.a = e(n)
-        self.F = e((3, n))
-        self.TAU = e((3, n))
-        self.negg = np.full(n, -p.g)
-        self.icr = np.array([[p.I_z - p.I_y], [p.I_x - p.I_z], [p.I_y - p.I_x]])
-        self.inert = np.array([[p.I_x], [p.I_y], [p.I_z]])
-        self.ok = np.empty((5, n), dtype=bool)
-        self.ok2 = np.empty((5, n), dtype=bool)
-        self.LB = e((5, n))
-        self.UB = e((5, n))
-
-    def deriv(self, Y: Arr, K: Arr) -> None:
-        """K = f(Y) (:func:`mambo.vehicle.dynamics.derivatives`, the scalar operations in
-        the scalar order; sign flips and operand swaps only where IEEE-exact)."""
-        mul, add, sub = np.multiply, np.add, np.subtract
-        TR = self.TR
-        np.sin(Y[3:6], out=TR[1:4])
-        np.cos(Y[3:6], out=TR[4:7])
-        np.copyto(TR[0], TR[4])
-        SC = TR[0:2]
-        sf, st, sp, cf, ct, cp = TR[1], TR[2], TR[3], TR[4], TR[5], TR[6]
-        phid, thetad, psid = Y[9], Y[10], Y[11]
-        t1, t2, m1, sfct = self.t
-        np.copyto(K[0:6], Y[6:12])
-        # translation: R e_z U_coll/m - g e_z + f_ext/m
-        COL = self.COL
-        mul(cf, st, m1)
-        mul(m1, cp, COL[0])
-        mul(sf, sp, t1)
-        add(COL[0], t1, COL[0])
-        mul(m1, sp, COL[1])
-        mul(sf, cp, t1)
-        sub(COL[1], t1, COL[1])
-        cc = COL[2]
-        mul(cf, ct, cc)
-        Kt = K[6:9]
-        mul(COL, self.a, Kt)
-        add(K[8], self.negg, K[8])
-        add(Kt, self.F, Kt)
-        # body rates nu = W eta_dot, Euler's equations
-        W = self.W
-        mul(st, psid, t1)
-        sub(phid, t1, W[0])
-        mul(cf, thetad, t1)
-        mul(sf, ct, sfct)
-        mul(sfct, psid, t2)
-        add(t1, t2, W[1])
-        mul(cc, psid, t1)
-        mul(sf, thetad, t2)
-        sub(t1, t2, W[2])
-        np.copyto(W[3:5], W[0:2])
-        WD = self.WD
-        mul(self.icr, W[1:4], WD)
-        mul(WD, W[2:5], WD)
-        sub(self.TAU, WD, WD)
-        np.divide(WD, self.inert, WD)
-        # r = nu_dot - W_dot eta_dot
-        R = self.R
-        mul(ct, thetad, t1)
-        mul(t1, psid, t1)
-        add(WD[0], t1, R[0])
-        PP = self.PP
-        mul(SC, phid, PP)
-        mul(PP, thetad, PP)          # cf phid thetad, sf phid thetad
-        mul(cc, phid, t1)
-        mul(sf, st, t2)
-        mul(t2, thetad, t2)
-        sub(t1, t2, t1)
-        mul(t1, psid, t1)
-        sub(t1, PP[1], t1)           # c1
-        sub(WD[1], t1, R[1])
-        mul(sfct, phid, t1)
-        mul(m1, thetad, t2)
-        add(t1, t2, t1)
-        mul(t1, psid, t1)
-        add(PP[0], t1, t1)           # -c2
-        add(WD[2], t1, R[2])
-        # eta_ddot = W^-1 r
-        CT = self.CT
-        np.divide(st, ct, t1)        # tan theta
-        mul(SC, t1, CT)              # cf tt, sf tt
-        mul(CT[1], R[1], t1)
-        add(R[0], t1, t1)
-        mul(CT[0], R[2], t2)
-        add(t1, t2, K[9])
-        A1, A2 = self.A1, self.A2
-        mul(SC, R[1], A1)            # cf r1, sf r1
-        mul(SC, R[2], A2)            # cf r2, sf r2
-        sub(A1[0], A2[1], K[10])
-        add(A1[1], A2[0], t1)
-        np.divide(t1, ct, K[11])
-
-    def step(self, h: float) -> Arr:
-        """One classical RK4 step of the held inputs from ``S``; the result in ``Sn``."""
-        S, Y, T = self.S, self.Y, self.T
-        K1, K2, K3, K4 = self.K
-        mul, add = np.multiply, np.add
-        hh = 0.5 * h
-        self.deriv(S, K1)
-        mul(K1, hh, Y)
-        add(S, Y, Y)
-        self.deriv(Y, K2)
-        mul(K2, hh, Y)
-        add(S, Y, Y)
-        self.deriv(Y, K3)
-        mul(K3, h, Y)
-        add(S, Y, Y)
-        self.deriv(Y, K4)
-        add(K2, K3, T)
-        mul(T, 2.0, T)
-        add(K1, T, T)
-        add(T, K4, T)
-        mul(T, h / 6.0, T)
-        add(S, T, self.Sn)
-        return self.Sn
-
-
-def _rot(phi: Arr, theta: Arr, psi: Arr) -> tuple[Arr, ...]:
-    """R_WB unrolled as in :meth:`drone_emulator.plant.Plant._drag_force`."""
-    cf, sf = np.cos(phi), np.sin(phi)
-    ct, st = np.cos(theta), np.sin(theta)
-    cp, sp = np.cos(psi), np.sin(psi)
-    sfst = sf * st
-    cfst = cf * st
-    return (ct * cp, sfst * cp - cf * sp, cfst * cp + sf * sp,
-            ct * sp, sfst * sp + cf * cp, cfst * sp - sf * cp,
-            -st, sf * ct, cf * ct)
 
 
 class Fleet:
@@ -370,35 +217,36 @@ class Fleet:
         pls: list[Plant] = [d.plant for d in self.drones]
         p0 = pls[0]
         self.p = p0.p
-        self._rk = rk = _Rk4(self.n, p0.p)
-        np.copyto(rk.S, np.array([pl.state for pl in pls], dtype=float).T)
-        self.S: Arr = rk.S
+        cat = np.concatenate
+        self.S: Arr = cat([pl._S for pl in pls], axis=1)
         """True states (12, N), one column per drone (updated in place)."""
-        self.thrust: Arr = np.array([pl.thrust for pl in pls], dtype=float).T.copy()
-        self.u: Arr = np.array([pl.u for pl in pls], dtype=float).T.copy()
-        self.landed: BArr = np.array([pl.landed for pl in pls], dtype=bool)
-        self.crashed: BArr = np.zeros(self.n, dtype=bool)
-        self.gust: Arr = np.array([pl.gust for pl in pls], dtype=float).T.copy()
-        self.sforce: Arr = np.array([pl.specific_force for pl in pls], dtype=float).T.copy()
-        self.impact: Arr = np.zeros(self.n)
-        self.xr = np.array([c.plant.x_range for c in configs], dtype=float).T.copy()
-        self.yr = np.array([c.plant.y_range for c in configs], dtype=float).T.copy()
-        cp = configs[0].plant
-        rk.LB[:] = np.array([self.xr[0], self.yr[0], np.zeros(self.n), np.full(self.n, -cp.crash_tilt),
-                             np.full(self.n, -cp.crash_tilt)])
-        rk.UB[:] = np.array([self.xr[1], self.yr[1], np.full(self.n, cp.z_max),
-                             np.full(self.n, cp.crash_tilt), np.full(self.n, cp.crash_tilt)])
-        self._zero: Arr = np.zeros(self.n)
-        self._rest_rows: BArr = np.array([[True], [True], [True], [False]] + [[True]] * 6)
-        """Rows 2..11 a resting drone holds at zero (z, phi, theta and the rates; not psi)."""
+        self.thrust: Arr = cat([pl._TH for pl in pls], axis=1)
+        self.u: Arr = cat([pl._U for pl in pls], axis=1)
+        self.gust: Arr = cat([pl._G for pl in pls], axis=1)
+        self.sforce: Arr = cat([pl._SF for pl in pls], axis=1)
+        self._B: Arr = cat([pl._B for pl in pls], axis=1)
+        """Plant flags and events per drone (``drone_emulator.kernels.B_*``)."""
+        self._XY: Arr = cat([pl._XY for pl in pls], axis=1)
+        self._P = p0._P
+        self._CMD: Arr = np.zeros((4, self.n))
         self.thrust_cmd: Arr = np.array([d.thrust_cmd for d in self.drones], dtype=float).T.copy()
         self.u_prev: Arr = np.zeros((4, self.n))
         self._prng = [pl.rng for pl in pls]
-        self._wind = p0.wind
         self._gust_on = p0._gust_on
         self._gust_sigma = np.array(p0._gust_sigma, dtype=float)
         self._gust_tc = p0._gust_tc
-        self._ks = p0.cfg.uncertainty.thrust_scale
+
+    @property
+    def landed(self) -> BArr:
+        """Per drone: resting on the ground."""
+        out: BArr = self._B[kn.B_LANDED] != 0.0
+        return out
+
+    @property
+    def crashed(self) -> BArr:
+        """Per drone: the plant has crashed."""
+        out: BArr = self._B[kn.B_CRASHED] != 0.0
+        return out
 
     def _init_sensors(self) -> None:
         ss: list[Sensors] = [d.sensors for d in self.drones]
@@ -486,7 +334,7 @@ class Fleet:
         mon = np.array([m.motors_on for m in ms], dtype=bool)
         code = np.array([mc[m.mode] for m in ms], dtype=np.int8)
         tnone = np.array([m.t_takeoff is None for m in ms], dtype=bool)
-        self._advance(now, np.where(mon, self.thrust_cmd, 0.0))
+        self._advance(now, mon)
         crashed = self.crashed
         if np.count_nonzero(crashed):
             for i in np.flatnonzero(crashed).tolist():  # Drone.tick's crash check, before
@@ -573,215 +421,63 @@ class Fleet:
         d.u_prev = _ZERO4
 
     # -- plant -----------------------------------------------------------------------------
-    def _drag(self, S: Arr) -> tuple[Arr, Arr, Arr]:
-        p = self.p
-        w = self._wind
-        G = self.gust
-        vx = S[6] - (w[0] + G[0])
-        vy = S[7] - (w[1] + G[1])
-        vz = S[8] - (w[2] + G[2])
-        dr, drz = p.drag, self._plant0_drag_z
-        if dr == 0.0 and drz == 0.0:
-            z = np.zeros_like(vx)
-            return z, z.copy(), z.copy()
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rot(S[3], S[4], S[5])
-        bx = r00 * vx + r10 * vy + r20 * vz
-        by = r01 * vx + r11 * vy + r21 * vz
-        bz = r02 * vx + r12 * vy + r22 * vz
-        fx, fy, fz = -dr * bx, -dr * by, -drz * bz
-        return (r00 * fx + r01 * fy + r02 * fz,
-                r10 * fx + r11 * fy + r12 * fz,
-                r20 * fx + r21 * fy + r22 * fz)
-
-    @property
-    def _plant0_drag_z(self) -> float:
-        return float(self.config.plant.drag_z)
-
-    def _crash(self, i: int, t: float, reason: str, S: Arr) -> None:
-        view = self.drones[i].plant
-        pl: Plant = view._plant  # type: ignore[attr-defined]
-        self.crashed[i] = True
-        pl.crashed = view.crashed = True
-        pl.crash_time = view.crash_time = t
-        pl.crash_reason = view.crash_reason = reason
-        S[2, i] = max(0.0, float(S[2, i]))
-        S[6:12, i] = 0.0
-        self.thrust[:, i] = 0.0
-        self.u[:, i] = 0.0
-
-    def _advance(self, now: float, cmd: Arr) -> None:
-        """:meth:`drone_emulator.plant.Plant.advance` for every drone."""
+    def _advance(self, now: float, mon: BArr) -> None:
+        """:meth:`drone_emulator.plant.Plant.advance` for every drone (the same compiled
+        kernel, one column per drone)."""
         dt_total = now - self.t
         if dt_total <= 0.0:
             return
-        p = self.p
-        cfgp = self.config.plant
-        act = ~self.crashed
-        if not act.any():
-            self.t = now
+        B = self._B
+        crashed = B[kn.B_CRASHED] != 0.0
+        if crashed.all():
             return
         if self._gust_on:
             a = math.exp(-dt_total / self._gust_tc)
             b = math.sqrt(max(0.0, 1.0 - a * a))
             sgb = self._gust_sigma * b
             G = self.gust
-            ia = np.flatnonzero(act)
-            NN = np.array([self._prng[i].standard_normal(3) for i in ia.tolist()]).T
-            G[:, ia] = a * G[:, ia] + sgb[:, None] * NN
-        ks = self._ks
-        lo, hi = p.T_min, p.T_max
-        tc = np.where(cmd > 0.0, np.minimum(hi, np.maximum(lo, ks * cmd)), 0.0)
-        nsub = max(1, math.ceil(dt_total / cfgp.dt - 1e-9))
-        h = dt_total / nsub
-        tau = p.tau_motor
-        if tau <= 0.0:
-            e, mf = 0.0, 0.0
-        else:
-            e = math.exp(-h / tau)
-            mf = (1.0 - e) * tau / h
-        t = self.t
-        rk = self._rk
-        S = rk.S
-        S0 = rk.S0
-        np.copyto(S0, S)
-        mg = p.m * p.g
-        impulse = np.zeros(self.n)
-        uc = forces((tc[0], tc[1], tc[2], tc[3]), p)
-        lag = tau > 0.0
-        if lag:
-            T = self.thrust
-            uk = forces((T[0], T[1], T[2], T[3]), p)
-        else:
-            uk = uc
-        landed = self.landed
-        zero = self._zero
-        im = p.m
-        F = rk.F
-        fx, fy, fz = self._drag(S)
-        np.divide(fx, im, F[0])
-        np.divide(fy, im, F[1])
-        np.divide(fz, im, F[2])
-        if landed.any():
-            np.copyto(F, 0.0, where=landed)
-        xr, yr, tilt, vcr = self.xr, self.yr, cfgp.crash_tilt, cfgp.crash_speed
-        UC = np.array(uc)
-        UK = np.array(uk)
-        D = np.empty_like(UC)
-        ucur = np.empty_like(UC) if lag else UC
-        a_in, TAU = rk.a, rk.TAU
-        ok, ok2, LB, UB = rk.ok, rk.ok2, rk.LB, rk.UB
-        X5 = rk.Sn[0:5]
-        # fast path: every drone flying (no resting drone, no crash yet this tick)
-        simple = not landed.any() and bool(act.all())
-        for _ in range(nsub):
-            if lag:
-                np.subtract(UK, UC, D)
-                np.multiply(D, mf, ucur)
-                np.add(UC, ucur, ucur)
-                np.multiply(D, e, UK)
-                np.add(UC, UK, UK)
-            t += h
-            if simple:
-                integ = act
+            if not crashed.any():
+                NN = np.array([r.standard_normal(3) for r in self._prng]).T
+                np.multiply(G, a, G)
+                G += sgb[:, None] * NN
             else:
-                resting = landed & act
-                if resting.any():
-                    lift = resting & (ucur[0] > mg)
-                    if lift.any():
-                        landed &= ~lift
-                        resting &= ~lift
-                        dfx, dfy, dfz = self._drag(S)
-                        F[...] = np.where(lift, np.array([dfx / im, dfy / im, dfz / im]), F)
-                    if resting.any():
-                        np.copyto(S[2:12], 0.0, where=self._rest_rows & resting)
-                integ = act & ~resting
-            np.divide(ucur[0], im, a_in)
-            np.copyto(TAU, ucur[1:4])
-            Sn = rk.step(h)
-            # events (touchdown, tilt, volume): a superset test first (also true on NaN)
-            np.less_equal(LB, X5, ok)
-            np.less_equal(X5, UB, ok2)
-            np.logical_and(ok, ok2, ok)
-            if simple:
-                np.copyto(S, Sn)
-                if ok.all():
-                    continue
-                ev = ~ok.all(axis=0)
-            else:
-                np.copyto(S, Sn, where=integ)
-                ev = ~ok.all(axis=0) & integ
-                if not ev.any():
-                    continue
-            x_, y_, z_ = Sn[0], Sn[1], Sn[2]
-            ev &= (z_ < 0.0) | (np.abs(Sn[3]) > tilt) | (np.abs(Sn[4]) > tilt) | ~(
-                (xr[0] <= x_) & (x_ <= xr[1]) & (yr[0] <= y_) & (y_ <= yr[1]) & (z_ <= cfgp.z_max))
-            if not ev.any():
-                continue
-            simple = False
-            below = ev & (z_ < 0.0)
-            tilted = ev & ~below & ((np.abs(Sn[3]) > tilt) | (np.abs(Sn[4]) > tilt))
-            out = ev & ~below & ~tilted
-            for i in np.flatnonzero(below).tolist():
-                v_imp = -float(S[8, i])
-                self.impact[i] = v_imp
-                pl: Plant = self.drones[i].plant._plant  # type: ignore[attr-defined]
-                pl.impact_speed = v_imp
-                if v_imp > vcr:
-                    self._crash(i, t, f"hard impact at {v_imp:.2f} m/s > {vcr:.2f} m/s", S)
-                    act[i] = False
-                    continue
-                pl.last_touchdown_speed = v_imp
-                landed[i] = True
-                impulse[i] += v_imp
-                S[2:5, i] = 0.0
-                S[6:12, i] = 0.0
-            for i in np.flatnonzero(tilted).tolist():
-                th = max(abs(float(S[3, i])), abs(float(S[4, i])))
-                self._crash(i, t, f"tilt {math.degrees(th):.0f} deg "
-                                  f"> {math.degrees(tilt):.0f} deg", S)
-                act[i] = False
-            for i in np.flatnonzero(out).tolist():
-                self._crash(i, t, f"left the flight volume at ({S[0, i]:.2f}, {S[1, i]:.2f}, "
-                                  f"{S[2, i]:.2f}) m", S)
-                act[i] = False
-        # drones that crashed this tick are final; the rest finish the tick
-        fin = act
-        if not np.isfinite(S[0:5]).all():
-            bad = fin & ~np.isfinite(S[0:5]).all(axis=0)
-            for i in np.flatnonzero(bad).tolist():
-                S[:, i] = S0[:, i]
-                self._crash(i, now, "numerical divergence (non-finite state)", S)
-            fin = fin & ~bad
-        allfin = bool(fin.all())
-        if allfin:
-            self.u = ucur.copy()
+                ia = np.flatnonzero(~crashed)
+                NN = np.array([self._prng[i].standard_normal(3) for i in ia.tolist()]).T
+                G[:, ia] = a * G[:, ia] + sgb[:, None] * NN
+        CMD = self._CMD
+        if mon.all():
+            np.copyto(CMD, self.thrust_cmd)
         else:
-            self.u = np.where(fin, ucur, self.u)
-        if lag:
-            en = e ** nsub
-            T0 = self.thrust
-            Tn = tc + (T0 - tc) * en
-            self.thrust = Tn if allfin else np.where(fin, Tn, T0)
-        else:
-            self.thrust = tc if allfin else np.where(fin, tc, self.thrust)
-        self.t = now
-        # body specific force, incl. drag
-        fw = self._drag(S)
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rot(S[3], S[4], S[5])
-        ims = 1.0 / p.m
-        fx2, fy2, fz2 = fw[0] * ims, fw[1] * ims, fw[2] * ims
-        sfo = self.sforce
-        if allfin and not landed.any():
-            sfo[0] = r00 * fx2 + r10 * fy2 + r20 * fz2
-            sfo[1] = r01 * fx2 + r11 * fy2 + r21 * fz2
-            sfo[2] = r02 * fx2 + r12 * fy2 + r22 * fz2 + self.u[0] * ims
+            np.multiply(self.thrust_cmd, mon, CMD)
+        if kn.plant_advance(now, self.t, self.S, self.thrust, CMD, self.u, self.sforce,
+                            self.gust, B, self._XY, self._P):
+            for i in np.flatnonzero(B[kn.B_EVENT] != kn.EV_NONE).tolist():
+                self._plant_event(i)
+
+    def _plant_event(self, i: int) -> None:
+        view = self.drones[i].plant
+        pl: Plant = view._plant  # type: ignore[attr-defined]
+        B = self._B
+        ev = int(B[kn.B_EVENT, i])
+        if ev == kn.EV_TOUCHDOWN:
             return
-        air = (r00 * fx2 + r10 * fy2 + r20 * fz2,
-               r01 * fx2 + r11 * fy2 + r21 * fz2,
-               r02 * fx2 + r12 * fy2 + r22 * fz2 + self.u[0] * ims)
-        rest = (zero, zero, p.g + impulse / dt_total)
-        for j in range(3):
-            sfo[j] = np.where(fin, np.where(landed, rest[j], air[j]), sfo[j])
+        S = self.S
+        cp = self.config.plant
+        if ev == kn.EV_IMPACT:
+            v = float(B[kn.B_IMPACT, i])
+            reason = f"hard impact at {v:.2f} m/s > {cp.crash_speed:.2f} m/s"
+        elif ev == kn.EV_TILT:
+            th = max(abs(float(S[3, i])), abs(float(S[4, i])))
+            reason = f"tilt {math.degrees(th):.0f} deg > {math.degrees(cp.crash_tilt):.0f} deg"
+        elif ev == kn.EV_VOLUME:
+            reason = (f"left the flight volume at ({S[0, i]:.2f}, {S[1, i]:.2f}, "
+                      f"{B[kn.B_EZ, i]:.2f}) m")
+        else:
+            reason = "numerical divergence (non-finite state)"
+        t = float(B[kn.B_ET, i])
+        pl.crashed = view.crashed = True
+        pl.crash_time = view.crash_time = t
+        pl.crash_reason = view.crash_reason = reason
 
     # -- sensors ---------------------------------------------------------------------------
     def _sample(self, now: float, mon: BArr) -> None:
@@ -1051,7 +747,7 @@ class Fleet:
         pl.state = tuple(self.S[:, i].tolist())
         pl.thrust = tuple(self.thrust[:, i].tolist())
         pl.u = tuple(self.u[:, i].tolist())
-        pl.landed = bool(self.landed[i])
+        pl._B[:, 0] = self._B[:, i]
         pl.gust = tuple(self.gust[:, i].tolist())
         pl.specific_force = tuple(self.sforce[:, i].tolist())
 

@@ -39,23 +39,28 @@ import math
 
 import numpy as np
 
+from drone_emulator import kernels as kn
 from drone_emulator.config import EmulatorConfig
 from mambo.vehicle.dynamics import State, derivatives
 from mambo.vehicle.params import VehicleParams
-from mambo.vehicle.rotors import forces
 
 Vec4 = tuple[float, float, float, float]
 """Rotor thrusts (N) or the generalized inputs (U_coll, U_phi, U_theta, U_psi)."""
 
 
 class Plant:
-    """The true drone. ``advance(now, thrust_cmd)`` integrates from the last time to ``now``."""
+    """The true drone. ``advance(now, thrust_cmd)`` integrates from the last time to ``now``.
+
+    The numbers live in one-column arrays that :func:`drone_emulator.kernels.plant_advance`
+    (the compiled form of the sub-step loop below, same operations) updates in place; the
+    attributes (``state``, ``thrust``, ``u``, ``landed``, ...) read and write them.
+    """
 
     __slots__ = (
-        "p", "cfg", "rng", "t", "state", "thrust", "landed", "crashed", "crash_time",
-        "crash_reason", "wind", "gust", "specific_force", "u", "impact_speed",
+        "p", "cfg", "rng", "t", "crashed", "crash_time", "crash_reason", "wind",
         "_dt", "_drag", "_drag_z", "_tau", "_gust_tc", "_gust_sigma", "_gust_on",
-        "_xr", "_yr", "_zmax", "_tilt", "_vcrash", "_lag_cache", "last_touchdown_speed",
+        "_xr", "_yr", "_zmax", "_tilt", "_vcrash", "_lag_cache",
+        "_S", "_TH", "_CMD", "_U", "_SF", "_G", "_B", "_XY", "_P", "_st",
     )
 
     def __init__(self, cfg: EmulatorConfig, rng: np.random.Generator) -> None:
@@ -64,21 +69,28 @@ class Plant:
         self.p = cfg.true_vehicle
         pc = cfg.plant
         self.t = 0.0
-        self.state: State = (pc.x0, pc.y0, pc.z0, 0.0, 0.0, pc.psi0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-        self.thrust: Vec4 = (0.0, 0.0, 0.0, 0.0)
+        self._S = np.zeros((12, 1))
+        self._TH = np.zeros((4, 1))
+        self._CMD = np.zeros((4, 1))
+        self._U = np.zeros((4, 1))
+        self._SF = np.zeros((3, 1))
+        self._G = np.zeros((3, 1))
+        self._B = np.zeros((kn.NB, 1))
+        self._B[kn.B_TOUCH, 0] = math.nan
+        self._XY = np.array([[pc.x_range[0]], [pc.x_range[1]], [pc.y_range[0]], [pc.y_range[1]]],
+                            dtype=float)
+        self._st: State | None = None
+        self.state = (pc.x0, pc.y0, pc.z0, 0.0, 0.0, pc.psi0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        self.thrust = (0.0, 0.0, 0.0, 0.0)
         if pc.z0 > 0.0:  # airborne start at hover thrust of the true vehicle
             h = self.p.m * self.p.g / 4.0
             self.thrust = (h, h, h, h)
-        self.u: Vec4 = (0.0, 0.0, 0.0, 0.0)
         self.landed = pc.z0 <= 0.0
         self.crashed = False
         self.crash_time: float | None = None
         self.crash_reason = ""
-        self.impact_speed = 0.0
-        self.last_touchdown_speed: float | None = None
         w = cfg.wind
         self.wind = tuple(w.mean)
-        self.gust = (0.0, 0.0, 0.0)
         self._gust_sigma = tuple(w.gust_sigma)
         self._gust_on = any(s > 0 for s in w.gust_sigma)
         self._gust_tc = w.gust_length / w.gust_airspeed
@@ -93,6 +105,82 @@ class Plant:
         self._tilt = pc.crash_tilt
         self._vcrash = pc.crash_speed
         self._lag_cache: dict[float, tuple[float, float]] = {}
+        self._P = kn.plant_params(self.p, cfg.uncertainty.thrust_scale, pc.dt, pc.drag_z,
+                                  self.wind, pc.z_max, pc.crash_tilt, pc.crash_speed)
+
+    # -- the numbers, as tuples ----------------------------------------------------------------
+    @property
+    def state(self) -> State:
+        st = self._st
+        if st is None:
+            st = self._st = _as_state(self._S[:, 0].tolist())
+        return st
+
+    @state.setter
+    def state(self, v: State) -> None:
+        self._S[:, 0] = v
+        self._st = _as_state(self._S[:, 0].tolist())
+
+    @property
+    def thrust(self) -> Vec4:
+        a, b, c, d = self._TH[:, 0].tolist()
+        return (a, b, c, d)
+
+    @thrust.setter
+    def thrust(self, v: Vec4) -> None:
+        self._TH[:, 0] = v
+
+    @property
+    def u(self) -> Vec4:
+        a, b, c, d = self._U[:, 0].tolist()
+        return (a, b, c, d)
+
+    @u.setter
+    def u(self, v: Vec4) -> None:
+        self._U[:, 0] = v
+
+    @property
+    def specific_force(self) -> tuple[float, float, float]:
+        a, b, c = self._SF[:, 0].tolist()
+        return (a, b, c)
+
+    @specific_force.setter
+    def specific_force(self, v: tuple[float, float, float]) -> None:
+        self._SF[:, 0] = v
+
+    @property
+    def gust(self) -> tuple[float, float, float]:
+        a, b, c = self._G[:, 0].tolist()
+        return (a, b, c)
+
+    @gust.setter
+    def gust(self, v: tuple[float, float, float]) -> None:
+        self._G[:, 0] = v
+
+    @property
+    def landed(self) -> bool:
+        return bool(self._B[kn.B_LANDED, 0] != 0.0)
+
+    @landed.setter
+    def landed(self, v: bool) -> None:
+        self._B[kn.B_LANDED, 0] = 1.0 if v else 0.0
+
+    @property
+    def impact_speed(self) -> float:
+        return float(self._B[kn.B_IMPACT, 0])
+
+    @impact_speed.setter
+    def impact_speed(self, v: float) -> None:
+        self._B[kn.B_IMPACT, 0] = v
+
+    @property
+    def last_touchdown_speed(self) -> float | None:
+        v = float(self._B[kn.B_TOUCH, 0])
+        return None if math.isnan(v) else v
+
+    @last_touchdown_speed.setter
+    def last_touchdown_speed(self, v: float | None) -> None:
+        self._B[kn.B_TOUCH, 0] = math.nan if v is None else v
 
     # -- helpers ----------------------------------------------------------------------------
     def _lag(self, h: float) -> tuple[float, float]:
@@ -111,16 +199,16 @@ class Plant:
 
     def _drag_force(self, s: State) -> tuple[float, float, float]:
         """World-frame rotor drag on the air-relative velocity."""
-        wx = self.wind[0] + self.gust[0]
-        wy = self.wind[1] + self.gust[1]
-        wz = self.wind[2] + self.gust[2]
+        g = self.gust
+        wx = self.wind[0] + g[0]
+        wy = self.wind[1] + g[1]
+        wz = self.wind[2] + g[2]
         vx, vy, vz = s[6] - wx, s[7] - wy, s[8] - wz
         if self._drag == 0.0 and self._drag_z == 0.0:
             return (0.0, 0.0, 0.0)
         phi, theta, psi = s[3], s[4], s[5]
-        # R_WB = mambo.frames.rotation(phi, theta, psi), unrolled into locals: measured
-        # ~130 ns (15 %) faster per call than calling it and unpacking its nested tuple;
-        # tests/emulator/test_plant.py checks both agree
+        # R_WB = mambo.frames.rotation(phi, theta, psi), unrolled into locals
+        # (tests/emulator/test_plant.py checks both agree)
         cf, sf = math.cos(phi), math.sin(phi)
         ct, st = math.cos(theta), math.sin(theta)
         cp, sp = math.cos(psi), math.sin(psi)
@@ -138,6 +226,7 @@ class Plant:
 
     def _crash(self, t: float, reason: str) -> None:
         self.crashed = True
+        self._B[kn.B_CRASHED, 0] = 1.0
         self.crash_time = t
         self.crash_reason = reason
         s = self.state
@@ -148,126 +237,54 @@ class Plant:
     # -- step -------------------------------------------------------------------------------
     def advance(self, now: float, thrust_cmd: Vec4) -> None:
         """Integrate the plant from ``self.t`` to ``now`` with the commanded rotor thrusts
-        (N, as computed by the flight controller against the nominal model) held."""
+        (N, as computed by the flight controller against the nominal model) held.
+
+        Sub-steps of at most ``plant.dt``; per sub-step the motor lag (exact), ground contact
+        and crash checks, one RK4 step of eq. (1) (:func:`_rk4`'s operations); rotor drag
+        evaluated once per tick; all in :func:`drone_emulator.kernels.plant_advance`."""
         dt_total = now - self.t
         if dt_total <= 0.0:
             return
         if self.crashed:
             self.t = now
             return
-        p = self.p
         if self._gust_on:
             a = math.exp(-dt_total / self._gust_tc)
             b = math.sqrt(max(0.0, 1.0 - a * a))
             n = self.rng.standard_normal(3)
             sg = self._gust_sigma
-            g = self.gust
-            self.gust = (a * g[0] + sg[0] * b * float(n[0]), a * g[1] + sg[1] * b * float(n[1]),
-                         a * g[2] + sg[2] * b * float(n[2]))
-        ks = self.cfg.uncertainty.thrust_scale
-        lo, hi = p.T_min, p.T_max
-        c0, c1, c2, c3 = thrust_cmd
-        tc = (min(hi, max(lo, ks * c0)) if c0 > 0.0 else 0.0,
-              min(hi, max(lo, ks * c1)) if c1 > 0.0 else 0.0,
-              min(hi, max(lo, ks * c2)) if c2 > 0.0 else 0.0,
-              min(hi, max(lo, ks * c3)) if c3 > 0.0 else 0.0)
-        nsub = max(1, math.ceil(dt_total / self._dt - 1e-9))
-        h = dt_total / nsub
-        e, mf = self._lag(h)
-        t = self.t
-        s = self.state
-        mg = p.m * p.g
-        impulse = 0.0
-        # motor lag and rotor forces are linear: track the generalized inputs directly,
-        # U(T) = Uc + (U(T_0) - Uc) e^{-t/tau}; a sub-step holds the mean over the sub-step
-        uc = forces(tc, p)
-        if self._tau > 0.0:
-            uk = forces(self.thrust, p)
-            lag = True
-        else:
-            uk = uc
-            lag = False
-        # rotor drag on the air-relative velocity, evaluated once per tick (its change over
-        # 5 ms is negligible: time constant m / drag ~ 2 s)
-        f_ext = self._drag_force(s) if not self.landed else (0.0, 0.0, 0.0)
-        for _ in range(nsub):
-            if lag:
-                u = (uc[0] + (uk[0] - uc[0]) * mf, uc[1] + (uk[1] - uc[1]) * mf,
-                     uc[2] + (uk[2] - uc[2]) * mf, uc[3] + (uk[3] - uc[3]) * mf)
-                uk = (uc[0] + (uk[0] - uc[0]) * e, uc[1] + (uk[1] - uc[1]) * e,
-                      uc[2] + (uk[2] - uc[2]) * e, uc[3] + (uk[3] - uc[3]) * e)
-            else:
-                u = uc
-            self.u = u
-            t += h
-            if self.landed:
-                # resting level on the ground: lift-off when thrust exceeds the weight
-                if u[0] > mg:
-                    self.landed = False
-                    f_ext = self._drag_force(s)
-                else:
-                    s = (s[0], s[1], 0.0, 0.0, 0.0, s[5], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-                    continue
-            s = _rk4(s, u, h, p, f_ext)
-            if s[2] < 0.0:
-                v_imp = -s[8]
-                self.impact_speed = v_imp
-                if v_imp > self._vcrash:
-                    self.state = s
-                    self.t = t
-                    self._crash(t, f"hard impact at {v_imp:.2f} m/s > {self._vcrash:.2f} m/s")
-                    self.t = now
-                    return
-                self.last_touchdown_speed = v_imp
-                self.landed = True
-                impulse += v_imp
-                s = (s[0], s[1], 0.0, 0.0, 0.0, s[5], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-                continue
-            if abs(s[3]) > self._tilt or abs(s[4]) > self._tilt:
-                self.state, self.t = s, t
-                self._crash(t, f"tilt {math.degrees(max(abs(s[3]), abs(s[4]))):.0f} deg "
-                               f"> {math.degrees(self._tilt):.0f} deg")
-                self.t = now
-                return
-            if not (self._xr[0] <= s[0] <= self._xr[1] and self._yr[0] <= s[1] <= self._yr[1]
-                    and s[2] <= self._zmax):
-                self.state, self.t = s, t
-                self._crash(t, f"left the flight volume at ({s[0]:.2f}, {s[1]:.2f}, {s[2]:.2f}) m")
-                self.t = now
-                return
-        if not (math.isfinite(s[2]) and math.isfinite(s[3]) and math.isfinite(s[4])
-                and math.isfinite(s[0]) and math.isfinite(s[1])):
-            self.state, self.t = self.state, now
-            self._crash(now, "numerical divergence (non-finite state)")
-            return
-        self.state = s
-        if lag:
-            en = e ** nsub
-            T0 = self.thrust
-            self.thrust = (tc[0] + (T0[0] - tc[0]) * en, tc[1] + (T0[1] - tc[1]) * en,
-                           tc[2] + (T0[2] - tc[2]) * en, tc[3] + (T0[3] - tc[3]) * en)
-        else:
-            self.thrust = tc
+            G = self._G
+            g0, g1, g2 = G[:, 0].tolist()
+            G[0, 0] = a * g0 + sg[0] * b * float(n[0])
+            G[1, 0] = a * g1 + sg[1] * b * float(n[1])
+            G[2, 0] = a * g2 + sg[2] * b * float(n[2])
+        self._CMD[:, 0] = thrust_cmd
+        t0 = self.t
+        self._st = None
+        if kn.plant_advance(now, t0, self._S, self._TH, self._CMD, self._U, self._SF, self._G,
+                            self._B, self._XY, self._P):
+            self._event(now)
         self.t = now
-        # body specific force (what an accelerometer feels), incl. drag
-        if self.landed:
-            # resting: gravity reaction, plus the touchdown impulse spread over this tick
-            self.specific_force = (0.0, 0.0, p.g + impulse / dt_total)
+
+    def _event(self, now: float) -> None:
+        B = self._B
+        ev = int(B[kn.B_EVENT, 0])
+        if ev == kn.EV_TOUCHDOWN or ev == kn.EV_NONE:
+            return
+        self.crashed = True
+        self.crash_time = float(B[kn.B_ET, 0])
+        s = self.state
+        if ev == kn.EV_IMPACT:
+            v = self.impact_speed
+            self.crash_reason = f"hard impact at {v:.2f} m/s > {self._vcrash:.2f} m/s"
+        elif ev == kn.EV_TILT:
+            self.crash_reason = (f"tilt {math.degrees(max(abs(s[3]), abs(s[4]))):.0f} deg "
+                                 f"> {math.degrees(self._tilt):.0f} deg")
+        elif ev == kn.EV_VOLUME:
+            z = float(B[kn.B_EZ, 0])
+            self.crash_reason = f"left the flight volume at ({s[0]:.2f}, {s[1]:.2f}, {z:.2f}) m"
         else:
-            fw = self._drag_force(s)
-            phi, theta, psi = s[3], s[4], s[5]
-            # R_WB = mambo.frames.rotation, unrolled (faster, see _drag_force)
-            cf, sf = math.cos(phi), math.sin(phi)
-            ct, st = math.cos(theta), math.sin(theta)
-            cp, sp = math.cos(psi), math.sin(psi)
-            r00, r01, r02 = ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp
-            r10, r11, r12 = ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp
-            r20, r21, r22 = -st, sf * ct, cf * ct
-            im = 1.0 / p.m
-            fx, fy, fz = fw[0] * im, fw[1] * im, fw[2] * im
-            self.specific_force = (r00 * fx + r10 * fy + r20 * fz,
-                                   r01 * fx + r11 * fy + r21 * fz,
-                                   r02 * fx + r12 * fy + r22 * fz + self.u[0] * im)
+            self.crash_reason = "numerical divergence (non-finite state)"
 
     @property
     def airborne(self) -> bool:
@@ -279,6 +296,11 @@ class Plant:
         phi, theta = s[3], s[4]
         sf, cf, st, ct = math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta)
         return (s[9] - st * s[11], cf * s[10] + sf * ct * s[11], -sf * s[10] + cf * ct * s[11])
+
+
+def _as_state(v: list[float]) -> State:
+    a, b, c, d, e, f, g, h, i, j, k, m = v
+    return (a, b, c, d, e, f, g, h, i, j, k, m)
 
 
 def _rk4(s: State, u: Vec4, h: float, p: VehicleParams,

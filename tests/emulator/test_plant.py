@@ -50,23 +50,27 @@ def test_takeoff_when_thrust_exceeds_weight_and_matches_rk4():
 
 
 def test_substeps_at_most_dt():
-    pl, _ = _plant(plant={"dt": 0.0005})
-    calls = []
+    """0.0123 s with dt = 0.5 ms: 25 sub-steps of 0.492 ms, each the Python RK4 of
+    :func:`drone_emulator.plant._rk4` bit for bit (the compiled kernel's operations)."""
     import drone_emulator.plant as pm
-    orig = pm._rk4
+    from mambo.vehicle.rotors import forces
 
-    def spy(s, u, h, p, f):
-        calls.append(h)
-        return orig(s, u, h, p, f)
-
-    pm._rk4 = spy
-    try:
-        pl.landed = False
-        pl.state = (0.0, 0.0, 1.0) + (0.0,) * 9
-        pl.advance(0.0123, mix(MG, 0.0, 0.0, 0.0))
-    finally:
-        pm._rk4 = orig
-    assert len(calls) == 25 and max(calls) <= 0.0005 + 1e-15
+    pl, cfg = _plant(plant={"dt": 0.0005}, vehicle={"tau_motor": 0.0})
+    pl.landed = False
+    pl.state = (0.0, 0.0, 1.0) + (0.0,) * 9
+    T = mix(MG, 1e-4, -2e-4, 1e-5)
+    f = pl._drag_force(pl.state)
+    pl.advance(0.0123, T)
+    s = (0.0, 0.0, 1.0) + (0.0,) * 9
+    h = 0.0123 / 25
+    assert h <= 0.0005
+    for _ in range(25):
+        s = pm._rk4(s, forces(T, cfg.true_vehicle), h, cfg.true_vehicle, f)
+    assert pl.state == s
+    s24 = (0.0, 0.0, 1.0) + (0.0,) * 9
+    for _ in range(24):  # 24 sub-steps of 0.5125 ms would differ
+        s24 = pm._rk4(s24, forces(T, cfg.true_vehicle), 0.0123 / 24, cfg.true_vehicle, f)
+    assert pl.state != s24
 
 
 def test_motor_lag_first_order():

@@ -1,0 +1,316 @@
+"""Compiled numerical kernels of the emulated drone (numba, ``cache=True``), shared by the
+lone drone (arrays with one column) and the batched fleet (one column per drone).
+
+Every kernel is the scalar code it replaces, written in the same operation order: numba
+compiles without fast-math (no reassociation, no FMA contraction) and its ``math.sin``,
+``cos``, ``exp``, ``pow`` are the C library's, so a kernel gives the Python floats' results
+bit for bit (tests/emulator/test_kernels.py checks it against the pure-Python forms). The
+same compiled code runs for one drone and for a fleet, so each fleet member is the lone
+drone exactly.
+
+Arrays are (rows, N) float64, one column per drone; ``P`` holds the shared parameters
+(indices ``P_*``), ``B`` the plant's per-drone flags and event outputs (``B_*``).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from numba import njit  # type: ignore[import-untyped]
+
+# -- plant parameters P ---------------------------------------------------------------------
+(P_M, P_G, P_IX, P_IY, P_IZ, P_L, P_KTAU, P_TMIN, P_TMAX, P_KS, P_TAU, P_DT, P_DRAG,
+ P_DRAGZ, P_WX, P_WY, P_WZ, P_ZMAX, P_TILT, P_VCR) = range(20)
+NP = 20
+# -- per-drone plant flags / outputs B ------------------------------------------------------
+B_LANDED, B_CRASHED, B_IMPACT, B_TOUCH, B_EVENT, B_ET, B_EZ = range(7)
+NB = 7
+"""landed (0/1), crashed (0/1), impact_speed, last_touchdown_speed (nan: None), event of
+this advance (EV_*), its time, the altitude integrated at a crash (before the clamp)."""
+EV_NONE, EV_IMPACT, EV_TILT, EV_VOLUME, EV_NONFINITE, EV_TOUCHDOWN = range(6)
+
+
+def plant_params(p: Any, thrust_scale: float, dt: float, drag_z: float,
+                 wind: tuple[float, ...], z_max: float, crash_tilt: float,
+                 crash_speed: float) -> np.ndarray:  # type: ignore[type-arg]
+    """The parameter array ``P`` of :func:`plant_advance` (``p``: VehicleParams)."""
+    P = np.zeros(NP)
+    P[P_M], P[P_G], P[P_IX], P[P_IY], P[P_IZ] = p.m, p.g, p.I_x, p.I_y, p.I_z
+    P[P_L] = p.arm / math.sqrt(2.0)
+    P[P_KTAU], P[P_TMIN], P[P_TMAX] = p.k_tau, p.T_min, p.T_max
+    P[P_KS], P[P_TAU], P[P_DT], P[P_DRAG], P[P_DRAGZ] = thrust_scale, p.tau_motor, dt, p.drag, drag_z
+    P[P_WX], P[P_WY], P[P_WZ] = wind
+    P[P_ZMAX], P[P_TILT], P[P_VCR] = z_max, crash_tilt, crash_speed
+    return P
+
+
+@njit(cache=True, inline="always")
+def _clip_thrust(c: float, ks: float, lo: float, hi: float) -> float:
+    # min(hi, max(lo, ks * c)) if c > 0.0 else 0.0, as Python's min/max pick
+    if not c > 0.0:
+        return 0.0
+    v = ks * c
+    v = v if v > lo else lo
+    return v if v < hi else hi
+
+
+@njit(cache=True, inline="always")
+def _forces(t0: float, t1: float, t2: float, t3: float, l: float, ktau: float
+            ) -> tuple[float, float, float, float]:
+    # mambo.vehicle.rotors.forces (SX, SY, SPIN written out)
+    return (t0 + t1 + t2 + t3,
+            l * (-1.0 * t0 + -1.0 * t1 + 1.0 * t2 + 1.0 * t3),
+            -l * (1.0 * t0 + -1.0 * t1 + -1.0 * t2 + 1.0 * t3),
+            ktau * (1.0 * t0 + -1.0 * t1 + 1.0 * t2 + -1.0 * t3))
+
+
+@njit(cache=True)
+def drag_force(s: np.ndarray, wx: float, wy: float, wz: float, drag: float,  # type: ignore[type-arg]
+               drag_z: float) -> tuple[float, float, float]:
+    """:meth:`drone_emulator.plant.Plant._drag_force` (``w*`` wind + gust)."""
+    vx, vy, vz = s[6] - wx, s[7] - wy, s[8] - wz
+    if drag == 0.0 and drag_z == 0.0:
+        return (0.0, 0.0, 0.0)
+    phi, theta, psi = s[3], s[4], s[5]
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(theta), math.sin(theta)
+    cp, sp = math.cos(psi), math.sin(psi)
+    r00, r01, r02 = ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp
+    r10, r11, r12 = ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp
+    r20, r21, r22 = -st, sf * ct, cf * ct
+    bx = r00 * vx + r10 * vy + r20 * vz
+    by = r01 * vx + r11 * vy + r21 * vz
+    bz = r02 * vx + r12 * vy + r22 * vz
+    fx, fy, fz = -drag * bx, -drag * by, -drag_z * bz
+    return (r00 * fx + r01 * fy + r02 * fz,
+            r10 * fx + r11 * fy + r12 * fz,
+            r20 * fx + r21 * fy + r22 * fz)
+
+
+@njit(cache=True)
+def derivatives(s: np.ndarray, k: np.ndarray, u_coll: float, tx: float, ty: float,  # type: ignore[type-arg]
+                tz: float, m: float, g: float, Ix: float, Iy: float, Iz: float,
+                f0: float, f1: float, f2: float) -> None:
+    """k = :func:`mambo.vehicle.dynamics.derivatives` (s, u, p, f_ext), same operations."""
+    phi, theta, psi = s[3], s[4], s[5]
+    xd, yd, zd, phid, thetad, psid = s[6], s[7], s[8], s[9], s[10], s[11]
+    sf, cf = math.sin(phi), math.cos(phi)
+    st, ct = math.sin(theta), math.cos(theta)
+    sp, cp = math.sin(psi), math.cos(psi)
+    a = u_coll / m
+    xdd = (cf * st * cp + sf * sp) * a + f0 / m
+    ydd = (cf * st * sp - sf * cp) * a + f1 / m
+    zdd = -g + cf * ct * a + f2 / m
+    wx = phid - st * psid
+    wy = cf * thetad + sf * ct * psid
+    wz = -sf * thetad + cf * ct * psid
+    wxd = (tx - (Iz - Iy) * wy * wz) / Ix
+    wyd = (ty - (Ix - Iz) * wz * wx) / Iy
+    wzd = (tz - (Iy - Ix) * wx * wy) / Iz
+    c0 = -ct * thetad * psid
+    c1 = -sf * phid * thetad + (cf * ct * phid - sf * st * thetad) * psid
+    c2 = -cf * phid * thetad + (-sf * ct * phid - cf * st * thetad) * psid
+    r0, r1, r2 = wxd - c0, wyd - c1, wzd - c2
+    tt = st / ct
+    k[0], k[1], k[2], k[3], k[4], k[5] = xd, yd, zd, phid, thetad, psid
+    k[6], k[7], k[8] = xdd, ydd, zdd
+    k[9] = r0 + sf * tt * r1 + cf * tt * r2
+    k[10] = cf * r1 - sf * r2
+    k[11] = (sf * r1 + cf * r2) / ct
+
+
+@njit(cache=True)
+def rk4(s: np.ndarray, out: np.ndarray, w: np.ndarray, u0: float, u1: float, u2: float,  # type: ignore[type-arg]
+        u3: float, h: float, m: float, g: float, Ix: float, Iy: float, Iz: float,
+        f0: float, f1: float, f2: float) -> None:
+    """out = :func:`drone_emulator.plant._rk4` (s, u, h, p, f_ext); ``w`` (5, 12) scratch."""
+    k1, k2, k3, k4, y = w[0], w[1], w[2], w[3], w[4]
+    derivatives(s, k1, u0, u1, u2, u3, m, g, Ix, Iy, Iz, f0, f1, f2)
+    hh = 0.5 * h
+    for j in range(12):
+        y[j] = s[j] + hh * k1[j]
+    derivatives(y, k2, u0, u1, u2, u3, m, g, Ix, Iy, Iz, f0, f1, f2)
+    for j in range(12):
+        y[j] = s[j] + hh * k2[j]
+    derivatives(y, k3, u0, u1, u2, u3, m, g, Ix, Iy, Iz, f0, f1, f2)
+    for j in range(12):
+        y[j] = s[j] + h * k3[j]
+    derivatives(y, k4, u0, u1, u2, u3, m, g, Ix, Iy, Iz, f0, f1, f2)
+    h6 = h / 6.0
+    for j in range(12):
+        out[j] = s[j] + h6 * (k1[j] + 2.0 * (k2[j] + k3[j]) + k4[j])
+
+
+@njit(cache=True)
+def plant_advance(now: float, t0: float, S: np.ndarray, TH: np.ndarray,  # type: ignore[type-arg]
+                  CMD: np.ndarray, U: np.ndarray, SF: np.ndarray, G: np.ndarray,  # type: ignore[type-arg]
+                  B: np.ndarray, XY: np.ndarray, P: np.ndarray) -> int:  # type: ignore[type-arg]
+    """:meth:`drone_emulator.plant.Plant.advance` from ``t0`` to ``now`` for every column.
+
+    S (12, N) state, TH (4, N) lagged rotor thrusts, CMD (4, N) commanded thrusts, U (4, N)
+    generalized inputs of the last sub-step, SF (3, N) specific force, G (3, N) gusts (already
+    drawn for this tick), B (NB, N) flags and events, XY (4, N) x/y flight-volume bounds.
+    Crashed columns are skipped. An event (crash, touchdown) sets ``B[B_EVENT]`` and
+    ``B[B_ET]`` (its time); a crash also leaves the column as ``Plant._crash`` does. Returns
+    the number of columns with an event.
+    """
+    dt_total = now - t0
+    n = S.shape[1]
+    for i in range(n):
+        B[B_EVENT, i] = EV_NONE
+    if not dt_total > 0.0:
+        return 0
+    m, g, Ix, Iy, Iz = P[P_M], P[P_G], P[P_IX], P[P_IY], P[P_IZ]
+    l, ktau, lo, hi, ks = P[P_L], P[P_KTAU], P[P_TMIN], P[P_TMAX], P[P_KS]
+    tau, drag, dragz = P[P_TAU], P[P_DRAG], P[P_DRAGZ]
+    zmax, tilt, vcr = P[P_ZMAX], P[P_TILT], P[P_VCR]
+    nsub = max(1, math.ceil(dt_total / P[P_DT] - 1e-9))
+    h = dt_total / nsub
+    lag = tau > 0.0
+    if lag:
+        e = math.exp(-h / tau)
+        mf = (1.0 - e) * tau / h
+    else:
+        e = 0.0
+        mf = 0.0
+    en = e ** float(nsub)
+    mg = m * g
+    s = np.empty(12)
+    sn = np.empty(12)
+    w = np.empty((5, 12))
+    nev = 0
+    for i in range(n):
+        if B[B_CRASHED, i] != 0.0:
+            continue
+        tc0 = _clip_thrust(CMD[0, i], ks, lo, hi)
+        tc1 = _clip_thrust(CMD[1, i], ks, lo, hi)
+        tc2 = _clip_thrust(CMD[2, i], ks, lo, hi)
+        tc3 = _clip_thrust(CMD[3, i], ks, lo, hi)
+        for j in range(12):
+            s[j] = S[j, i]
+        wx = P[P_WX] + G[0, i]
+        wy = P[P_WY] + G[1, i]
+        wz = P[P_WZ] + G[2, i]
+        uc0, uc1, uc2, uc3 = _forces(tc0, tc1, tc2, tc3, l, ktau)
+        if lag:
+            uk0, uk1, uk2, uk3 = _forces(TH[0, i], TH[1, i], TH[2, i], TH[3, i], l, ktau)
+        else:
+            uk0, uk1, uk2, uk3 = uc0, uc1, uc2, uc3
+        landed = B[B_LANDED, i] != 0.0
+        if landed:
+            f0 = f1 = f2 = 0.0
+        else:
+            f0, f1, f2 = drag_force(s, wx, wy, wz, drag, dragz)
+        impulse = 0.0
+        t = t0
+        u0, u1, u2, u3 = U[0, i], U[1, i], U[2, i], U[3, i]
+        ev = EV_NONE
+        for _ in range(nsub):
+            if lag:
+                u0 = uc0 + (uk0 - uc0) * mf
+                u1 = uc1 + (uk1 - uc1) * mf
+                u2 = uc2 + (uk2 - uc2) * mf
+                u3 = uc3 + (uk3 - uc3) * mf
+                uk0 = uc0 + (uk0 - uc0) * e
+                uk1 = uc1 + (uk1 - uc1) * e
+                uk2 = uc2 + (uk2 - uc2) * e
+                uk3 = uc3 + (uk3 - uc3) * e
+            else:
+                u0, u1, u2, u3 = uc0, uc1, uc2, uc3
+            t += h
+            if landed:
+                if u0 > mg:
+                    landed = False
+                    f0, f1, f2 = drag_force(s, wx, wy, wz, drag, dragz)
+                else:
+                    s[2] = s[3] = s[4] = 0.0
+                    for j in range(6, 12):
+                        s[j] = 0.0
+                    continue
+            rk4(s, sn, w, u0, u1, u2, u3, h, m, g, Ix, Iy, Iz, f0, f1, f2)
+            for j in range(12):
+                s[j] = sn[j]
+            if s[2] < 0.0:
+                v_imp = -s[8]
+                B[B_IMPACT, i] = v_imp
+                if v_imp > vcr:
+                    ev = EV_IMPACT
+                    break
+                B[B_TOUCH, i] = v_imp
+                landed = True
+                impulse += v_imp
+                s[2] = s[3] = s[4] = 0.0
+                for j in range(6, 12):
+                    s[j] = 0.0
+                ev = EV_TOUCHDOWN
+                continue
+            if abs(s[3]) > tilt or abs(s[4]) > tilt:
+                ev = EV_TILT
+                break
+            if not (XY[0, i] <= s[0] <= XY[1, i] and XY[2, i] <= s[1] <= XY[3, i]
+                    and s[2] <= zmax):
+                ev = EV_VOLUME
+                break
+        B[B_LANDED, i] = 1.0 if landed else 0.0
+        if ev == EV_IMPACT or ev == EV_TILT or ev == EV_VOLUME:
+            _crash_col(S, TH, U, B, i, s, t, ev)
+            nev += 1
+            continue
+        if not (math.isfinite(s[2]) and math.isfinite(s[3]) and math.isfinite(s[4])
+                and math.isfinite(s[0]) and math.isfinite(s[1])):
+            for j in range(12):
+                s[j] = S[j, i]
+            _crash_col(S, TH, U, B, i, s, now, EV_NONFINITE)
+            nev += 1
+            continue
+        for j in range(12):
+            S[j, i] = s[j]
+        U[0, i], U[1, i], U[2, i], U[3, i] = u0, u1, u2, u3
+        if lag:
+            TH[0, i] = tc0 + (TH[0, i] - tc0) * en
+            TH[1, i] = tc1 + (TH[1, i] - tc1) * en
+            TH[2, i] = tc2 + (TH[2, i] - tc2) * en
+            TH[3, i] = tc3 + (TH[3, i] - tc3) * en
+        else:
+            TH[0, i], TH[1, i], TH[2, i], TH[3, i] = tc0, tc1, tc2, tc3
+        if ev == EV_TOUCHDOWN:
+            B[B_EVENT, i] = EV_TOUCHDOWN
+            B[B_ET, i] = t
+            nev += 1
+        if landed:
+            SF[0, i] = 0.0
+            SF[1, i] = 0.0
+            SF[2, i] = g + impulse / dt_total
+        else:
+            fw0, fw1, fw2 = drag_force(s, wx, wy, wz, drag, dragz)
+            phi, theta, psi = s[3], s[4], s[5]
+            cf, sf = math.cos(phi), math.sin(phi)
+            ct, st = math.cos(theta), math.sin(theta)
+            cp, sp = math.cos(psi), math.sin(psi)
+            r00, r01, r02 = ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp
+            r10, r11, r12 = ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp
+            r20, r21, r22 = -st, sf * ct, cf * ct
+            im = 1.0 / m
+            fx, fy, fz = fw0 * im, fw1 * im, fw2 * im
+            SF[0, i] = r00 * fx + r10 * fy + r20 * fz
+            SF[1, i] = r01 * fx + r11 * fy + r21 * fz
+            SF[2, i] = r02 * fx + r12 * fy + r22 * fz + u0 * im
+    return nev
+
+
+@njit(cache=True)
+def _crash_col(S: np.ndarray, TH: np.ndarray, U: np.ndarray, B: np.ndarray, i: int,  # type: ignore[type-arg]
+               s: np.ndarray, t: float, ev: int) -> None:  # type: ignore[type-arg]
+    # Plant._crash: frozen where it crashed (z >= 0), rates and rotors stopped
+    for j in range(12):
+        S[j, i] = s[j] if j < 6 else 0.0
+    S[2, i] = s[2] if s[2] > 0.0 else 0.0
+    for j in range(4):
+        TH[j, i] = 0.0
+        U[j, i] = 0.0
+    B[B_CRASHED, i] = 1.0
+    B[B_EZ, i] = s[2]
+    B[B_EVENT, i] = ev
+    B[B_ET, i] = t
