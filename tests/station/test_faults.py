@@ -277,6 +277,53 @@ def test_emulator_stall_of_one_second_is_caught_up(rig):
     assert rig.land()
 
 
+@pytest.mark.soak
+def test_longer_emulator_stalls_and_a_2_s_blackout(rig):
+    """The rest of issue 13.7's list: SIGSTOP of the emulator for 1.2 s (its mocap and
+    telemetry stop too, within ``stale_land``: the station holds, the drone flies on) and
+    for 2 s (past ``stale_land``: the station lands it, "mocap lost", and the caught-up
+    drone lands without crashing); then a 2 s mocap blackout: the station lands it at
+    1.5 s and the frames returning at 2 s do not resume the flight (the landing goes on)."""
+    x, y, z = _hover(rig)
+    t0 = time.monotonic()
+    rig.stall("em", 1.2)
+    rig.pump(4.0)
+    dev = rig.deviation(x, y, z, t0)
+    _report("SIGSTOP em 1.2 s", worst_deviation_m=dev, recovered_s=rig.recovered(x, y, z, t0, 0.02),
+            skipped_ticks=rig.latest.get("drone", {}).get("skipped_ticks"))
+    assert rig.drone_mode() == "flight" and rig.station_mode() == "flight", (rig.drone_mode(), rig.status())
+    assert dev < 0.5, dev
+    _settle(rig, x, y, z)
+    t0 = time.monotonic()
+    rig.stall("em", 2.0)
+    assert rig.wait(lambda: rig.drone_mode() == "landed", 30.0), rig.drone_mode()
+    st = rig.status()
+    d = rig.latest.get("drone", {})
+    _report("SIGSTOP em 2 s", landed_after_s=time.monotonic() - t0, failure=st.get("failure"),
+            crashed=d.get("crashed"), worst_xy_deviation_m=rig.deviation(x, y, z, t0))
+    assert st.get("failure") == "mocap lost", st
+    assert not d.get("crashed"), d
+    assert rig.alive() == {"gs": True, "em": True}
+    x, y, z = _hover(rig)
+    t0 = time.monotonic()
+    rig.signal("em", signal.SIGUSR1)
+    assert rig.wait(lambda: rig.station_mode() in ("landing", "idle"), 5.0), rig.station_mode()
+    rig.pump(max(0.0, t0 + 2.0 - time.monotonic()))
+    rig.signal("em", signal.SIGUSR2)
+    modes = set()
+    end = time.monotonic() + 30.0
+    while time.monotonic() < end and rig.drone_mode() != "landed":
+        rig.pump(0.1)
+        modes.add(rig.station_mode())
+    d = rig.latest.get("drone", {})
+    st = rig.status()
+    _report("mocap blackout 2 s", landed_after_s=time.monotonic() - t0, failure=st.get("failure"),
+            station_modes=sorted(modes))
+    assert rig.drone_mode() == "landed" and not d.get("crashed"), d
+    assert "flight" not in modes and "takeoff" not in modes, modes
+    assert st.get("failure") == "mocap lost", st
+
+
 def test_kill_and_restart_either_side_mid_flight(rig):
     """kill -9 of the station mid-hover: the drone's own watchdog levels and lands it; a
     restarted station refuses a take-off while the drone lands (one truth), flies it again
