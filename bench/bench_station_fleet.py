@@ -106,7 +106,8 @@ def measure_rates(session: Any, seconds: float) -> dict[str, tuple[float, float]
         return {k: (c[0] / seconds, c[1] / seconds / 1e3) for k, c in sorted(counts.items())}
 
 
-def run_one(n: int, hover: float, *, profile: Path | None = None, say: Any = print) -> dict[str, Any]:
+def run_one(n: int, hover: float, *, profile: Path | None = None, say: Any = print,
+            fleet_mocap: str = "frame") -> dict[str, Any]:
     tmp = Path(tempfile.mkdtemp(prefix=f"bench_sf{n}_"))
     kf = tmp / "fleet.key"
     kf.write_text(secrets.token_hex(32))
@@ -127,10 +128,13 @@ def run_one(n: int, hover: float, *, profile: Path | None = None, say: Any = pri
     gs_err = open(tmp / "gs.err", "w")  # noqa: SIM115 - closed below
     emu_err = open(tmp / "emu.err", "w")  # noqa: SIM115
     gs = subprocess.Popen(gs_cmd, cwd=tmp, env=env, stdout=subprocess.DEVNULL, stderr=gs_err)
+    emu_toml = tmp / "emulator.toml"
+    emu_toml.write_text(f'[runtime]\nfleet_mocap = "{fleet_mocap}"\n')
     emu = subprocess.Popen([PY, "-m", "drone_emulator", "run", "--fleet", str(n), "--id", "b",
+                            "--config", str(emu_toml),
                             "--fleet-key-file", str(kf), "--connect", ep, "--log-level", "WARNING"],
                            cwd=tmp, env=env, stdout=subprocess.PIPE, stderr=emu_err, text=True)
-    res: dict[str, Any] = {"n": n}
+    res: dict[str, Any] = {"n": n, "fleet_mocap": fleet_mocap}
     session = None
     try:
         session = open_session(connect=[ep])
@@ -249,7 +253,8 @@ def table(rows: list[dict[str, Any]]) -> str:
         kb = sum(v[1] for v in rates.values())
         th = ", ".join(f"{k} {v:.2f}" for k, v in sorted(r.get("station_threads", {}).items(), key=lambda kv: -kv[1])[:3])
         run_s = e.get("ticks", 0) * 0.005 or float("nan")
-        tot += (e.get("telemetry_out", 0) + e.get("mocap_out", 0)) / run_s
+        moc = e.get("mocap_out", 0)  # bodies; in frame mode one sample carries every body
+        tot += (e.get("telemetry_out", 0) + (moc / r["n"] if r.get("fleet_mocap") == "frame" else moc)) / run_s
         out.append(
             f"| {r['n']} | {r.get('in_flight_after_takeoff', '?')} / {r.get('in_flight_after_hover', '?')} | "
             f"{s.get('late_p50_ms')} / {s.get('late_p99_ms')} / {s.get('late_p999_ms')} / {s.get('late_max_ms')} | "
@@ -299,13 +304,16 @@ def main(argv: list[str] | None = None) -> int:
                     help="also profile the station: at --profile-n, else the largest N that kept the budget")
     ap.add_argument("--profile-n", type=int, default=0, help="N of the profiled run (default: see --profile)")
     ap.add_argument("--json", metavar="FILE", help="also write the raw results here")
+    ap.add_argument("--fleet-mocap", choices=["frame", "members"], default="frame",
+                    help="the emulator fleet's mocap: one fleet frame per capture instant (default) "
+                         "or one sample per member (runtime.fleet_mocap)")
     a = ap.parse_args(argv)
     sizes = [int(s) for s in a.sizes.split(",")]
     print(f"load average before: {os.getloadavg()}", file=sys.stderr)
     rows = []
     for n in sizes:
         t = time.monotonic()
-        rows.append(run_one(n, a.hover, say=lambda m: print(m, file=sys.stderr)))
+        rows.append(run_one(n, a.hover, say=lambda m: print(m, file=sys.stderr), fleet_mocap=a.fleet_mocap))
         print(f"  N={n}: {time.monotonic() - t:.0f} s, rc {rows[-1]['rc']}, load {os.getloadavg()[0]:.2f}",
               file=sys.stderr)
     print(table(rows))
@@ -314,7 +322,7 @@ def main(argv: list[str] | None = None) -> int:
         prof = Path(tempfile.mkdtemp(prefix="bench_sf_prof_")) / "station.prof"
         kept = [r["n"] for r in rows if r.get("in_flight_after_hover") == r["n"] and r.get("hover_overruns") == 0]
         pn = a.profile_n or (max(kept) if kept else min(sizes))
-        r = run_one(pn, a.hover, profile=prof, say=lambda m: print(m, file=sys.stderr))
+        r = run_one(pn, a.hover, profile=prof, say=lambda m: print(m, file=sys.stderr), fleet_mocap=a.fleet_mocap)
         rows.append({"profile": r})
         print(f"\nStation under cProfile at N = {pn} ({a.hover:g} s hover; cProfile slows it: "
               f"late p99 {r.get('status', {}).get('late_p99_ms')} ms, CPU {r.get('cpu_station', 0):.2f} cores), "

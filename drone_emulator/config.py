@@ -384,6 +384,12 @@ class RuntimeSection(Settings):
     telemetry_rate: Annotated[Hertz, Field(gt=0.0, le=200.0)] = 50.0
     mocap: bool = True
     """Publish emulated mocap frames (direct path)."""
+    fleet_mocap: Literal["members", "frame"] = "members"
+    """A fleet's mocap (``run --fleet``): ``"members"``, one sealed ``MocapFrame`` per member
+    and capture instant on each member's ``<prefix>/<id>/mocap``; ``"frame"``, one fleet
+    mocap frame per capture instant carrying every member's body on
+    ``<prefix>/fleet/<id>/mocap`` (docs/protocol.md 3b), as a real mocap system delivers it.
+    A single drone always publishes its own frames."""
     listen: _Endpoints = ()
     """zenoh endpoints to listen on, e.g. ``udp/127.0.0.1:7447``."""
     connect: _Endpoints = ("tcp/127.0.0.1:7447",)

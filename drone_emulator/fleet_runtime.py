@@ -26,8 +26,12 @@ missed ticks in order, the rest skipped), over one zenoh session:
   drones was ~26 % of a core alone), staggered over the ticks of one period (member i on
   ticks with ``(k + i) % every == 0``) so the encoding load is spread.
 - **Mocap**: emulated frames per member (``runtime.mocap``, ``[mocap]`` rate, 120 Hz by
-  default), one sealed ``MocapFrame`` per member and frame on its own key as before,
-  generated for the whole fleet at once (:class:`drone_emulator.fleet.FleetMocap`) and
+  default), generated for the whole fleet at once (:class:`drone_emulator.fleet.FleetMocap`).
+  ``runtime.fleet_mocap = "frame"``: one fleet mocap frame per capture instant on
+  ``<prefix>/fleet/<id>/mocap`` carrying every member's body, each body tagged with its
+  member's key (:class:`protocol.auth.FleetMocapSealer`, docs/protocol.md 3b); a fleet of
+  more than ``FLEET_BODIES_MAX`` (256) members sends each instant as several frames.
+  ``"members"`` (default): one sealed ``MocapFrame`` per member and frame on its own key,
   sealed without building message objects (:class:`MocapSealer`, byte-identical to
   ``SealCodec.encode``).
 - **Operator**: one wildcard queryable ``<prefix>/<id>-$*/ctl/drone``, each request checked
@@ -63,6 +67,7 @@ from mambo.errors import ConfigError, MamboError
 from mambo.schedule import DeadlineSchedule
 from protocol.auth import (
     MAX_COMMAND_BYTES,
+    FleetMocapSealer,
     OperatorCodec,
     SealCodec,
     request_refusal,
@@ -188,6 +193,8 @@ class FleetRuntime:
         self.op_codecs = [OperatorCodec(i, k, target="drone") for i, k in zip(self.ids, self.keys, strict=True)]
         c0 = seal_counter0(time.time())
         self.mocap_seal = MocapSealer(self.ids, list(self.keys), c0)
+        self.fleet_seal = FleetMocapSealer(self.ids, list(self.keys), c0)
+        self.frame_mocap = rc.fleet_mocap == "frame"
         self.tel_seals = [SealCodec(DroneTelemetry, i, k, counter0=c0)
                           for i, k in zip(self.ids, self.keys, strict=True)]
         self.stats = RuntimeStats()
@@ -201,6 +208,8 @@ class FleetRuntime:
         base = config.drone.id
         self.cmd_key = f"{prefix}/{base}-$*/{cmd_sfx}"
         self.ctl_key = f"{prefix}/{base}-$*/ctl/drone"
+        self.fleet_mocap_key = f"{prefix}/fleet/{base}/mocap"
+        """Where the fleet mocap frames go (``runtime.fleet_mocap = "frame"``)."""
 
     def stop(self) -> None:
         self._stop.set()
@@ -218,7 +227,10 @@ class FleetRuntime:
         qbl = AsyncQueryable(session, self.ctl_key, max_bytes=16384)
         pub_tel = [telemetry_publisher(session, ks.telemetry_drone, encoding_of("DroneTelemetry"))
                    for ks in self.ks]
-        pub_moc = [telemetry_publisher(session, ks.mocap, encoding_of("MocapFrame")) for ks in self.ks]
+        pub_moc = ([] if self.frame_mocap else
+                   [telemetry_publisher(session, ks.mocap, encoding_of("MocapFrame")) for ks in self.ks])
+        pub_fleet = (telemetry_publisher(session, self.fleet_mocap_key, encoding_of("FleetMocap"))
+                     if self.frame_mocap else None)
         tokens = [declare_token(session, ks.liveliness("drone")) for ks in self.ks]
         log.info("fleet of %d drones (%s .. %s) running: cmd %s, ctl %s", n, self.ids[0],
                  self.ids[-1], self.cmd_key, self.ctl_key)
@@ -281,8 +293,13 @@ class FleetRuntime:
                         st.tick_errors += 1
                     floor = seal_counter0(time.time())
                     if rc.mocap:
-                        for i, seq, tc, pose in fm.sample(tk, f.S if f.batched else f.true_states().T):
-                            self._put(pub_moc[i], "mocap_out", seal.encode, i, seq, tc + t0, pose, floor)
+                        frames = fm.sample(tk, f.S if f.batched else f.true_states().T)
+                        if pub_fleet is not None:
+                            if frames:
+                                self._put_fleet_mocap(pub_fleet, frames, t0, floor)
+                        else:
+                            for i, seq, tc, pose in frames:
+                                self._put(pub_moc[i], "mocap_out", seal.encode, i, seq, tc + t0, pose, floor)
                     lates.append(late)
                     members = range((-k) % every, n, every)  # staggered telemetry
                     if members:
@@ -309,6 +326,10 @@ class FleetRuntime:
             closers: list[Any] = [sub.close, qbl.close]
             closers += [tk.undeclare for tk in tokens]
             closers += [p.undeclare for p in pub_tel + pub_moc]
+            if pub_fleet is not None:
+                closers.append(pub_fleet.undeclare)
+            st.extra["mocap_frames_out"] = st.extra.get("mocap_frames_out", 0)
+            st.extra["mocap_bodies_refused"] = self.fleet_seal.refused
             closers.append(session.close)
             for closer in closers:
                 with contextlib.suppress(Exception):
@@ -317,6 +338,27 @@ class FleetRuntime:
                      "%d commands in, %d rejected", st.ticks, st.overruns, st.skipped_ticks,
                      st.max_late_ms, st.commands_in, sum(d.rejected for d in drones))
         return st
+
+    def _put_fleet_mocap(self, pub: Any, frames: list[tuple[int, int, float, list[float]]], t0: float,
+                         floor: int) -> None:
+        """The bodies due now, one frame per capture instant (bodies of an older instant, when
+        a newer one lost them, go in that instant's own frame, first); ``mocap_out`` counts
+        bodies, ``mocap_frames_out`` frames."""
+        by_seq: dict[int, tuple[float, list[tuple[int, list[float]]]]] = {}
+        for i, seq, tc, pose in frames:
+            by_seq.setdefault(seq, (tc, []))[1].append((i, pose))
+        st = self.stats
+        for seq in sorted(by_seq):
+            tc, bodies = by_seq[seq]
+            try:
+                for data in self.fleet_seal.encode_all(seq, tc + t0, bodies, floor=floor):
+                    pub.put(data)
+                    st.extra["mocap_frames_out"] = st.extra.get("mocap_frames_out", 0) + 1
+                st.mocap_out += len(bodies)
+            except Exception as e:  # noqa: BLE001 - a publish failure must not stop the fleet
+                if not st.publish_errors:
+                    log.error("publish failed (fleet mocap): %s", e)
+                st.publish_errors += 1
 
     def _telemetry(self, i: int, t: float, floor: int) -> bytes:
         return self.tel_seals[i].encode(self.drones[i].telemetry(t), floor=floor)

@@ -67,6 +67,7 @@ from groundstation.pacing import LatenessStats, Pacer
 from groundstation.scenarios import ScenarioError, ScenarioLibrary
 from groundstation.transport import Query, StationTransport, ZenohStationTransport, forwarded_key
 from mambo.clock import Clock, WallClock
+from mambo.errors import ProtocolError
 from protocol.auth import initial_seq, seal_floor, station_epoch
 from protocol.messages import MocapFrame, OperatorReply, OperatorRequest
 from protocol.vocab import Op
@@ -276,6 +277,9 @@ class Daemon:
             n.set_epoch(self.epoch)
             n.mocap_codec.min_counter = n.telemetry_codec.min_counter = floor
         self.scenarios = ScenarioLibrary(cfg.scenario_dir or None)
+        self.fleet_mocap = {"frames": 0, "malformed": 0, "foreign": 0}
+        """Fleet mocap frames ingested, refused as not one, bodies for drones not ours."""
+        self._fleet_nodes = {did: n for did, n in self.nodes.items() if n.config.mocap == "zenoh"}
         self._init_standby(standby)
 
     @property
@@ -502,18 +506,49 @@ class Daemon:
         return t, late + (t - now)
 
     def _ingest(self) -> int:
-        """Drain the transport into the nodes; the number of samples."""
+        """Drain the transport into the nodes (once: every input of every drone); the number
+        of samples. Per drone in the order of the nodes: its mocap, then its telemetry; then
+        the fleet mocap frames, each body handed to its own drone's node
+        (:meth:`_ingest_fleet_mocap`)."""
         tr = self.transport
+        got = tr.drain_inputs()
         n = 0
-        for did, node in self.nodes.items():
-            for s in tr.drain_mocap(did):
-                n += 1
-                node.on_mocap_payload(s.t_rx, s.payload)
-            for s in tr.drain_telemetry(did):
-                n += 1
-                if node.on_telemetry_payload(s.t_rx, s.payload):
-                    self._put(did, tr.forward_telemetry, s.payload)
+        mocap, tel = got.mocap, got.telemetry
+        if mocap or tel:
+            for did, node in self.nodes.items():
+                for s in mocap.get(did, ()):
+                    n += 1
+                    node.on_mocap_payload(s.t_rx, s.payload)
+                for s in tel.get(did, ()):
+                    n += 1
+                    if node.on_telemetry_payload(s.t_rx, s.payload):
+                        self._put(did, tr.forward_telemetry, s.payload)
+        for s in got.fleet_mocap:
+            n += 1
+            self._ingest_fleet_mocap(s.t_rx, s.payload)
         return n
+
+    def _ingest_fleet_mocap(self, t_rx: float, payload: bytes) -> None:
+        """One fleet mocap frame: every body to its drone's node as that drone's mocap
+        (:meth:`StationNode.on_mocap_payload`: its own key, freshness and replay window, so a
+        forged, stale or malformed body is a counted rejection for that drone alone). A frame
+        that is not one is counted (``fleet_mocap_malformed``); bodies of drones not served
+        here, or whose mocap is not ``zenoh``, are counted (``fleet_mocap_foreign``)."""
+        from protocol.auth import open_fleet_mocap
+
+        try:
+            bodies = open_fleet_mocap(payload)
+        except ProtocolError:
+            self.fleet_mocap["malformed"] += 1
+            return
+        self.fleet_mocap["frames"] += 1
+        nodes = self._fleet_nodes
+        for did, body in bodies:
+            node = nodes.get(did)
+            if node is None:
+                self.fleet_mocap["foreign"] += 1
+                continue
+            node.on_mocap_payload(t_rx, body)
 
     def tick(self, now: float, late: float) -> list[TickOutput]:
         """One tick: drain the transport into the nodes, tick the core, send, record, log."""
@@ -621,6 +656,8 @@ class Daemon:
             elif self.recording_error:
                 extra["recording_error"] = self.recording_error
             extra["publish_errors"] = self.publish_errors[node.id]
+            if self.fleet_mocap["frames"] or self.fleet_mocap["malformed"]:
+                extra.update({f"fleet_mocap_{k}": v for k, v in self.fleet_mocap.items()})
             extra["command_path"] = self.transport.command_path(node.id)
             extra["redundancy"] = node.station.codec.history
             extra["role"] = self.role if not self.takeovers else f"{self.role} (takeovers: {self.takeovers})"

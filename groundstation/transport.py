@@ -29,6 +29,17 @@ class Sample:
     payload: bytes
 
 
+@dataclass(slots=True)
+class Inputs:
+    """Everything received since the last drain, drained once per tick: per drone (in
+    arrival order) mocap and drone telemetry, and the fleet mocap frames (each carrying the
+    bodies of many drones, :func:`protocol.auth.open_fleet_mocap`)."""
+
+    mocap: dict[str, list[Sample]] = field(default_factory=dict)
+    telemetry: dict[str, list[Sample]] = field(default_factory=dict)
+    fleet_mocap: list[Sample] = field(default_factory=list)
+
+
 class Query(Protocol):
     """An operator query: its key expression, payload, and one reply."""
 
@@ -60,9 +71,9 @@ class StationTransport(Protocol):
         """Start serving ``drones``; subscribe to mocap on the network for ``zenoh_mocap``."""
         ...
 
-    def drain_mocap(self, drone: str) -> list[Sample]: ...
-
-    def drain_telemetry(self, drone: str) -> list[Sample]: ...
+    def drain_inputs(self) -> Inputs:
+        """Everything received since the last call (the daemon calls it once per tick)."""
+        ...
 
     def put_command(self, drone: str, data: bytes) -> None: ...
 
@@ -141,7 +152,17 @@ class ZenohStationTransport:
         self.zenoh_commands: dict[str, int] = {}
         self.session: Any = None
         self._pubs: dict[tuple[str, str], Any] = {}
-        self._subs: dict[tuple[str, str], Any] = {}
+        self._subs: dict[str, Any] = {}
+        self._key_of: dict[str, str] = {}
+        self._routes: dict[tuple[str, str], Any] = {}
+        """(input, drone id) -> its Route (for ``input_stats``)."""
+        """Sample key -> drone id (mocap and telemetry of the drones served)."""
+        self._fleet_routes: dict[str, Any] = {}
+        self._fleet_verify: dict[str, Callable[[bytes], bool]] = {}
+        from protocol.zenoh_transport import Route
+
+        self._fleet_forged = Route("fleet", accept=lambda _d: False)
+        """Where fleet frames without one authentic body of ours are counted (``refused``)."""
         self._tokens: list[Any] = []
         self._queryable: Any = None
 
@@ -156,12 +177,19 @@ class ZenohStationTransport:
                 self.udp = udp
             except OSError as exc:  # e.g. the port is taken: commands over zenoh only
                 self.udp_error = f"{self.command_udp[0]}:{self.command_udp[1]}: {exc.strerror or exc}"
-        from protocol.auth import SEAL_MAX_BYTES, SealCodec, seal_counter
+        from protocol.auth import (
+            FLEET_MOCAP_MAX_BYTES,
+            SEAL_MAX_BYTES,
+            SealCodec,
+            fleet_counter,
+            seal_counter,
+        )
         from protocol.messages import DroneTelemetry, MocapFrame
         from protocol.wire import wire_prefix
         from protocol.zenoh_transport import (
             AsyncQueryable,
-            AsyncSubscriber,
+            Route,
+            RoutedSubscriber,
             command_publisher,
             declare_token,
             encoding_of,
@@ -170,6 +198,8 @@ class ZenohStationTransport:
         )
 
         mocap = set(zenoh_mocap)
+        tel_routes: dict[str, Route] = {}
+        moc_routes: dict[str, Route] = {}
         self.session = open_session(listen=list(self.listen), connect=list(self.connect),
                                     mode=self.mode, config_file=self.zenoh_config or None)
         loop = asyncio.get_running_loop()
@@ -185,53 +215,105 @@ class ZenohStationTransport:
             # issue 12: past the MAC, a per-source gate (one authentic source per sealed key):
             # counters must grow (replayed authentic samples take no queue slot) and a token
             # bucket caps the rate well above the nominal one (mocap 120 Hz, telemetry 20 Hz)
-            tel_ok = SealCodec(DroneTelemetry, did, key).verify if key else None
             ctr = seal_counter if key else None
-            self._subs[did, "tel"] = AsyncSubscriber(
-                self.session, ks.telemetry_drone, maxsize=64, loop=loop,
-                max_bytes=SEAL_MAX_BYTES[DroneTelemetry], accept=tel_ok,
+            tel_routes[ks.telemetry_drone] = Route(
+                did, max_bytes=SEAL_MAX_BYTES[DroneTelemetry],
+                accept=SealCodec(DroneTelemetry, did, key).verify if key else None,
                 counter=ctr, rate=TELEMETRY_RATE_MAX if key else 0.0, burst=100.0,
                 prefix=wire_prefix(DroneTelemetry) if key else b"")
+            self._key_of[ks.telemetry_drone] = did
+            self._routes["tel", did] = tel_routes[ks.telemetry_drone]
             if did in mocap:
-                mocap_ok = SealCodec(MocapFrame, did, key).verify if key else None
-                self._subs[did, "mocap"] = AsyncSubscriber(
-                    self.session, ks.mocap, maxsize=256, loop=loop,
-                    max_bytes=SEAL_MAX_BYTES[MocapFrame], accept=mocap_ok,
+                moc_codec = SealCodec(MocapFrame, did, key) if key else None
+                moc_routes[ks.mocap] = Route(
+                    did, max_bytes=SEAL_MAX_BYTES[MocapFrame],
+                    accept=moc_codec.verify if moc_codec else None,
                     counter=ctr, rate=MOCAP_RATE_MAX if key else 0.0, burst=240.0,
                     prefix=wire_prefix(MocapFrame) if key else b"")
+                self._key_of[ks.mocap] = did
+                self._routes["mocap", did] = moc_routes[ks.mocap]
+                if moc_codec is not None:  # the drone's bodies in fleet frames: their own gate
+                    self._fleet_routes[did] = Route(did, counter=fleet_counter, rate=MOCAP_RATE_MAX,
+                                                    burst=240.0)
+                    self._fleet_verify[did] = moc_codec.verify
+                    self._routes["fleet", did] = self._fleet_routes[did]
             self._tokens.append(declare_token(self.session, ks.liveliness("ground")))
+        # one wildcard subscriber per input (one zenoh callback thread each, drained once
+        # per tick), not one per drone and input
+        self._subs["tel"] = RoutedSubscriber(self.session, f"{self.prefix}/*/telemetry/drone", tel_routes,
+                                             maxsize=64 * max(1, len(tel_routes)), loop=loop)
+        if moc_routes:
+            self._subs["mocap"] = RoutedSubscriber(self.session, f"{self.prefix}/*/mocap", moc_routes,
+                                                   maxsize=256 * len(moc_routes), loop=loop)
+        if self._fleet_routes:
+            self._subs["fleet"] = RoutedSubscriber(
+                self.session, f"{self.prefix}/fleet/*/mocap", self._fleet_routes,
+                maxsize=256, loop=loop, route_of=self._fleet_route, max_bytes=FLEET_MOCAP_MAX_BYTES)
         self._queryable = AsyncQueryable(self.session, f"{self.prefix}/*/ctl", loop=loop,
                                          max_bytes=QUERY_MAX_BYTES)
+
+    def _fleet_route(self, key: str, data: bytes) -> Any:
+        """Zenoh thread: the gate of a fleet mocap frame is that of the first body for a drone
+        of ours whose MAC verifies (an authentic sender holding that drone's key); a frame
+        without one is refused (``fleet_mocap_forged``), one with no drone of ours is unknown."""
+        from mambo.errors import ProtocolError
+        from protocol.auth import fleet_mocap_prefix, open_fleet_mocap
+
+        if not data.startswith(fleet_mocap_prefix()):
+            return self._fleet_forged
+        try:
+            bodies = open_fleet_mocap(data)
+        except ProtocolError:
+            return self._fleet_forged
+        routes = self._fleet_routes
+        for did, body in bodies:
+            r = routes.get(did)
+            if r is not None:
+                return r if self._fleet_verify[did](body) else self._fleet_forged
+        return None
 
     def input_stats(self, drone: str) -> dict[str, int]:
         """What the zenoh callbacks refused for ``drone`` before queueing (for status):
         ``<input>_oversize``, ``<input>_forged`` (bad length or MAC), ``<input>_dropped``
-        (pushed out of the full queue)."""
+        (pushed out of the full queue), ``<input>_stale``, ``<input>_rate_limited``; for the
+        fleet mocap frames (``fleet_mocap_*``) this drone's gate, and the frames refused as
+        forged or carrying no drone of ours (``fleet_mocap_forged``, ``fleet_mocap_unknown``)."""
         out: dict[str, int] = {}
-        for (did, what), sub in self._subs.items():
-            if did == drone:
-                name = "telemetry" if what == "tel" else what
-                out[f"{name}_oversize"] = sub.oversize
-                out[f"{name}_forged"] = sub.refused
-                out[f"{name}_dropped"] = sub.dropped
-                out[f"{name}_stale"] = sub.stale
-                out[f"{name}_rate_limited"] = sub.rate_limited
+        for what, name in (("tel", "telemetry"), ("mocap", "mocap"), ("fleet", "fleet_mocap")):
+            sub = self._subs.get(what)
+            if sub is None:
+                continue
+            r = self._routes.get((what, drone))
+            if r is None:
+                continue
+            out[f"{name}_oversize"] = r.oversize
+            out[f"{name}_forged"] = r.refused
+            out[f"{name}_dropped"] = r.dropped
+            out[f"{name}_stale"] = r.stale
+            out[f"{name}_rate_limited"] = r.rate_limited
+            if what == "fleet":
+                out["fleet_mocap_forged"] = self._fleet_forged.refused
+                out["fleet_mocap_unknown"] = sub.unknown
         if self._queryable is not None:
             out["requests_oversize"] = self._queryable.oversize
             out["requests_dropped"] = self._queryable.dropped
         return out
 
-    def _drain(self, drone: str, what: str) -> list[Sample]:
-        sub = self._subs.get((drone, what))
-        if sub is None:
-            return []
-        return [Sample(r.t_rx, r.payload) for r in sub.drain()]
-
-    def drain_mocap(self, drone: str) -> list[Sample]:
-        return self._drain(drone, "mocap")
-
-    def drain_telemetry(self, drone: str) -> list[Sample]:
-        return self._drain(drone, "tel")
+    def drain_inputs(self) -> Inputs:
+        out = Inputs()
+        key_of = self._key_of
+        for what, into in (("mocap", out.mocap), ("tel", out.telemetry)):
+            sub = self._subs.get(what)
+            if sub is None:
+                continue
+            for r in sub.drain():
+                did = key_of.get(r.key)
+                if did is not None:
+                    into.setdefault(did, []).append(Sample(r.t_rx, r.payload))
+        sub = self._subs.get("fleet")
+        if sub is not None:
+            out.fleet_mocap = [Sample(r.t_rx, r.payload) for r in sub.drain()]
+        return out
 
     def put_command(self, drone: str, data: bytes) -> None:
         if self.udp is not None and self.udp.send(drone, data):
@@ -314,6 +396,7 @@ class MemoryStationTransport:
         self.on_telemetry = on_telemetry
         self.mocap: dict[str, deque[Sample]] = {}
         self.telemetry: dict[str, deque[Sample]] = {}
+        self.fleet_mocap: deque[Sample] = deque(maxlen=256)
         self.sent: dict[str, deque[tuple[str, bytes]]] = {}
         self.keep = keep
         self._queries: asyncio.Queue[MemoryQuery | None] | None = None
@@ -337,21 +420,20 @@ class MemoryStationTransport:
         assert self._queries is not None, "transport not open"
         self._queries.put_nowait(query)
 
-    # daemon side
-    def drain_mocap(self, drone: str) -> list[Sample]:
-        q = self.mocap.get(drone)
-        if not q:
-            return []
-        out = list(q)
-        q.clear()
-        return out
+    def push_fleet_mocap(self, t_rx: float, payload: bytes) -> None:
+        self.fleet_mocap.append(Sample(t_rx, payload))
 
-    def drain_telemetry(self, drone: str) -> list[Sample]:
-        q = self.telemetry.get(drone)
-        if not q:
-            return []
-        out = list(q)
-        q.clear()
+    # daemon side
+    def drain_inputs(self) -> Inputs:
+        out = Inputs()
+        for src, into in ((self.mocap, out.mocap), (self.telemetry, out.telemetry)):
+            for did, q in src.items():
+                if q:
+                    into[did] = list(q)
+                    q.clear()
+        if self.fleet_mocap:
+            out.fleet_mocap = list(self.fleet_mocap)
+            self.fleet_mocap.clear()
         return out
 
     def command_path(self, drone: str) -> str:

@@ -33,7 +33,9 @@ import hashlib
 import hmac
 import math
 import secrets
-from typing import Generic, Literal, TypeVar
+import struct
+from collections.abc import Iterable, Sequence
+from typing import Generic, Literal, TypeVar, cast
 
 import msgpack
 
@@ -41,10 +43,20 @@ from mambo import paper
 from mambo.errors import AuthError, ConfigError, ProtocolError
 
 from .ids import check_drone_id
-from .messages import SEQ_MAX, Command, DroneTelemetry, Message, MocapFrame, OperatorRequest
+from .messages import (
+    MOCAP_POS_MAX,
+    MOCAP_Q_MAX,
+    SEQ_MAX,
+    Command,
+    DroneTelemetry,
+    Message,
+    MocapFrame,
+    OperatorRequest,
+)
 from .vocab import FLAGS_ALL, CommandFlags
 from .wire import (
     MAX_MESSAGE_BYTES,
+    TYPE_FLEET_MOCAP,
     VERSION,
     CodecStats,
     decode_message,
@@ -613,6 +625,8 @@ class SealCodec(Generic[_S]):
         self._id = _drone_id_bytes(drone_id)
         self._key = _check_key(key)
         self._domain = SEAL_DOMAINS[cls]
+        self._fleet = cls is MocapFrame
+        """A mocap codec also opens the bodies of fleet mocap frames (section 3b)."""
         self.max_bytes = SEAL_MAX_BYTES[cls] if max_bytes is None else max_bytes
         if type(counter0) is not int or not 0 <= counter0 <= COUNTER_MAX:
             raise ConfigError("counter0", "must be an int in 0 .. 2^64-1")
@@ -647,13 +661,21 @@ class SealCodec(Generic[_S]):
 
     def verify(self, data: bytes) -> bool:
         """True when the length and the MAC are right (pure, no state: usable from another
-        thread to drop forgeries before they are queued)."""
-        if not isinstance(data, bytes) or not SEAL_LEN < len(data) <= self.max_bytes:
+        thread to drop forgeries before they are queued). A mocap codec also verifies a fleet
+        body (:func:`open_fleet_mocap`)."""
+        if not isinstance(data, bytes):
+            return False
+        if self._fleet and len(data) == FLEET_BODY_LEN and data[0] == FLEET_BODY_MARK:
+            return hmac.compare_digest(data[-MAC_LEN:], mac(self._key, FLEET_MOCAP_DOMAIN, self._id,
+                                                            data[:-MAC_LEN]))
+        if not SEAL_LEN < len(data) <= self.max_bytes:
             return False
         signed, tag = data[:-MAC_LEN], data[-MAC_LEN:]
         return hmac.compare_digest(tag, mac(self._key, self._domain, self._id, signed))
 
     def decode(self, data: bytes, *, check_replay: bool = True) -> _S:
+        if self._fleet and type(data) is bytes and data[:1] == b"\xc1":
+            return cast(_S, self._decode_fleet_body(data, check_replay))
         try:
             if not isinstance(data, bytes | bytearray | memoryview):
                 raise ProtocolError(f"expected bytes, got {type(data).__name__}")
@@ -685,6 +707,50 @@ class SealCodec(Generic[_S]):
         self.stats.accepted += 1
         return msg
 
+    def _decode_fleet_body(self, data: bytes, check_replay: bool) -> MocapFrame:
+        """One body of a fleet mocap frame (``0xC1 || header || pose || tag``): length,
+        freshness and replay as a sealed frame (the same window: the counter is the frame's
+        send time), the MAC in ``mambo-fmocap-v1``, then the ranges of ``MocapFrame``."""
+        try:
+            if len(data) != FLEET_BODY_LEN:
+                raise ProtocolError(f"fleet mocap body of {len(data)} bytes has a bad length")
+            ctr, seq, t = FLEET_HEADER.unpack_from(data, 1)
+            if check_replay and ctr < self.min_counter:
+                self.stats.replayed += 1
+                raise AuthError(f"stale fleet mocap body: sealed before this receiver started (counter {ctr})")
+            if check_replay and not self.replay.check(ctr):
+                self.stats.replayed += 1
+                raise AuthError(f"stale or replayed fleet mocap body (counter {ctr})")
+            if not hmac.compare_digest(data[-MAC_LEN:], mac(self._key, FLEET_MOCAP_DOMAIN, self._id,
+                                                            data[:-MAC_LEN])):
+                self.stats.bad_mac += 1
+                raise AuthError("bad MAC on a fleet mocap body (forged, or for another drone)")
+            x, y, z, qw, qx, qy, qz, v = FLEET_POSE.unpack_from(data, _FB_HDR_END)
+            if v > 1:
+                raise ProtocolError(f"fleet mocap body: valid must be 0 or 1, got {v}")
+            if v:
+                pm, qm = MOCAP_POS_MAX, MOCAP_Q_MAX
+                if not (math.isfinite(t) and abs(x) <= pm and abs(y) <= pm and abs(z) <= pm):
+                    raise ProtocolError("fleet mocap body: time or position not finite or out of range")
+                if not (abs(qw) <= qm and abs(qx) <= qm and abs(qy) <= qm and abs(qz) <= qm):
+                    raise ProtocolError("fleet mocap body: quaternion component out of range")
+                n2 = qw * qw + qx * qx + qy * qy + qz * qz
+                if not 0.81 <= n2 <= 1.21:
+                    raise ProtocolError(f"quaternion norm {math.sqrt(n2):.3f} is not ~1")
+            frame = MocapFrame(seq, t, x, y, z, qw, qx, qy, qz, v == 1)
+        except AuthError:
+            raise
+        except ProtocolError:
+            self.stats.malformed += 1
+            raise
+        except Exception as e:  # noqa: BLE001 - remote input: nothing but ProtocolError escapes
+            self.stats.malformed += 1
+            raise unexpected("decode fleet mocap body", e) from None
+        if check_replay:
+            self.replay.accept(ctr)
+        self.stats.accepted += 1
+        return frame
+
 
 def seal_counter(data: bytes) -> int:
     """The counter of a sealed envelope, **unverified** (call after the MAC check, e.g. in a
@@ -700,3 +766,180 @@ def sealed_body(data: bytes) -> bytes:
     if len(data) <= SEAL_LEN:
         raise ProtocolError("too short for a sealed message")
     return bytes(data[:-SEAL_LEN])
+
+
+# ============================================================================================
+# fleet mocap frames: every rigid body of one capture instant in one sample (issue 14.2)
+# ============================================================================================
+
+FLEET_MOCAP_DOMAIN = b"mambo-fmocap-v1"
+"""MAC personalisation of one body of a fleet mocap frame (the drone's key; another domain
+than ``mambo-mocap-v1``: a body tag is worthless as a per-drone frame's and vice versa)."""
+FLEET_BODY_MARK = 0xC1
+"""First byte of a fleet body handed to :meth:`SealCodec.decode` (msgpack's never-used byte:
+a sealed per-drone ``MocapFrame`` starts with 0x9c, so the two forms cannot be confused)."""
+FLEET_HEADER = struct.Struct(">QId")
+"""The frame header, shared by every body: counter (uint64, the send time in µs as a seal's
+counter), seq (uint32, the capture instant's frame number), t (float64, capture time, s)."""
+FLEET_POSE = struct.Struct(">7dB")
+"""One body: x, y, z (m), qw, qx, qy, qz (float64, big-endian), valid (uint8, 0 or 1)."""
+FLEET_BODY_LEN = 1 + FLEET_HEADER.size + FLEET_POSE.size + MAC_LEN
+"""Bytes of the self-contained body :func:`open_fleet_mocap` yields (86)."""
+FLEET_BODIES_MAX = 256
+"""Most bodies in one fleet frame: a larger fleet sends its capture instant as several frames
+(:meth:`FleetMocapSealer.encode_all`), so that a frame stays below zenoh's message limit
+(``protocol.zenoh_transport.MAX_MESSAGE_BYTES``, 32 KiB) with 32-character ids."""
+FLEET_MOCAP_MAX_BYTES = 32768
+"""Largest fleet mocap frame accepted (256 bodies of 32-character ids: ~25 kB)."""
+_FLEET_PREFIX = bytes((0x96, VERSION, TYPE_FLEET_MOCAP))
+_FLEET_HDR_BIN = bytes((0xC4, FLEET_HEADER.size))
+_FB_HDR_END = 1 + FLEET_HEADER.size
+_FB_POSE_END = _FB_HDR_END + FLEET_POSE.size
+
+
+def fleet_mocap_prefix() -> bytes:
+    """The first 5 bytes of every fleet mocap frame: msgpack fixarray 6, version, type id 7,
+    the header's bin8 tag and length (for :class:`protocol.zenoh_transport.AsyncSubscriber`
+    ``prefix``)."""
+    return _FLEET_PREFIX + _FLEET_HDR_BIN
+
+
+def fleet_counter(data: bytes) -> int:
+    """The counter of a fleet mocap frame, **unverified** (-1 when not one)."""
+    if len(data) < 5 + FLEET_HEADER.size or not data.startswith(_FLEET_PREFIX + _FLEET_HDR_BIN):
+        return -1
+    return int.from_bytes(data[5:13], "big")
+
+
+class FleetMocapSealer:
+    """Sender of fleet mocap frames (the emulator fleet, a mocap bridge) for members ``ids``
+    with their keys: ``encode(seq, t, bodies)`` -> one frame carrying every body of one
+    capture instant, each body tagged with its drone's key (``docs/protocol.md`` 3b). The
+    counter is a seal's: ``max(previous + 1, floor)``, ``floor`` the send time in µs
+    (:func:`seal_counter0` of ``time.time()``). A pose the receiver would refuse (not finite,
+    |position| > MOCAP_POS_MAX, quaternion norm outside [0.9, 1.1]) is left out of the frame
+    and counted in ``refused``."""
+
+    def __init__(self, ids: list[str], keys: list[bytes], counter0: int = 0) -> None:
+        if len(ids) != len(keys) or not ids:
+            raise ConfigError("fleet", f"{len(ids)} ids and {len(keys)} keys")
+        self._ids = [_drone_id_bytes(i) for i in ids]
+        self._packed_ids = [msgpack.packb(i) for i in ids]
+        self._keys = [_check_key(k) for k in keys]
+        if type(counter0) is not int or not 0 <= counter0 <= COUNTER_MAX:
+            raise ConfigError("counter0", "must be an int in 0 .. 2^64-1")
+        self.counter = counter0
+        self.refused = 0
+        """Bodies left out: a pose the receiver would refuse."""
+
+    def __repr__(self) -> str:
+        return f"FleetMocapSealer({len(self._ids)} members)"
+
+    def encode_all(self, seq: int, t: float, bodies: Sequence[tuple[int, Sequence[float]]], *,
+                   floor: int = 0) -> list[bytes]:
+        """The frames of one capture instant: one, or one per FLEET_BODIES_MAX bodies."""
+        m = FLEET_BODIES_MAX
+        return [self.encode(seq, t, bodies[k:k + m], floor=floor) for k in range(0, max(1, len(bodies)), m)]
+
+    def encode(self, seq: int, t: float, bodies: Iterable[tuple[int, Sequence[float]]], *,
+               floor: int = 0, valid: bool = True) -> bytes:
+        """One frame: ``bodies`` = (member index, (x, y, z, qw, qx, qy, qz)) of the capture
+        instant ``seq`` at time ``t`` (s); ``valid=False`` sends them as untracked."""
+        if type(seq) is not int or not 0 <= seq <= SEQ_MAX or not math.isfinite(t):
+            raise ProtocolError(f"fleet mocap: bad seq {seq!r} or time {t!r}")
+        if floor > self.counter:
+            self.counter = floor & COUNTER_MAX
+        hdr = FLEET_HEADER.pack(self.counter, seq, float(t))
+        self.counter = (self.counter + 1) & COUNTER_MAX
+        lead = bytes((FLEET_BODY_MARK,)) + hdr
+        pm = MOCAP_POS_MAX
+        ids: list[bytes] = []
+        poses: list[bytes] = []
+        tags: list[bytes] = []
+        pack = FLEET_POSE.pack
+        keys, bids, pids = self._keys, self._ids, self._packed_ids
+        v = 1 if valid else 0
+        for i, pose in bodies:
+            x, y, z, qw, qx, qy, qz = pose
+            if valid:
+                n2 = qw * qw + qx * qx + qy * qy + qz * qz
+                if not (abs(x) <= pm and abs(y) <= pm and abs(z) <= pm and 0.81 <= n2 <= 1.21
+                        and abs(qw) <= MOCAP_Q_MAX and abs(qx) <= MOCAP_Q_MAX
+                        and abs(qy) <= MOCAP_Q_MAX and abs(qz) <= MOCAP_Q_MAX):
+                    self.refused += 1
+                    continue
+            p = pack(x, y, z, qw, qx, qy, qz, v)
+            bid = bids[i]
+            h = hashlib.blake2b(key=keys[i], digest_size=MAC_LEN, person=FLEET_MOCAP_DOMAIN)
+            h.update(len(bid).to_bytes(1, "big"))
+            h.update(bid)
+            h.update(lead)
+            h.update(p)
+            ids.append(pids[i])
+            poses.append(p)
+            tags.append(h.digest())
+        n = len(ids)
+        if n > FLEET_BODIES_MAX:
+            raise ProtocolError(f"fleet mocap: {n} bodies in one frame (at most {FLEET_BODIES_MAX})")
+        out = bytearray(_FLEET_PREFIX)
+        out += _FLEET_HDR_BIN
+        out += hdr
+        out += _array_header(n)
+        for b in ids:
+            out += b
+        out += _bin_header(FLEET_POSE.size * n)
+        out += b"".join(poses)
+        out += _bin_header(MAC_LEN * n)
+        out += b"".join(tags)
+        return bytes(out)
+
+
+def _array_header(n: int) -> bytes:
+    return bytes(msgpack.Packer().pack_array_header(n))
+
+
+def _bin_header(n: int) -> bytes:
+    if n < 256:
+        return bytes((0xC4, n))
+    if n < 65536:
+        return b"\xc5" + n.to_bytes(2, "big")
+    return b"\xc6" + n.to_bytes(4, "big")
+
+
+def open_fleet_mocap(data: bytes) -> list[tuple[str, bytes]]:
+    """Split a fleet mocap frame into its bodies, **unverified**: ``(drone id, body)`` per
+    body, ``body`` the self-contained 86 bytes ``0xC1 || header || pose || tag`` that the
+    drone's own ``SealCodec(MocapFrame, id, key).decode`` verifies (MAC, freshness, ranges),
+    so each body is accepted or refused for its drone alone. Raises ProtocolError for a frame
+    that is not one (layout, lengths, more than FLEET_BODIES_MAX bodies)."""
+    try:
+        if not isinstance(data, bytes | bytearray | memoryview):
+            raise ProtocolError(f"expected bytes, got {type(data).__name__}")
+        data = bytes(data)
+        if not data.startswith(_FLEET_PREFIX + _FLEET_HDR_BIN):
+            raise ProtocolError("not a fleet mocap frame")
+        obj = unpack(data, FLEET_MOCAP_MAX_BYTES)
+        if type(obj) is not list or len(obj) != 6:
+            raise ProtocolError("fleet mocap: expected array of 6 elements")
+        hdr, ids, poses, tags = obj[2], obj[3], obj[4], obj[5]
+        if type(hdr) is not bytes or len(hdr) != FLEET_HEADER.size:
+            raise ProtocolError("fleet mocap: bad header")
+        if type(ids) is not list or len(ids) > FLEET_BODIES_MAX:
+            raise ProtocolError("fleet mocap: bad body list")
+        n = len(ids)
+        ps = FLEET_POSE.size
+        if type(poses) is not bytes or len(poses) != ps * n:
+            raise ProtocolError("fleet mocap: poses do not match the ids")
+        if type(tags) is not bytes or len(tags) != MAC_LEN * n:
+            raise ProtocolError("fleet mocap: tags do not match the ids")
+        lead = bytes((FLEET_BODY_MARK,)) + hdr
+        out: list[tuple[str, bytes]] = []
+        for k, did in enumerate(ids):
+            if type(did) is not str or not 0 < len(did) <= 32:
+                raise ProtocolError("fleet mocap: bad body id")
+            out.append((did, lead + poses[ps * k: ps * (k + 1)] + tags[MAC_LEN * k: MAC_LEN * (k + 1)]))
+        return out
+    except ProtocolError:
+        raise
+    except Exception as e:  # noqa: BLE001 - remote input: nothing but ProtocolError escapes
+        raise unexpected("open fleet mocap", e) from None

@@ -61,6 +61,8 @@ TYPE_DRONE_TELEMETRY = 3
 TYPE_STATION_TELEMETRY = 4
 TYPE_OPERATOR_REQUEST = 5
 TYPE_OPERATOR_REPLY = 6
+TYPE_FLEET_MOCAP = 7
+"""The fleet mocap frame (its own layout, :class:`protocol.auth.FleetMocapSealer`)."""
 
 TYPE_IDS: dict[type[Message], int] = {
     MocapFrame: TYPE_MOCAP,

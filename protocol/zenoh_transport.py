@@ -206,6 +206,7 @@ ENCODINGS: Mapping[str, str] = {
     "Command": f"{AUTHENTICATED};mambo.Command",
     "OperatorRequest": f"{AUTHENTICATED};mambo.OperatorRequest",
     "MocapFrame": f"{AUTHENTICATED};mambo.MocapFrame",
+    "FleetMocap": f"{AUTHENTICATED};mambo.FleetMocap",
     "DroneTelemetry": f"{AUTHENTICATED};mambo.DroneTelemetry",
     "StationTelemetry": f"{MSGPACK};mambo.StationTelemetry",
     "OperatorReply": f"{MSGPACK};mambo.OperatorReply",
@@ -336,6 +337,7 @@ class _Bridge(Generic[_T]):
             self.received += 1
             if len(self._q) >= self._maxsize:
                 self.dropped += 1  # the deque's maxlen discards the oldest on append
+                self._dropped_locked(self._q[0])
             self._q.append(item)
             self._accept_locked(item)
             if self._wake_pending:
@@ -349,6 +351,9 @@ class _Bridge(Generic[_T]):
 
     def _accept_locked(self, item: _T) -> None:
         """Hook, zenoh thread, lock held: every item handed over, dropped later or not."""
+
+    def _dropped_locked(self, item: _T) -> None:
+        """Hook, zenoh thread, lock held: ``item`` (the oldest) is pushed out of the full queue."""
 
     def _sync_locked(self) -> None:
         """Hook, loop thread, lock held: apply what ``_accept_locked`` recorded."""
@@ -506,6 +511,128 @@ class AsyncSubscriber(_Bridge[Received]):
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+@dataclass(slots=True)
+class Route:
+    """One source of a :class:`RoutedSubscriber` (e.g. one drone's key): the checks of
+    :class:`AsyncSubscriber` for that source alone, and its counters (written by the zenoh
+    thread under the subscriber's lock; read them from the loop)."""
+
+    name: str
+    """Who the samples are for (a drone id); ``Received`` items carry the sample's key."""
+    max_bytes: int = 0
+    accept: Callable[[bytes], bool] | None = None
+    counter: Callable[[bytes], int] | None = None
+    rate: float = 0.0
+    burst: float = 0.0
+    prefix: bytes = b""
+    received: int = 0
+    oversize: int = 0
+    refused: int = 0
+    stale: int = 0
+    rate_limited: int = 0
+    dropped: int = 0
+    hi: int = -1
+    tokens: float = -1.0
+    t: float = 0.0
+
+
+class RoutedSubscriber(_Bridge[Received]):
+    """One subscriber on a wildcard key (e.g. ``mambo/*/telemetry/drone``) for many sources:
+    one zenoh callback thread and one bounded drop-oldest queue, drained once per tick,
+    instead of one subscriber (and one Python callback thread) per key. Each sample goes to
+    the :class:`Route` ``route_of(key, data)`` returns (default: ``routes[key]``), whose
+    checks are :class:`AsyncSubscriber`'s, in the same order (size, prefix, ``accept``,
+    ``counter``, token bucket) and counted per route; a sample no route takes is counted in
+    ``unknown`` and never queued."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        key: str,
+        routes: Mapping[str, Route],
+        maxsize: int = 256,
+        loop: asyncio.AbstractEventLoop | None = None,
+        *,
+        route_of: Callable[[str, bytes], Route | None] | None = None,
+        max_bytes: int = 0,
+    ) -> None:
+        super().__init__(maxsize, loop)
+        self.key = key
+        self.routes = dict(routes)
+        self.unknown = 0
+        """Samples no route took (another drone's key, or refused by ``route_of``)."""
+        self._by_key: dict[str, Route] = {}
+        hand, lock, get = self._hand, self._lock, self.routes.get
+        by_key = self._by_key
+        mono = time.monotonic
+        for r in self.routes.values():
+            r.tokens = float(r.burst or r.rate)
+
+        def cb(sample: zenoh.Sample) -> None:
+            payload = sample.payload
+            if max_bytes and len(payload) > max_bytes:
+                with lock:
+                    self.unknown += 1
+                return
+            k = str(sample.key_expr)
+            if route_of is None:
+                r = get(k)
+                if r is None:
+                    with lock:
+                        self.unknown += 1
+                    return
+                if r.max_bytes and len(payload) > r.max_bytes:
+                    with lock:
+                        r.oversize += 1
+                    return
+                data = payload.to_bytes()
+            else:
+                data = payload.to_bytes()
+                r = route_of(k, data)
+                if r is None:
+                    with lock:
+                        self.unknown += 1
+                    return
+            if (r.prefix and not data.startswith(r.prefix)) or (r.accept is not None and not r.accept(data)):
+                with lock:
+                    r.refused += 1
+                return
+            now = mono()
+            with lock:
+                if r.counter is not None:
+                    c = r.counter(data)
+                    if c <= r.hi:
+                        r.stale += 1
+                        return
+                if r.rate > 0.0:
+                    tok = min(r.burst or r.rate, r.tokens + (now - r.t) * r.rate)
+                    r.t = now
+                    if tok < 1.0:
+                        r.tokens = tok
+                        r.rate_limited += 1
+                        return
+                    r.tokens = tok - 1.0
+                if r.counter is not None:
+                    r.hi = c
+                r.received += 1
+                by_key[k] = r
+            hand(Received(k, data, now))
+
+        self._sub = session.declare_subscriber(key, cb)
+
+    def _dropped_locked(self, item: Received) -> None:
+        r = self._by_key.get(item.key)
+        if r is not None:
+            r.dropped += 1
+
+    def close(self) -> None:
+        self._close()
+        try:
+            self._sub.undeclare()
+        except zenoh.ZError:
+            pass
 
 
 @dataclass(frozen=True, slots=True)
