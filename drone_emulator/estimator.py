@@ -52,6 +52,7 @@ from typing import Protocol, cast
 import numpy as np
 import numpy.typing as npt
 
+from drone_emulator import kernels as kn
 from drone_emulator.config import EstimatorSection
 from drone_emulator.sensors import Readings
 from mambo import paper
@@ -94,6 +95,7 @@ def kalman_weights(name: str) -> tuple[tuple[float, ...], tuple[float, ...]]:
 STATES = ("z", "phi", "theta", "xdot", "ydot", "zdot", "phidot", "thetadot", "psidot",
           "xddot", "yddot", "zddot", "b")
 IZ, IPHI, ITH, IXD, IYD, IZD, IPD, ITD, IPSD, IXDD, IYDD, IZDD, IB = range(13)
+_VARIANT_NAMES = ("full", "takeoff", "ground")
 
 
 class Affine(Protocol):
@@ -166,6 +168,11 @@ class Estimator:
         Gravity used to remove g from the z accelerometer (nominal model).
     period : float
         Filter period (T_s^i).
+
+    The update is :func:`drone_emulator.kernels.estimator_step`: compiled, the operations of
+    the Python filter it replaced (kept as the reference in tests/emulator/test_kernels.py)
+    and of the straight-line maps of :func:`compile_affine`, bit for bit. The state lives in
+    one-column arrays; the attributes read and write them.
     """
 
     def __init__(self, full: KalmanGains, takeoff: KalmanGains | None, cfg: EstimatorSection,
@@ -175,90 +182,117 @@ class Estimator:
         self.cfg = cfg
         self.g = g
         self.Ts = period
-        self.s: tuple[float, ...] = (0.0,) * 13
-        self.x = 0.0
-        self.y = 0.0
-        self.psi = 0.0
-        self.variant = "ground"
-        self.gyro_offset = (0.0, 0.0, 0.0)
-        self._cal_sum = [0.0, 0.0, 0.0]
-        self._cal_n = 0
-        self.T0: float | None = None
-        self.spikes_rejected = 0
-        self.resyncs = 0
+        self._tables = kn.kalman_tables([
+            (np.asarray(d.A_d, float), np.asarray(d.B_d, float), np.asarray(d.C_d, float),
+             np.asarray(d.K, float)) for d in (full, takeoff if takeoff is not None else full)])
+        self._EP = np.array([g, cfg.switch_height, cfg.yaw_temp_coeff, cfg.spike_threshold,
+                             cfg.resync_updates, cfg.resync_tolerance, period,
+                             1.0 if cfg.takeoff_variant else 0.0])
+        self._E = np.zeros((13, 1))
+        self._X = np.zeros((kn.NX, 1))
+        self._X[kn.X_T0, 0] = math.nan
+        self._X[kn.X_VAR, 0] = 2.0
+        self._REJ = np.zeros((2 * cfg.resync_updates, 1))
+        self._RD = np.zeros((kn.NR, 1))
+        self._UP = np.zeros((4, 1))
+        self._FL = np.zeros((3, 1))
+        self._s: tuple[float, ...] | None = None
         self._reject_since: float | None = None
-        self.last_innovation_z = 0.0
-        self._us_ok = False
-        self._rejected: list[float] = []
+
+    # -- the state, as Python values ---------------------------------------------------------
+    @property
+    def s(self) -> tuple[float, ...]:
+        """The 13 filter states (order of :data:`STATES`)."""
+        st = self._s
+        if st is None:
+            st = self._s = tuple(self._E[:, 0].tolist())
+        return st
+
+    @s.setter
+    def s(self, v: Sequence[float]) -> None:
+        self._E[:, 0] = v
+        self._s = None
+
+    @property
+    def x(self) -> float:
+        """x (m), integrated."""
+        return float(self._X[kn.X_X, 0])
+
+    @x.setter
+    def x(self, v: float) -> None:
+        self._X[kn.X_X, 0] = v
+
+    @property
+    def y(self) -> float:
+        """y (m), integrated."""
+        return float(self._X[kn.X_Y, 0])
+
+    @y.setter
+    def y(self, v: float) -> None:
+        self._X[kn.X_Y, 0] = v
+
+    @property
+    def psi(self) -> float:
+        """psi (rad), integrated."""
+        return float(self._X[kn.X_PSI, 0])
+
+    @psi.setter
+    def psi(self, v: float) -> None:
+        self._X[kn.X_PSI, 0] = v
+
+    @property
+    def variant(self) -> str:
+        """The filter used at the last step: ``full``, ``takeoff`` or ``ground``."""
+        return _VARIANT_NAMES[int(self._X[kn.X_VAR, 0])]
+
+    @property
+    def gyro_offset(self) -> tuple[float, float, float]:
+        a, b, c = self._X[kn.X_GO0:kn.X_GO2 + 1, 0].tolist()
+        return (a, b, c)
+
+    @property
+    def T0(self) -> float | None:
+        v = float(self._X[kn.X_T0, 0])
+        return None if math.isnan(v) else v
+
+    @property
+    def spikes_rejected(self) -> int:
+        return int(self._X[kn.X_SPIKES, 0])
+
+    @property
+    def resyncs(self) -> int:
+        return int(self._X[kn.X_RESYNCS, 0])
+
+    @property
+    def last_innovation_z(self) -> float:
+        return float(self._X[kn.X_INNOV, 0])
+
+    @property
+    def _us_ok(self) -> bool:
+        return bool(self._X[kn.X_USOK, 0])
+
+    @property
+    def _rejected(self) -> list[float]:
+        nk, hd, n = int(self._X[kn.X_NREJ, 0]), int(self._X[kn.X_REJHEAD, 0]), self._REJ.shape[0]
+        return [float(self._REJ[(hd + q) % n, 0]) for q in range(nk)]
 
     # ------------------------------------------------------------------------------------
     def step(self, r: Readings, u_prev: tuple[float, float, float, float], *,
              on_ground: bool, calibrate: bool, taking_off: bool) -> None:
         """One 5 ms update from the readings and the previous tick's command."""
-        gp, gq, gr = r.gyro
-        if calibrate:
-            cs = self._cal_sum
-            cs[0] += gp
-            cs[1] += gq
-            cs[2] += gr
-            self._cal_n += 1
-            n = self._cal_n
-            self.gyro_offset = (cs[0] / n, cs[1] / n, cs[2] / n)
-            self.T0 = r.temperature
-        if self.T0 is None:
-            self.T0 = r.temperature
-        go = self.gyro_offset
-        p = gp - go[0]
-        q = gq - go[1]
-        rr = gr - go[2] - self.cfg.yaw_temp_coeff * (r.temperature - self.T0)
-        use_to = self.cfg.takeoff_variant and taking_off and self.s[IZ] < self.cfg.switch_height
-        f = self.f_to if use_to else self.f_full
-        self.variant = "ground" if on_ground else ("takeoff" if use_to else "full")
-        sp = f.predict(self.s, u_prev)
-        yh = f.output(sp)
-        ax, ay, az = r.accel
-        # innovations; unavailable measurements contribute zero
-        e_us = 0.0
-        if r.us_valid and not on_ground and not use_to:
-            e = r.z_us - yh[0]
-            self.last_innovation_z = e
-            if r.us_new:
-                # decide once per ultrasound update; the decision holds while it is held
-                ok = abs(e) <= self.cfg.spike_threshold
-                if not ok:
-                    rej = self._rejected
-                    rej.append(r.z_us)
-                    n = self.cfg.resync_updates
-                    del rej[:-2 * n]
-                    tol = self.cfg.resync_tolerance
-                    if sum(1 for v in rej if abs(v - r.z_us) <= tol) >= n:
-                        ok = True  # consistent readings: the estimate, not the sensor, is off
-                        self.resyncs += 1
-                    else:
-                        self.spikes_rejected += 1
-                if ok:
-                    self._rejected.clear()
-                self._us_ok = ok
-            if self._us_ok:
-                e_us = e
-        if r.flow_valid and not on_ground:
-            e_vx = r.vx_of - yh[1]
-            e_vy = r.vy_of - yh[2]
-        else:
-            e_vx = e_vy = 0.0
-        inn = (e_us, e_vx, e_vy, p - yh[3], q - yh[4], rr - yh[5],
-               ax - yh[6], ay - yh[7], az - self.g - yh[8])
-        ds = f.gain(inn)
-        s = [a + b for a, b in zip(sp, ds, strict=False)]
-        if on_ground:
-            s[IZ] = s[IZD] = s[IZDD] = 0.0
-            s[IXD] = s[IYD] = s[IXDD] = s[IYDD] = 0.0
-        self.s = tuple(s)
-        Ts = self.Ts
-        self.psi += Ts * s[IPSD]
-        cps, sps = math.cos(self.psi), math.sin(self.psi)
-        self.x += Ts * (cps * s[IXD] - sps * s[IYD])
-        self.y += Ts * (sps * s[IXD] + cps * s[IYD])
+        a, g = r.accel, r.gyro
+        self._RD[:, 0] = (a[0], a[1], a[2], g[0], g[1], g[2], r.temperature, r.z_us,
+                          r.us_valid, r.us_new, r.vx_of, r.vy_of, r.flow_valid, r.flow_new,
+                          r.baro)
+        self._UP[:, 0] = u_prev
+        F = self._FL
+        F[0, 0] = on_ground
+        F[1, 0] = calibrate
+        F[2, 0] = taking_off
+        self._s = None
+        PTR, IDX, CF = self._tables
+        kn.estimator_step(self._E, self._X, self._REJ, self._RD, self._UP, F, PTR, IDX, CF,
+                          self._EP)
 
     # ------------------------------------------------------------------------------------
     @property

@@ -60,7 +60,7 @@ import numpy.typing as npt
 
 from drone_emulator import kernels as kn
 from drone_emulator.config import EmulatorConfig
-from drone_emulator.drone import _APPLIED, _HOLD_TIERS, TICK, TRIM_TAU, Drone, _designs
+from drone_emulator.drone import _APPLIED, _HOLD_TIERS, TICK, TRIM_TAU, Drone
 from drone_emulator.estimator import (
     IB,
     IPD,
@@ -69,18 +69,14 @@ from drone_emulator.estimator import (
     ITD,
     ITH,
     IXD,
-    IXDD,
     IYD,
-    IYDD,
     IZ,
     IZD,
-    IZDD,
 )
 from drone_emulator.inner_loop import InnerLoop
 from drone_emulator.plant import Plant
 from drone_emulator.sensors import Sensors
 from mambo.errors import ConfigError
-from mambo.vehicle.rotors import SPIN, SX, SY, forces
 from protocol.vocab import CommandFlags, DroneMode, SetpointStatus
 
 Arr = npt.NDArray[np.float64]
@@ -91,9 +87,6 @@ _GROUND = (DroneMode.IDLE, DroneMode.LANDED, DroneMode.CRASHED)
 _VARIANTS = ("full", "takeoff", "ground")
 _ZERO4 = (0.0, 0.0, 0.0, 0.0)
 _HOLD_BIT = int(CommandFlags.HOLD)
-_SY = np.array(SY, dtype=float).reshape(4, 1)
-_SX = np.array(SX, dtype=float).reshape(4, 1)
-_SPIN = np.array(SPIN, dtype=float).reshape(4, 1)
 _int_and = int.__and__
 """``flags & HOLD`` as a plain int (IntFlag's ``&`` is a Python-level call, ~1 us)."""
 BATCH_MIN = 16
@@ -284,37 +277,51 @@ class Fleet:
     def _init_estimator(self) -> None:
         es = [d.estimator for d in self.drones]
         e0 = es[0]
-        c = self.config
-        _, full, to = _designs(c.vehicle, c.estimator.design, c.inner.attitude_weight_scale)
-        self._kf = [(np.asarray(d.A_d, float), np.asarray(d.B_d, float), np.asarray(d.C_d, float),
-                     np.asarray(d.K, float)) for d in (full, to if e0.f_to is not e0.f_full else full)]
-        self.ecfg = e0.cfg
-        self.eg = e0.g
-        self.Ts = e0.Ts
-        self.E: Arr = np.array([e.s for e in es], dtype=float).T.copy()
-        self.ex: Arr = np.array([e.x for e in es], dtype=float)
-        self.ey: Arr = np.array([e.y for e in es], dtype=float)
-        self.epsi: Arr = np.array([e.psi for e in es], dtype=float)
-        self.gyro_off: Arr = np.zeros((3, self.n))
-        self.cal_sum: Arr = np.zeros((3, self.n))
-        self.cal_n: Arr = np.zeros(self.n)
-        self.T0: Arr = np.full(self.n, np.nan)
-        self.spikes: list[int] = [0] * self.n
-        self.resyncs: list[int] = [0] * self.n
-        self.innov_z: Arr = np.zeros(self.n)
-        self.us_ok: BArr = np.zeros(self.n, dtype=bool)
-        self.rejected: list[list[float]] = [[] for _ in range(self.n)]
-        self.variant = np.full(self.n, 2, dtype=np.int8)
+        n = self.n
+        cat = np.concatenate
+        self.E: Arr = cat([e._E for e in es], axis=1)
+        """Filter states (13, N), updated in place."""
+        self._X: Arr = cat([e._X for e in es], axis=1)
+        """The rest of each estimator's state (``drone_emulator.kernels.X_*``)."""
+        self._REJ: Arr = cat([e._REJ for e in es], axis=1)
+        self._RD: Arr = np.zeros((kn.NR, n))
+        """The readings of this tick (``drone_emulator.kernels.R_*``)."""
+        self._FL: Arr = np.zeros((3, n))
+        self._tables = e0._tables
+        self._EP = e0._EP
+        self._tick_no = 0
+
+    @property
+    def ex(self) -> Arr:
+        """Estimated x (m) per drone."""
+        out: Arr = self._X[kn.X_X]
+        return out
+
+    @property
+    def ey(self) -> Arr:
+        """Estimated y (m) per drone."""
+        out: Arr = self._X[kn.X_Y]
+        return out
+
+    @property
+    def epsi(self) -> Arr:
+        """Estimated psi (rad) per drone."""
+        out: Arr = self._X[kn.X_PSI]
+        return out
 
     def _init_inner(self) -> None:
         il: InnerLoop = self.drones[0].inner
-        self.K_i: Arr = np.asarray(il.K, dtype=float)
-        self.ip = il.p
-        self.tilt_max = il.tilt_max
-        self.tilt_comp = il.tilt_comp
-        self.n_sat = [0] * self.n
-        self.i_u: Arr = np.zeros((4, self.n))
-        self._nosat: BArr = np.zeros(self.n, dtype=bool)
+        n = self.n
+        self.K_i: Arr = il.K
+        self._IP = il._IP
+        self.n_sat = [0] * n
+        self._XI: Arr = np.zeros((8, n))
+        self._REF: Arr = np.zeros((4, n))
+        self._STEP: Arr = np.zeros(n)
+        self._T: Arr = np.zeros((4, n))
+        self._IU: Arr = np.zeros((4, n))
+        """Each member's ``inner.u`` (kept where its inner loop did not step)."""
+        self._SAT: Arr = np.zeros(n)
 
     # -- the tick --------------------------------------------------------------------------
     def tick(self, now: float) -> None:
@@ -576,135 +583,60 @@ class Fleet:
         self.sampled = True
 
     # -- estimator -------------------------------------------------------------------------
-    def _kf_step(self, k: int, U: Arr) -> tuple[Arr, Arr, Arr]:
-        A, B, C, _ = self._kf[k]
-        sp = A @ self.E + B @ U
-        return sp, C @ sp, self._kf[k][3]
-
     def _estimate(self, ground: BArr, calib: BArr, taking_off: BArr) -> None:
-        """:meth:`drone_emulator.estimator.Estimator.step` for every drone."""
-        cfg = self.ecfg
-        gy = self.gyro
-        if calib.any():
-            self.cal_sum = np.where(calib, self.cal_sum + gy, self.cal_sum)
-            self.cal_n = np.where(calib, self.cal_n + 1.0, self.cal_n)
-            self.gyro_off = np.where(calib, self.cal_sum / np.where(calib, self.cal_n, 1.0),
-                                     self.gyro_off)
-            self.T0 = np.where(calib, self.temp, self.T0)
-        unset = np.isnan(self.T0)
-        if unset.any():
-            self.T0 = np.where(unset, self.temp, self.T0)
-        go = self.gyro_off
-        p = gy[0] - go[0]
-        q = gy[1] - go[1]
-        rr = gy[2] - go[2] - cfg.yaw_temp_coeff * (self.temp - self.T0)
-        E = self.E
-        use_to = taking_off & (E[IZ] < cfg.switch_height) if cfg.takeoff_variant \
-            else np.zeros(self.n, dtype=bool)
-        self.variant = np.where(ground, 2, np.where(use_to, 1, 0)).astype(np.int8)
-        U = self.u_prev
-        sp, yh, K = self._kf_step(0, U)
-        any_to = bool(use_to.any())
-        if any_to:
-            sp2, yh2, K2 = self._kf_step(1, U)
-            sp = np.where(use_to, sp2, sp)
-            yh = np.where(use_to, yh2, yh)
-        ax, ay, az = self.accel
-        cond = self.us_valid & ~ground & ~use_to
-        e = self.us_val - yh[0]
-        self.innov_z = np.where(cond, e, self.innov_z)
-        if self.us_new:
-            ok = np.abs(e) <= cfg.spike_threshold
-            for i in np.flatnonzero(cond & ~ok).tolist():
-                rej = self.rejected[i]
-                zus = float(self.us_val[i])
-                rej.append(zus)
-                nres = cfg.resync_updates
-                del rej[:-2 * nres]
-                tol = cfg.resync_tolerance
-                if sum(1 for v in rej if abs(v - zus) <= tol) >= nres:
-                    ok[i] = True
-                    self.resyncs[i] += 1
-                else:
-                    self.spikes[i] += 1
-            for i in np.flatnonzero(cond & ok).tolist():
-                if self.rejected[i]:
-                    self.rejected[i].clear()
-            self.us_ok = np.where(cond, ok, self.us_ok)
-        e_us = np.where(cond & self.us_ok, e, 0.0)
-        fc = self.fl_valid & ~ground
-        e_vx = np.where(fc, self.fl_val[0] - yh[1], 0.0)
-        e_vy = np.where(fc, self.fl_val[1] - yh[2], 0.0)
-        inn = np.array([e_us, e_vx, e_vy, p - yh[3], q - yh[4], rr - yh[5],
-                        ax - yh[6], ay - yh[7], az - self.eg - yh[8]])
-        ds = K @ inn
-        if any_to:
-            ds = np.where(use_to, K2 @ inn, ds)
-        s = sp + ds
-        if ground.any():
-            for j in (IZ, IZD, IZDD, IXD, IYD, IXDD, IYDD):
-                s[j] = np.where(ground, 0.0, s[j])
-        self.E = s
-        Ts = self.Ts
-        self.epsi = self.epsi + Ts * s[IPSD]
-        cps, sps = np.cos(self.epsi), np.sin(self.epsi)
-        self.ex = self.ex + Ts * (cps * s[IXD] - sps * s[IYD])
-        self.ey = self.ey + Ts * (sps * s[IXD] + cps * s[IYD])
+        """:meth:`drone_emulator.estimator.Estimator.step` for every drone (the same
+        compiled kernel)."""
+        RD = self._RD
+        RD[kn.R_AX:kn.R_AZ + 1] = self.accel
+        RD[kn.R_GP:kn.R_GR + 1] = self.gyro
+        RD[kn.R_TEMP] = self.temp
+        RD[kn.R_ZUS] = self.us_val
+        RD[kn.R_USV] = self.us_valid
+        RD[kn.R_USN] = self.us_new
+        RD[kn.R_VX:kn.R_VY + 1] = self.fl_val
+        RD[kn.R_FLV] = self.fl_valid
+        RD[kn.R_FLN] = self.fl_new
+        RD[kn.R_BARO] = self.ba_val
+        F = self._FL
+        F[0] = ground
+        F[1] = calib
+        F[2] = taking_off
+        PTR, IDX, CF = self._tables
+        kn.estimator_step(self.E, self._X, self._REJ, RD, self.u_prev, F, PTR, IDX, CF,
+                          self._EP)
+        self._tick_no += 1
 
     # -- inner loop ------------------------------------------------------------------------
     def _inner(self) -> None:
         """:meth:`drone_emulator.inner_loop.InnerLoop.step` for the drones whose Drone.tick
-        called it this tick (motors on)."""
-        stepped = np.array(self._stepped, dtype=bool)
-        if not stepped.any():
+        called it this tick (motors on): the same compiled kernel."""
+        STEP = self._STEP
+        STEP[:] = self._stepped
+        if not STEP.any():
             self.thrust_cmd = np.zeros((4, self.n))
             self.u_prev = np.zeros((4, self.n))
             return
-        tm = self.tilt_max
-        zr = np.array(self._ref_z)
-        ph = np.minimum(tm, np.maximum(-tm, np.array(self._ref_phi)))
-        th = np.minimum(tm, np.maximum(-tm, np.array(self._ref_theta)))
-        E = self.E
-        err = np.array([E[IZ] - zr, E[IPHI] - ph, E[ITH] - th, self.epsi - 0.0,
-                        E[IZD], E[IPD], E[ITD], E[IPSD]])
-        v = -(self.K_i @ err)
-        p = self.ip
-        mg = p.m * p.g
-        ucoll = mg + v[0]
-        if self.tilt_comp:
-            c = np.cos(E[IPHI]) * np.cos(E[ITH])
-            ucoll = ucoll / np.maximum(c, 0.5)
-        # mambo.vehicle.rotors.mix, the four rows at once (the same operations)
-        arm = p.arm / math.sqrt(2.0)
-        T = ucoll * 0.25 + _SY * (v[1] / (4.0 * arm))
-        T -= _SX * (v[2] / (4.0 * arm))
-        T += _SPIN * (v[3] / (4.0 * p.k_tau))
-        lo, hi = p.T_min, p.T_max
-        if (T >= lo).all() and (T <= hi).all():
-            sat = self._nosat
-        else:
-            tmax, tmin = T.max(axis=0), T.min(axis=0)
-            sat = ~((tmin >= lo) & (tmax <= hi))
-        u = np.array([ucoll - mg, v[1], v[2], v[3]])
-        if sat.any():
-            shift = np.where(tmax - tmin <= hi - lo, np.where(tmax > hi, hi - tmax, lo - tmin), 0.0)
-            T = np.where(sat, np.minimum(hi, np.maximum(lo, T + shift)), T)
-            f = forces((T[0], T[1], T[2], T[3]), p)
-            u = np.where(sat, np.array([f[0] - mg, f[1], f[2], f[3]]), u)
-            for i in np.flatnonzero(sat & stepped).tolist():
+        E, XI, REF = self.E, self._XI, self._REF
+        XI[0:3] = E[0:3]  # z, phi, theta, psi, zdot, phidot, thetadot, psidot
+        XI[3] = self.epsi
+        XI[4:8] = E[IZD:IPSD + 1]
+        REF[0] = self._ref_z
+        REF[1] = self._ref_phi
+        REF[2] = self._ref_theta
+        T, U = self._T, self._IU
+        if kn.inner_step(XI, REF, self.K_i, self._IP, STEP, T, U, self._SAT):
+            for i in np.flatnonzero(self._SAT * STEP).tolist():
                 self.n_sat[i] += 1
-        self._sat = sat
-        if stepped.all():
-            self.thrust_cmd = T
-            self.u_prev = u
-            self.i_u = u
-            for d, tt, uu in zip(self.drones, T.T.tolist(), u.T.tolist(), strict=True):
+        if STEP.all():
+            self.thrust_cmd = T.copy()
+            self.u_prev = U.copy()
+            for d, tt, uu in zip(self.drones, T.T.tolist(), U.T.tolist(), strict=True):
                 d.thrust_cmd = (tt[0], tt[1], tt[2], tt[3])
                 d.u_prev = (uu[0], uu[1], uu[2], uu[3])
             return
+        stepped = STEP != 0.0
         self.thrust_cmd = np.where(stepped, T, 0.0)
-        self.u_prev = np.where(stepped, u, 0.0)
-        self.i_u = np.where(stepped, u, self.i_u)
+        self.u_prev = np.where(stepped, U, 0.0)
         tl = self.thrust_cmd.T.tolist()
         ul = self.u_prev.T.tolist()
         for i, d in enumerate(self.drones):
@@ -752,18 +684,10 @@ class Fleet:
         pl.specific_force = tuple(self.sforce[:, i].tolist())
 
     def _sync_estimator(self, i: int, es: Any) -> None:
-        es.s = tuple(self.E[:, i].tolist())
-        es.x, es.y, es.psi = float(self.ex[i]), float(self.ey[i]), float(self.epsi[i])
-        es.variant = _VARIANTS[int(self.variant[i])]
-        es.gyro_offset = tuple(self.gyro_off[:, i].tolist())
-        es._cal_sum = self.cal_sum[:, i].tolist()
-        es._cal_n = int(self.cal_n[i])
-        es.T0 = None if math.isnan(self.T0[i]) else float(self.T0[i])
-        es.spikes_rejected = self.spikes[i]
-        es.resyncs = self.resyncs[i]
-        es.last_innovation_z = float(self.innov_z[i])
-        es._us_ok = bool(self.us_ok[i])
-        es._rejected = list(self.rejected[i])
+        es._E[:, 0] = self.E[:, i]
+        es._X[:, 0] = self._X[:, i]
+        es._REJ[:, 0] = self._REJ[:, i]
+        es._s = None
 
     def _sync_sensors(self, i: int, se: Any) -> None:
         se.T = float(self.T[i])
@@ -895,7 +819,7 @@ class _EstimatorView:
         self.inner = None
         """Not used: the fleet's inner loop reads the batched estimate."""
         self._s: list[float] = []
-        self._s_of: object = None
+        self._s_of = -1
 
     def step(self, r: object, u_prev: object, *, on_ground: bool, calibrate: bool,
              taking_off: bool) -> None:
@@ -907,10 +831,10 @@ class _EstimatorView:
 
     @property
     def s(self) -> list[float]:
-        E = self._fleet.E
-        if self._s_of is not E:  # a new estimate array every tick
-            self._s = E[:, self._i].tolist()
-            self._s_of = E
+        f = self._fleet
+        if self._s_of != f._tick_no:  # a new estimate every tick
+            self._s = f.E[:, self._i].tolist()
+            self._s_of = f._tick_no
         return self._s
 
     @property
@@ -923,11 +847,11 @@ class _EstimatorView:
 
     @property
     def variant(self) -> str:
-        return _VARIANTS[int(self._fleet.variant[self._i])]
+        return _VARIANTS[int(self._fleet._X[kn.X_VAR, self._i])]
 
     @property
     def spikes_rejected(self) -> int:
-        return self._fleet.spikes[self._i]
+        return int(self._fleet._X[kn.X_SPIKES, self._i])
 
     def __getattr__(self, name: str) -> Any:
         self._fleet._sync_estimator(self._i, self._est)
@@ -962,8 +886,7 @@ class _InnerView:
 
     @property
     def saturated(self) -> bool:
-        s = getattr(self._fleet, "_sat", None)
-        return bool(s[self._i]) if s is not None else False
+        return bool(self._fleet._SAT[self._i])
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._inner, name)

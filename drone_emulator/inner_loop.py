@@ -21,57 +21,90 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 
+from drone_emulator import kernels as kn
 from mambo.vehicle.params import VehicleParams
 from mambo.vehicle.rotors import forces, mix, saturate
 
 
 class InnerLoop:
-    """LQR (7) + mixer + saturation. ``step(x_i, z_r, phi_r, theta_r) -> thrusts``."""
+    """LQR (7) + mixer + saturation. ``step(x_i, z_r, phi_r, theta_r) -> thrusts``.
 
-    __slots__ = ("K", "p", "tilt_max", "tilt_comp", "u", "saturated", "n_saturated", "_rows")
+    The arithmetic is :func:`drone_emulator.kernels.inner_step` (compiled, the operations of
+    :func:`_step_py`, bit for bit)."""
+
+    __slots__ = ("K", "p", "tilt_max", "tilt_comp", "saturated", "n_saturated", "_rows",
+                 "_XI", "_REF", "_IP", "_STEP", "_T", "_U", "_SAT")
 
     def __init__(self, K: npt.ArrayLike, params: VehicleParams, tilt_max: float,
                  tilt_compensation: bool = False) -> None:
         K = np.asarray(K, dtype=float)
         if K.shape != (4, 8):
             raise ValueError(f"inner gain must be 4x8, got {K.shape}")
-        self.K = K
+        self.K = np.ascontiguousarray(K)
         self._rows = tuple(tuple(float(v) for v in row) for row in K)
         self.p = params
         self.tilt_max = tilt_max
         self.tilt_comp = tilt_compensation
-        self.u = (0.0, 0.0, 0.0, 0.0)
-        """(dU_coll, U_phi, U_theta, U_psi) actually commanded after saturation."""
+        self._XI = np.zeros((8, 1))
+        self._REF = np.zeros((4, 1))
+        self._IP = kn.inner_params(params, tilt_max, tilt_compensation)
+        self._STEP = np.ones(1)
+        self._T = np.zeros((4, 1))
+        self._U = np.zeros((4, 1))
+        self._SAT = np.zeros(1)
         self.saturated = False
         self.n_saturated = 0
+
+    @property
+    def u(self) -> tuple[float, float, float, float]:
+        """(dU_coll, U_phi, U_theta, U_psi) actually commanded after saturation."""
+        a, b, c, d = self._U[:, 0].tolist()
+        return (a, b, c, d)
+
+    @u.setter
+    def u(self, v: tuple[float, float, float, float]) -> None:
+        self._U[:, 0] = v
 
     def step(self, xi: Sequence[float], z_r: float, phi_r: float, theta_r: float, psi_r: float = 0.0
              ) -> tuple[float, float, float, float]:
         """Rotor thrusts (N) for the estimate ``xi`` and the references."""
-        tm = self.tilt_max
-        phi_r = min(tm, max(-tm, phi_r))
-        theta_r = min(tm, max(-tm, theta_r))
-        e = (xi[0] - z_r, xi[1] - phi_r, xi[2] - theta_r, xi[3] - psi_r,
-             xi[4], xi[5], xi[6], xi[7])
-        k0, k1, k2, k3 = self._rows
-        du = -sum(a * b for a, b in zip(k0, e, strict=False))
-        uphi = -sum(a * b for a, b in zip(k1, e, strict=False))
-        uth = -sum(a * b for a, b in zip(k2, e, strict=False))
-        upsi = -sum(a * b for a, b in zip(k3, e, strict=False))
-        p = self.p
-        ucoll = p.m * p.g + du
-        if self.tilt_comp:
-            c = math.cos(xi[1]) * math.cos(xi[2])
-            ucoll = ucoll / max(c, 0.5)
-        T, sat = saturate(mix(ucoll, uphi, uth, upsi, p), p)
-        self.saturated = sat
+        self._XI[:, 0] = xi
+        R = self._REF
+        R[0, 0] = z_r
+        R[1, 0] = phi_r
+        R[2, 0] = theta_r
+        R[3, 0] = psi_r
+        sat = kn.inner_step(self._XI, R, self.K, self._IP, self._STEP, self._T, self._U, self._SAT)
+        self.saturated = bool(sat)
         if sat:
             self.n_saturated += 1
-            f = forces(T, p)
-            self.u = (f[0] - p.m * p.g, f[1], f[2], f[3])
-        else:
-            self.u = (ucoll - p.m * p.g, uphi, uth, upsi)
-        return T
+        a, b, c, d = self._T[:, 0].tolist()
+        return (a, b, c, d)
+
+
+def _step_py(K: npt.NDArray[np.float64], p: VehicleParams, tilt_max: float, tilt_comp: bool,
+             xi: Sequence[float], z_r: float, phi_r: float, theta_r: float, psi_r: float = 0.0
+             ) -> tuple[tuple[float, float, float, float], tuple[float, float, float, float], bool]:
+    """The inner loop in Python floats (the reference of the kernel): (T, u, saturated)."""
+    tm = tilt_max
+    phi_r = min(tm, max(-tm, phi_r))
+    theta_r = min(tm, max(-tm, theta_r))
+    e = (xi[0] - z_r, xi[1] - phi_r, xi[2] - theta_r, xi[3] - psi_r,
+         xi[4], xi[5], xi[6], xi[7])
+    k0, k1, k2, k3 = (tuple(float(v) for v in row) for row in K)
+    du = -sum(a * b for a, b in zip(k0, e, strict=False))
+    uphi = -sum(a * b for a, b in zip(k1, e, strict=False))
+    uth = -sum(a * b for a, b in zip(k2, e, strict=False))
+    upsi = -sum(a * b for a, b in zip(k3, e, strict=False))
+    ucoll = p.m * p.g + du
+    if tilt_comp:
+        c = math.cos(xi[1]) * math.cos(xi[2])
+        ucoll = ucoll / max(c, 0.5)
+    T, sat = saturate(mix(ucoll, uphi, uth, upsi, p), p)
+    if sat:
+        f = forces(T, p)
+        return T, (f[0] - p.m * p.g, f[1], f[2], f[3]), True
+    return T, (ucoll - p.m * p.g, uphi, uth, upsi), False
 
 
 class VelocityHold:

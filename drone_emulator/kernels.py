@@ -314,3 +314,266 @@ def _crash_col(S: np.ndarray, TH: np.ndarray, U: np.ndarray, B: np.ndarray, i: i
     B[B_EZ, i] = s[2]
     B[B_EVENT, i] = ev
     B[B_ET, i] = t
+
+
+# -- inner loop ---------------------------------------------------------------------------------
+(I_M, I_G, I_L, I_KTAU, I_TMIN, I_TMAX, I_TILT, I_COMP) = range(8)
+NI = 8
+
+
+def inner_params(p: Any, tilt_max: float, tilt_compensation: bool) -> np.ndarray:  # type: ignore[type-arg]
+    """The parameter array of :func:`inner_step` (``p``: the nominal VehicleParams)."""
+    return np.array([p.m, p.g, p.arm / math.sqrt(2.0), p.k_tau, p.T_min, p.T_max, tilt_max,
+                     1.0 if tilt_compensation else 0.0])
+
+
+@njit(cache=True)
+def inner_step(XI: np.ndarray, REF: np.ndarray, K: np.ndarray, IP: np.ndarray,  # type: ignore[type-arg]
+               STEP: np.ndarray, T: np.ndarray, U: np.ndarray, SAT: np.ndarray) -> int:  # type: ignore[type-arg]
+    """:meth:`drone_emulator.inner_loop.InnerLoop.step` for the columns with ``STEP != 0``.
+
+    XI (8, N) inner state x_i, REF (4, N) z_r, phi_r, theta_r, psi_r; writes the rotor
+    thrusts T (4, N), the commanded inputs U (4, N) and SAT (N, 0/1). Returns how many of
+    the stepped columns saturated.
+    """
+    m, g, l, ktau, lo, hi, tm = IP[I_M], IP[I_G], IP[I_L], IP[I_KTAU], IP[I_TMIN], IP[I_TMAX], IP[I_TILT]
+    comp = IP[I_COMP] != 0.0
+    nsat = 0
+    e = np.empty(8)
+    v = np.empty(4)
+    for i in range(XI.shape[1]):
+        if STEP[i] == 0.0:
+            continue
+        ph = REF[1, i]
+        ph = ph if ph > -tm else -tm
+        ph = ph if ph < tm else tm
+        th = REF[2, i]
+        th = th if th > -tm else -tm
+        th = th if th < tm else tm
+        e[0] = XI[0, i] - REF[0, i]
+        e[1] = XI[1, i] - ph
+        e[2] = XI[2, i] - th
+        e[3] = XI[3, i] - REF[3, i]
+        for j in range(4, 8):
+            e[j] = XI[j, i]
+        for r in range(4):
+            acc = 0.0  # Python's sum() from 0: 0 + x is x (and -0.0 becomes 0.0 in both)
+            for j in range(8):
+                acc = acc + K[r, j] * e[j]
+            v[r] = -acc
+        du, uphi, uth, upsi = v[0], v[1], v[2], v[3]
+        mg = m * g
+        ucoll = mg + du
+        if comp:
+            c = math.cos(XI[1, i]) * math.cos(XI[2, i])
+            c = 0.5 if 0.5 > c else c
+            ucoll = ucoll / c
+        # mambo.vehicle.rotors.mix
+        a = ucoll * 0.25
+        b = uphi / (4.0 * l)
+        cc = uth / (4.0 * l)
+        d = upsi / (4.0 * ktau)
+        t0 = a + -1.0 * b - 1.0 * cc + 1.0 * d
+        t1 = a + -1.0 * b - -1.0 * cc + -1.0 * d
+        t2 = a + 1.0 * b - -1.0 * cc + 1.0 * d
+        t3 = a + 1.0 * b - 1.0 * cc + -1.0 * d
+        # mambo.vehicle.rotors.saturate (Python's max/min picks)
+        tmax = t0
+        tmax = t1 if t1 > tmax else tmax
+        tmax = t2 if t2 > tmax else tmax
+        tmax = t3 if t3 > tmax else tmax
+        tmin = t0
+        tmin = t1 if t1 < tmin else tmin
+        tmin = t2 if t2 < tmin else tmin
+        tmin = t3 if t3 < tmin else tmin
+        if tmin >= lo and tmax <= hi:
+            T[0, i], T[1, i], T[2, i], T[3, i] = t0, t1, t2, t3
+            U[0, i], U[1, i], U[2, i], U[3, i] = ucoll - m * g, uphi, uth, upsi
+            SAT[i] = 0.0
+            continue
+        shift = 0.0
+        if tmax - tmin <= hi - lo:
+            shift = (hi - tmax) if tmax > hi else (lo - tmin)
+        t0 = _clip(t0 + shift, lo, hi)
+        t1 = _clip(t1 + shift, lo, hi)
+        t2 = _clip(t2 + shift, lo, hi)
+        t3 = _clip(t3 + shift, lo, hi)
+        T[0, i], T[1, i], T[2, i], T[3, i] = t0, t1, t2, t3
+        f0, f1, f2, f3 = _forces(t0, t1, t2, t3, l, ktau)
+        U[0, i], U[1, i], U[2, i], U[3, i] = f0 - m * g, f1, f2, f3
+        SAT[i] = 1.0
+        nsat += 1
+    return nsat
+
+
+@njit(cache=True, inline="always")
+def _clip(x: float, lo: float, hi: float) -> float:
+    # min(hi, max(lo, x)) as Python picks
+    x = x if x > lo else lo
+    return x if x < hi else hi
+
+
+# -- estimator ----------------------------------------------------------------------------------
+(X_GO0, X_GO1, X_GO2, X_CS0, X_CS1, X_CS2, X_CN, X_T0, X_SPIKES, X_RESYNCS, X_INNOV, X_USOK,
+ X_VAR, X_NREJ, X_REJHEAD, X_X, X_Y, X_PSI) = range(18)
+NX = 18
+"""Rows of the estimator's per-drone aux array: gyro offset (3), calibration sum (3) and
+count, T0 (nan: None), spikes rejected, resyncs, last z innovation, ultrasound verdict,
+variant (0 full, 1 takeoff, 2 ground), rejected readings kept and the ring's head, x, y, psi."""
+(R_AX, R_AY, R_AZ, R_GP, R_GQ, R_GR, R_TEMP, R_ZUS, R_USV, R_USN, R_VX, R_VY, R_FLV, R_FLN,
+ R_BARO) = range(15)
+NR = 15
+"""Rows of a readings array (:class:`drone_emulator.sensors.Readings` per drone)."""
+(E_G, E_SWITCH, E_YAWC, E_SPIKE, E_NRES, E_TOL, E_TS, E_TOV) = range(8)
+NE = 8
+
+
+def affine_csr(M: np.ndarray, extra: np.ndarray | None = None  # type: ignore[type-arg]
+               ) -> tuple[list[int], list[int], list[float]]:
+    """Row pointers, columns and coefficients of ``M @ x (+ extra @ u)`` on ``[x, u]``,
+    exact zeros skipped, in the order of :func:`drone_emulator.estimator.compile_affine`."""
+    ptr, idx, cf = [0], [], []
+    for i in range(M.shape[0]):
+        for j in range(M.shape[1]):
+            if M[i, j] != 0.0:
+                idx.append(j)
+                cf.append(float(M[i, j]))
+        if extra is not None:
+            for j in range(extra.shape[1]):
+                if extra[i, j] != 0.0:
+                    idx.append(M.shape[1] + j)
+                    cf.append(float(extra[i, j]))
+        ptr.append(len(idx))
+    return ptr, idx, cf
+
+
+def kalman_tables(designs: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]  # type: ignore[type-arg]
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # type: ignore[type-arg]
+    """(PTR (V, 3, 14), IDX, CF) of the predict / output / gain maps of V variants
+    ``(A_d, B_d, C_d, K)`` for :func:`estimator_step` (offsets absolute into IDX, CF)."""
+    PTR = np.zeros((len(designs), 3, 14), dtype=np.int64)
+    idx_all: list[int] = []
+    cf_all: list[float] = []
+    for v, (A, B, C, K) in enumerate(designs):
+        for k, (M, X) in enumerate(((A, B), (C, None), (K, None))):
+            ptr, idx, cf = affine_csr(M, X)
+            off = len(idx_all)
+            PTR[v, k, :len(ptr)] = [off + q for q in ptr]
+            idx_all += idx
+            cf_all += cf
+    return PTR, np.array(idx_all, dtype=np.int64), np.array(cf_all, dtype=float)
+
+
+@njit(cache=True, inline="always")
+def _affine_row(PTR: np.ndarray, IDX: np.ndarray, CF: np.ndarray, v: int, k: int, r: int,  # type: ignore[type-arg]
+                z: np.ndarray) -> float:  # type: ignore[type-arg]
+    a, b = PTR[v, k, r], PTR[v, k, r + 1]
+    if a == b:
+        return 0.0
+    acc = CF[a] * z[IDX[a]]
+    for q in range(a + 1, b):
+        acc = acc + CF[q] * z[IDX[q]]
+    return acc
+
+
+@njit(cache=True)
+def estimator_step(E: np.ndarray, X: np.ndarray, REJ: np.ndarray, RD: np.ndarray,  # type: ignore[type-arg]
+                   UP: np.ndarray, FL: np.ndarray, PTR: np.ndarray, IDX: np.ndarray,  # type: ignore[type-arg]
+                   CF: np.ndarray, EP: np.ndarray) -> None:  # type: ignore[type-arg]
+    """:meth:`drone_emulator.estimator.Estimator.step` for every column.
+
+    E (13, N) filter state, X (NX, N) the rest of the estimator's state, REJ (2 n_resync, N)
+    the ring of rejected ultrasound readings, RD (NR, N) readings, UP (4, N) the previous
+    command, FL (3, N) on_ground, calibrate, taking_off (0/1); PTR, IDX, CF from
+    :func:`kalman_tables` (variant 0 full, 1 take-off); EP the parameters (``E_*``).
+    """
+    g, sw, yawc, thr = EP[E_G], EP[E_SWITCH], EP[E_YAWC], EP[E_SPIKE]
+    nres = int(EP[E_NRES])
+    tol, Ts, tov = EP[E_TOL], EP[E_TS], EP[E_TOV] != 0.0
+    nring = 2 * nres
+    z = np.empty(17)
+    sp = np.empty(13)
+    yh = np.empty(9)
+    inn = np.empty(9)
+    for i in range(E.shape[1]):
+        on_ground = FL[0, i] != 0.0
+        gp, gq, gr, temp = RD[R_GP, i], RD[R_GQ, i], RD[R_GR, i], RD[R_TEMP, i]
+        if FL[1, i] != 0.0:
+            X[X_CS0, i] += gp
+            X[X_CS1, i] += gq
+            X[X_CS2, i] += gr
+            X[X_CN, i] += 1.0
+            cn = X[X_CN, i]
+            X[X_GO0, i] = X[X_CS0, i] / cn
+            X[X_GO1, i] = X[X_CS1, i] / cn
+            X[X_GO2, i] = X[X_CS2, i] / cn
+            X[X_T0, i] = temp
+        if math.isnan(X[X_T0, i]):
+            X[X_T0, i] = temp
+        p = gp - X[X_GO0, i]
+        q = gq - X[X_GO1, i]
+        rr = gr - X[X_GO2, i] - yawc * (temp - X[X_T0, i])
+        use_to = tov and FL[2, i] != 0.0 and E[0, i] < sw
+        v = 1 if use_to else 0
+        X[X_VAR, i] = 2.0 if on_ground else (1.0 if use_to else 0.0)
+        for j in range(13):
+            z[j] = E[j, i]
+        for j in range(4):
+            z[13 + j] = UP[j, i]
+        for r in range(13):
+            sp[r] = _affine_row(PTR, IDX, CF, v, 0, r, z)
+        for r in range(9):
+            yh[r] = _affine_row(PTR, IDX, CF, v, 1, r, sp)
+        e_us = 0.0
+        if RD[R_USV, i] != 0.0 and not on_ground and not use_to:
+            zus = RD[R_ZUS, i]
+            e = zus - yh[0]
+            X[X_INNOV, i] = e
+            if RD[R_USN, i] != 0.0:
+                ok = abs(e) <= thr
+                if not ok:
+                    nk = int(X[X_NREJ, i])
+                    hd = int(X[X_REJHEAD, i])
+                    REJ[(hd + nk) % nring, i] = zus
+                    if nk < nring:
+                        nk += 1
+                    else:
+                        hd = (hd + 1) % nring
+                    X[X_NREJ, i] = nk
+                    X[X_REJHEAD, i] = hd
+                    cnt = 0
+                    for qq in range(nk):
+                        if abs(REJ[(hd + qq) % nring, i] - zus) <= tol:
+                            cnt += 1
+                    if cnt >= nres:
+                        ok = True
+                        X[X_RESYNCS, i] += 1.0
+                    else:
+                        X[X_SPIKES, i] += 1.0
+                if ok:
+                    X[X_NREJ, i] = 0.0
+                    X[X_REJHEAD, i] = 0.0
+                X[X_USOK, i] = 1.0 if ok else 0.0
+            if X[X_USOK, i] != 0.0:
+                e_us = e
+        if RD[R_FLV, i] != 0.0 and not on_ground:
+            e_vx = RD[R_VX, i] - yh[1]
+            e_vy = RD[R_VY, i] - yh[2]
+        else:
+            e_vx = 0.0
+            e_vy = 0.0
+        inn[0], inn[1], inn[2] = e_us, e_vx, e_vy
+        inn[3], inn[4], inn[5] = p - yh[3], q - yh[4], rr - yh[5]
+        inn[6] = RD[R_AX, i] - yh[6]
+        inn[7] = RD[R_AY, i] - yh[7]
+        inn[8] = RD[R_AZ, i] - g - yh[8]
+        for r in range(13):
+            E[r, i] = sp[r] + _affine_row(PTR, IDX, CF, v, 2, r, inn)
+        if on_ground:
+            E[0, i] = E[5, i] = E[11, i] = 0.0   # z, zdot, zddot
+            E[3, i] = E[4, i] = E[9, i] = E[10, i] = 0.0  # xdot, ydot, xddot, yddot
+        psi = X[X_PSI, i] + Ts * E[8, i]
+        X[X_PSI, i] = psi
+        cps, sps = math.cos(psi), math.sin(psi)
+        X[X_X, i] = X[X_X, i] + Ts * (cps * E[3, i] - sps * E[4, i])
+        X[X_Y, i] = X[X_Y, i] + Ts * (sps * E[3, i] + cps * E[4, i])

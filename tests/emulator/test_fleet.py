@@ -102,6 +102,8 @@ def test_fleet_members_follow_the_single_drone_path() -> None:
     assert members[1].sensors.T == pytest.approx(singles[1].sensors.T, abs=TOL)
     print(f"\nfleet vs single drones over {t_end:.0f} s: worst |state| diff {worst_state:.2e}, "
           f"worst |estimate| diff {worst_est:.2e}")
+    # the same compiled kernels run for a fleet column and a lone drone: bit for bit
+    assert worst_state == 0.0 and worst_est == 0.0
 
 
 def test_fleet_refuses_members_that_differ_beyond_id_and_pose() -> None:
