@@ -25,6 +25,9 @@ import msgpack
 from mambo.errors import ConfigError, ProtocolError
 
 from .messages import (
+    MOCAP_POS_MAX,
+    MOCAP_Q_MAX,
+    SEQ_MAX,
     DroneTelemetry,
     FrozenDict,
     Message,
@@ -472,6 +475,46 @@ def encode_message(msg: Message) -> bytes:
         raise
     except Exception as e:
         raise ProtocolError(f"cannot encode {type(msg).__name__}: {e}") from None
+
+
+_MOCAP_FAST = schema(MocapFrame).wire_names == (
+    "seq", "t", "x", "y", "z", "qw", "qx", "qy", "qz", "valid")
+"""The fast path below assumes this wire order (else every frame takes the schema path)."""
+
+
+def _mocap_fast(f: Sequence[object]) -> MocapFrame | None:
+    """A tracked ``MocapFrame`` as every sender of ours writes it (int seq, float64 numbers,
+    valid true), checked inline: the common case without the per-field schema pass (about 5x
+    cheaper). Anything else, or any check failing, returns None and takes the schema path,
+    which accepts or refuses it with its own message: the fast path only ever accepts what
+    the schema path accepts (tests/protocol/test_fleet_mocap.py compares them)."""
+    seq, t, x, y, z, qw, qx, qy, qz, valid = f
+    if valid is not True or type(seq) is not int or not 0 <= seq <= SEQ_MAX:
+        return None
+    if not (type(t) is float and type(x) is float and type(y) is float and type(z) is float
+            and type(qw) is float and type(qx) is float and type(qy) is float and type(qz) is float):
+        return None
+    pm, qm = MOCAP_POS_MAX, MOCAP_Q_MAX
+    if not (math.isfinite(t) and abs(x) <= pm and abs(y) <= pm and abs(z) <= pm
+            and abs(qw) <= qm and abs(qx) <= qm and abs(qy) <= qm and abs(qz) <= qm):
+        return None
+    if not 0.81 <= qw * qw + qx * qx + qy * qy + qz * qz <= 1.21:
+        return None
+    return MocapFrame(seq, t, x, y, z, qw, qx, qy, qz, True)
+
+
+def _with_fast_path(sch: Schema) -> Schema:
+    general = sch.decode
+
+    def decode(f: Sequence[object]) -> Message:
+        m = _mocap_fast(f) if len(f) == 10 else None
+        return m if m is not None else general(f)
+
+    return dataclasses.replace(sch, decode=decode)
+
+
+if _MOCAP_FAST:
+    _SCHEMAS[MocapFrame] = _with_fast_path(_SCHEMAS[MocapFrame])
 
 
 def decode_message(cls: type[_M], data: bytes) -> _M:

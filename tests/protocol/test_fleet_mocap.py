@@ -243,3 +243,36 @@ def test_station_ingests_fleet_frames_from_the_emulator_fleet(tmp_path: Path) ->
     assert gs.returncode == 0, gs_err
     stats = out.strip().splitlines()[-1]
     assert '"publish_errors": 0' in stats, stats
+
+
+def test_mocap_fast_decode_accepts_only_what_the_schema_path_accepts() -> None:
+    """protocol.wire's inline MocapFrame check (the common case) against the schema path,
+    on frames at and beyond every bound: it may decline (then the schema path decides), but
+    whatever it accepts the schema path accepts, equal."""
+    import random
+
+    from protocol.wire import TYPE_MOCAP, _mocap_fast, schema_of
+
+    sch = schema_of(MocapFrame, TYPE_MOCAP)  # the schema path alone
+    rng = random.Random(3)
+    edge = [0.0, 1.0, -1.0, 999.9, 1000.0, 1000.0001, 1.1, 1.0999, 1.1001, 0.9, math.nan,
+            math.inf, -math.inf, 5, True, None, "x", 2**40, 0.5]
+    accepted = 0
+    for _ in range(20000):
+        q = [rng.uniform(-1.0, 1.0) for _ in range(4)]
+        n = math.sqrt(sum(c * c for c in q)) / rng.uniform(0.88, 1.12)  # near the norm bounds
+        q = [rng.choice(edge) if rng.random() < 0.05 else c / n for c in q]
+        p = [rng.choice(edge) if rng.random() < 0.15 else rng.uniform(-1001, 1001) for _ in range(3)]
+        seq = rng.choice([0, 7, 2**32 - 1, 2**32, -1, 1.0, True])
+        t = rng.choice([0.5, math.nan, math.inf, 3, 1e9])
+        valid = rng.choice([True, True, True, False, 1])
+        f = [seq, t, *p, *q, valid]
+        fast = _mocap_fast(list(f))
+        try:
+            slow = sch.decode(list(f))
+        except ProtocolError:
+            slow = None
+        if fast is not None:
+            accepted += 1
+            assert slow == fast, f
+    assert accepted > 500
