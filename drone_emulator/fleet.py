@@ -75,7 +75,7 @@ from drone_emulator.estimator import (
 )
 from drone_emulator.inner_loop import InnerLoop
 from drone_emulator.plant import Plant
-from drone_emulator.sensors import Sensors
+from drone_emulator.sensors import Sensors, delay_buffers
 from mambo.errors import ConfigError
 from protocol.vocab import CommandFlags, DroneMode, SetpointStatus
 
@@ -107,24 +107,6 @@ def _shared_part(cfg: EmulatorConfig) -> dict[str, Any]:
     for k in _PER_DRONE_PLANT:
         d["plant"].pop(k, None)
     return d
-
-
-class _DelayN:
-    """:class:`drone_emulator.sensors._Delay` over whole fleet samples (same semantics)."""
-
-    __slots__ = ("n", "q")
-
-    def __init__(self, n: int) -> None:
-        self.n = n
-        self.q: deque[Any] = deque()
-
-    def __call__(self, v: Any) -> Any:
-        if self.n == 0:
-            return v
-        self.q.append(v)
-        if len(self.q) > self.n:
-            return self.q.popleft()
-        return self.q[0]
 
 
 class Fleet:
@@ -244,35 +226,29 @@ class Fleet:
     def _init_sensors(self) -> None:
         ss: list[Sensors] = [d.sensors for d in self.drones]
         s0 = ss[0]
+        n = self.n
         self.s0 = s0
         self._srng = [s.rng for s in ss]
         self._snorm = [r.standard_normal for r in self._srng]
         self._srand = [r.random for r in self._srng]
-        self.acc_bias: Arr = np.array([s.acc_bias for s in ss], dtype=float).T.reshape(3, self.n)
-        self.gyro_bias0: Arr = np.array([s.gyro_bias0 for s in ss], dtype=float).T.reshape(3, self.n)
-        self.T: Arr = np.full(self.n, s0.T)
-        self.onset: Arr = np.zeros(self.n)
-        self.gwalk: Arr = np.zeros((3, self.n))
-        self.ba_walk: Arr = np.zeros(self.n)
-        self.us_val: Arr = np.zeros(self.n)
-        self.us_valid: BArr = np.zeros(self.n, dtype=bool)
-        self.fl_val: Arr = np.zeros((2, self.n))
-        self.fl_valid: BArr = np.zeros(self.n, dtype=bool)
-        self.ba_val: Arr = np.zeros(self.n)
+        cat = np.concatenate
+        self._SS: Arr = cat([s._SS for s in ss], axis=1)
+        """Sensor state per drone (``drone_emulator.kernels.S_*``)."""
+        self._SB: Arr = cat([s._SB for s in ss], axis=1)
+        self._C = s0._C
+        self._DB = delay_buffers(s0.delays, n)
+        self._DC = s0._DC.copy()
+        self._MON: Arr = np.zeros(n)
+        self._RD: Arr = np.zeros((kn.NR, n))
+        """The readings of this tick (``drone_emulator.kernels.R_*``)."""
+        self._Z3: Arr = np.zeros((n, 3))
+        self._Z2: Arr = np.zeros((n, 2))
+        self._Z1: Arr = np.zeros(n)
         self.us_next = s0.us_next
         self.fl_next = s0.fl_next
         self.ba_next = s0.ba_next
         self.us_new = False
         self.fl_new = False
-        self.d_acc = _DelayN(s0.d_acc.n)
-        self.d_gyro = _DelayN(s0.d_gyro.n)
-        self.d_us = _DelayN(s0.d_us.n)
-        self.d_fl = _DelayN(s0.d_fl.n)
-        self.d_ba = _DelayN(s0.d_ba.n)
-        self.accel: Arr = np.zeros((3, self.n))
-        self.gyro: Arr = np.zeros((3, self.n))
-        self.temp: Arr = np.zeros(self.n)
-        self.sampled = False
 
     def _init_estimator(self) -> None:
         es = [d.estimator for d in self.drones]
@@ -284,8 +260,6 @@ class Fleet:
         self._X: Arr = cat([e._X for e in es], axis=1)
         """The rest of each estimator's state (``drone_emulator.kernels.X_*``)."""
         self._REJ: Arr = cat([e._REJ for e in es], axis=1)
-        self._RD: Arr = np.zeros((kn.NR, n))
-        """The readings of this tick (``drone_emulator.kernels.R_*``)."""
         self._FL: Arr = np.zeros((3, n))
         self._tables = e0._tables
         self._EP = e0._EP
@@ -488,7 +462,9 @@ class Fleet:
 
     # -- sensors ---------------------------------------------------------------------------
     def _sample(self, now: float, mon: BArr) -> None:
-        """:meth:`drone_emulator.sensors.Sensors.sample` for every drone."""
+        """:meth:`drone_emulator.sensors.Sensors.sample` for every drone (the same compiled
+        kernel; the draws from each drone's own generator in the lone sensor's order:
+        12 normals, [3 uniforms], [2 normals, 3 uniforms], [1 normal])."""
         s0 = self.s0
         us_new = now + 1e-9 >= self.us_next
         if us_new:
@@ -505,98 +481,31 @@ class Fleet:
             self.ba_next += s0.ba_period
             if self.ba_next < now:
                 self.ba_next = now + s0.ba_period
-        # the draws, per drone in the single-drone order
-        # (each drone's generator is its own: drawing kind by kind over the fleet keeps every
-        # drone's order: 12 normals, [3 uniforms], [2 normals, 3 uniforms], [1 normal])
         snorm, srand = self._snorm, self._srand
-        n12 = [f(12) for f in snorm]
-        uu = [f(3) for f in srand] if us_new else []
+        n12 = np.array([f(12) for f in snorm])
+        uu = np.array([f(3) for f in srand]) if us_new else self._Z3
         if fl_new:
-            fr = [f(2) for f in snorm]
-            fu = [f(3) for f in srand]
+            fr = np.array([f(2) for f in snorm])
+            fu = np.array([f(3) for f in srand])
         else:
-            fr = fu = []
-        bn = [f() for f in snorm] if ba_new else []
-        Nn = np.array(n12).T
-        S = self.S
-        if mon.all():
-            target_s = s0.T_amb + s0.T_rise
-            self.T = target_s + (self.T - target_s) * s0.e_heat
-            self.onset = 1.0 + (self.onset - 1.0) * s0.e_onset
-        else:
-            e = np.where(mon, s0.e_heat, s0.e_cool)
-            target = np.where(mon, s0.T_amb + s0.T_rise, s0.T_amb)
-            self.T = target + (self.T - target) * e
-            ob = np.where(mon, 1.0, 0.0)
-            self.onset = ob + (self.onset - ob) * s0.e_onset
-        self.gwalk = self.gwalk + s0.gyro_walk_step * Nn[6:9]
-        self.ba_walk = self.ba_walk + s0.ba_walk_step * Nn[9]
-        f = self.d_acc(self.sforce.copy())
-        self.accel = f + self.acc_bias + s0.acc_noise * Nn[0:3]
-        phi, theta = S[3], S[4]
-        sf, cf, st, ct = np.sin(phi), np.cos(phi), np.sin(theta), np.cos(theta)
-        om = self.d_gyro(np.array([S[9] - st * S[11], cf * S[10] + sf * ct * S[11],
-                                   -sf * S[10] + cf * ct * S[11]]))
-        dT = self.T - s0.T_amb
-        b0, tcf, w = self.gyro_bias0, s0.gyro_tc, self.gwalk
-        gb = np.array([b0[0] + s0.roll_bias * self.onset + tcf[0] * dT + w[0],
-                       b0[1] + tcf[1] * dT + w[1], b0[2] + tcf[2] * dT + w[2]])
-        self.gyro = om + gb + s0.gyro_noise * Nn[3:6]
-        self.temp = self.T + s0.T_noise * Nn[10]
-        cc = cf * ct
-        big = cc > 0.1
-        slant = S[2] / cc if big.all() else np.where(big, S[2] / np.where(big, cc, 1.0), 1e9)
-        slant_d = self.d_us(slant)
-        vel = self.d_fl((S[6].copy(), S[7].copy(), S[2].copy(), S[5].copy(),
-                         np.abs(S[9]) + np.abs(S[10]) + np.abs(S[11])))
-        z_d = self.d_ba(S[2].copy())
-        if us_new:
-            U = np.array(uu).T
-            us = s0.us
-            drop = U[0] < s0.us_drop
-            spike = ~drop & (U[1] < s0.us_spike)
-            inr = ~drop & ~spike & (us.min_range <= slant_d) & (slant_d <= us.max_range)
-            self.us_valid = spike | inr
-            self.us_val = np.where(spike, us.min_range + (us.max_range - us.min_range) * U[2],
-                                   np.where(inr, slant_d + s0.us_noise * Nn[11], self.us_val))
-        if fl_new:
-            R = np.array(fr).T
-            U = np.array(fu).T
-            vx, vy, zf, psi, rate = vel
-            cp, sp = np.cos(psi), np.sin(psi)
-            hx, hy = cp * vx + sp * vy, -sp * vx + cp * vy
-            fl = s0.fl
-            inval = (zf < fl.min_height) | (np.hypot(hx, hy) > fl.max_speed) | (rate > fl.max_rate)
-            outl = ~inval & (U[0] < s0.fl_out)
-            good = ~inval & ~outl
-            self.fl_valid = ~inval
-            k = s0.fl_scale
-            self.fl_val = np.array([
-                np.where(outl, (2 * U[1] - 1) * fl.max_speed,
-                         np.where(good, k * hx + s0.fl_noise * R[0], self.fl_val[0])),
-                np.where(outl, (2 * U[2] - 1) * fl.max_speed,
-                         np.where(good, k * hy + s0.fl_noise * R[1], self.fl_val[1]))])
-        if ba_new:
-            self.ba_val = z_d + self.ba_walk + s0.ba_noise * np.array(bn)
+            fr, fu = self._Z2, self._Z3
+        bn = np.array([f() for f in snorm]) if ba_new else self._Z1
+        MON = self._MON
+        MON[:] = mon
+        RD = self._RD
+        DBA, DBG, DBU, DBF, DBB = self._DB
+        kn.sensors_sample(self.S, self.sforce, MON, n12, uu, fr, fu, bn, us_new, fl_new, ba_new,
+                          self._SS, self._SB, self._C, DBA, DBG, DBU, DBF, DBB, self._DC, RD)
+        RD[kn.R_USN] = us_new
+        RD[kn.R_FLN] = fl_new
         self.us_new = us_new
         self.fl_new = fl_new
-        self.sampled = True
 
     # -- estimator -------------------------------------------------------------------------
     def _estimate(self, ground: BArr, calib: BArr, taking_off: BArr) -> None:
         """:meth:`drone_emulator.estimator.Estimator.step` for every drone (the same
         compiled kernel)."""
         RD = self._RD
-        RD[kn.R_AX:kn.R_AZ + 1] = self.accel
-        RD[kn.R_GP:kn.R_GR + 1] = self.gyro
-        RD[kn.R_TEMP] = self.temp
-        RD[kn.R_ZUS] = self.us_val
-        RD[kn.R_USV] = self.us_valid
-        RD[kn.R_USN] = self.us_new
-        RD[kn.R_VX:kn.R_VY + 1] = self.fl_val
-        RD[kn.R_FLV] = self.fl_valid
-        RD[kn.R_FLN] = self.fl_new
-        RD[kn.R_BARO] = self.ba_val
         F = self._FL
         F[0] = ground
         F[1] = calib
@@ -690,16 +599,11 @@ class Fleet:
         es._s = None
 
     def _sync_sensors(self, i: int, se: Any) -> None:
-        se.T = float(self.T[i])
-        se.onset = float(self.onset[i])
-        se.gyro_walk = self.gwalk[:, i].tolist()
-        se.ba_walk = float(self.ba_walk[i])
-        se.us_val, se.us_valid = float(self.us_val[i]), bool(self.us_valid[i])
-        se.fl_val = (float(self.fl_val[0, i]), float(self.fl_val[1, i]))
-        se.fl_valid = bool(self.fl_valid[i])
-        se.ba_val = float(self.ba_val[i])
+        se._SS[:, 0] = self._SS[:, i]
+        for mine, theirs in zip(self._DB, se._DB, strict=True):
+            theirs[:, :, 0] = mine[:, :, i]
+        se._DC[:] = self._DC
         se.us_next, se.fl_next, se.ba_next = self.us_next, self.fl_next, self.ba_next
-
 
 class _PlantView:
     """``drone.plant`` of a fleet member: ``advance`` is done by the fleet; the crash facts
@@ -737,29 +641,32 @@ class _ReadingsView:
         self._f = fleet
         self._i = i
 
+    def _r(self, k: int) -> float:
+        return float(self._f._RD[k, self._i])
+
     @property
     def t(self) -> float:
         return self._f.t
 
     @property
     def accel(self) -> tuple[float, ...]:
-        return tuple(self._f.accel[:, self._i].tolist())
+        return tuple(self._f._RD[kn.R_AX:kn.R_AZ + 1, self._i].tolist())
 
     @property
     def gyro(self) -> tuple[float, ...]:
-        return tuple(self._f.gyro[:, self._i].tolist())
+        return tuple(self._f._RD[kn.R_GP:kn.R_GR + 1, self._i].tolist())
 
     @property
     def temperature(self) -> float:
-        return float(self._f.temp[self._i])
+        return self._r(kn.R_TEMP)
 
     @property
     def z_us(self) -> float:
-        return float(self._f.us_val[self._i])
+        return self._r(kn.R_ZUS)
 
     @property
     def us_valid(self) -> bool:
-        return bool(self._f.us_valid[self._i])
+        return self._r(kn.R_USV) != 0.0
 
     @property
     def us_new(self) -> bool:
@@ -767,15 +674,15 @@ class _ReadingsView:
 
     @property
     def vx_of(self) -> float:
-        return float(self._f.fl_val[0, self._i])
+        return self._r(kn.R_VX)
 
     @property
     def vy_of(self) -> float:
-        return float(self._f.fl_val[1, self._i])
+        return self._r(kn.R_VY)
 
     @property
     def flow_valid(self) -> bool:
-        return bool(self._f.fl_valid[self._i])
+        return self._r(kn.R_FLV) != 0.0
 
     @property
     def flow_new(self) -> bool:
@@ -783,7 +690,7 @@ class _ReadingsView:
 
     @property
     def baro(self) -> float:
-        return float(self._f.ba_val[self._i])
+        return self._r(kn.R_BARO)
 
 
 class _SensorsView:

@@ -577,3 +577,150 @@ def estimator_step(E: np.ndarray, X: np.ndarray, REJ: np.ndarray, RD: np.ndarray
         cps, sps = math.cos(psi), math.sin(psi)
         X[X_X, i] = X[X_X, i] + Ts * (cps * E[3, i] - sps * E[4, i])
         X[X_Y, i] = X[X_Y, i] + Ts * (sps * E[3, i] + cps * E[4, i])
+
+
+# -- sensors ------------------------------------------------------------------------------------
+(S_T, S_ONSET, S_GW0, S_GW1, S_GW2, S_BAW, S_USV, S_USOK, S_FL0, S_FL1, S_FLOK, S_BA) = range(12)
+NS = 12
+"""Rows of the sensors' per-drone state: temperature, roll-bias onset, gyro walk (3), baro
+walk, ultrasound value and validity, flow values (2) and validity, baro value."""
+(C_ACCN, C_GYRN, C_ROLL, C_EONSET, C_TC0, C_TC1, C_TC2, C_GWS, C_TAMB, C_TRISE, C_EHEAT,
+ C_ECOOL, C_TN, C_USN, C_USDROP, C_USSPIKE, C_USMIN, C_USMAX, C_FLN, C_FLK, C_FLOUT, C_FLMINH,
+ C_FLMAXV, C_FLMAXR, C_BAN, C_BAWS) = range(26)
+NC = 26
+D_ACC, D_GYRO, D_US, D_FL, D_BA = range(5)
+"""Delay lines (rows of the counters ``DC``: n, filled, head)."""
+
+
+@njit(cache=True, inline="always")
+def _delay_io(buf: np.ndarray, DC: np.ndarray, d: int, i: int, w: int, x: np.ndarray,  # type: ignore[type-arg]
+              y: np.ndarray) -> None:  # type: ignore[type-arg]
+    # drone_emulator.sensors._Delay for column i (the counters advance in _delay_tick)
+    n, c, h = DC[d, 0], DC[d, 1], DC[d, 2]
+    if n == 0:
+        for j in range(w):
+            y[j] = x[j]
+    elif c < n:
+        for j in range(w):
+            buf[c, j, i] = x[j]
+            y[j] = buf[0, j, i]
+    else:
+        for j in range(w):
+            y[j] = buf[h, j, i]
+            buf[h, j, i] = x[j]
+
+
+@njit(cache=True, inline="always")
+def _delay_tick(DC: np.ndarray, d: int) -> None:  # type: ignore[type-arg]
+    n = DC[d, 0]
+    if n > 0:
+        if DC[d, 1] < n:
+            DC[d, 1] += 1
+        else:
+            DC[d, 2] = (DC[d, 2] + 1) % n
+
+
+@njit(cache=True)
+def sensors_sample(S: np.ndarray, SF: np.ndarray, MON: np.ndarray, N12: np.ndarray,  # type: ignore[type-arg]
+                   UU: np.ndarray, FR: np.ndarray, FU: np.ndarray, BN: np.ndarray,  # type: ignore[type-arg]
+                   us_new: bool, fl_new: bool, ba_new: bool, SS: np.ndarray, SB: np.ndarray,  # type: ignore[type-arg]
+                   C: np.ndarray, DBA: np.ndarray, DBG: np.ndarray, DBU: np.ndarray,  # type: ignore[type-arg]
+                   DBF: np.ndarray, DBB: np.ndarray, DC: np.ndarray, RD: np.ndarray) -> None:  # type: ignore[type-arg]
+    """:meth:`drone_emulator.sensors.Sensors.sample` for every column, with the draws made
+    by the caller in the lone sensor's order: N12 (N, 12) normals; at an ultrasound update
+    UU (N, 3) uniforms; at a flow update FR (N, 2) normals and FU (N, 3) uniforms; at a baro
+    update BN (N) normals. S (12, N) true states, SF (3, N) specific forces, MON (N) motors
+    on; SS (NS, N) sensor state; SB (6, N) accelerometer biases and gyro biases at power-on;
+    C shared constants (``C_*``); DB* delay buffers (n, width, N) and DC their counters;
+    writes the readings RD (NR, N) except the ``*_new`` rows."""
+    x = np.empty(5)
+    y = np.empty(5)
+    for i in range(S.shape[1]):
+        s2, s3, s4, s5 = S[2, i], S[3, i], S[4, i], S[5, i]
+        if MON[i] != 0.0:
+            e = C[C_EHEAT]
+            target = C[C_TAMB] + C[C_TRISE]
+            ob = 1.0
+        else:
+            e = C[C_ECOOL]
+            target = C[C_TAMB]
+            ob = 0.0
+        T = target + (SS[S_T, i] - target) * e
+        SS[S_T, i] = T
+        onset = ob + (SS[S_ONSET, i] - ob) * C[C_EONSET]
+        SS[S_ONSET, i] = onset
+        ws = C[C_GWS]
+        SS[S_GW0, i] += ws * N12[i, 6]
+        SS[S_GW1, i] += ws * N12[i, 7]
+        SS[S_GW2, i] += ws * N12[i, 8]
+        SS[S_BAW, i] += C[C_BAWS] * N12[i, 9]
+        # IMU
+        x[0], x[1], x[2] = SF[0, i], SF[1, i], SF[2, i]
+        _delay_io(DBA, DC, D_ACC, i, 3, x, y)
+        an = C[C_ACCN]
+        RD[R_AX, i] = y[0] + SB[0, i] + an * N12[i, 0]
+        RD[R_AY, i] = y[1] + SB[1, i] + an * N12[i, 1]
+        RD[R_AZ, i] = y[2] + SB[2, i] + an * N12[i, 2]
+        sf, cf, st, ct = math.sin(s3), math.cos(s3), math.sin(s4), math.cos(s4)
+        x[0] = S[9, i] - st * S[11, i]
+        x[1] = cf * S[10, i] + sf * ct * S[11, i]
+        x[2] = -sf * S[10, i] + cf * ct * S[11, i]
+        _delay_io(DBG, DC, D_GYRO, i, 3, x, y)
+        dT = T - C[C_TAMB]
+        gb0 = SB[3, i] + C[C_ROLL] * onset + C[C_TC0] * dT + SS[S_GW0, i]
+        gb1 = SB[4, i] + C[C_TC1] * dT + SS[S_GW1, i]
+        gb2 = SB[5, i] + C[C_TC2] * dT + SS[S_GW2, i]
+        gn = C[C_GYRN]
+        RD[R_GP, i] = y[0] + gb0 + gn * N12[i, 3]
+        RD[R_GQ, i] = y[1] + gb1 + gn * N12[i, 4]
+        RD[R_GR, i] = y[2] + gb2 + gn * N12[i, 5]
+        RD[R_TEMP, i] = T + C[C_TN] * N12[i, 10]
+        # slow sensors
+        cc = math.cos(s3) * math.cos(s4)
+        x[0] = s2 / cc if cc > 0.1 else 1e9
+        _delay_io(DBU, DC, D_US, i, 1, x, y)
+        slant_d = y[0]
+        x[0], x[1], x[2], x[3] = S[6, i], S[7, i], s2, s5
+        x[4] = abs(S[9, i]) + abs(S[10, i]) + abs(S[11, i])
+        _delay_io(DBF, DC, D_FL, i, 5, x, y)
+        vx, vy, zf, psi, rate = y[0], y[1], y[2], y[3], y[4]
+        x[0] = s2
+        _delay_io(DBB, DC, D_BA, i, 1, x, y)
+        z_d = y[0]
+        if us_new:
+            lo, hi = C[C_USMIN], C[C_USMAX]
+            if UU[i, 0] < C[C_USDROP]:
+                SS[S_USOK, i] = 0.0
+            elif UU[i, 1] < C[C_USSPIKE]:
+                SS[S_USOK, i] = 1.0
+                SS[S_USV, i] = lo + (hi - lo) * UU[i, 2]
+            elif lo <= slant_d <= hi:
+                SS[S_USOK, i] = 1.0
+                SS[S_USV, i] = slant_d + C[C_USN] * N12[i, 11]
+            else:
+                SS[S_USOK, i] = 0.0
+        if fl_new:
+            cp, sp = math.cos(psi), math.sin(psi)
+            hx, hy = cp * vx + sp * vy, -sp * vx + cp * vy
+            vmax = C[C_FLMAXV]
+            if zf < C[C_FLMINH] or math.hypot(hx, hy) > vmax or rate > C[C_FLMAXR]:
+                SS[S_FLOK, i] = 0.0
+            elif FU[i, 0] < C[C_FLOUT]:
+                SS[S_FLOK, i] = 1.0
+                SS[S_FL0, i] = (2 * FU[i, 1] - 1) * vmax
+                SS[S_FL1, i] = (2 * FU[i, 2] - 1) * vmax
+            else:
+                SS[S_FLOK, i] = 1.0
+                k = C[C_FLK]
+                SS[S_FL0, i] = k * hx + C[C_FLN] * FR[i, 0]
+                SS[S_FL1, i] = k * hy + C[C_FLN] * FR[i, 1]
+        if ba_new:
+            SS[S_BA, i] = z_d + SS[S_BAW, i] + C[C_BAN] * BN[i]
+        RD[R_ZUS, i] = SS[S_USV, i]
+        RD[R_USV, i] = SS[S_USOK, i]
+        RD[R_VX, i] = SS[S_FL0, i]
+        RD[R_VY, i] = SS[S_FL1, i]
+        RD[R_FLV, i] = SS[S_FLOK, i]
+        RD[R_BARO, i] = SS[S_BA, i]
+    for d in range(5):
+        _delay_tick(DC, d)

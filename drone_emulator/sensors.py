@@ -38,7 +38,9 @@ from dataclasses import dataclass
 from typing import Generic, TypeVar
 
 import numpy as np
+import numpy.typing as npt
 
+from drone_emulator import kernels as kn
 from drone_emulator.config import EmulatorConfig
 from drone_emulator.plant import Plant
 from mambo import paper
@@ -90,7 +92,12 @@ class _Delay(Generic[_V]):
 
 
 class Sensors:
-    """All onboard sensors. ``sample(now, plant, motors_on) -> Readings``."""
+    """All onboard sensors. ``sample(now, plant, motors_on) -> Readings``.
+
+    The per-tick arithmetic is :func:`drone_emulator.kernels.sensors_sample` (compiled, the
+    operations of the Python sampler it replaced, bit for bit); the draws are made here, in
+    its order, from ``rng``. The state lives in one-column arrays; the attributes (``T``,
+    ``onset``, ``us_val``, ...) read and write them."""
 
     def __init__(self, cfg: EmulatorConfig, rng: np.random.Generator, period: float = paper.T_s_i) -> None:
         self.rng = rng
@@ -100,6 +107,9 @@ class Sensors:
         on = 0.0 if self.ideal else 1.0
         self.g = cfg.true_vehicle.g
         a, gy, te, us, fl, ba = sc.accel, sc.gyro, sc.temperature, sc.ultrasound, sc.flow, sc.baro
+        self._SS = np.zeros((kn.NS, 1))
+        self._C = np.zeros(kn.NC)
+        C = self._C
         n0 = rng.standard_normal(6)
         self.acc_noise = a.noise_std * on
         self.acc_bias = tuple(on * (a.bias[i] + a.bias_std * float(n0[i])) for i in range(3))
@@ -112,7 +122,6 @@ class Sensors:
                            on * gy.bias_std * float(n0[4]), on * gy.bias_std * float(n0[5]))
         self.gyro_tc = tuple(on * c for c in gy.temp_coeff)
         self.gyro_walk_step = gy.bias_walk * math.sqrt(period) * on
-        self.gyro_walk = [0.0, 0.0, 0.0]
         self.T_amb = te.ambient
         self.T = te.ambient
         self.T_rise = te.rise * on
@@ -122,34 +131,107 @@ class Sensors:
         self.us = us
         self.us_noise = us.noise_std * on
         self.us_drop = us.dropout_prob * on
-        self.us_spike = us.spike_prob * on
         self.us_period = 1.0 / us.rate
         self.us_next = 0.0
-        self.us_val = 0.0
-        self.us_valid = False
         self.fl = fl
         self.fl_noise = fl.noise_std * on
         self.fl_scale = 1.0 + fl.scale_error * on
         self.fl_out = fl.outlier_prob * on
         self.fl_period = 1.0 / fl.rate
         self.fl_next = 0.0
-        self.fl_val = (0.0, 0.0)
-        self.fl_valid = False
         self.ba_noise = ba.noise_std * on
         self.ba_walk_step = ba.walk * math.sqrt(period) * on
-        self.ba_walk = 0.0
         self.ba_period = 1.0 / ba.rate
         self.ba_next = 0.0
-        self.ba_val = 0.0
+        C[kn.C_ACCN], C[kn.C_GYRN], C[kn.C_ROLL], C[kn.C_EONSET] = (
+            self.acc_noise, self.gyro_noise, self.roll_bias, self.e_onset)
+        C[kn.C_TC0:kn.C_TC2 + 1] = self.gyro_tc
+        C[kn.C_GWS], C[kn.C_TAMB], C[kn.C_TRISE] = self.gyro_walk_step, self.T_amb, self.T_rise
+        C[kn.C_EHEAT], C[kn.C_ECOOL], C[kn.C_TN] = self.e_heat, self.e_cool, self.T_noise
+        C[kn.C_USN], C[kn.C_USDROP] = self.us_noise, self.us_drop
+        C[kn.C_USMIN], C[kn.C_USMAX] = us.min_range, us.max_range
+        C[kn.C_FLN], C[kn.C_FLK], C[kn.C_FLOUT] = self.fl_noise, self.fl_scale, self.fl_out
+        C[kn.C_FLMINH], C[kn.C_FLMAXV], C[kn.C_FLMAXR] = fl.min_height, fl.max_speed, fl.max_rate
+        C[kn.C_BAN], C[kn.C_BAWS] = self.ba_noise, self.ba_walk_step
+        self.us_spike = us.spike_prob * on
+        self._SB = np.array([[*self.acc_bias, *self.gyro_bias0]], dtype=float).T.copy()
 
         def nd(d: float) -> int:
             return 0 if self.ideal else int(round(d / period))
 
-        self.d_acc: _Delay[_Vec3] = _Delay(nd(a.delay))
-        self.d_gyro: _Delay[_Vec3] = _Delay(nd(gy.delay))
-        self.d_us: _Delay[float] = _Delay(nd(us.delay))
-        self.d_fl: _Delay[tuple[float, float, float, float, float]] = _Delay(nd(fl.delay))
-        self.d_ba: _Delay[float] = _Delay(nd(ba.delay))
+        self.delays = (nd(a.delay), nd(gy.delay), nd(us.delay), nd(fl.delay), nd(ba.delay))
+        """Delay lines (ticks) of the accelerometer, gyroscope, ultrasound, flow, barometer."""
+        self._DB = delay_buffers(self.delays, 1)
+        self._DC = np.array([[d, 0, 0] for d in self.delays], dtype=np.int64)
+        self._RD = np.zeros((kn.NR, 1))
+        self._MON = np.zeros(1)
+        self._Z1 = np.zeros((1, 3))
+        self._Z2 = np.zeros((1, 2))
+        self._ZB = np.zeros(1)
+
+    # -- state attributes over the arrays ------------------------------------------------------
+    def _get(self, k: int) -> float:
+        return float(self._SS[k, 0])
+
+    @property
+    def T(self) -> float:
+        """IMU temperature (degC), true."""
+        return self._get(kn.S_T)
+
+    @T.setter
+    def T(self, v: float) -> None:
+        self._SS[kn.S_T, 0] = v
+
+    @property
+    def onset(self) -> float:
+        return self._get(kn.S_ONSET)
+
+    @onset.setter
+    def onset(self, v: float) -> None:
+        self._SS[kn.S_ONSET, 0] = v
+
+    @property
+    def gyro_walk(self) -> list[float]:
+        """Gyro bias random walk (rad/s, a copy)."""
+        out: list[float] = self._SS[kn.S_GW0:kn.S_GW2 + 1, 0].tolist()
+        return out
+
+    @property
+    def ba_walk(self) -> float:
+        return self._get(kn.S_BAW)
+
+    @property
+    def us_val(self) -> float:
+        return self._get(kn.S_USV)
+
+    @us_val.setter
+    def us_val(self, v: float) -> None:
+        self._SS[kn.S_USV, 0] = v
+
+    @property
+    def us_valid(self) -> bool:
+        return bool(self._SS[kn.S_USOK, 0])
+
+    @property
+    def fl_val(self) -> tuple[float, float]:
+        return (self._get(kn.S_FL0), self._get(kn.S_FL1))
+
+    @property
+    def fl_valid(self) -> bool:
+        return bool(self._SS[kn.S_FLOK, 0])
+
+    @property
+    def ba_val(self) -> float:
+        return self._get(kn.S_BA)
+
+    @property
+    def us_spike(self) -> float:
+        """Probability of a false ultrasound echo per update."""
+        return float(self._C[kn.C_USSPIKE])
+
+    @us_spike.setter
+    def us_spike(self, v: float) -> None:
+        self._C[kn.C_USSPIKE] = v
 
     def gyro_bias(self) -> tuple[float, float, float]:
         """Current true gyro bias (rad/s): fixed + temperature drift + random walk."""
@@ -157,83 +239,54 @@ class Sensors:
         b0, tc, w = self.gyro_bias0, self.gyro_tc, self.gyro_walk
         return (b0[0] + self.roll_bias * self.onset + tc[0] * dT + w[0], b0[1] + tc[1] * dT + w[1], b0[2] + tc[2] * dT + w[2])
 
-    def sample(self, now: float, plant: Plant, motors_on: bool) -> Readings:
-        """Sample every sensor at ``now`` from the true plant (after ``plant.advance(now)``)."""
-        n = self.rng.standard_normal(12).tolist()
-        s = plant.state
-        # temperature: first-order heating while the motors run
-        if motors_on:
-            e = self.e_heat
-            target = self.T_amb + self.T_rise
-        else:
-            e = self.e_cool
-            target = self.T_amb
-        self.T = target + (self.T - target) * e
-        ob = 1.0 if motors_on else 0.0
-        self.onset = ob + (self.onset - ob) * self.e_onset
-        w = self.gyro_walk
-        ws = self.gyro_walk_step
-        w[0] += ws * n[6]
-        w[1] += ws * n[7]
-        w[2] += ws * n[8]
-        self.ba_walk += self.ba_walk_step * n[9]
-        # IMU
-        f = self.d_acc(plant.specific_force)
-        an, ab = self.acc_noise, self.acc_bias
-        accel = (f[0] + ab[0] + an * n[0], f[1] + ab[1] + an * n[1], f[2] + ab[2] + an * n[2])
-        om = self.d_gyro(plant.body_rates())
-        gb = self.gyro_bias()
-        gn = self.gyro_noise
-        gyro = (om[0] + gb[0] + gn * n[3], om[1] + gb[1] + gn * n[4], om[2] + gb[2] + gn * n[5])
-        temp = self.T + self.T_noise * n[10]
-        # slow sensors (delayed true signals, sampled at their own rates, held)
-        cphi_cth = math.cos(s[3]) * math.cos(s[4])
-        slant = s[2] / cphi_cth if cphi_cth > 0.1 else 1e9
-        slant_d = self.d_us(slant)
-        vel = self.d_fl((s[6], s[7], s[2], s[5], abs(s[9]) + abs(s[10]) + abs(s[11])))
-        z_d = self.d_ba(s[2])
-        us_new = fl_new = False
-        if now + 1e-9 >= self.us_next:
+    def schedule(self, now: float) -> tuple[bool, bool, bool]:
+        """(ultrasound, flow, barometer) updates due at ``now`` (advances their clocks)."""
+        us_new = now + 1e-9 >= self.us_next
+        if us_new:
             self.us_next += self.us_period
             if self.us_next < now:
                 self.us_next = now + self.us_period
-            us_new = True
-            u = self.rng.random(3).tolist()
-            us = self.us
-            if u[0] < self.us_drop:
-                self.us_valid = False
-            elif u[1] < self.us_spike:
-                self.us_valid = True
-                self.us_val = us.min_range + (us.max_range - us.min_range) * u[2]
-            elif us.min_range <= slant_d <= us.max_range:
-                self.us_valid = True
-                self.us_val = slant_d + self.us_noise * n[11]
-            else:
-                self.us_valid = False
-        if now + 1e-9 >= self.fl_next:
+        fl_new = now + 1e-9 >= self.fl_next
+        if fl_new:
             self.fl_next += self.fl_period
             if self.fl_next < now:
                 self.fl_next = now + self.fl_period
-            fl_new = True
-            r = self.rng.standard_normal(2).tolist()
-            u = self.rng.random(3).tolist()
-            vx, vy, zf, psi, rate = vel
-            cp, sp = math.cos(psi), math.sin(psi)
-            hx, hy = cp * vx + sp * vy, -sp * vx + cp * vy
-            fl = self.fl
-            if zf < fl.min_height or math.hypot(hx, hy) > fl.max_speed or rate > fl.max_rate:
-                self.fl_valid = False
-            elif u[0] < self.fl_out:
-                self.fl_valid = True
-                self.fl_val = ((2 * u[1] - 1) * fl.max_speed, (2 * u[2] - 1) * fl.max_speed)
-            else:
-                self.fl_valid = True
-                k = self.fl_scale
-                self.fl_val = (k * hx + self.fl_noise * r[0], k * hy + self.fl_noise * r[1])
-        if now + 1e-9 >= self.ba_next:
+        ba_new = now + 1e-9 >= self.ba_next
+        if ba_new:
             self.ba_next += self.ba_period
             if self.ba_next < now:
                 self.ba_next = now + self.ba_period
-            self.ba_val = z_d + self.ba_walk + self.ba_noise * float(self.rng.standard_normal())
-        return Readings(now, accel, gyro, temp, self.us_val, self.us_valid, us_new,
-                        self.fl_val[0], self.fl_val[1], self.fl_valid, fl_new, self.ba_val)
+        return us_new, fl_new, ba_new
+
+    def sample(self, now: float, plant: Plant, motors_on: bool) -> Readings:
+        """Sample every sensor at ``now`` from the true plant (after ``plant.advance(now)``)."""
+        rng = self.rng
+        n12 = rng.standard_normal(12).reshape(1, 12)
+        us_new, fl_new, ba_new = self.schedule(now)
+        uu = rng.random(3).reshape(1, 3) if us_new else self._Z1
+        if fl_new:
+            fr = rng.standard_normal(2).reshape(1, 2)
+            fu = rng.random(3).reshape(1, 3)
+        else:
+            fr, fu = self._Z2, self._Z1
+        bn = np.array([rng.standard_normal()]) if ba_new else self._ZB
+        S = getattr(plant, "_S", None)
+        if S is None:  # any object with state and specific_force
+            S = np.array([plant.state], dtype=float).T
+            SF = np.array([plant.specific_force], dtype=float).T
+        else:
+            SF = plant._SF
+        self._MON[0] = motors_on
+        RD = self._RD
+        DBA, DBG, DBU, DBF, DBB = self._DB
+        kn.sensors_sample(S, SF, self._MON, n12, uu, fr, fu, bn, us_new, fl_new, ba_new,
+                          self._SS, self._SB, self._C, DBA, DBG, DBU, DBF, DBB, self._DC, RD)
+        ax, ay, az, gp, gq, gr, temp, zus, usv, _, vx, vy, flv, _, baro = RD[:, 0].tolist()
+        return Readings(now, (ax, ay, az), (gp, gq, gr), temp, zus, usv != 0.0, us_new,
+                        vx, vy, flv != 0.0, fl_new, baro)
+
+
+def delay_buffers(delays: tuple[int, ...], n: int) -> tuple[npt.NDArray[np.float64], ...]:
+    """Buffers of the five delay lines of :func:`drone_emulator.kernels.sensors_sample` for
+    ``n`` drones: (ticks, width, n) each (at least one row)."""
+    return tuple(np.zeros((max(1, d), w, n)) for d, w in zip(delays, (3, 3, 1, 5, 1), strict=True))

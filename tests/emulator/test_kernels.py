@@ -182,3 +182,125 @@ def test_estimator_is_the_python_one_bit_for_bit() -> None:
                      "resyncs", "last_innovation_z", "_us_ok", "_rejected"):
             assert getattr(est, name) == getattr(ref, name), (k, name)
     assert ref.spikes_rejected > 20 and ref.resyncs > 0
+
+
+class _PySensors:
+    """The Python sampler the kernel replaced (drone_emulator.sensors before numba), on the
+    constants of a real Sensors (made with the same generator, so the same power-on draws)."""
+
+    def __init__(self, ref, rng) -> None:
+        from drone_emulator.sensors import _Delay
+
+        for k in ("acc_noise", "acc_bias", "gyro_noise", "roll_bias", "e_onset", "gyro_bias0",
+                  "gyro_tc", "gyro_walk_step", "T_amb", "T_rise", "e_heat", "e_cool", "T_noise",
+                  "us", "us_noise", "us_drop", "us_spike", "us_period", "fl", "fl_noise",
+                  "fl_scale", "fl_out", "fl_period", "ba_noise", "ba_walk_step", "ba_period"):
+            setattr(self, k, getattr(ref, k))
+        self.rng = rng
+        self.T, self.onset, self.gyro_walk, self.ba_walk = ref.T_amb, 0.0, [0.0, 0.0, 0.0], 0.0
+        self.us_next = self.fl_next = self.ba_next = 0.0
+        self.us_val, self.us_valid, self.fl_val, self.fl_valid, self.ba_val = 0.0, False, (0.0, 0.0), False, 0.0
+        self.d_acc, self.d_gyro, self.d_us, self.d_fl, self.d_ba = (_Delay(d) for d in ref.delays)
+
+    def sample(self, now, plant, motors_on):
+        import math
+
+        n = self.rng.standard_normal(12).tolist()
+        s = plant.state
+        e, target = (self.e_heat, self.T_amb + self.T_rise) if motors_on else (self.e_cool, self.T_amb)
+        self.T = target + (self.T - target) * e
+        ob = 1.0 if motors_on else 0.0
+        self.onset = ob + (self.onset - ob) * self.e_onset
+        w, ws = self.gyro_walk, self.gyro_walk_step
+        w[0] += ws * n[6]
+        w[1] += ws * n[7]
+        w[2] += ws * n[8]
+        self.ba_walk += self.ba_walk_step * n[9]
+        f = self.d_acc(plant.specific_force)
+        an, ab = self.acc_noise, self.acc_bias
+        accel = (f[0] + ab[0] + an * n[0], f[1] + ab[1] + an * n[1], f[2] + ab[2] + an * n[2])
+        om = self.d_gyro(plant.body_rates())
+        dT = self.T - self.T_amb
+        b0, tc = self.gyro_bias0, self.gyro_tc
+        gb = (b0[0] + self.roll_bias * self.onset + tc[0] * dT + w[0], b0[1] + tc[1] * dT + w[1],
+              b0[2] + tc[2] * dT + w[2])
+        gn = self.gyro_noise
+        gyro = (om[0] + gb[0] + gn * n[3], om[1] + gb[1] + gn * n[4], om[2] + gb[2] + gn * n[5])
+        temp = self.T + self.T_noise * n[10]
+        cc = math.cos(s[3]) * math.cos(s[4])
+        slant_d = self.d_us(s[2] / cc if cc > 0.1 else 1e9)
+        vel = self.d_fl((s[6], s[7], s[2], s[5], abs(s[9]) + abs(s[10]) + abs(s[11])))
+        z_d = self.d_ba(s[2])
+        us_new = fl_new = False
+        if now + 1e-9 >= self.us_next:
+            self.us_next += self.us_period
+            if self.us_next < now:
+                self.us_next = now + self.us_period
+            us_new = True
+            u = self.rng.random(3).tolist()
+            us = self.us
+            if u[0] < self.us_drop:
+                self.us_valid = False
+            elif u[1] < self.us_spike:
+                self.us_valid, self.us_val = True, us.min_range + (us.max_range - us.min_range) * u[2]
+            elif us.min_range <= slant_d <= us.max_range:
+                self.us_valid, self.us_val = True, slant_d + self.us_noise * n[11]
+            else:
+                self.us_valid = False
+        if now + 1e-9 >= self.fl_next:
+            self.fl_next += self.fl_period
+            if self.fl_next < now:
+                self.fl_next = now + self.fl_period
+            fl_new = True
+            r = self.rng.standard_normal(2).tolist()
+            u = self.rng.random(3).tolist()
+            vx, vy, zf, psi, rate = vel
+            cp, sp = math.cos(psi), math.sin(psi)
+            hx, hy = cp * vx + sp * vy, -sp * vx + cp * vy
+            fl = self.fl
+            if zf < fl.min_height or math.hypot(hx, hy) > fl.max_speed or rate > fl.max_rate:
+                self.fl_valid = False
+            elif u[0] < self.fl_out:
+                self.fl_valid = True
+                self.fl_val = ((2 * u[1] - 1) * fl.max_speed, (2 * u[2] - 1) * fl.max_speed)
+            else:
+                self.fl_valid = True
+                k = self.fl_scale
+                self.fl_val = (k * hx + self.fl_noise * r[0], k * hy + self.fl_noise * r[1])
+        if now + 1e-9 >= self.ba_next:
+            self.ba_next += self.ba_period
+            if self.ba_next < now:
+                self.ba_next = now + self.ba_period
+            self.ba_val = z_d + self.ba_walk + self.ba_noise * float(self.rng.standard_normal())
+        return (now, accel, gyro, temp, self.us_val, self.us_valid, us_new, self.fl_val[0],
+                self.fl_val[1], self.fl_valid, fl_new, self.ba_val)
+
+
+def test_sensors_are_the_python_ones_bit_for_bit() -> None:
+    """Random true states (flow valid and not), frequent dropouts, false echoes and flow
+    outliers, motors on and off: every reading and the sensor state, every tick."""
+    import dataclasses
+
+    from drone_emulator.sensors import Sensors
+
+    cfg = EmulatorConfig.from_dict({"sensors": {
+        "ultrasound": {"spike_prob": 0.1, "dropout_prob": 0.1}, "flow": {"outlier_prob": 0.1}}})
+    pl = Plant(cfg, np.random.default_rng(0))
+    new = Sensors(cfg, np.random.default_rng(5))
+    g0 = np.random.default_rng(5)
+    g0.standard_normal(6)  # the power-on draws
+    ref = _PySensors(new, g0)
+    r = np.random.default_rng(9)
+    scale = np.array([1, 1, 1.5, 0.3, 0.3, 3, 0.6, 0.6, 0.5, 1, 1, 1])
+    for k in range(3000):
+        t = (k + 1) * 0.005
+        st = (scale * r.standard_normal(12)).tolist()
+        st[2] = abs(st[2])
+        pl.state = tuple(st)  # type: ignore[assignment]
+        pl.specific_force = tuple((r.standard_normal(3) + [0, 0, 9.81]).tolist())  # type: ignore[assignment]
+        mon = (k // 700) % 2 == 0
+        assert dataclasses.astuple(new.sample(t, pl, mon)) == ref.sample(t, pl, mon), k
+        for name in ("T", "onset", "gyro_walk", "ba_walk", "us_val", "us_valid", "fl_val",
+                     "fl_valid", "ba_val", "us_next", "fl_next", "ba_next"):
+            assert getattr(new, name) == getattr(ref, name), (k, name)
+    assert new.rng.random() == ref.rng.random()  # the same draws
