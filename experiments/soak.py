@@ -425,17 +425,29 @@ class Rig:
     def takeover(self, x: float, y: float, z: float, t0: float, *, settle: float = 3.0,
                  band: float = 0.02) -> dict[str, float]:
         """After the active station stopped at ``t0`` (monotonic): seconds until the drone
-        followed a new epoch (its telemetry, received here), the worst 3-D deviation from
-        (x, y, z) over ``settle`` s after t0, the time until it is back within ``band``,
-        the epochs before/after. nan where not seen."""
-        before = [ln for t, src, ln in self.samples if src == "drone" and t < t0]
-        e0 = int(before[-1].get("epoch") or 0) if before else 0
+        followed a new epoch, the worst 3-D deviation from (x, y, z) over ``settle`` s after
+        t0, the time until it is back within ``band``, the epochs before/after. nan where
+        not seen.
+
+        ``takeover_s`` is timed on the drone's own clock: the drone time (``t``) of its first
+        telemetry sample with the new epoch, mapped to this process's clock by the smallest
+        receive delay seen over the samples before ``t0`` (the telemetry comes at 50 Hz: up
+        to 20 ms late). ``takeover_rx_s`` is the same instant as received here: under load
+        this process (stock priority) receives it up to ~0.4 s late (seen at load 12)."""
+        before = [(t, ln) for t, src, ln in self.samples if src == "drone" and t < t0]
+        e0 = int(before[-1][1].get("epoch") or 0) if before else 0
         self.wait(lambda: int(self.latest.get("drone", {}).get("epoch") or 0) > e0, 5.0, 0.02)
         self.pump(max(0.0, t0 + settle - time.monotonic()))
-        t_new = next((t for t, src, ln in self.samples
-                      if src == "drone" and t >= t0 and int(ln.get("epoch") or 0) > e0), math.nan)
+        new = next(((t, ln) for t, src, ln in self.samples
+                    if src == "drone" and t >= t0 and int(ln.get("epoch") or 0) > e0), None)
+        offsets = [t - float(ln["t"]) for t, ln in before[-200:] if ln.get("t") is not None]
+        t_rx = new[0] if new is not None else math.nan
+        t_drone = math.nan
+        if new is not None and offsets and new[1].get("t") is not None:
+            t_drone = float(new[1]["t"]) + min(offsets)
         e1 = int(self.latest.get("drone", {}).get("epoch") or 0)
-        return {"takeover_s": t_new - t0, "deviation_m": self.deviation(x, y, z, t0, t0 + settle),
+        return {"takeover_s": t_drone - t0, "takeover_rx_s": t_rx - t0,
+                "deviation_m": self.deviation(x, y, z, t0, t0 + settle),
                 "recovered_s": self.recovered(x, y, z, t0, band, t0 + settle), "epoch_before": float(e0),
                 "epoch_after": float(e1)}
 
