@@ -10,7 +10,11 @@
   airborne, ``fl-003`` and ``fl-004`` refused, each on its own line, rc 1), a separate
   ``goto`` per drone, ``goto --drone all`` refused before anything is sent, ``fleet --json``
   showing all five with the two failed ones first and the three flying at their targets,
-  ``land --drone fl-000..fl-002`` (rc 0).
+  ``land --drone fl-000..fl-002`` (rc 0). Between: the view is one ``fleet_status`` reply
+  (five rows); ``formation --drone all`` refused as a whole (two drones not flying, all or
+  none); a circle of the three flown (each within 0.1 m of its slot); a rotation of places
+  refused one drone at a time (``goto``) and flown as one formation (``--points``); a circle
+  too small for ``station.min_separation`` refused as a whole, nothing moved.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -95,6 +100,36 @@ def _fleet(common: list[str], drone: str = "all") -> dict[str, dict[str, Any]]:
     return {d["drone"]: d for d in view["drones"]} | {"_order": [d["drone"] for d in view["drones"]]}  # type: ignore[dict-item]
 
 
+def _alive(*procs: subprocess.Popen[str]) -> None:
+    """Both processes still running (else their exit codes and the end of their stderr)."""
+    dead = [p for p in procs if p.poll() is not None]
+    assert not dead, [(p.args[2:4], p.returncode, (p.stderr.read() if p.stderr else "")[-2000:]) for p in dead]
+
+
+def _formation(argv: list[str], common: list[str]) -> dict[str, tuple[float, float, float]]:
+    """``groundstation formation ARGV --json`` accepted: each drone's final slot."""
+    rc, out, err = _gs_here(["formation", *argv, "--json", *common])
+    assert rc == 0, (out, err)
+    got = json.loads(out)
+    assert got["ok"] and got["message"].startswith("formation started for "), got
+    return {d["drone"]: tuple(d["goal"]) for d in got["drones"]}
+
+
+def _reach(common: list[str], ids: list[str], goals: dict[str, tuple[float, float, float]],
+           within: float = 0.1, bound: float = 30.0) -> None:
+    """Every drone of ``ids`` at its goal (reference there, measured within ``within`` m)."""
+    deadline = time.monotonic() + bound
+    while True:
+        view = _fleet(common, ",".join(ids))
+        there = [d for d in ids if np.allclose([view[d]["data"][k] for k in ("x_ref", "y_ref", "z_ref")], goals[d],
+                                               atol=1e-3)
+                 and view[d]["row"]["pos_err_m"] is not None and view[d]["row"]["pos_err_m"] < within]
+        if len(there) == len(ids):
+            return
+        assert time.monotonic() < deadline, {d: (view[d]["data"], goals[d]) for d in ids}
+        time.sleep(0.3)
+
+
 def test_takeoff_goto_land_a_fleet_with_one_wrong_key_and_one_missing_drone(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     from protocol.auth import generate_key
@@ -138,7 +173,7 @@ def test_takeoff_goto_land_a_fleet_with_one_wrong_key_and_one_missing_drone(
         # the station up and the good drones heard, with fresh mocap
         deadline = time.monotonic() + 45.0
         while True:
-            assert gs.poll() is None and emu.poll() is None, (gs.poll(), emu.poll())
+            _alive(gs, emu)
             rc, out_, err_ = _gs_here(["fleet", "--drone", ",".join(good), "--json", *common])
             if rc == 0:
                 view = json.loads(out_)
@@ -153,7 +188,7 @@ def test_takeoff_goto_land_a_fleet_with_one_wrong_key_and_one_missing_drone(
         todo = "all"
         lines: dict[str, str] = {}
         while True:
-            assert gs.poll() is None and emu.poll() is None, (gs.poll(), emu.poll())
+            _alive(gs, emu)
             r = _gs(["takeoff", "--drone", todo, *common], env, tmp_path)
             if todo == "all":
                 first = r
@@ -217,6 +252,43 @@ def test_takeoff_goto_land_a_fleet_with_one_wrong_key_and_one_missing_drone(
         rc, out_, err_ = _gs_here(["fleet", "--watch", "0.2", "--count", "2", *common])  # refreshed: two views
         assert rc == 0, err_
         assert sum(ln.startswith("5 drones: ") for ln in out_.splitlines()) == 2, out_
+
+        # the view came in one fleet_status reply: a row for each of the five drones served
+        from groundstation.commands.operator import request
+        from groundstation.config import load
+        from groundstation.fleet_ops import unpack_status
+
+        code, rep = request("fl-000", "fleet_status", {}, cfg=load(str(out)), connect=[ep])
+        assert code == 0, rep
+        assert sorted(unpack_status(rep.data)) == [*good, "fl-003", "fl-004"] and rep.data["next"] is None
+
+        # formations (groundstation formation): all or none. All five: refused as a whole, two
+        # are not flying
+        rc, out_, err_ = _gs_here(["formation", "--drone", "all", "circle", "--radius", "0.8", *common])
+        assert rc == 1 and out_ == "", (out_, err_)
+        assert err_.count("REFUSED: formation refused: drone fl-003 is not flying (mode idle)") == 5, err_
+        assert "refused for all 5 drones (all or none)" in err_, err_
+        goals = _formation(["--drone", "fl-000..fl-002", "circle", "--radius", "0.8", "--speed", "1.0",
+                            "--accel", "0.8"], common)
+        _reach(common, good, goals)
+        # a rotation of places (each to the next one's slot): refused one drone at a time, safe
+        # together
+        nxt = {d: goals[good[(i + 1) % 3]] for i, d in enumerate(good)}
+        rc, _o, err_ = _gs_here(["goto", "--drone", "fl-000", "--x", str(nxt["fl-000"][0]), "--y",
+                                 str(nxt["fl-000"][1]), *common])
+        assert rc == 1 and "comes within" in err_, err_
+        pts = tmp_path / "rotate.csv"
+        pts.write_text("id,x,y,z\n" + "".join(f"{d},{x},{y},{z}\n" for d, (x, y, z) in nxt.items()))
+        goals = _formation(["--drone", "fl-000..fl-002", "--points", str(pts), "--speed", "1.0",
+                            "--accel", "0.8"], common)
+        assert all(np.allclose(goals[d], nxt[d], atol=1e-3) for d in good), (goals, nxt)
+        _reach(common, good, goals)
+        # a formation that would bring two drones too close: refused as a whole, nothing moves
+        rc, out_, err_ = _gs_here(["formation", "--drone", "fl-000..fl-002", "circle", "--radius", "0.1", *common])
+        assert rc == 1 and "come within" in err_ and "station.min_separation = 0.3 m" in err_, err_
+        view = _fleet(common, "fl-000..fl-002")
+        assert all(np.allclose([view[d]["data"][k] for k in ("x_ref", "y_ref", "z_ref")], goals[d], atol=1e-3)
+                   for d in good), view
 
         # land the three (a range); the two on the ground stay as they are
         r = _gs(["land", "--drone", "fl-000..fl-002", *common], env, tmp_path)
