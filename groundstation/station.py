@@ -51,7 +51,7 @@ from groundstation.events import (
     ModeChanged,
     SteppedDown,
 )
-from groundstation.mocap_filter import MocapFilter, MocapTier
+from groundstation.mocap_filter import Good, MocapFilter, MocapTier
 from groundstation.outer_loop import OuterLoop, OuterOutput
 from groundstation.references import References, Scenario
 from mambo import paper
@@ -308,6 +308,15 @@ class DroneStation:
         self.mocap_errors = 0
         """Frames whose ingest raised (counted as rejected-invalid; the first one is logged)."""
         self.period = float(getattr(design, "Ts", paper.T_s_o))
+        self.track_of: Scenario | None = None
+        """The scenario (a formation move, a go-to is not one) the tracking figures below are
+        of: reset when another one starts."""
+        self.track_err_max = 0.0
+        """Worst 3-D distance (m) between the measured position and the playing scenario's
+        reference at the same instant (the formation error), over the ticks in flight on
+        fresh mocap since that scenario started."""
+        self._track_sum2 = 0.0
+        self._track_n = 0
         self.gaps = 0
         """Gaps in ticks seen (see ``gap_periods``)."""
         self.last_gap = 0.0
@@ -557,6 +566,7 @@ class DroneStation:
             "last_stall_s": _r(self.last_gap) if self.gaps else None,
             "drone_behind_ms": self.drone_extra.get("behind_ms"),
             "drone_catchup_max_ms": self.drone_extra.get("catchup_max_ms"),
+            **self.track_status(),
             **self.drone_link_status(),
         }
 
@@ -676,6 +686,8 @@ class DroneStation:
         xr, yr, zr = self.refs.at(t_ref)
         ff = self.refs.derivatives(t_ref) if smooth else None
         g = f.last
+        if smooth or self.refs.playing != "hold":
+            self._track(now, g, tier)
         data: bytes | None = None
         F = CommandFlags
         flags = F(0)
@@ -751,6 +763,29 @@ class DroneStation:
             },
         )
         return data, tel
+
+    def _track(self, now: float, g: Good | None, tier: MocapTier) -> None:
+        """Formation (tracking) error of this tick against the playing scenario."""
+        sc = self.refs.scenario
+        if sc is not self.track_of:
+            self.track_of = sc
+            self.track_err_max, self._track_sum2, self._track_n = 0.0, 0.0, 0
+        if g is None or tier != MocapTier.FRESH or self.mode != StationMode.FLIGHT:
+            return
+        xr, yr, zr = self.refs.at(now)
+        e = math.sqrt((g.x - xr) ** 2 + (g.y - yr) ** 2 + (g.z - zr) ** 2)
+        if e > self.track_err_max:
+            self.track_err_max = e
+        self._track_sum2 += e * e
+        self._track_n += 1
+
+    def track_status(self) -> dict[str, Any]:
+        """The formation error of the last scenario flown (``status``)."""
+        if self.track_of is None:
+            return {"track_scenario": None, "track_err_max_m": None, "track_err_rms_m": None, "track_ticks": 0}
+        n = self._track_n
+        return {"track_scenario": self.track_of.name, "track_err_max_m": _r(self.track_err_max) if n else None,
+                "track_err_rms_m": _r(math.sqrt(self._track_sum2 / n)) if n else None, "track_ticks": n}
 
     def _after_gap(self, now: float, gap: float) -> None:
         """The previous tick was ``gap`` s ago (see ``gap_periods``)."""
