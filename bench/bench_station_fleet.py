@@ -107,7 +107,7 @@ def measure_rates(session: Any, seconds: float) -> dict[str, tuple[float, float]
 
 
 def run_one(n: int, hover: float, *, profile: Path | None = None, say: Any = print,
-            fleet_mocap: str = "frame") -> dict[str, Any]:
+            fleet_mocap: str = "frame", realtime: str = "none") -> dict[str, Any]:
     tmp = Path(tempfile.mkdtemp(prefix=f"bench_sf{n}_"))
     kf = tmp / "fleet.key"
     kf.write_text(secrets.token_hex(32))
@@ -122,7 +122,8 @@ def run_one(n: int, hover: float, *, profile: Path | None = None, say: Any = pri
     cfg = StationConfig.from_toml(out)
     ids = list(cfg.drones)
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"
-    gs_cmd = [PY, "-m", "groundstation.cli", "--log-level", "WARNING", "run", "--config", str(out), "--listen", ep]
+    gs_cmd = [PY, "-m", "groundstation.cli", "--log-level", "WARNING", "run", "--config", str(out), "--listen", ep,
+              *(["--realtime"] if realtime in ("station", "both") else [])]
     if profile is not None:
         gs_cmd = [PY, "-m", "cProfile", "-o", str(profile), *gs_cmd[1:]]
     gs_err = open(tmp / "gs.err", "w")  # noqa: SIM115 - closed below
@@ -132,9 +133,10 @@ def run_one(n: int, hover: float, *, profile: Path | None = None, say: Any = pri
     emu_toml.write_text(f'[runtime]\nfleet_mocap = "{fleet_mocap}"\n')
     emu = subprocess.Popen([PY, "-m", "drone_emulator", "run", "--fleet", str(n), "--id", "b",
                             "--config", str(emu_toml),
-                            "--fleet-key-file", str(kf), "--connect", ep, "--log-level", "WARNING"],
+                            "--fleet-key-file", str(kf), "--connect", ep, "--log-level", "WARNING",
+                            *(["--realtime"] if realtime == "both" else [])],
                            cwd=tmp, env=env, stdout=subprocess.PIPE, stderr=emu_err, text=True)
-    res: dict[str, Any] = {"n": n, "fleet_mocap": fleet_mocap}
+    res: dict[str, Any] = {"n": n, "fleet_mocap": fleet_mocap, "realtime": realtime}
     session = None
     try:
         session = open_session(connect=[ep])
@@ -307,13 +309,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fleet-mocap", choices=["frame", "members"], default="frame",
                     help="the emulator fleet's mocap: one fleet frame per capture instant (default) "
                          "or one sample per member (runtime.fleet_mocap)")
+    ap.add_argument("--realtime", choices=["none", "station", "both"], default="none",
+                    help="start the station (and the emulator) with --realtime ([realtime] of their "
+                         "configs: SCHED_FIFO 50, memory locked), as the deploy/ units do")
     a = ap.parse_args(argv)
     sizes = [int(s) for s in a.sizes.split(",")]
-    print(f"load average before: {os.getloadavg()}", file=sys.stderr)
+    print(f"load average before: {os.getloadavg()}; fleet mocap {a.fleet_mocap}, realtime {a.realtime}",
+          file=sys.stderr)
     rows = []
     for n in sizes:
         t = time.monotonic()
-        rows.append(run_one(n, a.hover, say=lambda m: print(m, file=sys.stderr), fleet_mocap=a.fleet_mocap))
+        rows.append(run_one(n, a.hover, say=lambda m: print(m, file=sys.stderr), fleet_mocap=a.fleet_mocap,
+                            realtime=a.realtime))
         print(f"  N={n}: {time.monotonic() - t:.0f} s, rc {rows[-1]['rc']}, load {os.getloadavg()[0]:.2f}",
               file=sys.stderr)
     print(table(rows))
@@ -322,7 +329,8 @@ def main(argv: list[str] | None = None) -> int:
         prof = Path(tempfile.mkdtemp(prefix="bench_sf_prof_")) / "station.prof"
         kept = [r["n"] for r in rows if r.get("in_flight_after_hover") == r["n"] and r.get("hover_overruns") == 0]
         pn = a.profile_n or (max(kept) if kept else min(sizes))
-        r = run_one(pn, a.hover, profile=prof, say=lambda m: print(m, file=sys.stderr), fleet_mocap=a.fleet_mocap)
+        r = run_one(pn, a.hover, profile=prof, say=lambda m: print(m, file=sys.stderr), fleet_mocap=a.fleet_mocap,
+                   realtime=a.realtime)
         rows.append({"profile": r})
         print(f"\nStation under cProfile at N = {pn} ({a.hover:g} s hover; cProfile slows it: "
               f"late p99 {r.get('status', {}).get('late_p99_ms')} ms, CPU {r.get('cpu_station', 0):.2f} cores), "

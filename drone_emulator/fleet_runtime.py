@@ -18,8 +18,10 @@ missed ticks in order, the rest skipped), over one zenoh session:
   if absent: the file the ground station reads for that id).
 - **Commands**: one wildcard subscriber (``<prefix>/<id>-$*/cmd``, or ``link/cmd``), drained
   once per tick and dispatched by key to the member's ``Drone.receive_command``; samples for
-  unknown ids are counted (``unknown_in``). No UDP command path and no NatNet server in the
-  fleet shell (yet).
+  unknown ids are counted (``unknown_in``). No UDP command path in the fleet shell (yet).
+- **NatNet** (``natnet=PORT``): one NatNet server streaming every member as a rigid body
+  (name = member id, NatNet id = index + 1), one NatNet frame per capture instant with all
+  the bodies captured in it, as Motive streams a capture volume.
 - **Telemetry**: each member's sealed ``DroneTelemetry`` (unchanged wire format) at
   ``runtime.telemetry_rate`` but at most ``FLEET_TELEMETRY_RATE`` (10 Hz: a full sample is
   ~730 B, 10 Hz is ~58 kbit/s, what the 64 kbit/s Bluetooth profile carries; 50 Hz for 100
@@ -169,7 +171,8 @@ class FleetRuntime:
 
     def __init__(self, config: EmulatorConfig, n: int, *, keys: list[bytes] | None = None,
                  fleet_key: bytes | None = None, spacing: float = 1.0, seed: int | None = None,
-                 clock: Clock | None = None) -> None:
+                 clock: Clock | None = None, natnet: int | None = None,
+                 natnet_options: dict[str, str] | None = None) -> None:
         self.cfg = config
         self.configs = member_configs(config, n, spacing)
         self.ids = [c.drone.id for c in self.configs]
@@ -195,6 +198,10 @@ class FleetRuntime:
         self.mocap_seal = MocapSealer(self.ids, list(self.keys), c0)
         self.fleet_seal = FleetMocapSealer(self.ids, list(self.keys), c0)
         self.frame_mocap = rc.fleet_mocap == "frame"
+        self.natnet_port = natnet
+        self.natnet_options = dict(natnet_options or {})
+        """Keyword arguments of :func:`drone_emulator.natnet_server.server_from_options`."""
+        self.natnet: Any = None
         self.tel_seals = [SealCodec(DroneTelemetry, i, k, counter0=c0)
                           for i, k in zip(self.ids, self.keys, strict=True)]
         self.stats = RuntimeStats()
@@ -232,6 +239,16 @@ class FleetRuntime:
         pub_fleet = (telemetry_publisher(session, self.fleet_mocap_key, encoding_of("FleetMocap"))
                      if self.frame_mocap else None)
         tokens = [declare_token(session, ks.liveliness("drone")) for ks in self.ks]
+        if self.natnet_port is not None:
+            try:
+                from drone_emulator.natnet_server import server_from_options
+
+                self.natnet = server_from_options(self.natnet_port, {d: k + 1 for k, d in enumerate(self.ids)},
+                                                  **self.natnet_options).start()
+                log.info("NatNet server on %s:%d (%s), %d rigid bodies", self.natnet.host,
+                         self.natnet.command_port, self.natnet.multicast_group or "unicast", n)
+            except (ImportError, OSError, ValueError) as e:
+                log.error("NatNet server not started: %s", e)
         log.info("fleet of %d drones (%s .. %s) running: cmd %s, ctl %s", n, self.ids[0],
                  self.ids[-1], self.cmd_key, self.ctl_key)
         T = paper.T_s_i
@@ -294,6 +311,8 @@ class FleetRuntime:
                     floor = seal_counter0(time.time())
                     if rc.mocap:
                         frames = fm.sample(tk, f.S if f.batched else f.true_states().T)
+                        if self.natnet is not None and frames:
+                            self._publish_natnet(frames, t0)
                         if pub_fleet is not None:
                             if frames:
                                 self._put_fleet_mocap(pub_fleet, frames, t0, floor)
@@ -328,6 +347,8 @@ class FleetRuntime:
             closers += [p.undeclare for p in pub_tel + pub_moc]
             if pub_fleet is not None:
                 closers.append(pub_fleet.undeclare)
+            if self.natnet is not None:
+                closers.append(self.natnet.close)
             st.extra["mocap_frames_out"] = st.extra.get("mocap_frames_out", 0)
             st.extra["mocap_bodies_refused"] = self.fleet_seal.refused
             closers.append(session.close)
@@ -359,6 +380,21 @@ class FleetRuntime:
                 if not st.publish_errors:
                     log.error("publish failed (fleet mocap): %s", e)
                 st.publish_errors += 1
+
+    def _publish_natnet(self, frames: list[tuple[int, int, float, list[float]]], t0: float) -> None:
+        """One NatNet frame per capture instant: every member captured in it as a rigid body
+        (NatNet order x, y, z, qx, qy, qz, qw); a send failure is counted, never fatal."""
+        by_seq: dict[int, tuple[float, list[tuple[Any, ...]]]] = {}
+        for i, seq, tc, (x, y, z, qw, qx, qy, qz) in frames:
+            by_seq.setdefault(seq, (tc, []))[1].append((i + 1, x, y, z, qx, qy, qz, qw, True))
+        for seq in sorted(by_seq):
+            tc, bodies = by_seq[seq]
+            try:
+                self.natnet.publish(seq, tc + t0, bodies)
+            except Exception as e:  # noqa: BLE001 - mocap output must not stop the fleet
+                if not self.stats.publish_errors:
+                    log.error("NatNet publish failed: %s", e)
+                self.stats.publish_errors += 1
 
     def _telemetry(self, i: int, t: float, floor: int) -> bytes:
         return self.tel_seals[i].encode(self.drones[i].telemetry(t), floor=floor)

@@ -378,35 +378,46 @@ class Daemon:
                                  clock_offset=self.wall_time() - now, origin=now)
         log_event(logging.INFO, "foxglove_live", url=f"ws://{cfg.foxglove_host}:{cfg.foxglove_port}")
 
-    async def _start_natnet(self, node: StationNode) -> None:
-        """Connect the NatNet source (blocking probe in a thread), retrying every 5 s."""
+    async def _start_natnet(self, nodes: list[StationNode]) -> None:
+        """Connect one NatNet source for ``nodes`` (drones of one server: same host, port, up
+        axis and interface), every drone's rigid body in it, each NatNet frame routed to the
+        drones by body name (blocking probe in a thread), retrying every 5 s."""
         from groundstation.mocap_natnet import NatNetError, NatNetSource
 
-        d = node.config
+        d = nodes[0].config
         loop = asyncio.get_running_loop()
-        body: str | int = d.rigid_body or d.id
-        if isinstance(body, str) and body.isdigit():
-            body = int(body)
+        bodies: list[str | int] = []
+        for n in nodes:
+            body: str | int = n.config.rigid_body or n.id
+            bodies.append(int(body) if isinstance(body, str) and body.isdigit() else body)
+        ids = ",".join(n.id for n in nodes)
+        by_name: dict[str, StationNode] = {}
 
-        def on_frame(f: MocapFrame) -> None:  # on the loop thread
-            node.on_mocap(f.t, f)
+        def on_bodies(frames: list[tuple[str, MocapFrame]]) -> None:  # on the loop thread
+            for name, f in frames:
+                node = by_name.get(name)
+                if node is not None:
+                    node.on_mocap(f.t, f)
 
         while not self.stopping:
             src = NatNetSource(
-                d.natnet_host, body, command_port=d.natnet_port, up_axis=d.natnet_up,
-                on_frame=on_frame, loop=loop, interface_ip=d.natnet_interface,
+                d.natnet_host, bodies, command_port=d.natnet_port, up_axis=d.natnet_up,
+                on_bodies=on_bodies, loop=loop, interface_ip=d.natnet_interface,
             )
             try:
                 await loop.run_in_executor(None, src.start)
-                self.natnet[node.id] = src
-                log_event(logging.INFO, "natnet_connected", drone=node.id, host=d.natnet_host, body=src.body_name)
+                by_name.update(zip(src.body_names, nodes, strict=True))
+                for n in nodes:
+                    self.natnet[n.id] = src
+                log_event(logging.INFO, "natnet_connected", drone=ids, host=d.natnet_host,
+                          body=",".join(src.body_names))
                 return
             except (NatNetError, OSError, RuntimeError, ImportError, ValueError) as exc:
-                log_event(logging.WARNING, "natnet_unavailable", drone=node.id, host=d.natnet_host, error=str(exc))
+                log_event(logging.WARNING, "natnet_unavailable", drone=ids, host=d.natnet_host, error=str(exc))
                 await asyncio.sleep(5.0)
 
     def _close(self) -> None:
-        for src in self.natnet.values():
+        for src in {id(s): s for s in self.natnet.values()}.values():  # a source may serve several
             src.close()
         self.transport.close()
         if self.recorder is not None:
@@ -432,9 +443,13 @@ class Daemon:
         tasks = self._tasks = [asyncio.create_task(self._serve_queries(), name="queries")]
         if self.cfg.realtime.io_cpus:
             tasks.append(asyncio.create_task(self._repin_io_threads(), name="io-cpus"))
-        for node in self.nodes.values():
-            if node.config.mocap == "natnet":
-                tasks.append(asyncio.create_task(self._start_natnet(node), name=f"natnet-{node.id}"))
+        servers: dict[tuple[str, int, str, str], list[StationNode]] = {}
+        for node in self.nodes.values():  # one NatNet client per server, all its bodies
+            c = node.config
+            if c.mocap == "natnet":
+                servers.setdefault((c.natnet_host, c.natnet_port, c.natnet_up, c.natnet_interface), []).append(node)
+        for group in servers.values():
+            tasks.append(asyncio.create_task(self._start_natnet(group), name=f"natnet-{group[0].id}"))
         try:
             await self._tick_loop()
         finally:

@@ -290,17 +290,21 @@ after which the library client is made anew (its model definitions were lost).""
 
 
 class NatNetSource:
-    """Mocap frames of one rigid body from a NatNet server (OptiTrack Motive or the
-    emulator's ``NatNetServer``), received by libmotioncapture on a thread.
+    """Mocap frames of one or several rigid bodies from a NatNet server (OptiTrack Motive or
+    the emulator's ``NatNetServer``), received by libmotioncapture on a thread.
 
     ``rigid_body`` is the streamed name, or its NatNet id (mapped to a name through the
-    server's model definitions). ``timeout`` bounds the connection probe (s).
+    server's model definitions), or a list of them: one client for every body of the
+    stream (a fleet), each NatNet frame routed to its bodies by name (``on_bodies``).
+    ``timeout`` bounds the connection probe (s).
     ``interface_ip`` is this station's address on the network to the server: the unicast
     subscription socket is bound to it and the multicast group is joined on it; empty (the
     default) = the address the OS routes to ``hostname`` from (``127.0.0.1`` for a server
     on this host). ``keepalive`` is the unicast keepalive period (s).
-    ``on_frame`` is called in ``loop`` (via ``call_soon_threadsafe``) for every frame;
-    without it, poll :meth:`latest`. ``frame_factory`` builds frames from ``(seq, t, x, y,
+    ``on_frame`` is called in ``loop`` (via ``call_soon_threadsafe``) for every frame of the
+    first body; without it, poll :meth:`latest`. ``on_bodies`` is called in ``loop`` once
+    per NatNet frame with ``[(body name, frame), ...]`` of every requested body tracked in it
+    (one hand-over per capture instant, whatever the number of bodies). ``frame_factory`` builds frames from ``(seq, t, x, y,
     z, qw, qx, qy, qz, valid)``, e.g. ``protocol.MocapFrame``. Counters: ``frames``,
     ``untracked`` (packets without the body tracked), ``errors``, ``callback_errors``,
     ``relayed`` (frames handed to the library), ``refused`` (datagrams not from the
@@ -314,7 +318,7 @@ class NatNetSource:
     def __init__(
         self,
         hostname: str,
-        rigid_body: str | int,
+        rigid_body: str | int | list[str | int],
         *,
         timeout: float = 2.0,
         command_port: int = 1510,
@@ -322,6 +326,7 @@ class NatNetSource:
         up_axis: str = "z",
         keepalive: float = 1.0,
         on_frame: Callable[[Any], None] | None = None,
+        on_bodies: Callable[[list[tuple[str, Any]]], None] | None = None,
         loop: asyncio.AbstractEventLoop | None = None,
         clock: Callable[[], float] = time.monotonic,
         frame_factory: Callable[..., Any] = NatNetFrame,
@@ -333,13 +338,19 @@ class NatNetSource:
             raise ValueError("interface_ip must be this host's address (or empty for auto)")
         if interface_ip:
             socket.inet_aton(interface_ip)
-        if on_frame is not None and loop is None:
+        if (on_frame is not None or on_bodies is not None) and loop is None:
             try:
                 loop = asyncio.get_running_loop()
             except RuntimeError:
                 raise ValueError("on_frame needs an asyncio loop (pass loop=...)") from None
         self.hostname = hostname
         self.rigid_body = rigid_body
+        self.bodies: list[str | int] = list(rigid_body) if isinstance(rigid_body, list) else [rigid_body]
+        if not self.bodies:
+            raise ValueError("rigid_body: at least one body")
+        self.on_bodies = on_bodies
+        self.body_names: list[str] = []
+        """The streamed names of ``bodies``, in order (after :meth:`start`)."""
         self.timeout = float(timeout)
         self.command_port = int(command_port)
         self.interface_ip = interface_ip
@@ -394,21 +405,8 @@ class NatNetSource:
         info = probe_server(self.hostname, self.command_port, self.timeout, interface_ip=iface)
         self.server = info
         self.interface_ip = iface
-        if isinstance(self.rigid_body, int):
-            names = [n for n, i in info.rigid_bodies.items() if i == self.rigid_body]
-            if not names:
-                raise NatNetError(
-                    f"rigid body id {self.rigid_body} not in the server's model definitions "
-                    f"{info.rigid_bodies}; stream it in Motive or give its name"
-                )
-            self.body_name = names[0]
-        else:
-            self.body_name = str(self.rigid_body)
-            if info.rigid_bodies and self.body_name not in info.rigid_bodies:
-                raise NatNetError(
-                    f"rigid body {self.body_name!r} not streamed; server has "
-                    f"{sorted(info.rigid_bodies)}"
-                )
+        self.body_names = [self._resolve(info, b) for b in self.bodies]
+        self.body_name = self.body_names[0]
         out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         out.bind(("127.0.0.1", 0))
         self._out = out
@@ -433,6 +431,23 @@ class NatNetSource:
         self._thread = threading.Thread(target=self._run, name="natnet-source", daemon=True)
         self._thread.start()
         return self
+
+    @staticmethod
+    def _resolve(info: ServerInfo, body: str | int) -> str:
+        if isinstance(body, int):
+            names = [n for n, i in info.rigid_bodies.items() if i == body]
+            if not names:
+                raise NatNetError(
+                    f"rigid body id {body} not in the server's model definitions "
+                    f"{info.rigid_bodies}; stream it in Motive or give its name"
+                )
+            return names[0]
+        name = str(body)
+        if info.rigid_bodies and name not in info.rigid_bodies:
+            raise NatNetError(
+                f"rigid body {name!r} not streamed; server has {sorted(info.rigid_bodies)}"
+            )
+        return name
 
     def _connect_library(self) -> Any:
         """A libmotioncapture client of the server (it fetches the model definitions),
@@ -659,8 +674,9 @@ class NatNetSource:
 
     def _run(self) -> None:
         mc = self._mc
-        name = self.body_name
-        seq = 0
+        names = self.body_names or [str(self.body_name)]
+        first = names[0]
+        seqs = dict.fromkeys(names, 0)
         missing = 0
         while not self._stop.is_set():
             if mc is None:
@@ -676,46 +692,66 @@ class NatNetSource:
                 if self._stop.is_set():
                     break
                 t = self._clock()
-                rb = mc.rigidBodies.get(name)
+                rbs = mc.rigidBodies
+                got = [(n, rbs.get(n)) for n in names]
             except Exception as e:  # library error: counted, loop goes on
                 self.errors += 1
                 self.last_error = repr(e)
                 time.sleep(0.01)
                 continue
-            if rb is None:
-                self.untracked += 1
+            out: list[tuple[str, Any]] = []
+            for name, rb in got:
+                if rb is None:
+                    self.untracked += 1
+                    continue
+                frame = self._frame(seqs[name], t, rb)
+                if frame is not None:
+                    seqs[name] += 1
+                    out.append((name, frame))
+            if not out and all(rb is None for _, rb in got):
                 missing += 1
-                known = self.server is not None and name in self.server.rigid_bodies
+                known = self.server is not None and any(n in self.server.rigid_bodies for n in names)
                 if known and missing >= RECONNECT_AFTER:
                     # the server streams the body (its model list said so) but the library
                     # never learnt its name: its own model-definition request was lost
                     # (UDP, a loaded host); a new client asks again
                     missing = 0
                     self.reconnects += 1
-                    self.last_error = f"{name!r} missing from the library's model list: reconnected"
+                    self.last_error = f"{names[0]!r} missing from the library's model list: reconnected"
                     self._mc = mc = None  # the old client's sockets go first
                 continue
             missing = 0
-            p = rb.position
-            q = rb.rotation
-            x, y, z = float(p[0]), float(p[1]), float(p[2])
-            qw, qx, qy, qz = float(q.w), float(q.x), float(q.y), float(q.z)
-            if self.up_axis == "y":
-                x, y, z = x, -z, y
-                qx, qy, qz = qx, -qz, qy
-            try:
-                frame = self._make(seq, t, x, y, z, qw, qx, qy, qz, True)
-            except Exception as e:  # a bad pose for frame_factory: counted, loop goes on
-                self.errors += 1
-                self.last_error = repr(e)
+            if not out:
                 continue
-            seq += 1
+            head = out[0][1] if out[0][0] == first else None
             with self._cond:
-                self._latest = frame
-                self.frames += 1
+                if head is not None:
+                    self._latest = head
+                self.frames += len(out)
                 self._cond.notify_all()
-            if self.on_frame is not None and self.loop is not None:
-                try:
-                    self.loop.call_soon_threadsafe(self.on_frame, frame)
-                except RuntimeError:  # loop closed
-                    self.callback_errors += 1
+            if self.loop is None:
+                continue
+            try:
+                if self.on_frame is not None and head is not None:
+                    self.loop.call_soon_threadsafe(self.on_frame, head)
+                if self.on_bodies is not None:
+                    self.loop.call_soon_threadsafe(self.on_bodies, out)
+            except RuntimeError:  # loop closed
+                self.callback_errors += 1
+
+    def _frame(self, seq: int, t: float, rb: Any) -> Any:
+        """One body's pose as a frame (project conventions), or None (counted) if the
+        frame factory refuses it."""
+        p = rb.position
+        q = rb.rotation
+        x, y, z = float(p[0]), float(p[1]), float(p[2])
+        qw, qx, qy, qz = float(q.w), float(q.x), float(q.y), float(q.z)
+        if self.up_axis == "y":
+            x, y, z = x, -z, y
+            qx, qy, qz = qx, -qz, qy
+        try:
+            return self._make(seq, t, x, y, z, qw, qx, qy, qz, True)
+        except Exception as e:  # a bad pose for frame_factory: counted, loop goes on
+            self.errors += 1
+            self.last_error = repr(e)
+            return None
