@@ -44,6 +44,9 @@ TICK = paper.T_s_i
 _ON_GROUND = (DroneMode.IDLE, DroneMode.LANDED, DroneMode.CRASHED)
 _APPLIED = (SetpointStatus.FRESH, SetpointStatus.RECOVERED)
 _HOLD_TIERS = (Failsafe.LEVEL, Failsafe.LAND)
+_HOLD_BIT = int(CommandFlags.HOLD)
+_int_and = int.__and__
+"""``flags & HOLD`` as a plain int (IntFlag's ``&`` is a Python-level call, ~1 us)."""
 TRIM_TAU = 1.0
 """Time constant (s) of the low-pass of the applied attitude references whose value (the
 station's trim, e.g. leaning into the wind) starts the failsafe velocity hold."""
@@ -164,19 +167,24 @@ class Drone:
         pl.advance(now, self.thrust_cmd if m.motors_on else (0.0, 0.0, 0.0, 0.0))
         if pl.crashed and m.mode != DroneMode.CRASHED:
             m.crash(now, pl.crash_reason)
-        r = self.sensors.sample(now, pl, m.motors_on)
+        se, est = self.sensors, self.estimator
+        mon = m.motors_on
+        r = se.sample(now, pl, mon)
         self.readings = r
         mode = m.mode
-        ground = mode in _ON_GROUND or not m.motors_on
-        self.estimator.step(r, self.u_prev, on_ground=ground,
-                            calibrate=mode == DroneMode.IDLE and m.t_takeoff is None
-                            and not m.motors_on,
-                            taking_off=mode == DroneMode.TAKEOFF)
+        ground = mode in _ON_GROUND or not mon
+        calibrate = mode == DroneMode.IDLE and m.t_takeoff is None and not mon
+        taking_off = mode == DroneMode.TAKEOFF
+        if type(est) is Estimator and type(se) is Sensors and "sample" not in se.__dict__:
+            # the sensors' readings array as it is (no one edited the Readings in between)
+            est.step_rd(se._RD, self.u_prev, ground, calibrate, taking_off)
+        else:
+            est.step(r, self.u_prev, on_ground=ground, calibrate=calibrate,
+                     taking_off=taking_off)
         if self.link is not None:
             for data in self.link.poll(now):
                 self._deliver(now, data)
-        dnow = self.drone_time(now)
-        sp = self.jitter.current(dnow)
+        sp = self.jitter.current(self.clock_offset + (1.0 + self.clock_drift) * now)
         self.setpoint = sp
         if sp.status in _APPLIED and sp.seq != self._last_seq:
             self._last_seq = sp.seq
@@ -192,7 +200,7 @@ class Drone:
             cmd_age = now - lv
         use_cmd = m.update(now, s[0], s[5], cmd_age)
         hold = self.hold
-        if use_cmd and sp.status != SetpointStatus.NONE and not sp.flags & CommandFlags.HOLD:
+        if use_cmd and sp.status != SetpointStatus.NONE and not _int_and(sp.flags, _HOLD_BIT):
             self.phi_r, self.theta_r = sp.phi_r, sp.theta_r
             if sp.z_r is not None:
                 m.follow_altitude(min(self.config.plant.z_max - 0.5, max(0.2, sp.z_r)))
@@ -215,8 +223,12 @@ class Drone:
             self.phi_r = self.theta_r = 0.0
             self.holding = False
         if m.motors_on:
-            self.thrust_cmd = self.inner.step(self.estimator.inner, m.z_r, self.phi_r, self.theta_r)
-            self.u_prev = self.inner.u
+            il, est = self.inner, self.estimator
+            if type(il) is InnerLoop and type(est) is Estimator:  # the arrays, no tuples
+                self.thrust_cmd = il.step_estimate(est, m.z_r, self.phi_r, self.theta_r)
+            else:
+                self.thrust_cmd = il.step(est.inner, m.z_r, self.phi_r, self.theta_r)
+            self.u_prev = il.u
         else:
             self.thrust_cmd = (0.0, 0.0, 0.0, 0.0)
             self.u_prev = (0.0, 0.0, 0.0, 0.0)

@@ -284,6 +284,12 @@ class Estimator:
         self._RD[:, 0] = (a[0], a[1], a[2], g[0], g[1], g[2], r.temperature, r.z_us,
                           r.us_valid, r.us_new, r.vx_of, r.vy_of, r.flow_valid, r.flow_new,
                           r.baro)
+        self.step_rd(self._RD, u_prev, on_ground, calibrate, taking_off)
+
+    def step_rd(self, RD: npt.NDArray[np.float64], u_prev: tuple[float, float, float, float],
+                on_ground: bool, calibrate: bool, taking_off: bool) -> None:
+        """:meth:`step` from a readings array (NR, 1) (``drone_emulator.kernels.R_*``, as
+        :class:`drone_emulator.sensors.Sensors` leaves it)."""
         self._UP[:, 0] = u_prev
         F = self._FL
         F[0, 0] = on_ground
@@ -291,8 +297,7 @@ class Estimator:
         F[2, 0] = taking_off
         self._s = None
         PTR, IDX, CF = self._tables
-        kn.estimator_step(self._E, self._X, self._REJ, self._RD, self._UP, F, PTR, IDX, CF,
-                          self._EP)
+        kn.estimator_step(self._E, self._X, self._REJ, RD, self._UP, F, PTR, IDX, CF, self._EP)
 
     # ------------------------------------------------------------------------------------
     @property

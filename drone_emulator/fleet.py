@@ -60,7 +60,7 @@ import numpy.typing as npt
 
 from drone_emulator import kernels as kn
 from drone_emulator.config import EmulatorConfig
-from drone_emulator.drone import _APPLIED, _HOLD_TIERS, TICK, TRIM_TAU, Drone
+from drone_emulator.drone import _APPLIED, _HOLD_BIT, _HOLD_TIERS, TICK, TRIM_TAU, Drone, _int_and
 from drone_emulator.estimator import (
     IB,
     IPD,
@@ -77,7 +77,7 @@ from drone_emulator.inner_loop import InnerLoop
 from drone_emulator.plant import Plant
 from drone_emulator.sensors import Sensors, delay_buffers
 from mambo.errors import ConfigError
-from protocol.vocab import CommandFlags, DroneMode, SetpointStatus
+from protocol.vocab import DroneMode, SetpointStatus
 
 Arr = npt.NDArray[np.float64]
 BArr = npt.NDArray[np.bool_]
@@ -86,9 +86,6 @@ _PER_DRONE_PLANT = ("x0", "y0", "z0", "psi0", "x_range", "y_range")
 _GROUND = (DroneMode.IDLE, DroneMode.LANDED, DroneMode.CRASHED)
 _VARIANTS = ("full", "takeoff", "ground")
 _ZERO4 = (0.0, 0.0, 0.0, 0.0)
-_HOLD_BIT = int(CommandFlags.HOLD)
-_int_and = int.__and__
-"""``flags & HOLD`` as a plain int (IntFlag's ``&`` is a Python-level call, ~1 us)."""
 BATCH_MIN = 16
 """Fleets from this size on batch their numerics by default (bench/bench_fleet.py: below,
 N lone ticks cost less than one batched tick)."""
@@ -289,7 +286,6 @@ class Fleet:
         self.K_i: Arr = il.K
         self._IP = il._IP
         self.n_sat = [0] * n
-        self._XI: Arr = np.zeros((8, n))
         self._REF: Arr = np.zeros((4, n))
         self._STEP: Arr = np.zeros(n)
         self._T: Arr = np.zeros((4, n))
@@ -525,15 +521,12 @@ class Fleet:
             self.thrust_cmd = np.zeros((4, self.n))
             self.u_prev = np.zeros((4, self.n))
             return
-        E, XI, REF = self.E, self._XI, self._REF
-        XI[0:3] = E[0:3]  # z, phi, theta, psi, zdot, phidot, thetadot, psidot
-        XI[3] = self.epsi
-        XI[4:8] = E[IZD:IPSD + 1]
+        REF = self._REF
         REF[0] = self._ref_z
         REF[1] = self._ref_phi
         REF[2] = self._ref_theta
         T, U = self._T, self._IU
-        if kn.inner_step(XI, REF, self.K_i, self._IP, STEP, T, U, self._SAT):
+        if kn.inner_step(self.E, self._X, REF, self.K_i, self._IP, STEP, T, U, self._SAT):
             for i in np.flatnonzero(self._SAT * STEP).tolist():
                 self.n_sat[i] += 1
         if STEP.all():

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
@@ -24,6 +25,9 @@ import numpy.typing as npt
 from drone_emulator import kernels as kn
 from mambo.vehicle.params import VehicleParams
 from mambo.vehicle.rotors import forces, mix, saturate
+
+if TYPE_CHECKING:
+    from drone_emulator.estimator import Estimator
 
 
 class InnerLoop:
@@ -33,7 +37,7 @@ class InnerLoop:
     :func:`_step_py`, bit for bit)."""
 
     __slots__ = ("K", "p", "tilt_max", "tilt_comp", "saturated", "n_saturated", "_rows",
-                 "_XI", "_REF", "_IP", "_STEP", "_T", "_U", "_SAT")
+                 "_E", "_X", "_REF", "_IP", "_STEP", "_T", "_U", "_SAT")
 
     def __init__(self, K: npt.ArrayLike, params: VehicleParams, tilt_max: float,
                  tilt_compensation: bool = False) -> None:
@@ -45,7 +49,8 @@ class InnerLoop:
         self.p = params
         self.tilt_max = tilt_max
         self.tilt_comp = tilt_compensation
-        self._XI = np.zeros((8, 1))
+        self._E = np.zeros((13, 1))
+        self._X = np.zeros((kn.NX, 1))
         self._REF = np.zeros((4, 1))
         self._IP = kn.inner_params(params, tilt_max, tilt_compensation)
         self._STEP = np.ones(1)
@@ -68,13 +73,25 @@ class InnerLoop:
     def step(self, xi: Sequence[float], z_r: float, phi_r: float, theta_r: float, psi_r: float = 0.0
              ) -> tuple[float, float, float, float]:
         """Rotor thrusts (N) for the estimate ``xi`` and the references."""
-        self._XI[:, 0] = xi
+        E = self._E
+        E[0:3, 0] = xi[0:3]
+        self._X[kn.X_PSI, 0] = xi[3]
+        E[5:9, 0] = xi[4:8]
+        return self._step(E, self._X, z_r, phi_r, theta_r, psi_r)
+
+    def step_estimate(self, est: Estimator, z_r: float, phi_r: float, theta_r: float,
+                      psi_r: float = 0.0) -> tuple[float, float, float, float]:
+        """``step(est.inner, ...)`` read straight from the estimator's arrays."""
+        return self._step(est._E, est._X, z_r, phi_r, theta_r, psi_r)
+
+    def _step(self, E: npt.NDArray[np.float64], X: npt.NDArray[np.float64], z_r: float,
+              phi_r: float, theta_r: float, psi_r: float) -> tuple[float, float, float, float]:
         R = self._REF
         R[0, 0] = z_r
         R[1, 0] = phi_r
         R[2, 0] = theta_r
         R[3, 0] = psi_r
-        sat = kn.inner_step(self._XI, R, self.K, self._IP, self._STEP, self._T, self._U, self._SAT)
+        sat = kn.inner_step(E, X, R, self.K, self._IP, self._STEP, self._T, self._U, self._SAT)
         self.saturated = bool(sat)
         if sat:
             self.n_saturated += 1

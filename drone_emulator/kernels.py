@@ -328,11 +328,14 @@ def inner_params(p: Any, tilt_max: float, tilt_compensation: bool) -> np.ndarray
 
 
 @njit(cache=True)
-def inner_step(XI: np.ndarray, REF: np.ndarray, K: np.ndarray, IP: np.ndarray,  # type: ignore[type-arg]
-               STEP: np.ndarray, T: np.ndarray, U: np.ndarray, SAT: np.ndarray) -> int:  # type: ignore[type-arg]
+def inner_step(E: np.ndarray, X: np.ndarray, REF: np.ndarray, K: np.ndarray,  # type: ignore[type-arg]
+               IP: np.ndarray, STEP: np.ndarray, T: np.ndarray, U: np.ndarray,  # type: ignore[type-arg]
+               SAT: np.ndarray) -> int:  # type: ignore[type-arg]
     """:meth:`drone_emulator.inner_loop.InnerLoop.step` for the columns with ``STEP != 0``.
 
-    XI (8, N) inner state x_i, REF (4, N) z_r, phi_r, theta_r, psi_r; writes the rotor
+    The inner state x_i = [z, phi, theta, psi, zdot, phidot, thetadot, psidot] is read from
+    the estimator's arrays E (13, N) and X (NX, N) (psi in row X_PSI); REF (4, N) holds
+    z_r, phi_r, theta_r, psi_r. Writes the rotor
     thrusts T (4, N), the commanded inputs U (4, N) and SAT (N, 0/1). Returns how many of
     the stepped columns saturated.
     """
@@ -341,7 +344,7 @@ def inner_step(XI: np.ndarray, REF: np.ndarray, K: np.ndarray, IP: np.ndarray,  
     nsat = 0
     e = np.empty(8)
     v = np.empty(4)
-    for i in range(XI.shape[1]):
+    for i in range(E.shape[1]):
         if STEP[i] == 0.0:
             continue
         ph = REF[1, i]
@@ -350,12 +353,12 @@ def inner_step(XI: np.ndarray, REF: np.ndarray, K: np.ndarray, IP: np.ndarray,  
         th = REF[2, i]
         th = th if th > -tm else -tm
         th = th if th < tm else tm
-        e[0] = XI[0, i] - REF[0, i]
-        e[1] = XI[1, i] - ph
-        e[2] = XI[2, i] - th
-        e[3] = XI[3, i] - REF[3, i]
+        e[0] = E[0, i] - REF[0, i]
+        e[1] = E[1, i] - ph
+        e[2] = E[2, i] - th
+        e[3] = X[X_PSI, i] - REF[3, i]
         for j in range(4, 8):
-            e[j] = XI[j, i]
+            e[j] = E[j + 1, i]
         for r in range(4):
             acc = 0.0  # Python's sum() from 0: 0 + x is x (and -0.0 becomes 0.0 in both)
             for j in range(8):
@@ -365,7 +368,7 @@ def inner_step(XI: np.ndarray, REF: np.ndarray, K: np.ndarray, IP: np.ndarray,  
         mg = m * g
         ucoll = mg + du
         if comp:
-            c = math.cos(XI[1, i]) * math.cos(XI[2, i])
+            c = math.cos(E[1, i]) * math.cos(E[2, i])
             c = 0.5 if 0.5 > c else c
             ucoll = ucoll / c
         # mambo.vehicle.rotors.mix

@@ -281,6 +281,8 @@ class Sensors:
         DBA, DBG, DBU, DBF, DBB = self._DB
         kn.sensors_sample(S, SF, self._MON, n12, uu, fr, fu, bn, us_new, fl_new, ba_new,
                           self._SS, self._SB, self._C, DBA, DBG, DBU, DBF, DBB, self._DC, RD)
+        RD[kn.R_USN, 0] = us_new
+        RD[kn.R_FLN, 0] = fl_new
         ax, ay, az, gp, gq, gr, temp, zus, usv, _, vx, vy, flv, _, baro = RD[:, 0].tolist()
         return Readings(now, (ax, ay, az), (gp, gq, gr), temp, zus, usv != 0.0, us_new,
                         vx, vy, flv != 0.0, fl_new, baro)

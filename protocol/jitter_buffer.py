@@ -68,6 +68,28 @@ class Setpoint:
     """now - t_apply (s): how long this setpoint has been in force."""
 
 
+_new = object.__new__
+_SP_SET = tuple(getattr(Setpoint, f).__set__ for f in (
+    "phi_r", "theta_r", "z_r", "seq", "status", "t_apply", "flags", "age"))
+
+
+def _setpoint(phi_r: float, theta_r: float, z_r: float | None, seq: int, status: SetpointStatus,
+              t_apply: float, flags: CommandFlags, age: float) -> Setpoint:
+    """``Setpoint(...)`` without the frozen dataclass's per-field ``object.__setattr__``
+    (the same object, ~2x cheaper: ``current`` makes one every inner tick)."""
+    sp = _new(Setpoint)
+    s0, s1, s2, s3, s4, s5, s6, s7 = _SP_SET
+    s0(sp, phi_r)
+    s1(sp, theta_r)
+    s2(sp, z_r)
+    s3(sp, seq)
+    s4(sp, status)
+    s5(sp, t_apply)
+    s6(sp, flags)
+    s7(sp, age)
+    return sp
+
+
 class ClockEstimator:
     """Online estimate of the lower envelope of y = a - s (drone arrival time minus ground
     send time) as a line ``c + skew * s``, over a sliding window of ``window`` s of send time.
@@ -480,16 +502,16 @@ class JitterBuffer:
             break
         sp = self._sp
         if sp.status == _NONE:
-            return Setpoint(sp.phi_r, sp.theta_r, sp.z_r, sp.seq, _NONE, sp.t_apply, sp.flags, 0.0)
+            return _setpoint(sp.phi_r, sp.theta_r, sp.z_r, sp.seq, _NONE, sp.t_apply, sp.flags, 0.0)
         if holding or (
             self._next is not None and self._next not in pend and self._slot_passed(now)
         ):
             st.held += 1
             phi, theta = (sp.phi_r, sp.theta_r) if self.on_missing == "hold" else (0.0, 0.0)
-            return Setpoint(
+            return _setpoint(
                 phi, theta, sp.z_r, sp.seq, _HELD, sp.t_apply, sp.flags, now - sp.t_apply
             )
-        return Setpoint(
+        return _setpoint(
             sp.phi_r, sp.theta_r, sp.z_r, sp.seq, sp.status, sp.t_apply, sp.flags, now - sp.t_apply
         )
 
