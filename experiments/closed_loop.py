@@ -17,7 +17,9 @@ Deterministic for a seed: all randomness comes from one ``numpy.random.SeedSeque
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -32,8 +34,11 @@ from groundstation.config import DroneConfig, HealthConfig
 from groundstation.node import StationNode
 from groundstation.references import Scenario
 from mambo import paper
+from mambo.design.inner_lqr import InnerDesign
+from mambo.design.outer_lqr import OuterDesign
+from mambo.design.smith_predictor import FSPDesign
 from protocol.link import LinkConfig, LinkModel
-from protocol.messages import OperatorRequest
+from protocol.messages import OperatorRequest, StationTelemetry
 
 ESCAPE_RADIUS = 3.0
 """|x| or |y| beyond this (m) counts as escaping the OptiTrack volume (Sec. VI, Fig. 6)."""
@@ -184,11 +189,38 @@ def link_floor(lc: LinkConfig, payload_bytes: int) -> float:
     return max(0.0, base) + tx
 
 
+@functools.lru_cache(maxsize=64)
+def _designs(variant: str, delay: int, compensation: str, d_predictor: int | None
+             ) -> tuple[InnerDesign, OuterDesign, FSPDesign | None]:
+    """:func:`experiments.variants.designs` of a case, cached per process (pure and read-only:
+    the station copies the gains it uses; ~40 ms of LQR and predictor design per call, as
+    much as ~6 % of a 45 s case)."""
+    return designs(get_variant(variant), delay, compensation, d_predictor=d_predictor)
+
+
+def _every(clock: VirtualClock, period: float, fn: Callable[[float], None], *, t0: float,
+           priority: int) -> None:
+    """``clock.every(period, fn, t0=t0, priority=priority)`` without its per-event
+    :class:`mambo.schedule.DeadlineSchedule` wake-up (a virtual clock never misses a
+    deadline): the same instants ``t0 + k period`` (the same float expression), the next one
+    scheduled after ``fn`` returns, as ``every`` does, so ties break in the same order."""
+    t0, period = float(t0), float(period)
+    k = 0
+    at = clock.at
+
+    def tick(t: float) -> None:
+        nonlocal k
+        fn(t)
+        k += 1
+        at(t0 + k * period, tick, priority)
+
+    at(t0, tick, priority)
+
+
 def run_case(case: Case) -> Result:
     """Fly the Sec. VI scenario once through the whole stack in virtual time."""
     variant = get_variant(case.variant)
-    inner, outer, fsp = designs(variant, case.delay, case.compensation,
-                                d_predictor=case.d_predictor)
+    inner, outer, fsp = _designs(case.variant, case.delay, case.compensation, case.d_predictor)
     ss = np.random.SeedSequence(case.seed)
     r_drone, r_link = (np.random.default_rng(s) for s in ss.spawn(2))
     cfg = emulator_config(case)
@@ -221,15 +253,25 @@ def run_case(case: Case) -> Result:
     t_takeoff = 0.5
     t_stop = t_takeoff + case.t_end
     state = {"frame": None, "started": False}
+    samples: list[tuple[float, tuple[float, ...], StationTelemetry]] = []
+    """(time from take-off, true state, station telemetry) per station tick once started:
+    the trace is built from them after the run (both are immutable)."""
 
     send = link_sender(clock, link, drone.receive_command)
 
     def downlink(t: float) -> None:  # drone telemetry, 50 Hz as the runtime publishes it
         node.on_telemetry(t, drone.telemetry(t))
 
+    escape: list[bool] = []
+    """Non-empty once the drone crashed or left the volume (checked after each inner tick,
+    the only event that moves the plant; ``run_until`` stops after it)."""
+
     def drone_tick(t: float) -> None:
         drone.tick(t)
-        f = mocap.sample(t, drone.true_state)
+        s = drone.true_state
+        if drone.crashed or abs(s[0]) > ESCAPE_RADIUS or abs(s[1]) > ESCAPE_RADIUS:
+            escape.append(True)
+        f = mocap.sample(t, s)
         if f is not None and attack is not None:
             for g in attack.mocap(t, f):
                 node.on_mocap(t, g)
@@ -260,28 +302,14 @@ def run_case(case: Case) -> Result:
         elif data is not None:
             send(t, data)
         if state["started"]:
-            s = drone.true_state
-            tr.t.append(t - t_takeoff)
-            tr.x.append(s[0])
-            tr.y.append(s[1])
-            tr.z.append(s[2])
-            tr.x_ref.append(tel.x_ref)
-            tr.y_ref.append(tel.y_ref)
-            tr.x_pred.append(tel.x_pred)
-            tr.y_pred.append(tel.y_pred)
-            tr.phi_r.append(tel.phi_r)
-            tr.theta_r.append(tel.theta_r)
-            tr.tilt.append(math.degrees(math.acos(max(-1.0, min(1.0, math.cos(s[3]) * math.cos(s[4]))))))
+            samples.append((t - t_takeoff, drone.true_state, tel))
 
-    clock.every(paper.T_s_i, drone_tick, priority=10)
-    clock.every(paper.T_s_o, station_tick, t0=0.0011, priority=30)
-    clock.every(0.02, downlink, t0=0.0012, priority=20)
+    _every(clock, paper.T_s_i, drone_tick, t0=0.0, priority=10)
+    _every(clock, paper.T_s_o, station_tick, t0=0.0011, priority=30)
+    _every(clock, 0.02, downlink, t0=0.0012, priority=20)
 
-    def escaped() -> bool:
-        s = drone.true_state
-        return drone.crashed or abs(s[0]) > ESCAPE_RADIUS or abs(s[1]) > ESCAPE_RADIUS
-
-    clock.run_until(t_stop, stop=escaped)
+    clock.run_until(t_stop, stop=escape.__len__)  # a C call per event (truthy once escaped)
+    _fill_trace(tr, samples)
     s = drone.true_state
     crashed = drone.crashed or abs(s[0]) > ESCAPE_RADIUS or abs(s[1]) > ESCAPE_RADIUS
     crash_time = None
@@ -305,6 +333,22 @@ def run_case(case: Case) -> Result:
             stats["attack"].update(det.stats())
     return Result(case, tr, mx, my, max(tr.tilt) if tr.tilt else 0.0, crashed, crash_time,
                   reason, _jsonable(stats))
+
+
+def _fill_trace(tr: Trace, samples: list[tuple[float, tuple[float, ...], StationTelemetry]]) -> None:
+    cos, acos, degrees = math.cos, math.acos, math.degrees
+    for t, s, tel in samples:
+        tr.t.append(t)
+        tr.x.append(s[0])
+        tr.y.append(s[1])
+        tr.z.append(s[2])
+        tr.x_ref.append(tel.x_ref)
+        tr.y_ref.append(tel.y_ref)
+        tr.x_pred.append(tel.x_pred)
+        tr.y_pred.append(tel.y_pred)
+        tr.phi_r.append(tel.phi_r)
+        tr.theta_r.append(tel.theta_r)
+        tr.tilt.append(degrees(acos(max(-1.0, min(1.0, cos(s[3]) * cos(s[4]))))))
 
 
 def _extend_after_crash(tr: Trace, t_end: float) -> None:

@@ -187,6 +187,8 @@ class FleetSim:
             self.nodes.append(StationNode(scfg, d.key, outer, HealthConfig(), period=paper.T_s_o,
                                           fsp=fsp, redundancy=0, telemetry_every=0))
             self._sends.append(link_sender(clock, LinkModel(lc, r_links[i]), d.receive_command))
+        self._send_of = dict(zip(ids, self._sends, strict=True))
+        """Drone id -> its uplink sender (a command of the core's output to its drone)."""
         self.core = StationCore(self.nodes, HealthConfig(), min_separation=case.min_separation)
         self.events: list[Event] = []
         self.on_tick: list[Callable[[float], None]] = []
@@ -234,9 +236,10 @@ class FleetSim:
             fn(t)
         outs, events = self.core.tick(t)
         self.events.extend(events)
+        send_of = self._send_of
         for o in outs:
             if o.command is not None:
-                self._sends[self.ids.index(o.drone)](t, o.command)
+                send_of[o.drone](t, o.command)
         for cb in self.on_tick:
             cb(t)
 
@@ -284,18 +287,21 @@ def run_fleet(case: FleetCase) -> FleetResult:
     def record(t: float) -> None:
         if phase["now"] == "ground":
             return
-        p = sim.positions()
+        states = sim.fleet.true_states()  # (n, 12), one conversion for positions and attitudes
+        p = states[:, :3]
         if n > 1:
             air = p[:, 2] > 0.2
             if air.sum() > 1:
                 q = p[air]
-                dd = np.linalg.norm(q[:, None] - q[None], axis=2) + np.eye(len(q)) * 1e9
-                min_dist[0] = min(min_dist[0], float(dd.min()))
+                dq = q[:, None] - q[None]
+                d2 = (dq * dq).sum(axis=2)  # squared distances (sqrt of the min: the same float)
+                np.fill_diagonal(d2, math.inf)
+                min_dist[0] = min(min_dist[0], math.sqrt(float(d2.min())))
         if phase["now"] == "tour":
             tr.t.append(t - t_tour)
             tr.pos.append(p)
             tr.ref.append(fplan.at(t - t_tour))
-            tr.att.append(np.array([d.true_state[3:6] for d in sim.drones]))
+            tr.att.append(states[:, 3:6])
 
     sim.at(t_takeoff, takeoff)
     sim.at(t_tour, tour)

@@ -42,6 +42,8 @@ from typing import NamedTuple, Protocol
 
 from protocol.messages import MOCAP_POS_MAX
 
+_isfinite = math.isfinite
+
 BRIDGE_AFTER = 0.025
 """Default age (s) of the newest good frame beyond which the outer loop's position is
 extrapolated (:meth:`MocapFilter.bridged`): three 120 Hz frames; a frame normally reaches
@@ -176,23 +178,35 @@ class MocapFilter:
         """Offer a frame; True when accepted as good. Never raises on any float input."""
         if t_frame is None:
             t_frame = now
-        try:
-            ok = all(
-                isinstance(v, (int, float)) and math.isfinite(v) for v in (now, t_frame, x, y, z)
-            ) and abs(x) <= MOCAP_POS_MAX and abs(y) <= MOCAP_POS_MAX and abs(z) <= MOCAP_POS_MAX
-        except (OverflowError, TypeError, ValueError):  # e.g. an int too large for a float
-            ok = False
-        if not ok:
-            self.rejected += 1
-            self.rejected_invalid += 1
-            return False
-        g = Good(float(now), float(t_frame), float(x), float(y), float(z))
+        m = MOCAP_POS_MAX
+        if type(now) is float and type(t_frame) is float and type(x) is float and type(y) is float \
+                and type(z) is float:
+            # the common case, decoded floats (a chained comparison is False for nan and inf)
+            if not (_isfinite(now) and _isfinite(t_frame) and -m <= x <= m and -m <= y <= m
+                    and -m <= z <= m):
+                self.rejected += 1
+                self.rejected_invalid += 1
+                return False
+            g = Good(now, t_frame, x, y, z)
+        else:
+            try:
+                ok = all(
+                    isinstance(v, (int, float)) and math.isfinite(v) for v in (now, t_frame, x, y, z)
+                ) and abs(x) <= m and abs(y) <= m and abs(z) <= m
+            except (OverflowError, TypeError, ValueError):  # e.g. an int too large for a float
+                ok = False
+            if not ok:
+                self.rejected += 1
+                self.rejected_invalid += 1
+                return False
+            g = Good(float(now), float(t_frame), float(x), float(y), float(z))
         last = self.last
         if last is None:
             return self._accept(g)
         why = self._check(last, g)
         if not why:
-            self._cand.clear()
+            if self._cand:
+                self._cand.clear()
             return self._accept(g)
         self.rejected += 1
         self._count(why, +1)
@@ -217,17 +231,21 @@ class MocapFilter:
             self.rejected_jump += n
 
     def _accept(self, g: Good) -> bool:
-        if self.last is not None and g.t_frame < self.last.t_frame:
+        last = self.last
+        t_frame, t_arrival = g.t_frame, g.t_arrival
+        if last is not None and t_frame < last.t_frame:
             self._recent.clear()  # a re-lock onto an older time base: no velocity across it
         self.last = g
         rec = self._recent
         rec.append(g)
-        while len(rec) > 2 and rec[1].t_frame <= g.t_frame - VELOCITY_BASE:
+        base = t_frame - VELOCITY_BASE
+        while len(rec) > 2 and rec[1].t_frame <= base:
             rec.popleft()
         self.accepted += 1
         arr = self._arrivals
-        arr.append(g.t_arrival)
-        while arr and arr[0] < g.t_arrival - self.rate_window:
+        arr.append(t_arrival)
+        old = t_arrival - self.rate_window
+        while arr and arr[0] < old:
             arr.popleft()
         return True
 
