@@ -1,0 +1,153 @@
+"""``python bench/fleet_flight.py [--drones 100] [--minutes 10] [--realtime]``: a fleet flown as a
+user flies one, through the project's own commands only (issue 14, "Must show").
+
+1. ``groundstation fleet-config --drones N`` writes the station config (per-member keys derived
+   from one fleet key, homes on the emulator's grid, flight volumes wide enough for the tour);
+2. ``groundstation run`` and ``drone-emulator run --fleet N`` start on one loopback zenoh
+   endpoint (``--realtime``: both as deployed, SCHED_FIFO and memory locked);
+3. ``groundstation takeoff --drone all``, wait until ``groundstation fleet --json`` shows every
+   drone in flight;
+4. ``groundstation formation --drone all tour`` (grid -> circle -> line -> grid, the
+   separation guard checks it as a whole), repeated until ``--minutes`` of flight are over;
+5. ``groundstation status --drone all --json``: the station's tick lateness p99 / p99.9 /
+   max and missed ticks over its whole run, and per drone the worst formation error of its
+   last tour (``track_err_max_m``); then ``groundstation land --drone all``.
+
+The emulator's battery limit (``modes.flight_time_limit``, 120 s as the paper's Mambo) is
+raised to the flight's length in its config. Prints one summary table (markdown) and writes
+``summary.json`` in ``--out``. Not a test: the figures depend on the machine and its load.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import secrets
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from protocol.zenoh_transport import free_tcp_port  # noqa: E402
+
+PY = sys.executable
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--drones", type=int, default=100, help="fleet size (default 100)")
+    ap.add_argument("--minutes", type=float, default=10.0, help="minutes of flight (default 10)")
+    ap.add_argument("--spacing", type=float, default=1.0, help="home grid spacing (m, default 1)")
+    ap.add_argument("--dwell", type=float, default=15.0, help="seconds between the tour's steps (default 15)")
+    ap.add_argument("--realtime", action="store_true", help="both processes with --realtime (as deployed)")
+    ap.add_argument("--out", type=Path, default=None, help="folder for configs, logs, summary")
+    a = ap.parse_args()
+    out = a.out or Path(tempfile.mkdtemp(prefix=f"fleet{a.drones}-"))
+    out.mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ, MAMBO_KEY_DIR=str(out / "keys"),
+               PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env.pop("MAMBO_DRONE_KEY", None)
+    kf = out / "fleet.key"
+    kf.write_text(secrets.token_hex(32))
+    kf.chmod(0o600)
+    cfg = out / "station.toml"
+    reach = a.spacing * a.drones ** 0.5 + 3.0  # the tour's circle and line leave the home cells
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    rt = ["--realtime"] if a.realtime else []
+
+    def gs(*args: str, timeout: float = 120.0) -> tuple[int, Any]:
+        r = subprocess.run([PY, "-m", "groundstation.cli", *args[:1], *args[1:], "--config", str(cfg),
+                            "--connect", ep], env=env, cwd=out, capture_output=True, text=True, timeout=timeout)
+        try:
+            return r.returncode, json.loads(r.stdout)
+        except ValueError:
+            return r.returncode, r.stdout + r.stderr
+
+    def say(msg: str) -> None:
+        print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+    subprocess.run([PY, "-m", "groundstation.cli", "fleet-config", "--drones", str(a.drones), "--id-prefix", "f",
+                    "--spacing", str(a.spacing), "--reach", f"{reach:.1f}", "--fleet-key-file", str(kf),
+                    "--out", str(cfg), "--force"], check=True, env=env, cwd=out, capture_output=True, timeout=120)
+    (out / "emulator.toml").write_text(f"[modes]\nflight_time_limit = {60.0 * a.minutes + 300.0:.0f}\n")
+    logs = {k: open(out / f"{k}.log", "w") for k in ("groundstation", "emulator")}  # noqa: SIM115
+    station = subprocess.Popen([PY, "-m", "groundstation.cli", "run", "--config", str(cfg), "--listen", ep, *rt],
+                               env=env, cwd=out, stdout=logs["groundstation"], stderr=subprocess.STDOUT)
+    emulator = subprocess.Popen([PY, "-m", "drone_emulator", "run", "--fleet", str(a.drones), "--id", "f",
+                                 "--fleet-spacing", str(a.spacing), "--config", str(out / "emulator.toml"),
+                                 "--fleet-key-file", str(kf), "--connect", ep, "--log-level", "WARNING", *rt],
+                                env=env, cwd=out, stdout=logs["emulator"], stderr=subprocess.STDOUT)
+    summary: dict[str, Any] = {"drones": a.drones, "minutes": a.minutes, "realtime": a.realtime,
+                               "load_start": os.getloadavg()[0]}
+    rc = 1
+    try:
+        say(f"{a.drones} drones: station and emulator started (logs in {out})")
+        t_end = time.monotonic() + 90.0 + 0.5 * a.drones
+        while True:
+            code, rep = gs("takeoff", "--drone", "all", "--json", "--timeout", "10")
+            if code == 0 or time.monotonic() > t_end:
+                break
+            time.sleep(2.0)
+        summary["takeoff_rc"] = code
+        t_up = time.monotonic()
+        while time.monotonic() < t_end:
+            code, rep = gs("fleet", "--json", "--timeout", "10")
+            rows = [d.get("row", {}) for d in rep.get("drones", [])] if isinstance(rep, dict) else []
+            flying = sum(1 for r in rows if r.get("mode") == "flight")
+            if rows and flying == len(rows):
+                break
+            time.sleep(2.0)
+        summary["airborne_s"] = round(time.monotonic() - t_up, 1)
+        say(f"take-off: rc {summary['takeoff_rc']}, all in flight after {summary['airborne_s']} s")
+        t_fly = time.monotonic()
+        tours = 0
+        while time.monotonic() - t_fly < 60.0 * a.minutes:
+            code, rep = gs("formation", "--drone", "all", "tour", "--dwell", str(a.dwell), "--json", "--timeout", "20")
+            if code != 0:
+                summary.setdefault("formation_refusals", []).append(str(rep)[:300])
+                say(f"formation refused: {str(rep)[:200]}")
+                break
+            tours += 1
+            dur = float((rep.get("data") or {}).get("duration") or 4 * a.dwell) if isinstance(rep, dict) else 4 * a.dwell
+            say(f"tour {tours} started ({dur:.0f} s)")
+            time.sleep(dur + 3.0)
+        summary["tours"] = tours
+        code, st = gs("status", "--drone", "all", "--per-drone", "--json", "--timeout", "30")
+        data = [d.get("data", {}) for d in st.get("drones", [])] if isinstance(st, dict) else []
+        loop = {k: data[0].get(k) for k in ("ticks", "overruns", "gaps", "late_p50_ms", "late_p99_ms",
+                                            "late_p999_ms", "late_max_ms")} if data else {}
+        errs = sorted(((float(d.get("track_err_max_m") or 0.0), str(d.get("drone"))) for d in data), reverse=True)
+        summary.update(loop=loop, worst_formation_error=errs[:5], drones_reporting=len(data),
+                       in_flight=sum(1 for d in data if d.get("mode") == "flight"), load_end=os.getloadavg()[0])
+        code, _ = gs("land", "--drone", "all", "--json", "--timeout", "10")
+        summary["land_rc"] = code
+        time.sleep(15.0)
+        rc = 0 if summary.get("tours") and summary["in_flight"] == a.drones else 1
+    finally:
+        for p in (station, emulator):
+            p.terminate()
+        for p in (station, emulator):
+            try:
+                p.wait(20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        (out / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
+    lp = summary.get("loop", {})
+    print(f"\n| drones | flight | tours | station late p99 / p99.9 / max (ms) | missed ticks | in flight at the end "
+          f"| worst formation error | load |\n|---|---|---|---|---|---|---|---|\n"
+          f"| {a.drones} | {a.minutes:g} min | {summary.get('tours')} | {lp.get('late_p99_ms')} / {lp.get('late_p999_ms')}"
+          f" / {lp.get('late_max_ms')} | {lp.get('overruns')} | {summary.get('in_flight')} of {a.drones} | "
+          + (f"{100 * summary['worst_formation_error'][0][0]:.1f} cm ({summary['worst_formation_error'][0][1]})"
+             if summary.get("worst_formation_error") else "-")
+          + f" | {summary['load_start']:.1f} -> {summary.get('load_end', float('nan')):.1f} |")
+    return rc
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
