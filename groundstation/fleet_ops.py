@@ -509,7 +509,7 @@ def resolve_formation(daemon: Daemon, node: StationNode, now: float,
         if bad:
             raise Refused("refused", f"formation refused: {bad[0].describe(ids)} (station.min_separation = "
                           f"{sep:g} m)"[:256])
-        why = daemon.core.guard_scenarios(now, scenarios)
+        why = daemon.core.guard_scenarios(now, scenarios, with_each_other=False)  # check_plan did
         if why is not None:
             raise Refused("refused", ("formation " + why)[:256])
     return ids, scenarios, plan.end

@@ -613,3 +613,50 @@ def plan_scenarios(fp: FleetPlan, ids: Sequence[str], name: str = "formation") -
                     pts.append(q)
         out[did] = Scenario(tuple(pts), kind="minjerk", name=name[:64])
     return out
+
+
+def sample_scenario(sc: Scenario, t: npt.ArrayLike) -> Array:
+    """``sc.at(t)`` for an array of times (s from the scenario start): (len(t), 3), the same
+    values as :meth:`groundstation.references.Scenario.at` element by element."""
+    tt = np.asarray(t, dtype=float)
+    pts = np.asarray(sc.points, dtype=float)
+    ts, xyz = pts[:, 0], pts[:, 1:]
+    i = np.clip(np.searchsorted(ts, tt, side="right") - 1, 0, len(ts) - 1)
+    out = xyz[i].copy()
+    if sc.kind == "step" or len(ts) < 2:
+        return np.asarray(out, dtype=float)
+    inner = (tt > ts[0]) & (i + 1 < len(ts))
+    j = i[inner]
+    a = (tt[inner] - ts[j]) / (ts[j + 1] - ts[j])
+    if sc.kind == "minjerk":
+        a = a * a * a * (10.0 + a * (-15.0 + 6.0 * a))
+    out[inner] = xyz[j] + a[:, None] * (xyz[j + 1] - xyz[j])
+    return np.asarray(out, dtype=float)
+
+
+def polyline_segment_distance(pts: npt.ArrayLike, q0: npt.ArrayLike, q1: npt.ArrayLike) -> float:
+    """Closest distance (m) between the polyline through ``pts`` (k, 3) and the segment
+    [q0, q1], at any relative timing: :func:`segment_distance` over every segment of the
+    polyline at once (a single point: a degenerate segment)."""
+    p = np.asarray(pts, dtype=float)
+    p0, p1 = (p[:-1], p[1:]) if len(p) > 1 else (p, p)
+    a0, b0 = np.asarray(q0, dtype=float), np.asarray(q1, dtype=float)
+    u, v, w = p1 - p0, b0 - a0, p0 - a0
+    a = (u * u).sum(axis=1)
+    b = u @ v
+    c = float(v @ v)
+    d = (u * w).sum(axis=1)
+    e = w @ v
+    den = a * c - b * b
+    ok = den > 1e-12
+    safe = np.where(ok, den, 1.0)
+    s = np.clip((b * e - c * d) / safe, 0.0, 1.0)
+    t = np.clip((a * e - b * d) / safe, 0.0, 1.0) if c > 0 else np.zeros_like(a)
+    cands = [np.where(ok, np.linalg.norm(w + s[:, None] * u - t[:, None] * v, axis=1), np.inf)]
+    for pt in (p0, p1):
+        tt = np.clip(((pt - a0) @ v) / c, 0.0, 1.0) if c > 0 else np.zeros(len(pt))
+        cands.append(np.linalg.norm(pt - (a0 + tt[:, None] * v), axis=1))
+    for qt in (a0, b0):
+        ss = np.where(a > 0, np.clip(((qt - p0) * u).sum(axis=1) / np.where(a > 0, a, 1.0), 0.0, 1.0), 0.0)
+        cands.append(np.linalg.norm(qt - (p0 + ss[:, None] * u), axis=1))
+    return float(np.min(np.stack(cands)))

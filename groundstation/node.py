@@ -627,24 +627,32 @@ class StationCore:
         return (f"{op} refused: the path of drone {drone} comes within {worst[0]:.2f} m of drone "
                 f"{worst[1]} (station.min_separation = {self.min_separation:g} m)")
 
-    def guard_scenarios(self, now: float, scenarios: Mapping[str, Scenario]) -> str | None:
+    def guard_scenarios(self, now: float, scenarios: Mapping[str, Scenario], *,
+                        with_each_other: bool = True) -> str | None:
         """Why starting ``scenarios`` (drone id -> scenario, all from ``now``) is refused by
         the separation guard, or None. Timed: the scenarios are sampled every GUARD_DT on one
         clock and compared with each other and with every other drone's reference at the
         same instants when it plays a scenario too; a drone holding (a go-to target, or on
         the ground) is the segment from where it is measured to its reference, at any timing.
         A fleet's formation move is checked as one request (synchronised moves that are safe
-        together but not one at a time)."""
+        together but not one at a time). ``with_each_other=False``: the scenarios are not
+        compared with each other (the caller did, exactly: one plan's
+        :func:`groundstation.formation.check_plan`), only with the other drones.
+
+        Cost: pairs whose sampled paths' bounding boxes are ``min_separation`` apart are not
+        compared instant by instant. 100 drones from a 0.8 m grid into a 12 m circle (a 43 s
+        move), load 11: ~100 ms (690 ms before the boxes and numpy over the instants), with
+        ``with_each_other=False`` nothing to compare when no other drone flies."""
         if self.min_separation <= 0:
             return None
         import numpy as np
 
+        from groundstation.formation import polyline_segment_distance, sample_scenario
+
         dur = max((sc.duration for sc in scenarios.values()), default=0.0)
         ts = now + np.arange(0.0, dur + GUARD_DT, GUARD_DT)
-        mine: dict[str, Any] = {}
-        for did, sc in scenarios.items():
-            if did in self.nodes and self.nodes[did].station.flying():
-                mine[did] = np.array([sc.at(float(t) - now) for t in ts])
+        mine: dict[str, Any] = {did: sc for did, sc in scenarios.items()
+                                if did in self.nodes and self.nodes[did].station.flying()}
         if not mine:
             return None
         timed: dict[str, Any] = {}
@@ -655,23 +663,45 @@ class StationCore:
             st = n.station
             g = st.filter.last
             if st.flying() and st.refs.playing not in ("hold", ""):
-                timed[did] = np.array([st.refs.at(float(t)) for t in ts])
+                timed[did] = sample_scenario(st.refs.scenario, ts - (now - st.refs.elapsed(now)))
             elif st.flying():
                 here = (g.x, g.y, g.z) if g is not None else st.refs.at(now)
                 held[did] = [here, st.refs.at(now)]
             elif g is not None:
                 held[did] = [(g.x, g.y, g.z)]
+        if not (with_each_other or timed or held):
+            return None
+        mine = {did: sample_scenario(sc, ts - now) for did, sc in mine.items()}
         worst: tuple[float, str, str] | None = None
-        items = list(mine.items())
-        others = list(timed.items())
-        for k, (a, pa) in enumerate(items):
-            for b, pb in items[k + 1:] + others:
-                d = float(np.min(np.linalg.norm(pa - pb, axis=1)))
-                if d < self.min_separation and (worst is None or d < worst[0]):
-                    worst = (d, a, b)
-            for b, seg in held.items():
-                d = path_distance([tuple(p) for p in pa], seg)
-                if d < self.min_separation and (worst is None or d < worst[0]):
+        sep = self.min_separation
+        names = list(mine)
+        timed_names = list(timed)
+        held_names = list(held)
+        # every drone at every instant: the moving ones (m, T, 3), then the others playing
+        paths = np.stack([mine[d] for d in names] + [timed[d] for d in timed_names])
+        segs = np.array([[h[0], h[-1]] for h in held.values()]).reshape(-1, 2, 3)
+        # bounding boxes: a pair whose boxes are sep apart cannot come closer (most pairs of
+        # a fleet), only the others are compared instant by instant
+        lo = np.concatenate([paths.min(axis=1), segs.min(axis=1)])
+        hi = np.concatenate([paths.max(axis=1), segs.max(axis=1)])
+        gap = np.maximum(0.0, np.maximum(lo[None, :, :] - hi[:, None, :], lo[:, None, :] - hi[None, :, :]))
+        near = np.einsum("ijk,ijk->ij", gap, gap) < sep * sep
+        others = names + timed_names
+        for k, a in enumerate(names):
+            pa = paths[k]
+            cand = [j for j in range(k + 1 if with_each_other else len(names), len(others)) if near[k, j]]
+            if cand:
+                closest = np.min(np.linalg.norm(paths[cand] - pa, axis=2), axis=1)
+                i = int(np.argmin(closest))
+                d = float(closest[i])
+                if d < sep and (worst is None or d < worst[0]):
+                    worst = (d, a, others[cand[i]])
+            for h, b in enumerate(held_names):
+                if not near[k, len(others) + h]:
+                    continue
+                seg = held[b]
+                d = polyline_segment_distance(pa, seg[0], seg[-1])
+                if d < sep and (worst is None or d < worst[0]):
                     worst = (d, a, b)
         if worst is None:
             return None

@@ -103,7 +103,7 @@ def _fleet(common: list[str], drone: str = "all") -> dict[str, dict[str, Any]]:
 def _alive(*procs: subprocess.Popen[str]) -> None:
     """Both processes still running (else their exit codes and the end of their stderr)."""
     dead = [p for p in procs if p.poll() is not None]
-    assert not dead, [(p.args[2:4], p.returncode, (p.stderr.read() if p.stderr else "")[-2000:]) for p in dead]
+    assert not dead, [(str(p.args)[-120:], p.returncode, (p.stderr.read() if p.stderr else "")[-2000:]) for p in dead]
 
 
 def _formation(argv: list[str], common: list[str]) -> dict[str, tuple[float, float, float]]:

@@ -161,3 +161,27 @@ def test_the_formation_command_builds_its_request(tmp_path: Any) -> None:
         build(args("--points", str(pts)), [*ids, "c"], z)
     with pytest.raises(ConfigError, match="give one of"):
         build(args("grid", "--plan", str(plan)), ids, z)
+
+
+def test_the_vectorised_guard_helpers_equal_the_scalar_ones() -> None:
+    """What ``StationCore.guard_scenarios`` samples and measures (numpy over the instants):
+    ``Scenario.at`` and ``path_distance`` element by element."""
+    from groundstation.formation import path_distance, polyline_segment_distance, sample_scenario
+    from groundstation.references import Scenario
+
+    rng = np.random.default_rng(1)
+    for kind in ("step", "linear", "minjerk"):
+        for _ in range(20):
+            ts = np.cumsum(rng.uniform(0.1, 3.0, int(rng.integers(1, 6))))
+            ts[0] = 0.0
+            xyz = rng.normal(size=(len(ts), 3))
+            sc = Scenario(tuple((float(t), float(x), float(y), float(z)) for t, (x, y, z) in zip(ts, xyz, strict=True)),
+                          kind)
+            tt = rng.uniform(-1.0, ts[-1] + 2.0, 200)
+            assert np.array_equal(sample_scenario(sc, tt), np.array([sc.at(float(t)) for t in tt]))
+    for _ in range(300):
+        pts = rng.normal(size=(int(rng.integers(1, 8)), 3))
+        q = rng.normal(size=(2, 3))
+        seg = [tuple(q[0]), tuple(q[1])] if rng.random() < 0.7 else [tuple(q[0])]
+        assert polyline_segment_distance(pts, seg[0], seg[-1]) == pytest.approx(
+            path_distance([tuple(p) for p in pts], seg), abs=1e-9)
