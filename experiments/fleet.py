@@ -262,9 +262,19 @@ def run_fleet(case: FleetCase) -> FleetResult:
     phase = {"now": "ground"}
     min_dist = [math.inf]
 
+    t_retry_end = t_tour - 3.0
+    """Last time a refused take-off is retried (a drone then still has the climb before the tour)."""
+
+    def takeoff_some(t: float, which: list[int]) -> None:
+        # a take-off is refused while a drone's mocap is not fresh (its emulated marker drops
+        # out now and then: 2 of 100 drones at t = 0.5 s on seed 1): retried at the next
+        # station tick, as an operator would, until t_retry_end
+        refused = [i for i in which if not sim.request(t, i, "takeoff").ok]
+        if refused and t + paper.T_s_o <= t_retry_end:
+            sim.at(t + paper.T_s_o, lambda tt: takeoff_some(tt, refused))
+
     def takeoff(t: float) -> None:
-        for i in range(n):
-            sim.request(t, i, "takeoff")
+        takeoff_some(t, list(range(n)))
         phase["now"] = "hover"
 
     def tour(t: float) -> None:
