@@ -107,7 +107,8 @@ def measure_rates(session: Any, seconds: float) -> dict[str, tuple[float, float]
 
 
 def run_one(n: int, hover: float, *, profile: Path | None = None, say: Any = print,
-            fleet_mocap: str = "frame", realtime: str = "none") -> dict[str, Any]:
+            fleet_mocap: str = "frame", realtime: str = "none", mirror: bool = True,
+            telemetry: str = "full") -> dict[str, Any]:
     tmp = Path(tempfile.mkdtemp(prefix=f"bench_sf{n}_"))
     kf = tmp / "fleet.key"
     kf.write_text(secrets.token_hex(32))
@@ -119,6 +120,8 @@ def run_one(n: int, hover: float, *, profile: Path | None = None, say: Any = pri
     subprocess.run([PY, "-m", "groundstation.cli", "fleet-config", "--drones", str(n), "--id-prefix", "b",
                     "--fleet-key-file", str(kf), "--out", str(out)], check=True, env=env, cwd=tmp,
                    capture_output=True, text=True, timeout=120)
+    if not mirror:  # no state samples for a standby (station.mirror)
+        out.write_text(out.read_text() + "\n[station]\nmirror = false\n")
     cfg = StationConfig.from_toml(out)
     ids = list(cfg.drones)
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"
@@ -129,14 +132,16 @@ def run_one(n: int, hover: float, *, profile: Path | None = None, say: Any = pri
     gs_err = open(tmp / "gs.err", "w")  # noqa: SIM115 - closed below
     emu_err = open(tmp / "emu.err", "w")  # noqa: SIM115
     gs = subprocess.Popen(gs_cmd, cwd=tmp, env=env, stdout=subprocess.DEVNULL, stderr=gs_err)
-    emu_toml = tmp / "emulator.toml"
-    emu_toml.write_text(f'[runtime]\nfleet_mocap = "{fleet_mocap}"\n')
+    emu_toml = tmp / "emulator.toml"  # members: the default (and the only form before the frames)
+    emu_toml.write_text("[runtime]\n" + ('fleet_mocap = "frame"\n' if fleet_mocap == "frame" else "")
+                        + ('telemetry_form = "compact"\n' if telemetry == "compact" else ""))
     emu = subprocess.Popen([PY, "-m", "drone_emulator", "run", "--fleet", str(n), "--id", "b",
                             "--config", str(emu_toml),
                             "--fleet-key-file", str(kf), "--connect", ep, "--log-level", "WARNING",
                             *(["--realtime"] if realtime == "both" else [])],
                            cwd=tmp, env=env, stdout=subprocess.PIPE, stderr=emu_err, text=True)
-    res: dict[str, Any] = {"n": n, "fleet_mocap": fleet_mocap, "realtime": realtime}
+    res: dict[str, Any] = {"n": n, "fleet_mocap": fleet_mocap, "realtime": realtime, "mirror": mirror,
+                           "telemetry": telemetry}
     session = None
     try:
         session = open_session(connect=[ep])
@@ -312,15 +317,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--realtime", choices=["none", "station", "both"], default="none",
                     help="start the station (and the emulator) with --realtime ([realtime] of their "
                          "configs: SCHED_FIFO 50, memory locked), as the deploy/ units do")
+    ap.add_argument("--telemetry", choices=["full", "compact"], default="full",
+                    help="the members' downlink (runtime.telemetry_form): full at 10 Hz or compact at 20 Hz")
+    ap.add_argument("--no-mirror", action="store_true",
+                    help="station.mirror = false: no per-drone state samples for a standby")
     a = ap.parse_args(argv)
     sizes = [int(s) for s in a.sizes.split(",")]
-    print(f"load average before: {os.getloadavg()}; fleet mocap {a.fleet_mocap}, realtime {a.realtime}",
+    print(f"load average before: {os.getloadavg()}; fleet mocap {a.fleet_mocap}, realtime {a.realtime}, "
+          f"mirror {'off' if a.no_mirror else 'on'}, telemetry {a.telemetry}",
           file=sys.stderr)
     rows = []
     for n in sizes:
         t = time.monotonic()
         rows.append(run_one(n, a.hover, say=lambda m: print(m, file=sys.stderr), fleet_mocap=a.fleet_mocap,
-                            realtime=a.realtime))
+                            realtime=a.realtime, mirror=not a.no_mirror, telemetry=a.telemetry))
         print(f"  N={n}: {time.monotonic() - t:.0f} s, rc {rows[-1]['rc']}, load {os.getloadavg()[0]:.2f}",
               file=sys.stderr)
     print(table(rows))
@@ -330,7 +340,7 @@ def main(argv: list[str] | None = None) -> int:
         kept = [r["n"] for r in rows if r.get("in_flight_after_hover") == r["n"] and r.get("hover_overruns") == 0]
         pn = a.profile_n or (max(kept) if kept else min(sizes))
         r = run_one(pn, a.hover, profile=prof, say=lambda m: print(m, file=sys.stderr), fleet_mocap=a.fleet_mocap,
-                   realtime=a.realtime)
+                   realtime=a.realtime, mirror=not a.no_mirror, telemetry=a.telemetry)
         rows.append({"profile": r})
         print(f"\nStation under cProfile at N = {pn} ({a.hover:g} s hover; cProfile slows it: "
               f"late p99 {r.get('status', {}).get('late_p99_ms')} ms, CPU {r.get('cpu_station', 0):.2f} cores), "

@@ -390,6 +390,11 @@ class RuntimeSection(Settings):
     mocap frame per capture instant carrying every member's body on
     ``<prefix>/fleet/<id>/mocap`` (docs/protocol.md 3b), as a real mocap system delivers it.
     A single drone always publishes its own frames."""
+    telemetry_form: Literal["full", "compact"] = "full"
+    """Drone telemetry on the downlink: ``"full"`` (every field, link statistic and extra,
+    ~730 B sealed) or ``"compact"`` (the same state as float32, the link statistics by
+    position, only the extras the station reads: ~270 B, docs/protocol.md 3c), sized for
+    the 64 kbit/s link; a fleet member then sends up to 20 Hz instead of 10 Hz."""
     listen: _Endpoints = ()
     """zenoh endpoints to listen on, e.g. ``udp/127.0.0.1:7447``."""
     connect: _Endpoints = ("tcp/127.0.0.1:7447",)

@@ -99,6 +99,9 @@ FLEET_CATCHUP_MAX = 0.5
 """Seconds of missed ticks a late fleet runs to catch up (a lone drone: ``CATCHUP_MAX``)."""
 FLEET_TELEMETRY_RATE = 10.0
 """Hz, the highest drone-telemetry rate of a fleet member (the link's budget, above)."""
+FLEET_COMPACT_RATE = 20.0
+"""Hz, the highest rate of a member's compact telemetry (``runtime.telemetry_form =
+"compact"``: ~270 B + ~60 B of headers per sample, 53 kbit/s at 20 Hz)."""
 _MOCAP_WIRE = ("seq", "t", "x", "y", "z", "qw", "qx", "qy", "qz", "valid")
 
 
@@ -252,7 +255,8 @@ class FleetRuntime:
         log.info("fleet of %d drones (%s .. %s) running: cmd %s, ctl %s", n, self.ids[0],
                  self.ids[-1], self.cmd_key, self.ctl_key)
         T = paper.T_s_i
-        self.telemetry_rate = min(rc.telemetry_rate, FLEET_TELEMETRY_RATE)
+        self.compact = rc.telemetry_form == "compact"
+        self.telemetry_rate = min(rc.telemetry_rate, FLEET_COMPACT_RATE if self.compact else FLEET_TELEMETRY_RATE)
         every = max(1, round(1.0 / (self.telemetry_rate * T)))
         log.info("fleet telemetry %.1f Hz per member (runtime.telemetry_rate %.1f Hz, fleet cap %.0f Hz), "
                  "mocap %s", self.telemetry_rate, rc.telemetry_rate, FLEET_TELEMETRY_RATE,
@@ -397,6 +401,8 @@ class FleetRuntime:
                 self.stats.publish_errors += 1
 
     def _telemetry(self, i: int, t: float, floor: int) -> bytes:
+        if self.compact:
+            return self.tel_seals[i].encode_compact(self.drones[i].telemetry(t), floor=floor)
         return self.tel_seals[i].encode(self.drones[i].telemetry(t), floor=floor)
 
     def _put(self, pub: Any, counter: str, make: Any, *args: Any) -> None:

@@ -326,7 +326,9 @@ class EmulatorRuntime:
                     d.catchup_ticks, d.skipped_ticks = caught, skipped
                     d.commands_in = st.commands_in
                     behind = 0.0
-                    self._put(pub_tel, lambda t=t: self.telemetry_seal.encode(
+                    enc = (self.telemetry_seal.encode_compact if rc.telemetry_form == "compact"
+                           else self.telemetry_seal.encode)
+                    self._put(pub_tel, lambda t=t, enc=enc: enc(
                         d.telemetry(t), floor=seal_counter0(time.time())),
                               "telemetry_out")
                 for q in qbl.drain():

@@ -185,7 +185,7 @@ class ZenohStationTransport:
             seal_counter,
         )
         from protocol.messages import DroneTelemetry, MocapFrame
-        from protocol.wire import wire_prefix
+        from protocol.wire import compact_telemetry_prefix, wire_prefix
         from protocol.zenoh_transport import (
             AsyncQueryable,
             Route,
@@ -220,7 +220,7 @@ class ZenohStationTransport:
                 did, max_bytes=SEAL_MAX_BYTES[DroneTelemetry],
                 accept=SealCodec(DroneTelemetry, did, key).verify if key else None,
                 counter=ctr, rate=TELEMETRY_RATE_MAX if key else 0.0, burst=100.0,
-                prefix=wire_prefix(DroneTelemetry) if key else b"")
+                prefix=(wire_prefix(DroneTelemetry), compact_telemetry_prefix()) if key else b"")
             self._key_of[ks.telemetry_drone] = did
             self._routes["tel", did] = tel_routes[ks.telemetry_drone]
             if did in mocap:

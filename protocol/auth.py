@@ -60,6 +60,7 @@ from .wire import (
     VERSION,
     CodecStats,
     decode_message,
+    encode_compact_telemetry,
     encode_message,
     unexpected,
     unpack,
@@ -647,6 +648,14 @@ class SealCodec(Generic[_S]):
         if type(msg) is not self.cls:
             raise ProtocolError(f"expected {self.cls.__name__}, got {type(msg).__name__}")
         return self.seal_body(encode_message(msg), floor=floor)
+
+    def encode_compact(self, msg: DroneTelemetry, *, floor: int = 0) -> bytes:
+        """Seal the compact form of a drone telemetry sample
+        (:func:`protocol.wire.encode_compact_telemetry`, the link-sized downlink); the
+        receiver's :meth:`decode` returns the ``DroneTelemetry`` it stands for."""
+        if self.cls is not DroneTelemetry:
+            raise ProtocolError("only drone telemetry has a compact form")
+        return self.seal_body(encode_compact_telemetry(msg), floor=floor)
 
     def seal_body(self, body: bytes, *, floor: int = 0) -> bytes:
         """Seal ``body``, the ``encode_message`` bytes of a ``cls`` message already encoded

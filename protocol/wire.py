@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import operator
+import struct
 import typing
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -66,6 +67,8 @@ TYPE_OPERATOR_REQUEST = 5
 TYPE_OPERATOR_REPLY = 6
 TYPE_FLEET_MOCAP = 7
 """The fleet mocap frame (its own layout, :class:`protocol.auth.FleetMocapSealer`)."""
+TYPE_DRONE_TELEMETRY_COMPACT = 8
+"""The compact downlink: a ``DroneTelemetry`` sized for the link (:func:`encode_compact_telemetry`)."""
 
 TYPE_IDS: dict[type[Message], int] = {
     MocapFrame: TYPE_MOCAP,
@@ -450,6 +453,12 @@ def schema(cls: type[object]) -> Schema:
 # ============================================================================================
 
 
+def compact_telemetry_prefix() -> bytes:
+    """The first 3 bytes of every compact drone telemetry sample (msgpack fixarray 8,
+    version, type id 8)."""
+    return _COMPACT_PREFIX
+
+
 def wire_prefix(cls: type[object]) -> bytes:
     """The first bytes of every message of ``cls`` that :func:`encode_message` writes: the
     canonical msgpack array header of its length, the version and the type id (3 to 5
@@ -517,6 +526,70 @@ if _MOCAP_FAST:
     _SCHEMAS[MocapFrame] = _with_fast_path(_SCHEMAS[MocapFrame])
 
 
+# --------------------------------------------------------------------------------------------
+# the compact downlink (issue 14.3): DroneTelemetry sized for a 64 kbit/s link
+# --------------------------------------------------------------------------------------------
+
+COMPACT_LINK_KEYS = (
+    "codec_accepted", "codec_bad_mac", "codec_malformed", "codec_replayed", "codec_fenced",
+    "jb_received", "jb_applied", "jb_recovered", "jb_late", "jb_lost", "jb_held",
+    "jb_duplicates", "jb_rejected", "jb_jitter", "jb_tick_error_max", "jb_delay_ms_mean",
+    "jb_delay_ms_min", "jb_delay_ms_max", "rejected",
+)
+"""Link statistics sent by position in the compact form (no key names); any other link key
+follows in a map, so the link statistics are complete."""
+COMPACT_EXTRA_KEYS = (
+    "failsafe", "crash_reason", "behind_ms", "catchup_max_ms", "cmd_seq", "cmd_t_send",
+    "cmd_t_apply", "cmd_delay_ms", "vx_est", "vy_est", "armed", "crashed",
+)
+"""The ``extra`` entries the compact form keeps (what the station, its health monitor, the
+attack detector and the telemetry view read); the others (estimator internals, sensor
+values) stay on the drone: full detail on request (``ctl/drone`` status) or in full samples."""
+_STATE = ("x", "y", "z", "phi", "theta", "psi", "z_est", "phi_est", "theta_est", "psi_est",
+          "phi_r", "theta_r", "z_r")
+_F32 = struct.Struct(">13f")
+_COMPACT_PREFIX = bytes((0x98, VERSION, TYPE_DRONE_TELEMETRY_COMPACT))
+
+
+def _int_or(v: object) -> object:
+    return int(v) if type(v) is float and v.is_integer() and abs(v) < 2**53 else v
+
+
+def encode_compact_telemetry(tel: DroneTelemetry) -> bytes:
+    """The compact form of ``tel``: msgpack ``[1, 8, t, mode, state, link, extra, ids]`` with
+    ``state`` the 13 state/estimate/reference floats as float32 (bin of 52 B), ``link`` the
+    :data:`COMPACT_LINK_KEYS` values by position (nil if absent; integral counts as ints)
+    then a map of the other link keys, ``extra`` only :data:`COMPACT_EXTRA_KEYS`, ``ids`` =
+    [boot, epoch]; ~250 B instead of ~710 B. Checked as the full message is (ProtocolError)."""
+    encode_message(tel)  # the receiver's checks
+    link = dict(tel.link)
+    pos = [_int_or(link.pop(k)) if k in link else None for k in COMPACT_LINK_KEYS]
+    extra = {k: tel.extra[k] for k in COMPACT_EXTRA_KEYS if k in tel.extra}
+    state = _F32.pack(*(getattr(tel, n) for n in _STATE))
+    return cast(bytes, msgpack.packb([VERSION, TYPE_DRONE_TELEMETRY_COMPACT, tel.t, tel.mode, state,
+                                      [pos, link], extra, [tel.boot, tel.epoch]], use_bin_type=True))
+
+
+def _decode_compact(obj: object) -> DroneTelemetry:
+    """A compact sample (already unpacked) -> the DroneTelemetry it stands for, validated by
+    the DroneTelemetry schema (the values the full form would have carried, float32-rounded)."""
+    if type(obj) is not list or len(obj) != 8 or obj[0] != VERSION or type(obj[0]) is not int:
+        raise ProtocolError("compact telemetry: bad header")
+    t, mode, state, link, extra, ids = obj[2:]
+    if type(state) is not bytes or len(state) != _F32.size:
+        raise ProtocolError("compact telemetry: bad state")
+    if (type(link) is not list or len(link) != 2 or type(link[0]) is not list
+            or len(link[0]) != len(COMPACT_LINK_KEYS) or type(link[1]) is not dict):
+        raise ProtocolError("compact telemetry: bad link statistics")
+    if type(ids) is not list or len(ids) != 2:
+        raise ProtocolError("compact telemetry: bad ids")
+    full = {k: v for k, v in zip(COMPACT_LINK_KEYS, link[0], strict=True) if v is not None}
+    for k, v in link[1].items():
+        full.setdefault(k, v)
+    wire = [t, *_F32.unpack(state), mode, full, extra, ids[0], ids[1]]
+    return cast(DroneTelemetry, _SCHEMAS[DroneTelemetry].decode(wire))
+
+
 def decode_message(cls: type[_M], data: bytes) -> _M:
     """Decode bytes into a message of class ``cls``; ProtocolError on any bad input.
 
@@ -528,6 +601,8 @@ def decode_message(cls: type[_M], data: bytes) -> _M:
         raise ProtocolError(f"decode_message: unsupported class {cls!r}") from None
     try:
         obj = unpack(data, MAX_MESSAGE_BYTES)
+        if cls is DroneTelemetry and bytes(data[:3]) == _COMPACT_PREFIX:
+            return cast(_M, _decode_compact(obj))
         return cast(_M, sch.decode(_check_header(obj, sch.type_id, len(sch.wire_names))))
     except ProtocolError:
         raise

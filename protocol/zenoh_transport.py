@@ -526,7 +526,8 @@ class Route:
     counter: Callable[[bytes], int] | None = None
     rate: float = 0.0
     burst: float = 0.0
-    prefix: bytes = b""
+    prefix: bytes | tuple[bytes, ...] = b""
+    """What every valid sample starts with (or one of several forms)."""
     received: int = 0
     oversize: int = 0
     refused: int = 0

@@ -176,7 +176,7 @@ def test_station_ingests_fleet_frames_from_the_emulator_fleet(tmp_path: Path) ->
                     "--id-prefix", "fm", "--fleet-key-file", str(kf), "--out", str(st_toml)],
                    check=True, env=env, cwd=tmp_path, capture_output=True, text=True, timeout=60)
     emu_toml = tmp_path / "emu.toml"
-    emu_toml.write_text('[runtime]\nfleet_mocap = "frame"\n')
+    emu_toml.write_text('[runtime]\nfleet_mocap = "frame"\ntelemetry_form = "compact"\n')
     cfg = StationConfig.from_toml(st_toml)
     ids = list(cfg.drones)
     assert ids == ["fm-000", "fm-001", "fm-002"]
@@ -208,6 +208,9 @@ def test_station_ingests_fleet_frames_from_the_emulator_fleet(tmp_path: Path) ->
                 break
             time.sleep(0.2)
         assert all(r > 60.0 for r in rates.values()), rates  # 120 Hz frames, all three drones
+        for d in ids:  # the compact downlink: the station follows each drone from it
+            st = status(d)
+            assert st["drone_mode"] == "idle" and float(st["drone_seen_s"]) < 1.0, st  # type: ignore[arg-type]
         before = {d: status(d) for d in ids}
         # a third party holding fm-000's and fm-002's keys but not fm-001's: one frame
         keys = [member_key(fleet_key, i) for i in ids]
