@@ -5,8 +5,9 @@ Per drone, exactly the objects of :mod:`experiments.closed_loop`: a
 :class:`groundstation.node.StationNode` (ticked by one :class:`groundstation.node.StationCore`
 for the whole fleet, as the daemon does), a :class:`drone_emulator.drone.Drone` (a member of
 the batched :class:`drone_emulator.fleet.Fleet`, same trajectory to 1e-9), a
-:class:`drone_emulator.mocap.MocapEmulator` and an uplink :class:`protocol.link.LinkModel`,
-each seeded from its own child of one ``SeedSequence``. The drones start on the ground on a
+:class:`drone_emulator.mocap.MocapEmulator` (batched as :class:`drone_emulator.fleet.FleetMocap`,
+the same frames) and an uplink :class:`protocol.link.LinkModel`, each seeded from its own
+child of one ``SeedSequence``. The drones start on the ground on a
 grid, take off together, hover, then fly the tour's plan (each drone's minimum-jerk
 trajectory handed to its node as a dense linear scenario), and land.
 
@@ -26,8 +27,7 @@ import numpy as np
 
 from drone_emulator.config import EmulatorConfig
 from drone_emulator.drone import Drone
-from drone_emulator.fleet import Fleet
-from drone_emulator.mocap import MocapEmulator
+from drone_emulator.fleet import Fleet, FleetMocap
 from experiments.variants import ATTITUDE_WEIGHT_SCALE, designs, get_variant
 from experiments.vtime import VirtualClock, link_sender
 from groundstation.config import DroneConfig, HealthConfig
@@ -37,7 +37,7 @@ from groundstation.node import StationCore, StationNode
 from groundstation.references import Scenario
 from mambo import paper
 from protocol.link import LinkConfig, LinkModel
-from protocol.messages import OperatorReply, OperatorRequest
+from protocol.messages import MocapFrame, OperatorReply, OperatorRequest
 
 LINE_MAX = 14.0
 """Longest rank (m) of the tour's line formation (inside the 18 m volume)."""
@@ -173,7 +173,10 @@ class FleetSim:
         # its numerics batched across the fleet (same trajectories to 1e-9)
         self.fleet = fleet = Fleet(cfgs, r_drones)
         self.drones: list[Drone] = list(fleet.drones)
-        self.mocaps = [MocapEmulator(c, r.spawn(1)[0]) for c, r in zip(cfgs, r_drones, strict=True)]
+        # every member's MocapEmulator (each on its own generator, spawned as a lone drone's
+        # closed loop spawns it) batched as the fleet process does (drone_emulator.fleet.FleetMocap:
+        # member i's frames are MocapEmulator(cfgs[i], rng_i)'s, tests/emulator/test_fleet.py)
+        self.mocap = FleetMocap(cfgs, [r.spawn(1)[0] for r in r_drones])
         self.nodes: list[StationNode] = []
         self._sends = []
         for i, (did, d) in enumerate(zip(ids, self.drones, strict=True)):
@@ -220,11 +223,11 @@ class FleetSim:
         self.clock.run_until(t)
 
     def _drone_tick(self, t: float) -> None:
-        self.fleet.tick(t)
-        for m, node, row in zip(self.mocaps, self.nodes, self.fleet.true_state_rows(), strict=True):
-            f = m.sample(t, row)
-            if f is not None:
-                node.on_mocap(t, f)
+        fl = self.fleet
+        fl.tick(t)
+        nodes = self.nodes
+        for i, seq, tc, pose in self.mocap.sample(t, fl.S if fl.batched else fl.true_states().T):
+            nodes[i].on_mocap(t, MocapFrame(seq, tc, *pose, True))
 
     def _downlink(self, t: float) -> None:
         for d, node in zip(self.drones, self.nodes, strict=True):
