@@ -7,7 +7,8 @@ for the whole fleet, as the daemon does), a :class:`drone_emulator.drone.Drone` 
 the batched :class:`drone_emulator.fleet.Fleet`, same trajectory to 1e-9), a
 :class:`drone_emulator.mocap.MocapEmulator` (batched as :class:`drone_emulator.fleet.FleetMocap`,
 the same frames) and an uplink :class:`protocol.link.LinkModel`, each seeded from its own
-child of one ``SeedSequence``. The drones start on the ground on a
+child of one ``SeedSequence``; drone telemetry reaches the nodes at the fleet process's rate
+(10 Hz per member, staggered over the inner ticks: :attr:`FleetCase.telemetry_rate`). The drones start on the ground on a
 grid, take off together, hover, then fly the tour's plan (each drone's minimum-jerk
 trajectory handed to its node as a dense linear scenario), and land.
 
@@ -39,6 +40,10 @@ from mambo import paper
 from protocol.link import LinkConfig, LinkModel
 from protocol.messages import MocapFrame, OperatorReply, OperatorRequest
 
+FLEET_TELEMETRY_RATE = 10.0
+"""Hz: the fleet process's drone-telemetry rate per member
+(``drone_emulator.fleet_runtime.FLEET_TELEMETRY_RATE``, what a 64 kbit/s link carries; not
+imported: that module is the zenoh shell)."""
 LINE_MAX = 14.0
 """Longest rank (m) of the tour's line formation (inside the 18 m volume)."""
 HALF_SIZE = 9.0
@@ -70,6 +75,9 @@ class FleetCase:
     a_max: float = 0.4
     variant: str = "inner-model"
     """Design variant (:mod:`experiments.variants`; the recommended one by default)."""
+    telemetry_rate: float = FLEET_TELEMETRY_RATE
+    """Drone telemetry per member (Hz), staggered over the inner ticks of one period as the
+    fleet process sends it (member i on inner ticks k with ``(k + i) % every == 0``)."""
 
 
 @dataclass(slots=True)
@@ -199,7 +207,9 @@ class FleetSim:
         self._seq = 0
         clock.every(paper.T_s_i, self._drone_tick, priority=10)
         clock.every(paper.T_s_o, self._station_tick, t0=0.0011, priority=30)
-        clock.every(0.02, self._downlink, t0=0.0012, priority=20)
+        self._k = 0
+        """Index of the next inner tick (telemetry staggering)."""
+        self._tel_every = max(1, round(1.0 / (case.telemetry_rate * paper.T_s_i)))
 
     def request(self, t: float, i: int, op: str, args: dict[str, object] | None = None,
                 scenario: Scenario | None = None) -> OperatorReply:
@@ -228,10 +238,14 @@ class FleetSim:
         nodes = self.nodes
         for i, seq, tc, pose in self.mocap.sample(t, fl.S if fl.batched else fl.true_states().T):
             nodes[i].on_mocap(t, MocapFrame(seq, tc, *pose, True))
+        self._downlink(t, self._k)
+        self._k += 1
 
-    def _downlink(self, t: float) -> None:
-        for d, node in zip(self.drones, self.nodes, strict=True):
-            node.on_telemetry(t, d.telemetry(t))
+    def _downlink(self, t: float, k: int) -> None:
+        drones, nodes = self.drones, self.nodes
+        every = self._tel_every
+        for i in range((-k) % every, len(drones), every):
+            nodes[i].on_telemetry(t, drones[i].telemetry(t))
 
     def _station_tick(self, t: float) -> None:
         while self._actions and self._actions[0][0] <= t:
