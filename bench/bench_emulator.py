@@ -11,6 +11,7 @@ factor (simulated s per wall s) for one drone and for N drones ticked in turn, a
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import time
@@ -51,16 +52,19 @@ def bench_tick(seconds: float) -> dict:
     n = int(seconds / TICK)
     per = []
     t_all = time.perf_counter()
+    c_all = time.thread_time()
     for _ in range(n):
         k += 1
         t0 = time.perf_counter()
         d.tick(k * TICK)
         per.append(time.perf_counter() - t0)
+    cpu = time.thread_time() - c_all
     wall = time.perf_counter() - t_all
     check_flying(d)
     per.sort()
     return {"ticks": n, "mean_us": 1e6 * wall / n, "median_us": 1e6 * statistics.median(per),
             "p99_us": 1e6 * per[int(0.99 * n)], "speed_factor": seconds / wall,
+            "cpu_speed_factor": seconds / cpu, "median_speed_factor": TICK / statistics.median(per),
             "mode": d.mode}
 
 
@@ -141,7 +145,9 @@ def main(argv: list[str] | None = None) -> int:
     r = bench_tick(a.seconds)
     print(f"Drone.tick (hover, all imperfections): mean {r['mean_us']:.1f} us, median "
           f"{r['median_us']:.1f} us, p99 {r['p99_us']:.1f} us over {r['ticks']} ticks; "
-          f"virtual-time speed factor {r['speed_factor']:.1f}x real time (mode {r['mode']})")
+          f"virtual-time speed factor {r['speed_factor']:.1f}x real time (wall; thread CPU "
+          f"{r['cpu_speed_factor']:.1f}x, median tick {r['median_speed_factor']:.1f}x; mode "
+          f"{r['mode']}; load {os.getloadavg()[0]:.2f})")
     p = bench_parts()
     print("  parts: " + ", ".join(f"{k} {v:.1f}" for k, v in p.items()))
     kb = bench_kalman()

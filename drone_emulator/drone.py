@@ -43,6 +43,9 @@ from protocol.vocab import CommandFlags, DroneMode, Op, SetpointStatus
 TICK = paper.T_s_i
 _ON_GROUND = (DroneMode.IDLE, DroneMode.LANDED, DroneMode.CRASHED)
 _APPLIED = (SetpointStatus.FRESH, SetpointStatus.RECOVERED)
+_CRASHED, _IDLE, _TAKEOFF_M = DroneMode.CRASHED, DroneMode.IDLE, DroneMode.TAKEOFF
+_SP_NONE = SetpointStatus.NONE
+"""Enum members as module constants (an Enum attribute read is ~0.1 us on Python 3.11)."""
 _HOLD_TIERS = (Failsafe.LEVEL, Failsafe.LAND)
 _HOLD_BIT = int(CommandFlags.HOLD)
 _int_and = int.__and__
@@ -165,7 +168,7 @@ class Drone:
         pl = self.plant
         m = self.modes
         pl.advance(now, self.thrust_cmd if m.motors_on else (0.0, 0.0, 0.0, 0.0))
-        if pl.crashed and m.mode != DroneMode.CRASHED:
+        if pl.crashed and m.mode != _CRASHED:
             m.crash(now, pl.crash_reason)
         se, est = self.sensors, self.estimator
         mon = m.motors_on
@@ -173,8 +176,8 @@ class Drone:
         self.readings = r
         mode = m.mode
         ground = mode in _ON_GROUND or not mon
-        calibrate = mode == DroneMode.IDLE and m.t_takeoff is None and not mon
-        taking_off = mode == DroneMode.TAKEOFF
+        calibrate = mode == _IDLE and m.t_takeoff is None and not mon
+        taking_off = mode == _TAKEOFF_M
         if type(est) is Estimator and type(se) is Sensors and "sample" not in se.__dict__:
             # the sensors' readings array as it is (no one edited the Readings in between)
             est.step_rd(se._RD, self.u_prev, ground, calibrate, taking_off)
@@ -200,7 +203,7 @@ class Drone:
             cmd_age = now - lv
         use_cmd = m.update(now, s[0], s[5], cmd_age)
         hold = self.hold
-        if use_cmd and sp.status != SetpointStatus.NONE and not _int_and(sp.flags, _HOLD_BIT):
+        if use_cmd and sp.status != _SP_NONE and not _int_and(sp.flags, _HOLD_BIT):
             self.phi_r, self.theta_r = sp.phi_r, sp.theta_r
             if sp.z_r is not None:
                 m.follow_altitude(min(self.config.plant.z_max - 0.5, max(0.2, sp.z_r)))
@@ -210,7 +213,7 @@ class Drone:
                 self._trim = (tp + a * (sp.phi_r - tp), tt + a * (sp.theta_r - tt))
             self.holding = False
         elif hold is not None and m.motors_on and (
-                m.failsafe in _HOLD_TIERS or (use_cmd and sp.status != SetpointStatus.NONE)):
+                m.failsafe in _HOLD_TIERS or (use_cmd and sp.status != _SP_NONE)):
             # the watchdog's tiers, or the station's HOLD (stale mocap, an attack): hold the
             # velocity at zero on the drone's own estimate instead of only levelling
             if not self.holding:

@@ -5,11 +5,12 @@ true time). Each member is a real :class:`drone_emulator.drone.Drone` (built wit
 config and generator, so every init-time draw is the single-drone one); the fleet takes
 over its numerical parts and leaves it its discrete logic:
 
-- batched over the fleet axis (numpy arrays of shape (n, N), one column per drone): the
-  plant (motor lag, rotor drag, RK4 sub-steps of eq. (1), ground contact, crash checks),
-  the sensors (noise, biases, heating, delays, slow-sensor sampling), the steady-state
-  Kalman update of Sec. IV (mat-mat products with the same A_d, B_d, C_d, K_inf), and the
-  inner LQR (7) + mixer + saturation;
+- batched over the fleet axis (arrays of shape (n, N), one column per drone), through the
+  compiled kernels of :mod:`drone_emulator.kernels` that the lone drone runs on its
+  one-column arrays: the plant (motor lag, rotor drag, RK4 sub-steps of eq. (1), ground
+  contact, crash checks), the sensors (noise, biases, heating, delays, slow-sensor
+  sampling), the steady-state Kalman update of Sec. IV, and the inner LQR (7) + mixer +
+  saturation;
 - per drone: ``Fleet._member_tick`` runs ``Drone.tick``'s statements for every member (less
   the calls its views make no-ops: plant advance, sensor sample, estimator step) with views
   in place of its plant, sensors, estimator and inner loop, so the link stage, the jitter
@@ -22,10 +23,8 @@ the sensor generator for 12 normals per tick, then 3 uniforms at an ultrasound u
 2 normals + 3 uniforms at an optical-flow update, one normal at a barometer update.
 
 Equivalence (tests/emulator/test_fleet.py): for the same seeds and the same inputs each
-member's true state and estimate equal the single-drone path's to 1e-9 every tick. The
-element-wise arithmetic is written in the scalar code's order (bit-identical per
-operation; numpy's float64 sin/cos here are libm's); only the mat-vec sums (Kalman, LQR)
-are summed by BLAS in another order, a last-bit difference.
+member's true state and estimate equal the single-drone path's every tick, bit for bit (the
+same compiled code runs for a fleet column and for a lone drone; the issue asks 1e-9).
 
 All members must share one configuration except ``drone.*`` (id, key) and the plant's
 start pose and flight volume (``plant.x0``, ``y0``, ``z0``, ``psi0``, ``x_range``,
@@ -33,17 +32,11 @@ start pose and flight volume (``plant.x0``, ``y0``, ``z0``, ``psi0``, ``x_range`
 ``estimator`` and ``inner`` attributes are views onto the batch (hot values direct, the
 rest synced into the member's own objects on first read of an attribute).
 
-Cost (``bench/bench_fleet.py --against 7753f47``: hovering, commands streaming, thread CPU
-per fleet tick, medians of 5 repeats, this code and the previous one alternating in one run
-on the 2-core machine at load 10-11): 2.0 / 2.5 / 4.2 ms at N = 50 / 100 / 200, 0.81 / 0.77
-/ 0.73 of the previous code (repeat spread 0.65-0.91), the same states bit for bit; 2.9x less
-CPU than N lone ``Drone.tick`` at N = 100, more than them below N ~ 15 (hence
-``BATCH_MIN``). Where a tick goes at N = 100 (load ~16): the plant ~35 % (20 RK4 derivative
-evaluations of ~55 ufunc calls each into preallocated arrays: numpy's per-call overhead,
-flat in N), the members' own logic ~33 % (``JitterBuffer.current`` and
-``FlightModes.update`` most of it, linear in N), the sensors ~15 % (each drone's own
-generator: 100 ``standard_normal(12)`` calls alone are ~80 us), inner loop and estimator
-~13 %. The goal of <= 1.5 ms at N = 100 is not met by this representation.
+Cost (``bench/bench_fleet.py``, hovering, commands streaming; the numbers in the report of
+the change that brought the kernels): the numerics of 100 drones are ~0.25 ms of a tick
+(sensors' draws from 100 generators ~0.15 ms of it); the members' own discrete logic
+(``JitterBuffer.current``, ``FlightModes.update``, the watchdog and hold statements of
+``Drone.tick``), ~4-5 us per member in Python, is now the largest part.
 
 Pure step object: explicit state, ``now`` passed in, generators passed in, no I/O, no clock.
 """
@@ -60,7 +53,17 @@ import numpy.typing as npt
 
 from drone_emulator import kernels as kn
 from drone_emulator.config import EmulatorConfig
-from drone_emulator.drone import _APPLIED, _HOLD_BIT, _HOLD_TIERS, TICK, TRIM_TAU, Drone, _int_and
+from drone_emulator.drone import (
+    _APPLIED,
+    _CRASHED,
+    _HOLD_BIT,
+    _HOLD_TIERS,
+    _SP_NONE,
+    TICK,
+    TRIM_TAU,
+    Drone,
+    _int_and,
+)
 from drone_emulator.estimator import (
     IB,
     IPD,
@@ -77,7 +80,7 @@ from drone_emulator.inner_loop import InnerLoop
 from drone_emulator.plant import Plant
 from drone_emulator.sensors import Sensors, delay_buffers
 from mambo.errors import ConfigError
-from protocol.vocab import DroneMode, SetpointStatus
+from protocol.vocab import DroneMode
 
 Arr = npt.NDArray[np.float64]
 BArr = npt.NDArray[np.bool_]
@@ -86,9 +89,9 @@ _PER_DRONE_PLANT = ("x0", "y0", "z0", "psi0", "x_range", "y_range")
 _GROUND = (DroneMode.IDLE, DroneMode.LANDED, DroneMode.CRASHED)
 _VARIANTS = ("full", "takeoff", "ground")
 _ZERO4 = (0.0, 0.0, 0.0, 0.0)
-BATCH_MIN = 16
-"""Fleets from this size on batch their numerics by default (bench/bench_fleet.py: below,
-N lone ticks cost less than one batched tick)."""
+BATCH_MIN = 3
+"""Fleets from this size on batch their numerics by default (bench/bench_fleet.py, load
+~4.5: one batched tick 33 / 40 / 47 us for N = 1 / 2 / 3 against N lone ticks of 18 us)."""
 _MODE_CODE = {DroneMode.IDLE: 0, DroneMode.LANDED: 1, DroneMode.CRASHED: 2,
               DroneMode.TAKEOFF: 3, DroneMode.FLIGHT: 4, DroneMode.LANDING: 5}
 """Flight modes as small ints (<= 2: on the ground, as ``drone._ON_GROUND``)."""
@@ -204,6 +207,9 @@ class Fleet:
         self.thrust_cmd: Arr = np.array([d.thrust_cmd for d in self.drones], dtype=float).T.copy()
         self.u_prev: Arr = np.zeros((4, self.n))
         self._prng = [pl.rng for pl in pls]
+        self._pnorm = [r.standard_normal for r in self._prng]
+        self._gdraw: Arr = np.zeros((self.n, 3))
+        self._grows = list(self._gdraw)
         self._gust_on = p0._gust_on
         self._gust_sigma = np.array(p0._gust_sigma, dtype=float)
         self._gust_tc = p0._gust_tc
@@ -238,9 +244,11 @@ class Fleet:
         self._MON: Arr = np.zeros(n)
         self._RD: Arr = np.zeros((kn.NR, n))
         """The readings of this tick (``drone_emulator.kernels.R_*``)."""
-        self._Z3: Arr = np.zeros((n, 3))
-        self._Z2: Arr = np.zeros((n, 2))
-        self._Z1: Arr = np.zeros(n)
+        self._draws = (np.zeros((n, 12)), np.zeros((n, 3)), np.zeros((n, 2)), np.zeros((n, 3)),
+                       np.zeros((n, 1)))
+        """This tick's draws per drone: 12 normals, ultrasound uniforms, flow normals and
+        uniforms, the baro normal (rows filled in place by each drone's generator)."""
+        self._rows = [list(a) for a in self._draws]
         self.us_next = s0.us_next
         self.fl_next = s0.fl_next
         self.ba_next = s0.ba_next
@@ -347,7 +355,7 @@ class Fleet:
         d.ticks += 1
         pl = d.plant
         m = d.modes
-        if pl.crashed and m.mode != DroneMode.CRASHED:
+        if pl.crashed and m.mode != _CRASHED:
             m.crash(now, pl.crash_reason)
         d.readings = self._readings[i]  # type: ignore[assignment]
         if d.link is not None:
@@ -368,7 +376,7 @@ class Fleet:
             cmd_age = now - lv
         use_cmd = m.update(now, self._zl[i], self._zdl[i], cmd_age)
         hold = d.hold
-        if use_cmd and sp.status != SetpointStatus.NONE and not _int_and(sp.flags, _HOLD_BIT):
+        if use_cmd and sp.status != _SP_NONE and not _int_and(sp.flags, _HOLD_BIT):
             d.phi_r, d.theta_r = sp.phi_r, sp.theta_r
             if sp.z_r is not None:
                 m.follow_altitude(min(self._z_cap, max(0.2, sp.z_r)))
@@ -378,7 +386,7 @@ class Fleet:
                 d._trim = (tp + a * (sp.phi_r - tp), tt + a * (sp.theta_r - tt))
             d.holding = False
         elif hold is not None and m.motors_on and (
-                m.failsafe in _HOLD_TIERS or (use_cmd and sp.status != SetpointStatus.NONE)):
+                m.failsafe in _HOLD_TIERS or (use_cmd and sp.status != _SP_NONE)):
             if not d.holding:
                 tmax = self._trim_max
                 tp, tt = d._trim
@@ -414,9 +422,10 @@ class Fleet:
             sgb = self._gust_sigma * b
             G = self.gust
             if not crashed.any():
-                NN = np.array([r.standard_normal(3) for r in self._prng]).T
+                for f, r in zip(self._pnorm, self._grows, strict=True):
+                    f(out=r)
                 np.multiply(G, a, G)
-                G += sgb[:, None] * NN
+                G += sgb[:, None] * self._gdraw.T
             else:
                 ia = np.flatnonzero(~crashed)
                 NN = np.array([self._prng[i].standard_normal(3) for i in ia.tolist()]).T
@@ -477,20 +486,26 @@ class Fleet:
             self.ba_next += s0.ba_period
             if self.ba_next < now:
                 self.ba_next = now + s0.ba_period
-        snorm, srand = self._snorm, self._srand
-        n12 = np.array([f(12) for f in snorm])
-        uu = np.array([f(3) for f in srand]) if us_new else self._Z3
+        snorm, srand, rows = self._snorm, self._srand, self._rows
+        for f, r in zip(snorm, rows[0], strict=True):  # into preallocated rows (the same draws)
+            f(out=r)
+        if us_new:
+            for g, r in zip(srand, rows[1], strict=True):
+                g(out=r)
         if fl_new:
-            fr = np.array([f(2) for f in snorm])
-            fu = np.array([f(3) for f in srand])
-        else:
-            fr, fu = self._Z2, self._Z3
-        bn = np.array([f() for f in snorm]) if ba_new else self._Z1
+            for f, r in zip(snorm, rows[2], strict=True):
+                f(out=r)
+            for g, r in zip(srand, rows[3], strict=True):
+                g(out=r)
+        if ba_new:
+            for f, r in zip(snorm, rows[4], strict=True):
+                f(out=r)
+        n12, uu, fr, fu, bn = self._draws
         MON = self._MON
         MON[:] = mon
         RD = self._RD
         DBA, DBG, DBU, DBF, DBB = self._DB
-        kn.sensors_sample(self.S, self.sforce, MON, n12, uu, fr, fu, bn, us_new, fl_new, ba_new,
+        kn.sensors_sample(self.S, self.sforce, MON, n12, uu, fr, fu, bn[:, 0], us_new, fl_new, ba_new,
                           self._SS, self._SB, self._C, DBA, DBG, DBU, DBF, DBB, self._DC, RD)
         RD[kn.R_USN] = us_new
         RD[kn.R_FLN] = fl_new
@@ -532,9 +547,10 @@ class Fleet:
         if STEP.all():
             self.thrust_cmd = T.copy()
             self.u_prev = U.copy()
-            for d, tt, uu in zip(self.drones, T.T.tolist(), U.T.tolist(), strict=True):
-                d.thrust_cmd = (tt[0], tt[1], tt[2], tt[3])
-                d.u_prev = (uu[0], uu[1], uu[2], uu[3])
+            for d, tt, uu in zip(self.drones, map(tuple, T.T.tolist()), map(tuple, U.T.tolist()),
+                                 strict=True):
+                d.thrust_cmd = tt
+                d.u_prev = uu
             return
         stepped = STEP != 0.0
         self.thrust_cmd = np.where(stepped, T, 0.0)

@@ -138,6 +138,12 @@ TRANSITIONS: dict[tuple[DroneMode, ModeEvent], DroneMode] = {
 event is refused in that mode (crashed is terminal)."""
 
 _ON_GROUND = (_M.IDLE, _M.LANDED, _M.CRASHED)
+_TAKEOFF, _FLIGHT, _LANDING = _M.TAKEOFF, _M.FLIGHT, _M.LANDING
+_FS_NONE, _FS_LEVEL, _FS_LAND, _FS_BATTERY = (Failsafe.NONE, Failsafe.LEVEL, Failsafe.LAND,
+                                             Failsafe.BATTERY)
+_NO_CMD = (_FS_LEVEL, _FS_LAND, _FS_BATTERY)
+"""Members as module constants: an Enum attribute read is ~0.1 us on Python 3.11 and
+``update`` runs every tick."""
 _FLYING = (_M.TAKEOFF, _M.FLIGHT)
 _OPERATOR = {e.value: e for e in (_E.ARM, _E.DISARM, _E.TAKEOFF, _E.LAND, _E.ESTOP)}
 """The events an operator may request by name (``FlightModes.request``)."""
@@ -318,24 +324,24 @@ class FlightModes:
         if self.watchdog_armed and mode in _FLYING:
             age = cmd_age if cmd_age is not None else float("inf")
             if age > c.t_level + c.t_land:
-                self.failsafe = Failsafe.LAND
+                self.failsafe = _FS_LAND
                 self._start_landing(now, z_hat, _E.WATCHDOG, "watchdog: no command")
                 mode = self.mode
                 use_cmd = False
             elif age > c.t_level:
-                if self.failsafe != Failsafe.LEVEL:
+                if self.failsafe != _FS_LEVEL:
                     self.events.append((now, "failsafe level"))
-                self.failsafe = Failsafe.LEVEL
+                self.failsafe = _FS_LEVEL
                 use_cmd = False
-            elif self.failsafe == Failsafe.LEVEL:
-                self.failsafe = Failsafe.NONE
+            elif self.failsafe == _FS_LEVEL:
+                self.failsafe = _FS_NONE
                 self.events.append((now, "commands back"))
         if mode in _FLYING and self.t_takeoff is not None \
                 and now - self.t_takeoff > c.flight_time_limit:
-            self.failsafe = Failsafe.BATTERY
+            self.failsafe = _FS_BATTERY
             self._start_landing(now, z_hat, _E.BATTERY, "battery")
             mode = self.mode
-        if mode == _M.TAKEOFF:
+        if mode == _TAKEOFF:
             self.z_r = min(self.z_target, self.z_r + c.climb_rate * Ts)
             # complete when at the altitude, or settled (|zdot| small) short of it: the paper's
             # inner loop has no integral action, so a mass/thrust mismatch leaves an offset
@@ -346,14 +352,14 @@ class FlightModes:
                     self._fire(now, _E.CLIMBED)
             else:
                 self._settle = 0.0
-        elif mode == _M.FLIGHT:
-            if self.failsafe != Failsafe.LEVEL:
+        elif mode == _FLIGHT:
+            if self.failsafe != _FS_LEVEL:
                 # move towards the target altitude (z_r of commands) at the climb rate
                 d = self.z_target - self.z_r
                 step = c.climb_rate * Ts
                 self.z_r += max(-step, min(step, d))
-        elif mode == _M.LANDING:
-            if self.failsafe in (Failsafe.LAND, Failsafe.BATTERY):
+        elif mode == _LANDING:
+            if self.failsafe in (_FS_LAND, _FS_BATTERY):
                 use_cmd = False
             self.z_r -= c.descent_rate * Ts
             if self.z_r < LANDED_ZR:
@@ -368,4 +374,4 @@ class FlightModes:
                     return False
             else:
                 self._touch = 0.0
-        return use_cmd and self.failsafe not in (Failsafe.LEVEL, Failsafe.LAND, Failsafe.BATTERY)
+        return use_cmd and self.failsafe not in _NO_CMD
