@@ -48,6 +48,8 @@ LINE_MAX = 14.0
 """Longest rank (m) of the tour's line formation (inside the 18 m volume)."""
 HALF_SIZE = 9.0
 """Half-width (m) of the square flight volume given to every drone of a fleet run."""
+RADIUS_MAX = HALF_SIZE - 1.0
+"""Largest default circle radius (m) of the tour: 1 m inside the flight volume."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -138,7 +140,10 @@ def _drone_ids(n: int) -> list[str]:
 def tour_for(case: FleetCase) -> FleetScenario:
     """The formation tour of a case (grid -> circle -> line -> grid)."""
     n = case.n
-    radius = case.radius or max(case.spacing, case.spacing / (2.0 * math.sin(math.pi / n)) if n > 1 else 0.0)
+    # the smallest circle keeping ``spacing`` between neighbours, within the flight volume
+    # (at 0.8 m, beyond ~60 drones that circle would leave it: its neighbours come closer)
+    radius = case.radius or min(RADIUS_MAX, max(
+        case.spacing, case.spacing / (2.0 * math.sin(math.pi / n)) if n > 1 else 0.0))
     # a line of ranks of at most 25, no longer than LINE_MAX
     rows = case.rows or max(1, math.ceil(n / 25))
     per = math.ceil(n / rows)
