@@ -34,7 +34,14 @@ from groundstation.commands.operator import (
 )
 from groundstation.config import DEFAULT_LISTEN, client_endpoints, load, resolve_key
 from mambo import paper
-from mambo.cli_util import add_zenoh_session, endpoint, existing_file, float_in, positive_float
+from mambo.cli_util import (
+    add_zenoh_session,
+    endpoint,
+    existing_file,
+    float_in,
+    int_in,
+    positive_float,
+)
 from mambo.errors import ConfigError
 
 KINDS = ("grid", "circle", "line", "tour")
@@ -86,7 +93,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="altitude of every slot (m; default: the drones' mean reference altitude)")
     parser.add_argument("--heading", type=float_in(-360.0, 360.0), default=0.0, metavar="DEG",
                         help="direction of a line (degrees from the x axis)")
-    parser.add_argument("--rows", type=int, default=1, metavar="N", help="ranks of a line (default 1)")
+    parser.add_argument("--rows", type=int_in(1, 64), default=1, metavar="N", help="ranks of a line (default 1)")
     parser.add_argument("--dwell", type=float_in(0.0, 3600.0, open_lo=True), default=12.0, metavar="S",
                         help="tour: seconds between its steps (default 12)")
     parser.add_argument("--speed", type=float_in(0.0, 5.0, open_lo=True), default=0.5, metavar="M/S",
