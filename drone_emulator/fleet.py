@@ -32,11 +32,14 @@ start pose and flight volume (``plant.x0``, ``y0``, ``z0``, ``psi0``, ``x_range`
 ``estimator`` and ``inner`` attributes are views onto the batch (hot values direct, the
 rest synced into the member's own objects on first read of an attribute).
 
-Cost (``bench/bench_fleet.py``, hovering, commands streaming; the numbers in the report of
-the change that brought the kernels): the numerics of 100 drones are ~0.25 ms of a tick
-(sensors' draws from 100 generators ~0.15 ms of it); the members' own discrete logic
-(``JitterBuffer.current``, ``FlightModes.update``, the watchdog and hold statements of
-``Drone.tick``), ~4-5 us per member in Python, is now the largest part.
+Cost (``bench/bench_fleet.py``: hovering, commands streaming; 2-core machine at load 7-9,
+medians of 5 repeats): 0.035 / 0.091 / 0.48 / 0.98 / 2.3 ms wall (thread CPU 0.034 / 0.091 /
+0.47 / 0.85 / 1.65 ms) per fleet tick for N = 1 / 10 / 50 / 100 / 200, against 0.97 / 1.01 /
+1.64 / 3.5 / 11.2 ms (CPU 0.96 / 1.0 / 1.45 / 2.0 / 4.2) for the numpy batching before the
+kernels, in the same hour. Where a tick goes at N = 100 (thread CPU, load ~6): the kernels
+~0.22 ms (plant 0.14 of it), the draws from 100 generators ~0.1 ms, the members' own
+discrete logic (``JitterBuffer.current``, ``FlightModes.update``, the watchdog and hold
+statements of ``Drone.tick``) ~0.38 ms, ~3.8 us per member in Python: the largest part.
 
 Pure step object: explicit state, ``now`` passed in, generators passed in, no I/O, no clock.
 """

@@ -458,7 +458,7 @@ class JitterBuffer:
                     Setpoint(cmd.phi_r, cmd.theta_r, cmd.z_r, k, _FRESH, ta, cmd.flags),
                 )
                 continue
-            later = sorted(j for j in pend if j > k)
+            later = sorted(j for j in pend if j > k) if pend else []
             if later:
                 j0 = later[0]
                 s_k = pend[j0][0].t_send - (j0 - k) * self.period
