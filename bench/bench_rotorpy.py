@@ -130,21 +130,33 @@ def _replay_plant(case: Case, thrusts: list[tuple[float, tuple[float, float, flo
     return p
 
 
+def _flown(res: object) -> object:
+    if getattr(res, "crashed", True):
+        raise RuntimeError(f"the closed loop crashed: {getattr(res, 'crash_reason', '?')}")
+    return res
+
+
 class Row:
     def __init__(self, name: str, what: str, rate: str, sim: float, run: Callable[[], object]) -> None:
         self.name, self.what, self.rate, self.sim, self.run = name, what, rate, sim, run
         self.walls: list[float] = []
+        self.cpus: list[float] = []
         self.loads: list[float] = []
         self.note = ""
 
     def once(self) -> None:
         self.loads.append(os.getloadavg()[0])
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         self.run()
         self.walls.append(time.perf_counter() - t0)
+        self.cpus.append(time.process_time() - c0)
 
     def speed(self) -> float:
         return self.sim / statistics.median(self.walls)
+
+    def speed_cpu(self) -> float:
+        """Simulated seconds per CPU second of this process (less sensitive to other load)."""
+        return self.sim / statistics.median(self.cpus)
 
 
 def _rotorpy_rows(seconds: float) -> list[Row]:
@@ -224,14 +236,22 @@ def main(argv: list[str] | None = None) -> int:
     plant_state = _replay_plant(case, thrusts).state
     rows = [
         Row("closed loop", "experiments.closed_loop.run_case (paper case: StationNode + link + Drone + mocap)",
-            "5 ms / 30 ms", sim, lambda: run_case(case)),
+            "5 ms / 30 ms", sim, lambda: _flown(run_case(case))),
     ]
     if not a.no_daemon:
         from experiments.vdaemon import Step, fly_daemon
 
         steps = [Step(T_GROUND, "takeoff"), Step(3.0, "scenario", {"name": "paper"})]
+
+        def daemon_flight() -> object:
+            res = fly_daemon(steps, sim)
+            bad = [f"{op}: {rep.message}" for _t, op, rep in res.replies if not rep.ok]
+            if bad or res.crashed or max(res.trace["z"], default=0.0) < 0.5:
+                raise RuntimeError(f"the daemon's flight did not fly: {bad or 'crashed or on the ground'}")
+            return res
+
         rows.append(Row("closed loop, real daemon", "experiments.vdaemon.fly_daemon (Daemon + asyncio + "
-                        "sealed bytes + Drone + mocap)", "5 ms / 30 ms", sim, lambda: fly_daemon(steps, sim)))
+                        "sealed bytes + Drone + mocap)", "5 ms / 30 ms", sim, daemon_flight))
     rows += [
         Row("emulator core alone", "Drone.tick + receive_command, the closed loop's packets replayed",
             "5 ms", sim, lambda: _replay_core(case, packets, sim)),
@@ -261,11 +281,12 @@ def main(argv: list[str] | None = None) -> int:
           f"load average {load0[0]:.2f} before, {load1[0]:.2f} after; numpy {np.__version__}, {rp}")
     print()
     print("| simulator | what runs | rate | wall median (s) | wall min-max (s) | speed (x real time) | "
-          "load1 median | note |")
-    print("|---|---|---|---|---|---|---|---|")
+          "CPU median (s) | speed per CPU s | load1 median | note |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r.name} | {r.what} | {r.rate} | {statistics.median(r.walls):.3f} | "
               f"{min(r.walls):.3f}-{max(r.walls):.3f} | **{r.speed():.1f}x** | "
+              f"{statistics.median(r.cpus):.3f} | {r.speed_cpu():.1f}x | "
               f"{statistics.median(r.loads):.2f} | {r.note} |")
     print()
     if missing:
@@ -275,7 +296,7 @@ def main(argv: list[str] | None = None) -> int:
         rp100 = next(r for r in rows if r.name == "rotorpy, hover" and r.rate == "100 Hz").speed()
         rp200 = next(r for r in rows if r.name == "rotorpy, hover" and r.rate == "200 Hz").speed()
         print(f"closed loop vs rotorpy hover (same run): {loop / rp100:.1f}x its speed at 100 Hz, "
-              f"{loop / rp200:.1f}x at 200 Hz")
+              f"{loop / rp200:.1f}x at 200 Hz (wall medians)")
     print(f"goal (issue 14.6): the whole closed loop >= 100x real time: "
           f"{'met' if rows[0].speed() >= 100 else 'not met'} ({rows[0].speed():.1f}x)")
     return 0
