@@ -155,6 +155,25 @@ class _Compiled:
         self.K = K
 
 
+_TABLES: dict[tuple[int, int], tuple[KalmanGains, KalmanGains, tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.float64]]]] = {}
+
+
+def _tables(full: KalmanGains, takeoff: KalmanGains) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.float64]]:
+    """:func:`drone_emulator.kernels.kalman_tables` of (full, take-off), made once per pair
+    of design objects (a fleet's drones share them: ``drone._designs`` is cached)."""
+    key = (id(full), id(takeoff))
+    hit = _TABLES.get(key)
+    if hit is not None and hit[0] is full and hit[1] is takeoff:
+        return hit[2]
+    t = kn.kalman_tables([
+        (np.asarray(d.A_d, float), np.asarray(d.B_d, float), np.asarray(d.C_d, float),
+         np.asarray(d.K, float)) for d in (full, takeoff)])
+    if len(_TABLES) > 32:
+        _TABLES.clear()
+    _TABLES[key] = (full, takeoff, t)
+    return t
+
+
 class Estimator:
     """Steady-state Kalman filter of Sec. IV plus integration of x, y, psi.
 
@@ -177,14 +196,14 @@ class Estimator:
 
     def __init__(self, full: KalmanGains, takeoff: KalmanGains | None, cfg: EstimatorSection,
                  g: float, period: float) -> None:
-        self.f_full = _Compiled(full)
-        self.f_to = _Compiled(takeoff) if takeoff is not None else self.f_full
+        self._full = full
+        self._takeoff = takeoff
+        self._f_full: _Compiled | None = None
+        self._f_to: _Compiled | None = None
         self.cfg = cfg
         self.g = g
         self.Ts = period
-        self._tables = kn.kalman_tables([
-            (np.asarray(d.A_d, float), np.asarray(d.B_d, float), np.asarray(d.C_d, float),
-             np.asarray(d.K, float)) for d in (full, takeoff if takeoff is not None else full)])
+        self._tables = _tables(full, takeoff if takeoff is not None else full)
         self._EP = np.array([g, cfg.switch_height, cfg.yaw_temp_coeff, cfg.spike_threshold,
                              cfg.resync_updates, cfg.resync_tolerance, period,
                              1.0 if cfg.takeoff_variant else 0.0])
@@ -198,6 +217,22 @@ class Estimator:
         self._FL = np.zeros((3, 1))
         self._s: tuple[float, ...] | None = None
         self._reject_since: float | None = None
+
+    @property
+    def f_full(self) -> _Compiled:
+        """The full design as straight-line Python functions (made on first use)."""
+        if self._f_full is None:
+            self._f_full = _Compiled(self._full)
+        return self._f_full
+
+    @property
+    def f_to(self) -> _Compiled:
+        """The take-off design as straight-line Python functions (made on first use)."""
+        if self._takeoff is None:
+            return self.f_full
+        if self._f_to is None:
+            self._f_to = _Compiled(self._takeoff)
+        return self._f_to
 
     # -- the state, as Python values ---------------------------------------------------------
     @property

@@ -248,10 +248,11 @@ class Fleet:
         self._RD: Arr = np.zeros((kn.NR, n))
         """The readings of this tick (``drone_emulator.kernels.R_*``)."""
         self._draws = (np.zeros((n, 12)), np.zeros((n, 3)), np.zeros((n, 2)), np.zeros((n, 3)),
-                       np.zeros((n, 1)))
+                       np.zeros(n))
         """This tick's draws per drone: 12 normals, ultrasound uniforms, flow normals and
         uniforms, the baro normal (rows filled in place by each drone's generator)."""
-        self._rows = [list(a) for a in self._draws]
+        self._rows = [list(a) for a in self._draws[:4]] + [
+            [self._draws[4][i:i + 1] for i in range(n)]]
         self.us_next = s0.us_next
         self.fl_next = s0.fl_next
         self.ba_next = s0.ba_next
@@ -508,7 +509,7 @@ class Fleet:
         MON[:] = mon
         RD = self._RD
         DBA, DBG, DBU, DBF, DBB = self._DB
-        kn.sensors_sample(self.S, self.sforce, MON, n12, uu, fr, fu, bn[:, 0], us_new, fl_new, ba_new,
+        kn.sensors_sample(self.S, self.sforce, MON, n12, uu, fr, fu, bn, us_new, fl_new, ba_new,
                           self._SS, self._SB, self._C, DBA, DBG, DBU, DBF, DBB, self._DC, RD)
         RD[kn.R_USN] = us_new
         RD[kn.R_FLN] = fl_new

@@ -32,6 +32,19 @@ this advance (EV_*), its time, the altitude integrated at a crash (before the cl
 EV_NONE, EV_IMPACT, EV_TILT, EV_VOLUME, EV_NONFINITE, EV_TOUCHDOWN = range(6)
 
 
+def warm_up() -> None:
+    """Compile every kernel (or load it from numba's cache: ~0.3 s; a first compile in a
+    fresh checkout is ~10 s): one tick of an airborne default drone and of a fleet of 3."""
+    from drone_emulator.config import EmulatorConfig
+    from drone_emulator.drone import Drone
+    from drone_emulator.fleet import Fleet
+
+    cfgs = [EmulatorConfig.from_dict({"drone": {"id": f"w{i}"}, "plant": {"z0": 1.0}})
+            for i in range(3)]
+    Drone(cfgs[0], np.random.default_rng(0)).tick(0.005)
+    Fleet(cfgs, [np.random.default_rng(i) for i in range(3)], batch=True).tick(0.005)
+
+
 def plant_params(p: Any, thrust_scale: float, dt: float, drag_z: float,
                  wind: tuple[float, ...], z_max: float, crash_tilt: float,
                  crash_speed: float) -> np.ndarray:  # type: ignore[type-arg]
@@ -454,6 +467,9 @@ def kalman_tables(designs: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.nda
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # type: ignore[type-arg]
     """(PTR (V, 3, 14), IDX, CF) of the predict / output / gain maps of V variants
     ``(A_d, B_d, C_d, K)`` for :func:`estimator_step` (offsets absolute into IDX, CF)."""
+    for A, B, C, K in designs:
+        if K.shape != (13, 9) or A.shape != (13, 13) or B.shape != (13, 4) or C.shape != (9, 13):
+            raise ValueError("Kalman design must have K 13x9, A_d 13x13, B_d 13x4, C_d 9x13")
     PTR = np.zeros((len(designs), 3, 14), dtype=np.int64)
     idx_all: list[int] = []
     cf_all: list[float] = []

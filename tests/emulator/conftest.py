@@ -26,3 +26,13 @@ def hover_held() -> HoverResult:
 @pytest.fixture(scope="session")
 def hover_paper() -> HoverResult:
     return hover_run("paper")
+
+
+@pytest.fixture(scope="session", autouse=True)
+def compiled_kernels() -> None:
+    """The numba kernels compiled (or loaded from the cache) in this process before any
+    test, so that an emulator subprocess started by a test loads them from the cache instead
+    of compiling them itself (~10 s in a fresh checkout) inside the test's time bounds."""
+    from drone_emulator import kernels
+
+    kernels.warm_up()
