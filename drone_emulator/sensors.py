@@ -165,9 +165,11 @@ class Sensors:
         self._DC = np.array([[d, 0, 0] for d in self.delays], dtype=np.int64)
         self._RD = np.zeros((kn.NR, 1))
         self._MON = np.zeros(1)
-        self._Z1 = np.zeros((1, 3))
-        self._Z2 = np.zeros((1, 2))
-        self._ZB = np.zeros(1)
+        self._draw = (np.zeros((1, 12)), np.zeros((1, 3)), np.zeros((1, 2)), np.zeros((1, 3)),
+                      np.zeros(1))
+        """This tick's draws (12 normals, ultrasound uniforms, flow normals and uniforms,
+        the baro normal), written in place; stale rows are not read by the kernel."""
+        self._n12r, self._uur, self._frr, self._fur = (a[0] for a in self._draw[:4])
 
     # -- state attributes over the arrays ------------------------------------------------------
     def _get(self, k: int) -> float:
@@ -261,15 +263,16 @@ class Sensors:
     def sample(self, now: float, plant: Plant, motors_on: bool) -> Readings:
         """Sample every sensor at ``now`` from the true plant (after ``plant.advance(now)``)."""
         rng = self.rng
-        n12 = rng.standard_normal(12).reshape(1, 12)
+        n12, uu, fr, fu, bn = self._draw
+        rng.standard_normal(out=self._n12r)  # in place, the same draws
         us_new, fl_new, ba_new = self.schedule(now)
-        uu = rng.random(3).reshape(1, 3) if us_new else self._Z1
+        if us_new:
+            rng.random(out=self._uur)
         if fl_new:
-            fr = rng.standard_normal(2).reshape(1, 2)
-            fu = rng.random(3).reshape(1, 3)
-        else:
-            fr, fu = self._Z2, self._Z1
-        bn = np.array([rng.standard_normal()]) if ba_new else self._ZB
+            rng.standard_normal(out=self._frr)
+            rng.random(out=self._fur)
+        if ba_new:
+            rng.standard_normal(out=bn)
         S = getattr(plant, "_S", None)
         if S is None:  # any object with state and specific_force
             S = np.array([plant.state], dtype=float).T
