@@ -18,7 +18,7 @@ import math
 from typing import Any
 
 import numpy as np
-from numba import njit  # type: ignore[import-untyped]
+from numba import njit
 
 # -- plant parameters P ---------------------------------------------------------------------
 (P_M, P_G, P_IX, P_IY, P_IZ, P_L, P_KTAU, P_TMIN, P_TMAX, P_KS, P_TAU, P_DT, P_DRAG,
@@ -47,7 +47,7 @@ def warm_up() -> None:
 
 def plant_params(p: Any, thrust_scale: float, dt: float, drag_z: float,
                  wind: tuple[float, ...], z_max: float, crash_tilt: float,
-                 crash_speed: float) -> np.ndarray:  # type: ignore[type-arg]
+                 crash_speed: float) -> np.ndarray:
     """The parameter array ``P`` of :func:`plant_advance` (``p``: VehicleParams)."""
     P = np.zeros(NP)
     P[P_M], P[P_G], P[P_IX], P[P_IY], P[P_IZ] = p.m, p.g, p.I_x, p.I_y, p.I_z
@@ -80,7 +80,7 @@ def _forces(t0: float, t1: float, t2: float, t3: float, l: float, ktau: float
 
 
 @njit(cache=True)
-def drag_force(s: np.ndarray, wx: float, wy: float, wz: float, drag: float,  # type: ignore[type-arg]
+def drag_force(s: np.ndarray, wx: float, wy: float, wz: float, drag: float,
                drag_z: float) -> tuple[float, float, float]:
     """:meth:`drone_emulator.plant.Plant._drag_force` (``w*`` wind + gust)."""
     vx, vy, vz = s[6] - wx, s[7] - wy, s[8] - wz
@@ -103,7 +103,7 @@ def drag_force(s: np.ndarray, wx: float, wy: float, wz: float, drag: float,  # t
 
 
 @njit(cache=True)
-def derivatives(s: np.ndarray, k: np.ndarray, u_coll: float, tx: float, ty: float,  # type: ignore[type-arg]
+def derivatives(s: np.ndarray, k: np.ndarray, u_coll: float, tx: float, ty: float,
                 tz: float, m: float, g: float, Ix: float, Iy: float, Iz: float,
                 f0: float, f1: float, f2: float) -> None:
     """k = :func:`mambo.vehicle.dynamics.derivatives` (s, u, p, f_ext), same operations."""
@@ -135,7 +135,7 @@ def derivatives(s: np.ndarray, k: np.ndarray, u_coll: float, tx: float, ty: floa
 
 
 @njit(cache=True)
-def rk4(s: np.ndarray, out: np.ndarray, w: np.ndarray, u0: float, u1: float, u2: float,  # type: ignore[type-arg]
+def rk4(s: np.ndarray, out: np.ndarray, w: np.ndarray, u0: float, u1: float, u2: float,
         u3: float, h: float, m: float, g: float, Ix: float, Iy: float, Iz: float,
         f0: float, f1: float, f2: float) -> None:
     """out = :func:`drone_emulator.plant._rk4` (s, u, h, p, f_ext); ``w`` (5, 12) scratch."""
@@ -157,9 +157,9 @@ def rk4(s: np.ndarray, out: np.ndarray, w: np.ndarray, u0: float, u1: float, u2:
 
 
 @njit(cache=True)
-def plant_advance(now: float, t0: float, S: np.ndarray, TH: np.ndarray,  # type: ignore[type-arg]
-                  CMD: np.ndarray, U: np.ndarray, SF: np.ndarray, G: np.ndarray,  # type: ignore[type-arg]
-                  B: np.ndarray, XY: np.ndarray, P: np.ndarray) -> int:  # type: ignore[type-arg]
+def plant_advance(now: float, t0: float, S: np.ndarray, TH: np.ndarray,
+                  CMD: np.ndarray, U: np.ndarray, SF: np.ndarray, G: np.ndarray,
+                  B: np.ndarray, XY: np.ndarray, P: np.ndarray) -> int:
     """:meth:`drone_emulator.plant.Plant.advance` from ``t0`` to ``now`` for every column.
 
     S (12, N) state, TH (4, N) lagged rotor thrusts, CMD (4, N) commanded thrusts, U (4, N)
@@ -314,8 +314,8 @@ def plant_advance(now: float, t0: float, S: np.ndarray, TH: np.ndarray,  # type:
 
 
 @njit(cache=True)
-def _crash_col(S: np.ndarray, TH: np.ndarray, U: np.ndarray, B: np.ndarray, i: int,  # type: ignore[type-arg]
-               s: np.ndarray, t: float, ev: int) -> None:  # type: ignore[type-arg]
+def _crash_col(S: np.ndarray, TH: np.ndarray, U: np.ndarray, B: np.ndarray, i: int,
+               s: np.ndarray, t: float, ev: int) -> None:
     # Plant._crash: frozen where it crashed (z >= 0), rates and rotors stopped
     for j in range(12):
         S[j, i] = s[j] if j < 6 else 0.0
@@ -334,16 +334,16 @@ def _crash_col(S: np.ndarray, TH: np.ndarray, U: np.ndarray, B: np.ndarray, i: i
 NI = 8
 
 
-def inner_params(p: Any, tilt_max: float, tilt_compensation: bool) -> np.ndarray:  # type: ignore[type-arg]
+def inner_params(p: Any, tilt_max: float, tilt_compensation: bool) -> np.ndarray:
     """The parameter array of :func:`inner_step` (``p``: the nominal VehicleParams)."""
     return np.array([p.m, p.g, p.arm / math.sqrt(2.0), p.k_tau, p.T_min, p.T_max, tilt_max,
                      1.0 if tilt_compensation else 0.0])
 
 
 @njit(cache=True)
-def inner_step(E: np.ndarray, X: np.ndarray, REF: np.ndarray, K: np.ndarray,  # type: ignore[type-arg]
-               IP: np.ndarray, STEP: np.ndarray, T: np.ndarray, U: np.ndarray,  # type: ignore[type-arg]
-               SAT: np.ndarray) -> int:  # type: ignore[type-arg]
+def inner_step(E: np.ndarray, X: np.ndarray, REF: np.ndarray, K: np.ndarray,
+               IP: np.ndarray, STEP: np.ndarray, T: np.ndarray, U: np.ndarray,
+               SAT: np.ndarray) -> int:
     """:meth:`drone_emulator.inner_loop.InnerLoop.step` for the columns with ``STEP != 0``.
 
     The inner state x_i = [z, phi, theta, psi, zdot, phidot, thetadot, psidot] is read from
@@ -444,7 +444,7 @@ NR = 15
 NE = 8
 
 
-def affine_csr(M: np.ndarray, extra: np.ndarray | None = None  # type: ignore[type-arg]
+def affine_csr(M: np.ndarray, extra: np.ndarray | None = None
                ) -> tuple[list[int], list[int], list[float]]:
     """Row pointers, columns and coefficients of ``M @ x (+ extra @ u)`` on ``[x, u]``,
     exact zeros skipped, in the order of :func:`drone_emulator.estimator.compile_affine`."""
@@ -463,8 +463,8 @@ def affine_csr(M: np.ndarray, extra: np.ndarray | None = None  # type: ignore[ty
     return ptr, idx, cf
 
 
-def kalman_tables(designs: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]  # type: ignore[type-arg]
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # type: ignore[type-arg]
+def kalman_tables(designs: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(PTR (V, 3, 14), IDX, CF) of the predict / output / gain maps of V variants
     ``(A_d, B_d, C_d, K)`` for :func:`estimator_step` (offsets absolute into IDX, CF)."""
     for A, B, C, K in designs:
@@ -484,21 +484,21 @@ def kalman_tables(designs: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.nda
 
 
 @njit(cache=True, inline="always")
-def _affine_row(PTR: np.ndarray, IDX: np.ndarray, CF: np.ndarray, v: int, k: int, r: int,  # type: ignore[type-arg]
-                z: np.ndarray) -> float:  # type: ignore[type-arg]
+def _affine_row(PTR: np.ndarray, IDX: np.ndarray, CF: np.ndarray, v: int, k: int, r: int,
+                z: np.ndarray) -> float:
     a, b = PTR[v, k, r], PTR[v, k, r + 1]
     if a == b:
         return 0.0
-    acc = CF[a] * z[IDX[a]]
+    acc: float = CF[a] * z[IDX[a]]
     for q in range(a + 1, b):
         acc = acc + CF[q] * z[IDX[q]]
     return acc
 
 
 @njit(cache=True)
-def estimator_step(E: np.ndarray, X: np.ndarray, REJ: np.ndarray, RD: np.ndarray,  # type: ignore[type-arg]
-                   UP: np.ndarray, FL: np.ndarray, PTR: np.ndarray, IDX: np.ndarray,  # type: ignore[type-arg]
-                   CF: np.ndarray, EP: np.ndarray) -> None:  # type: ignore[type-arg]
+def estimator_step(E: np.ndarray, X: np.ndarray, REJ: np.ndarray, RD: np.ndarray,
+                   UP: np.ndarray, FL: np.ndarray, PTR: np.ndarray, IDX: np.ndarray,
+                   CF: np.ndarray, EP: np.ndarray) -> None:
     """:meth:`drone_emulator.estimator.Estimator.step` for every column.
 
     E (13, N) filter state, X (NX, N) the rest of the estimator's state, REJ (2 n_resync, N)
@@ -612,8 +612,8 @@ D_ACC, D_GYRO, D_US, D_FL, D_BA = range(5)
 
 
 @njit(cache=True, inline="always")
-def _delay_io(buf: np.ndarray, DC: np.ndarray, d: int, i: int, w: int, x: np.ndarray,  # type: ignore[type-arg]
-              y: np.ndarray) -> None:  # type: ignore[type-arg]
+def _delay_io(buf: np.ndarray, DC: np.ndarray, d: int, i: int, w: int, x: np.ndarray,
+              y: np.ndarray) -> None:
     # drone_emulator.sensors._Delay for column i (the counters advance in _delay_tick)
     n, c, h = DC[d, 0], DC[d, 1], DC[d, 2]
     if n == 0:
@@ -630,7 +630,7 @@ def _delay_io(buf: np.ndarray, DC: np.ndarray, d: int, i: int, w: int, x: np.nda
 
 
 @njit(cache=True, inline="always")
-def _delay_tick(DC: np.ndarray, d: int) -> None:  # type: ignore[type-arg]
+def _delay_tick(DC: np.ndarray, d: int) -> None:
     n = DC[d, 0]
     if n > 0:
         if DC[d, 1] < n:
@@ -640,11 +640,11 @@ def _delay_tick(DC: np.ndarray, d: int) -> None:  # type: ignore[type-arg]
 
 
 @njit(cache=True)
-def sensors_sample(S: np.ndarray, SF: np.ndarray, MON: np.ndarray, N12: np.ndarray,  # type: ignore[type-arg]
-                   UU: np.ndarray, FR: np.ndarray, FU: np.ndarray, BN: np.ndarray,  # type: ignore[type-arg]
-                   us_new: bool, fl_new: bool, ba_new: bool, SS: np.ndarray, SB: np.ndarray,  # type: ignore[type-arg]
-                   C: np.ndarray, DBA: np.ndarray, DBG: np.ndarray, DBU: np.ndarray,  # type: ignore[type-arg]
-                   DBF: np.ndarray, DBB: np.ndarray, DC: np.ndarray, RD: np.ndarray) -> None:  # type: ignore[type-arg]
+def sensors_sample(S: np.ndarray, SF: np.ndarray, MON: np.ndarray, N12: np.ndarray,
+                   UU: np.ndarray, FR: np.ndarray, FU: np.ndarray, BN: np.ndarray,
+                   us_new: bool, fl_new: bool, ba_new: bool, SS: np.ndarray, SB: np.ndarray,
+                   C: np.ndarray, DBA: np.ndarray, DBG: np.ndarray, DBU: np.ndarray,
+                   DBF: np.ndarray, DBB: np.ndarray, DC: np.ndarray, RD: np.ndarray) -> None:
     """:meth:`drone_emulator.sensors.Sensors.sample` for every column, with the draws made
     by the caller in the lone sensor's order: N12 (N, 12) normals; at an ultrasound update
     UU (N, 3) uniforms; at a flow update FR (N, 2) normals and FU (N, 3) uniforms; at a baro
