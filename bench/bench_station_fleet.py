@@ -1,6 +1,14 @@
 """The station serving a fleet on the real path: real processes on loopback (issue 14.3/14.6).
 
     python bench/bench_station_fleet.py [--sizes 1,10,50,100,200] [--hover 25] [--profile]
+        [--fleet-mocap frame|members] [--telemetry full|compact] [--realtime none|station|both]
+        [--no-mirror]
+
+Issue 14.3's goal at N = 100 (p99 <= 2 ms, 0 missed ticks) was met once, in a 25 s hover,
+with ``--realtime both --no-mirror --telemetry compact`` (fleet mocap frames; load 7.2-7.7:
+p99 1.16 ms, p99.9 2.39 ms, 0 missed, station 0.82 cores, emulator 0.70); with the standby
+mirror on (the default ``station.mirror``) the same run missed 404 ticks (p99 66 ms, load
+2.3-14).
 
 For each N: ``groundstation fleet-config --drones N`` writes the station config (derived
 keys), then ``drone-emulator run --fleet N --fleet-key-file F`` and ``groundstation run
