@@ -241,12 +241,13 @@ def main(argv: list[str] | None = None) -> int:
     if not a.no_daemon:
         from experiments.vdaemon import Step, fly_daemon
 
-        steps = [Step(T_GROUND, "takeoff"), Step(3.0, "scenario", {"name": "paper"})]
+        steps = [Step(T_GROUND, "takeoff"), Step(min(3.0, 0.5 * sim), "scenario", {"name": "paper"})]
 
         def daemon_flight() -> object:
             res = fly_daemon(steps, sim)
             bad = [f"{op}: {rep.message}" for _t, op, rep in res.replies if not rep.ok]
-            if bad or res.crashed or max(res.trace["z"], default=0.0) < 0.5:
+            low = sim >= 6.0 and max(res.trace["z"], default=0.0) < 0.5  # climbing takes ~3 s
+            if bad or res.crashed or low:
                 raise RuntimeError(f"the daemon's flight did not fly: {bad or 'crashed or on the ground'}")
             return res
 
