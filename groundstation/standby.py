@@ -473,25 +473,33 @@ class Follower:
 
 class Mirror:
     """Per drone a state publisher (best effort, express, real-time priority: a stale state
-    is worthless) and a bounded subscriber whose callback drops anything but an authentic
-    sample before queueing (:meth:`StateCodec.verify`). ``codecs`` decode on the loop
-    thread."""
+    is worthless), and for all drones one wildcard subscriber (one zenoh callback thread,
+    one bounded drop-oldest queue: :class:`protocol.zenoh_transport.RoutedSubscriber`) whose
+    callback drops anything but an authentic sample of a served drone before queueing
+    (:meth:`StateCodec.verify`, per drone), and never sees this station's own states
+    (remote samples only: the active station decoded its own states every tick before).
+    ``codecs`` decode on the loop thread."""
 
     def __init__(self, session: Any, prefix: str, keys: Mapping[str, bytes],
                  loop: asyncio.AbstractEventLoop, *, wall_time: float | None = None) -> None:
-        from protocol.zenoh_transport import AsyncSubscriber, command_publisher
+        from protocol.zenoh_transport import Route, RoutedSubscriber, command_publisher
 
         c0 = seal_counter0(time.time() if wall_time is None else wall_time)
         self.codecs = {did: StateCodec(did, k, counter0=c0) for did, k in keys.items()}
         self.pubs: dict[str, Any] = {}
-        self.subs: dict[str, Any] = {}
         self.published = 0
         self.publish_errors = 0
+        self._did_of: dict[str, str] = {}
+        routes: dict[str, Route] = {}
         for did, codec in self.codecs.items():
             key = state_key(prefix, did)
             self.pubs[did] = command_publisher(session, key, None)
-            self.subs[did] = AsyncSubscriber(session, key, maxsize=64, loop=loop,
-                                             max_bytes=STATE_MAX_BYTES, accept=codec.verify)
+            self._did_of[key] = did
+            routes[key] = Route(did, max_bytes=STATE_MAX_BYTES, accept=codec.verify)
+        self.routes = routes
+        wild = state_key(prefix, "x").rsplit("/", 3)[0] + "/*/station/state"  # <prefix>/*/station/state
+        self.sub: Any = RoutedSubscriber(session, wild, routes, maxsize=max(64, 4 * len(routes)),
+                                         loop=loop, max_bytes=STATE_MAX_BYTES, remote_only=True)
 
     def publish(self, st: StationState) -> None:
         codec = self.codecs.get(st.drone)
@@ -506,35 +514,38 @@ class Mirror:
     def drain(self) -> list[tuple[float, StationState]]:
         """The authentic, fresh state samples received since the last call (decoded here)."""
         out: list[tuple[float, StationState]] = []
-        for did, sub in self.subs.items():
-            codec = self.codecs[did]
-            for r in sub.drain():
-                try:
-                    out.append((r.t_rx, codec.decode(r.payload)))
-                except ProtocolError:
-                    pass  # counted in codec.stats
+        for r in self.sub.drain():
+            did = self._did_of.get(r.key)
+            if did is None:
+                continue
+            try:
+                out.append((r.t_rx, self.codecs[did].decode(r.payload)))
+            except ProtocolError:
+                pass  # counted in codec.stats
         return out
 
     def refused(self) -> dict[str, int]:
         """What was refused, summed over drones (callback + decoder)."""
-        out = {"state_forged": 0, "state_oversize": 0, "state_replayed": 0, "state_malformed": 0}
-        for did, sub in self.subs.items():
-            out["state_forged"] += sub.refused
-            out["state_oversize"] += sub.oversize
-            st = self.codecs[did].stats
+        out = {"state_forged": 0, "state_oversize": 0, "state_replayed": 0, "state_malformed": 0,
+               # oversize before any route, or a drone this station does not serve
+               "state_unknown": int(self.sub.unknown) if self.sub is not None else 0}
+        for key, r in self.routes.items():
+            out["state_forged"] += r.refused
+            out["state_oversize"] += r.oversize
+            st = self.codecs[self._did_of[key]].stats
             out["state_replayed"] += st.replayed
             out["state_malformed"] += st.malformed
         return out
 
     def close(self) -> None:
-        for sub in self.subs.values():
-            sub.close()
+        if self.sub is not None:
+            self.sub.close()
+            self.sub = None
         for p in self.pubs.values():
             try:
                 p.undeclare()
             except Exception:  # noqa: BLE001 - closing anyway
                 pass
-        self.subs.clear()
         self.pubs.clear()
 
 

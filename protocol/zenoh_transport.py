@@ -546,7 +546,8 @@ class RoutedSubscriber(_Bridge[Received]):
     the :class:`Route` ``route_of(key, data)`` returns (default: ``routes[key]``), whose
     checks are :class:`AsyncSubscriber`'s, in the same order (size, prefix, ``accept``,
     ``counter``, token bucket) and counted per route; a sample no route takes is counted in
-    ``unknown`` and never queued."""
+    ``unknown`` and never queued. ``remote_only``: samples put by this session itself are
+    not delivered (zenoh ``Locality.REMOTE``)."""
 
     def __init__(
         self,
@@ -558,6 +559,7 @@ class RoutedSubscriber(_Bridge[Received]):
         *,
         route_of: Callable[[str, bytes], Route | None] | None = None,
         max_bytes: int = 0,
+        remote_only: bool = False,
     ) -> None:
         super().__init__(maxsize, loop)
         self.key = key
@@ -621,7 +623,10 @@ class RoutedSubscriber(_Bridge[Received]):
                 by_key[k] = r
             hand(Received(k, data, now))
 
-        self._sub = session.declare_subscriber(key, cb)
+        if remote_only:  # not this session's own puts (e.g. a station's own mirrored state)
+            self._sub = session.declare_subscriber(key, cb, allowed_origin=zenoh.Locality.REMOTE)
+        else:
+            self._sub = session.declare_subscriber(key, cb)
 
     def _dropped_locked(self, item: Received) -> None:
         r = self._by_key.get(item.key)
