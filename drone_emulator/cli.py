@@ -201,14 +201,17 @@ def main(argv: list[str] | None = None) -> int:
             d["drone"]["key"] = "***" if d["drone"]["key"] else ""
             print(json.dumps(d, indent=1, default=str))
             return 0
-        if getattr(args, "fleet", None):
-            return _run_fleet(cfg, args)
-        key = resolve_key(cfg)
-        from drone_emulator.runtime import EmulatorRuntime
+        from drone_emulator import kernels
+
+        kernels.warm_up()  # compile (once per checkout, ~10 s) or load the kernels before the 5 ms loop
         natnet_options = {"bind": args.natnet_bind, "version": args.natnet_version,
                           "up": args.natnet_up}
         if args.natnet_multicast:
             natnet_options["multicast"] = args.natnet_multicast
+        if getattr(args, "fleet", None):
+            return _run_fleet(cfg, args, natnet_options)
+        key = resolve_key(cfg)
+        from drone_emulator.runtime import EmulatorRuntime
         from mambo.rt import start as start_realtime
 
         start_realtime(cfg.realtime, args.realtime)  # before the zenoh session: its threads inherit
@@ -237,14 +240,16 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
-def _run_fleet(cfg: EmulatorConfig, args: argparse.Namespace) -> int:
-    """``run --fleet N``: the fleet shell; one JSON line of statistics at the end."""
+def _run_fleet(cfg: EmulatorConfig, args: argparse.Namespace, natnet_options: dict[str, str]) -> int:
+    """``run --fleet N``: the fleet shell (``--natnet PORT``: one NatNet server streaming
+    every member as a rigid body); one JSON line of statistics at the end."""
     from drone_emulator.fleet_runtime import FleetRuntime, read_fleet_key
     from mambo.rt import start as start_realtime
 
     fleet_key = read_fleet_key(args.fleet_key_file) if args.fleet_key_file else None
     start_realtime(cfg.realtime, args.realtime)
-    rt = FleetRuntime(cfg, args.fleet, fleet_key=fleet_key, spacing=args.fleet_spacing)
+    rt = FleetRuntime(cfg, args.fleet, fleet_key=fleet_key, spacing=args.fleet_spacing,
+                      natnet=args.natnet, natnet_options=natnet_options)
     stats = asyncio.run(rt.run(args.duration))
     modes: dict[str, int] = {}
     for d in rt.drones:
