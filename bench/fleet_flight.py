@@ -46,6 +46,12 @@ def main() -> int:
     ap.add_argument("--spacing", type=float, default=1.0, help="home grid spacing (m, default 1)")
     ap.add_argument("--dwell", type=float, default=15.0, help="seconds between the tour's steps (default 15)")
     ap.add_argument("--realtime", action="store_true", help="both processes with --realtime (as deployed)")
+    ap.add_argument("--no-mirror", action="store_true",
+                    help="station.mirror = false: no state samples for a standby (at N = 100 the mirror "
+                         "costs the station its budget)")
+    ap.add_argument("--compact", action="store_true",
+                    help="the emulator's compact downlink and one mocap frame for all bodies "
+                         "(runtime.telemetry_form = compact, fleet_mocap = frame)")
     ap.add_argument("--out", type=Path, default=None, help="folder for configs, logs, summary")
     a = ap.parse_args()
     out = a.out or Path(tempfile.mkdtemp(prefix=f"fleet{a.drones}-"))
@@ -75,7 +81,10 @@ def main() -> int:
     subprocess.run([PY, "-m", "groundstation.cli", "fleet-config", "--drones", str(a.drones), "--id-prefix", "f",
                     "--spacing", str(a.spacing), "--reach", f"{reach:.1f}", "--fleet-key-file", str(kf),
                     "--out", str(cfg), "--force"], check=True, env=env, cwd=out, capture_output=True, timeout=120)
-    (out / "emulator.toml").write_text(f"[modes]\nflight_time_limit = {60.0 * a.minutes + 300.0:.0f}\n")
+    if a.no_mirror:
+        cfg.write_text(cfg.read_text() + "\n[station]\nmirror = false\n")
+    runtime = '[runtime]\ntelemetry_form = "compact"\nfleet_mocap = "frame"\n' if a.compact else ""
+    (out / "emulator.toml").write_text(f"[modes]\nflight_time_limit = {60.0 * a.minutes + 300.0:.0f}\n{runtime}")
     logs = {k: open(out / f"{k}.log", "w") for k in ("groundstation", "emulator")}  # noqa: SIM115
     station = subprocess.Popen([PY, "-m", "groundstation.cli", "run", "--config", str(cfg), "--listen", ep, *rt],
                                env=env, cwd=out, stdout=logs["groundstation"], stderr=subprocess.STDOUT)
@@ -84,6 +93,7 @@ def main() -> int:
                                  "--fleet-key-file", str(kf), "--connect", ep, "--log-level", "WARNING", *rt],
                                 env=env, cwd=out, stdout=logs["emulator"], stderr=subprocess.STDOUT)
     summary: dict[str, Any] = {"drones": a.drones, "minutes": a.minutes, "realtime": a.realtime,
+                               "mirror": not a.no_mirror, "compact": a.compact,
                                "load_start": os.getloadavg()[0]}
     rc = 1
     try:
