@@ -45,6 +45,8 @@ def main() -> int:
     ap.add_argument("--minutes", type=float, default=10.0, help="minutes of flight (default 10)")
     ap.add_argument("--spacing", type=float, default=1.0, help="home grid spacing (m, default 1)")
     ap.add_argument("--dwell", type=float, default=15.0, help="seconds between the tour's steps (default 15)")
+    ap.add_argument("--radius", type=float, default=None, help="the tour's circle radius (m; default: the CLI's)")
+    ap.add_argument("--rows", type=int, default=None, help="ranks of the tour's line (default: the CLI's, 1)")
     ap.add_argument("--realtime", action="store_true", help="both processes with --realtime (as deployed)")
     ap.add_argument("--no-mirror", action="store_true",
                     help="station.mirror = false: no state samples for a standby (at N = 100 the mirror "
@@ -118,7 +120,9 @@ def main() -> int:
         t_fly = time.monotonic()
         tours = 0
         while time.monotonic() - t_fly < 60.0 * a.minutes:
-            code, rep = gs("formation", "--drone", "all", "tour", "--dwell", str(a.dwell), "--json", "--timeout", "20")
+            shape = [*(["--radius", str(a.radius)] if a.radius else []), *(["--rows", str(a.rows)] if a.rows else [])]
+            code, rep = gs("formation", "--drone", "all", "tour", "--dwell", str(a.dwell), *shape, "--json",
+                           "--timeout", "20")
             if code != 0:
                 summary.setdefault("formation_refusals", []).append(str(rep)[:300])
                 say(f"formation refused: {str(rep)[:200]}")

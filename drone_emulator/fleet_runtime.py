@@ -8,7 +8,7 @@ missed ticks in order, the rest skipped), over one zenoh session:
 
 - **Ids**: ``<id>-000`` .. ``<id>-<N-1>`` (``drone.id`` of the config as the base); home
   positions on a square grid of ``spacing`` (m) centred on the config's ``plant.x0, y0``,
-  each member's flight volume the config's shifted by its home offset.
+  one flight volume for all: the config's widened by the grid (one room).
 - **Keys**: with a fleet key (``--fleet-key-file``, else the config's ``drone.key`` /
   ``drone.key_file``, else ``MAMBO_DRONE_KEY_<ID>`` / ``MAMBO_DRONE_KEY`` for the base id),
   each member's key is :func:`member_key` (BLAKE2b keyed by the fleet key, personalised,
@@ -154,16 +154,22 @@ def member_keys(cfg: EmulatorConfig, ids: list[str], fleet_key: bytes | None = N
 
 def member_configs(cfg: EmulatorConfig, n: int, spacing: float = 1.0) -> list[EmulatorConfig]:
     """The members' configurations: ids, home positions on a grid of ``spacing`` m around
-    the config's start position, each flight volume shifted with its home."""
+    the config's start position, and one flight volume shared by all (one room, one capture
+    volume): the config's, widened by the grid's extent so that every member has the
+    config's margins around its home. (Each member's own box shifted with its home, as
+    before, made a drone that flew a formation into a neighbour's part of the room leave
+    "its" volume: 11 of 100 "crashed" in the first tour of a real-process flight.)"""
     if not (math.isfinite(spacing) and spacing > 0.0):
         raise ConfigError("--fleet-spacing", f"must be a length > 0 m, got {spacing!r}")
     ids = member_ids(cfg.drone.id, n)
     pc = cfg.plant
+    offsets = grid_offsets(n, spacing)
+    dxs, dys = [o[0] for o in offsets], [o[1] for o in offsets]
+    x_range = (pc.x_range[0] + min(dxs), pc.x_range[1] + max(dxs))
+    y_range = (pc.y_range[0] + min(dys), pc.y_range[1] + max(dys))
     out = []
-    for drone_id, (dx, dy) in zip(ids, grid_offsets(n, spacing), strict=True):
-        plant = pc.replace(x0=pc.x0 + dx, y0=pc.y0 + dy,
-                           x_range=(pc.x_range[0] + dx, pc.x_range[1] + dx),
-                           y_range=(pc.y_range[0] + dy, pc.y_range[1] + dy))
+    for drone_id, (dx, dy) in zip(ids, offsets, strict=True):
+        plant = pc.replace(x0=pc.x0 + dx, y0=pc.y0 + dy, x_range=x_range, y_range=y_range)
         out.append(cfg.replace(drone=cfg.drone.replace(id=drone_id, key="", key_file=""),
                                plant=plant))
     return out

@@ -269,9 +269,10 @@ def test_fleet_member_ids_keys_and_homes(tmp_path) -> None:
     cfgs = member_configs(base, 5, spacing=2.0)
     homes = {(c.plant.x0, c.plant.y0) for c in cfgs}
     assert len(homes) == 5 and all(c.drone.key == "" for c in cfgs)
-    for c in cfgs:  # each flight volume moves with its home
-        assert c.plant.x_range[0] < c.plant.x0 < c.plant.x_range[1]
-        assert c.plant.x_range[1] - c.plant.x_range[0] == 8.0
+    xs, ys = sorted({c.plant.x0 for c in cfgs}), sorted({c.plant.y0 for c in cfgs})
+    for c in cfgs:  # one room: the config's volume (+-4 m) widened by the grid, the same for all
+        assert c.plant.x_range == cfgs[0].plant.x_range and c.plant.y_range == cfgs[0].plant.y_range
+        assert c.plant.x_range == (xs[0] - 4.0, xs[-1] + 4.0) and c.plant.y_range == (ys[0] - 4.0, ys[-1] + 4.0)
 
 
 def test_a_failing_member_does_not_stop_the_others() -> None:
