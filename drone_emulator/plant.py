@@ -198,31 +198,11 @@ class Plant:
         return c
 
     def _drag_force(self, s: State) -> tuple[float, float, float]:
-        """World-frame rotor drag on the air-relative velocity."""
-        g = self.gust
-        wx = self.wind[0] + g[0]
-        wy = self.wind[1] + g[1]
-        wz = self.wind[2] + g[2]
-        vx, vy, vz = s[6] - wx, s[7] - wy, s[8] - wz
-        if self._drag == 0.0 and self._drag_z == 0.0:
-            return (0.0, 0.0, 0.0)
-        phi, theta, psi = s[3], s[4], s[5]
-        # R_WB = mambo.frames.rotation(phi, theta, psi), unrolled into locals
-        # (tests/emulator/test_plant.py checks both agree)
-        cf, sf = math.cos(phi), math.sin(phi)
-        ct, st = math.cos(theta), math.sin(theta)
-        cp, sp = math.cos(psi), math.sin(psi)
-        r00, r01, r02 = ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp
-        r10, r11, r12 = ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp
-        r20, r21, r22 = -st, sf * ct, cf * ct
-        # body velocity = R^T v
-        bx = r00 * vx + r10 * vy + r20 * vz
-        by = r01 * vx + r11 * vy + r21 * vz
-        bz = r02 * vx + r12 * vy + r22 * vz
-        fx, fy, fz = -self._drag * bx, -self._drag * by, -self._drag_z * bz
-        return (r00 * fx + r01 * fy + r02 * fz,
-                r10 * fx + r11 * fy + r12 * fz,
-                r20 * fx + r21 * fy + r22 * fz)
+        """World-frame rotor drag on the air-relative velocity (the kernel the sub-steps use,
+        :func:`drone_emulator.kernels.drag_force`)."""
+        w, g = self.wind, self.gust
+        return kn.drag_force(np.asarray(s, dtype=float), w[0] + g[0], w[1] + g[1], w[2] + g[2],
+                             self._drag, self._drag_z)
 
     def _crash(self, t: float, reason: str) -> None:
         self.crashed = True

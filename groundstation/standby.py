@@ -497,8 +497,7 @@ class Mirror:
             self._did_of[key] = did
             routes[key] = Route(did, max_bytes=STATE_MAX_BYTES, accept=codec.verify)
         self.routes = routes
-        wild = state_key(prefix, "x").rsplit("/", 3)[0] + "/*/station/state"  # <prefix>/*/station/state
-        self.sub: Any = RoutedSubscriber(session, wild, routes, maxsize=max(64, 4 * len(routes)),
+        self.sub: Any = RoutedSubscriber(session, f"{prefix}/*/station/state", routes, maxsize=max(64, 4 * len(routes)),
                                          loop=loop, max_bytes=STATE_MAX_BYTES, remote_only=True)
 
     def publish(self, st: StationState) -> None:

@@ -686,8 +686,8 @@ class DroneStation:
         xr, yr, zr = self.refs.at(t_ref)
         ff = self.refs.derivatives(t_ref) if smooth else None
         g = f.last
-        if smooth or self.refs.playing != "hold":
-            self._track(now, g, tier)
+        if smooth or self.refs.playing != "hold":  # a step/linear reference is at now already
+            self._track(now, g, tier, None if smooth else (xr, yr, zr))
         data: bytes | None = None
         F = CommandFlags
         flags = F(0)
@@ -764,15 +764,17 @@ class DroneStation:
         )
         return data, tel
 
-    def _track(self, now: float, g: Good | None, tier: MocapTier) -> None:
-        """Formation (tracking) error of this tick against the playing scenario."""
+    def _track(self, now: float, g: Good | None, tier: MocapTier,
+               ref: tuple[float, float, float] | None) -> None:
+        """Formation (tracking) error of this tick against the playing scenario (``ref``:
+        its reference at ``now``, when the caller has it)."""
         sc = self.refs.scenario
         if sc is not self.track_of:
             self.track_of = sc
             self.track_err_max, self._track_sum2, self._track_n = 0.0, 0.0, 0
         if g is None or tier != MocapTier.FRESH or self.mode != StationMode.FLIGHT:
             return
-        xr, yr, zr = self.refs.at(now)
+        xr, yr, zr = self.refs.at(now) if ref is None else ref
         e = math.sqrt((g.x - xr) ** 2 + (g.y - yr) ** 2 + (g.z - zr) ** 2)
         if e > self.track_err_max:
             self.track_err_max = e

@@ -3,6 +3,8 @@ bit for bit on random inputs (numba compiles without fast-math; libm's sin/cos/e
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from drone_emulator import kernels as kn
@@ -32,14 +34,33 @@ def test_derivatives_and_rk4_are_the_python_ones_bit_for_bit() -> None:
         assert tuple(out.tolist()) == _rk4(s, u, 0.001, p, f)  # type: ignore[arg-type]
 
 
-def test_drag_is_the_plants_python_drag() -> None:
+def _drag_py(s: tuple[float, ...], w: tuple[float, ...], drag: float, drag_z: float) -> tuple[float, float, float]:
+    """The plant's Python drag the kernel replaced (R_WB = mambo.frames.rotation unrolled)."""
+    vx, vy, vz = s[6] - w[0], s[7] - w[1], s[8] - w[2]
+    if drag == 0.0 and drag_z == 0.0:
+        return (0.0, 0.0, 0.0)
+    cf, sf = math.cos(s[3]), math.sin(s[3])
+    ct, st = math.cos(s[4]), math.sin(s[4])
+    cp, sp = math.cos(s[5]), math.sin(s[5])
+    r00, r01, r02 = ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp
+    r10, r11, r12 = ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp
+    r20, r21, r22 = -st, sf * ct, cf * ct
+    bx = r00 * vx + r10 * vy + r20 * vz
+    by = r01 * vx + r11 * vy + r21 * vz
+    bz = r02 * vx + r12 * vy + r22 * vz
+    fx, fy, fz = -drag * bx, -drag * by, -drag_z * bz
+    return (r00 * fx + r01 * fy + r02 * fz, r10 * fx + r11 * fy + r12 * fz, r20 * fx + r21 * fy + r22 * fz)
+
+
+def test_drag_is_the_plants_former_python_drag() -> None:
     cfg = EmulatorConfig.from_dict({"wind": {"mean": [0.3, -0.2, 0.05]}})
     pl = Plant(cfg, np.random.default_rng(0))
     pl.gust = (0.1, 0.05, -0.02)
     w = tuple(a + b for a, b in zip(pl.wind, pl.gust, strict=True))
     for s in _states(200, 2):
         got = kn.drag_force(np.array(s), *w, pl._drag, pl._drag_z)
-        assert got == pl._drag_force(s)  # type: ignore[arg-type]
+        assert got == _drag_py(s, w, pl._drag, pl._drag_z)  # type: ignore[arg-type]
+        assert pl._drag_force(s) == got  # type: ignore[arg-type]
 
 
 def test_inner_loop_is_the_python_one_bit_for_bit() -> None:
