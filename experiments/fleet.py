@@ -113,6 +113,8 @@ class FleetResult:
     """Each drone's own mode at the end (``landed`` after the fleet's landing)."""
     separation_alarms: int = 0
     """Times the station's measured-separation guard held a drone (0 on a safe plan)."""
+    cpu_seconds: float = 0.0
+    """CPU time of the process during the run (s; construction not included)."""
 
     @property
     def speed(self) -> float:
@@ -266,8 +268,9 @@ class FleetSim:
             cb(t)
 
 
-def run_fleet(case: FleetCase) -> FleetResult:
-    """Fly ``case`` in virtual time; see the module docstring."""
+def run_fleet(case: FleetCase, t_stop: float | None = None) -> FleetResult:
+    """Fly ``case`` in virtual time; see the module docstring. ``t_stop``: end the run at
+    that simulated time (s) instead of after the landing (a truncated run, for benches)."""
     n = case.n
     ids = _drone_ids(n)
     start = np.column_stack([grid(n, case.spacing), np.full(n, paper.z_r)])
@@ -279,7 +282,7 @@ def run_fleet(case: FleetCase) -> FleetResult:
     t_takeoff = 0.5
     t_tour = t_takeoff + case.hover + 3.0
     t_land = t_tour + fplan.end + 3.0
-    t_end = t_land + 6.0
+    t_end = t_land + 6.0 if t_stop is None else min(t_land + 6.0, t_stop)
     tr = FleetTrace()
     phase = {"now": "ground"}
     min_dist = [math.inf]
@@ -339,9 +342,10 @@ def run_fleet(case: FleetCase) -> FleetResult:
     sim.at(t_tour, tour)
     sim.at(t_land, land)
     sim.on_tick.append(record)
-    w0 = time.perf_counter()
+    w0, c0 = time.perf_counter(), time.process_time()
     sim.run_until(t_end)
     wall = time.perf_counter() - w0
+    cpu = time.process_time() - c0
     pos = np.array(tr.pos)
     ref = np.array(tr.ref)
     err = np.linalg.norm(pos - ref, axis=2) if len(tr.t) else np.zeros((0, n))
@@ -350,7 +354,7 @@ def run_fleet(case: FleetCase) -> FleetResult:
         [float(e) for e in err.max(axis=0)] if len(err) else [0.0] * n,
         [float(e) for e in np.sqrt((err**2).mean(axis=0))] if len(err) else [0.0] * n,
         min_dist[0], t_end, wall, [str(d.mode) for d in sim.drones],
-        sum(isinstance(e, SeparationAlarm) for e in sim.events))
+        sum(isinstance(e, SeparationAlarm) for e in sim.events), cpu)
 
 
 def _scenario_of(fp: FleetPlan, i: int) -> Scenario:

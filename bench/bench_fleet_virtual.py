@@ -1,0 +1,78 @@
+"""Speed of the fleet in virtual time (experiments.fleet, issue 14.5): the real station nodes
+and the batched emulator core, take-off, hover and the first part of the formation tour.
+
+    python bench/bench_fleet_virtual.py [--sizes 10,100] [--t-stop 20] [--dwell 30]
+                                        [--repeats 3] [--profile N]
+
+Each repeat runs ``run_fleet(FleetCase(n, dwell=...), t_stop=...)``: take-off at 0.5 s, the
+tour requested at 7.5 s (the guard's check of the whole move included), cut at ``t_stop``
+simulated seconds (construction not timed). Prints per size the median over repeats of the
+speed (simulated s per wall s, and per CPU s of the process, which a loaded machine
+inflates less), the CPU us per drone per 30 ms station tick, and the load average before
+and after. ``--profile N``: one cProfile run at N drones instead, the top functions by
+total and by cumulative time.
+
+Not a test: figures depend on the machine and its load.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import pstats
+import statistics
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from experiments.fleet import FleetCase, run_fleet  # noqa: E402
+from mambo import paper  # noqa: E402
+
+
+def _load() -> str:
+    return Path("/proc/loadavg").read_text().split()[0] if Path("/proc/loadavg").exists() else "?"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--sizes", default="10,100")
+    ap.add_argument("--t-stop", type=float, default=20.0)
+    ap.add_argument("--dwell", type=float, default=30.0)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--min-separation", type=float, default=FleetCase.min_separation)
+    ap.add_argument("--profile", type=int, default=0)
+    ap.add_argument("--top", type=int, default=40)
+    a = ap.parse_args()
+    if a.profile:
+        case = FleetCase(n=a.profile, dwell=a.dwell, min_separation=a.min_separation)
+        run_fleet(FleetCase(n=2, dwell=a.dwell), t_stop=1.0)  # kernels loaded
+        pr = cProfile.Profile()
+        pr.enable()
+        res = run_fleet(case, t_stop=a.t_stop)
+        pr.disable()
+        print(f"N = {a.profile}: {res.sim_seconds:.1f} s simulated in {res.wall_seconds:.1f} s "
+              f"(profiled), load {_load()}")
+        st = pstats.Stats(pr)
+        st.sort_stats("tottime").print_stats(a.top)
+        st.sort_stats("cumulative").print_stats(a.top)
+        return
+    run_fleet(FleetCase(n=2, dwell=a.dwell), t_stop=1.0)
+    for n in (int(s) for s in a.sizes.split(",")):
+        speeds, cpus = [], []
+        l0 = _load()
+        for _ in range(a.repeats):
+            res = run_fleet(FleetCase(n=n, dwell=a.dwell, min_separation=a.min_separation), t_stop=a.t_stop)
+            speeds.append(res.speed)
+            cpus.append(res.sim_seconds / res.cpu_seconds)
+            if res.crashed:
+                print(f"  N = {n}: crashed {res.crashed}")
+        sp, cs = statistics.median(speeds), statistics.median(cpus)
+        us = 1e6 * paper.T_s_o / (cs * n)
+        print(f"N = {n:4d}: {sp:6.2f}x real time (wall), {cs:6.2f}x per CPU s "
+              f"(~{us:.0f} us CPU per drone per {1e3 * paper.T_s_o:.0f} ms tick), repeats {len(speeds)}: "
+              f"{', '.join(f'{s:.2f}' for s in speeds)}; load {l0} -> {_load()}")
+
+
+if __name__ == "__main__":
+    main()
