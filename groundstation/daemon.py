@@ -65,7 +65,13 @@ from groundstation.mocap_filter import MocapTier
 from groundstation.node import StationCore, StationNode, TickOutput, scalars
 from groundstation.pacing import LatenessStats, Pacer
 from groundstation.scenarios import ScenarioError, ScenarioLibrary
-from groundstation.transport import Query, StationTransport, ZenohStationTransport, forwarded_key
+from groundstation.transport import (
+    Query,
+    Sample,
+    StationTransport,
+    ZenohStationTransport,
+    forwarded_key,
+)
 from mambo.clock import Clock, WallClock
 from mambo.errors import ProtocolError
 from protocol.auth import initial_seq, seal_floor, station_epoch
@@ -194,6 +200,18 @@ def level_of(ev: Event) -> int:
     return logging.INFO
 
 
+def newest_fleet_frames(frames: list[Sample]) -> list[Sample]:
+    """Of queued fleet mocap frames, those of each fleet's newest capture instant (per
+    sample key: the last received, and the frames of the same instant: a fleet of more than
+    FLEET_BODIES_MAX members sends an instant as several frames), in arrival order."""
+    from protocol.auth import fleet_frame_seq
+
+    last: dict[str, int] = {}
+    for s in frames:
+        last[s.key] = fleet_frame_seq(s.payload)
+    return [s for s in frames if fleet_frame_seq(s.payload) == last[s.key]]
+
+
 class Daemon:
     """``groundstation run``: see the module docstring. ``run()`` returns the exit code.
 
@@ -280,6 +298,12 @@ class Daemon:
         self.fleet_mocap = {"frames": 0, "malformed": 0, "foreign": 0}
         """Fleet mocap frames ingested, refused as not one, bodies for drones not ours."""
         self._fleet_nodes = {did: n for did, n in self.nodes.items() if n.config.mocap == "zenoh"}
+        self._tick_cost = 0.0
+        """A decaying maximum of the ticks' wall cost (s): what a settle leaves room for."""
+        self._superseded = 0
+        self.settles = {"settles": 0, "superseded": 0, "over_budget": 0}
+        """Settles after a gap, queued inputs they left out as superseded by a newer one of
+        the same drone (or fleet), settles that overran their budget (:meth:`_settle`)."""
         self._init_standby(standby)
 
     @property
@@ -489,6 +513,8 @@ class Daemon:
             if self.pacer.after_gap():
                 now, late = await self._settle(now, late)
             self.tick(now, late)
+            cost = self.clock.now() - now  # the tick's own cost: what the settle leaves room for
+            self._tick_cost = max(cost, self._tick_cost * self.TICK_COST_DECAY)
             if now >= next_status:
                 next_status = now + status_every
                 log_event(logging.INFO, "status", **self.pacer.stats(),
@@ -498,47 +524,95 @@ class Daemon:
     SETTLE_STEP = 0.002
     """After a gap in ticks: up to SETTLE_ROUNDS short sleeps of SETTLE_STEP s (<= 10 ms)
     for the receive threads to hand over what queued meanwhile (:meth:`_settle`)."""
+    SETTLE_MIN = 2 * SETTLE_STEP
+    """Seconds the settle may always take (two rounds: a lone drone's settle as before)."""
+    SETTLE_MARGIN = 0.2
+    """Part of the period the settle leaves free besides the tick's own cost."""
+    TICK_COST_DECAY = 0.98
+    """Per tick, the decay of the remembered tick cost (a decaying maximum, s)."""
+
+    def settle_budget(self, late: float) -> float:
+        """Wall seconds a settle may take after a wake-up ``late`` s after its deadline: what
+        is left before the next deadline once the tick's own cost (a decaying maximum of the
+        recent ticks') and SETTLE_MARGIN of the period are set aside, within
+        [SETTLE_MIN, SETTLE_ROUNDS x SETTLE_STEP]. At N = 100 a settle that drained 85-191
+        queued inputs took 15-38 ms and made the next tick late too (docs/fleet.md)."""
+        p = self.pacer.period
+        left = p - min(max(late, 0.0), p) - self._tick_cost - self.SETTLE_MARGIN * p
+        return min(max(left, self.SETTLE_MIN), self.SETTLE_ROUNDS * self.SETTLE_STEP)
 
     async def _settle(self, now: float, late: float) -> tuple[float, float]:
         """The loop stalled (a gap in ticks: SIGSTOP, a loaded host): the receive threads
         resumed with it and are still handing over what queued during the gap. Give them a
-        few short yields (bounded: SETTLE_ROUNDS x SETTLE_STEP), draining every input into
+        few short yields (at most SETTLE_ROUNDS x SETTLE_STEP), draining every input into
         the nodes after each one, until a round brings nothing new; the node then decides on
-        the newest mocap, never on the frame from before the gap. Returns the tick's time
-        and lateness, taken after the settling."""
-        n = self._ingest()
+        the newest mocap, never on the frame from before the gap. Bounded in wall time by
+        :meth:`settle_budget`: once the budget is spent, what is still queued is ingested
+        newest only (per drone its last mocap and telemetry sample, per fleet its last
+        frame; the older ones counted as ``superseded``, as if lost on the way), and no
+        further round starts. Returns the tick's time and lateness, taken after the
+        settling; logs ``tick_gap`` (stall, settle time, budget, inputs drained and
+        superseded, rounds)."""
+        budget = self.settle_budget(late)
+        end = now + budget
+        self._superseded = 0
+        n = self._ingest(end)
+        rounds = 0
         for i in range(self.SETTLE_ROUNDS):
+            if self.clock.now() + self.SETTLE_STEP > end and i >= 2:
+                break  # a lone drone always gets two rounds (SETTLE_MIN)
             await asyncio.sleep(self.SETTLE_STEP)  # real time: the threads are real
-            got = self._ingest()
+            rounds += 1
+            got = self._ingest(end)
             n += got
             if got == 0 and i >= 1:
                 break
         t = self.clock.now()
         w = self.pacer.wake
         stall = late + (w.missed * self.pacer.period if w is not None else 0.0)
+        self.settles["settles"] += 1
+        self.settles["superseded"] += self._superseded
+        if t - now > budget:
+            self.settles["over_budget"] += 1
         log_event(logging.WARNING, "tick_gap", stall_ms=round(1e3 * stall, 1),
-                  settle_ms=round(1e3 * (t - now), 2), drained=n)
+                  settle_ms=round(1e3 * (t - now), 2), budget_ms=round(1e3 * budget, 2),
+                  drained=n, superseded=self._superseded, rounds=rounds)
         return t, late + (t - now)
 
-    def _ingest(self) -> int:
+    def _ingest(self, deadline: float | None = None) -> int:
         """Drain the transport into the nodes (once: every input of every drone); the number
         of samples. Per drone in the order of the nodes: its mocap, then its telemetry; then
         the fleet mocap frames, each body handed to its own drone's node
-        (:meth:`_ingest_fleet_mocap`)."""
+        (:meth:`_ingest_fleet_mocap`). With ``deadline`` (the daemon's clock, a settle's):
+        once it passed, the rest is ingested newest only (:meth:`_settle`)."""
         tr = self.transport
         got = tr.drain_inputs()
         n = 0
         mocap, tel = got.mocap, got.telemetry
+        clock = self.clock
+        late = False
         if mocap or tel:
             for did, node in self.nodes.items():
-                for s in mocap.get(did, ()):
+                ms, ts = mocap.get(did, ()), tel.get(did, ())
+                if not (ms or ts):
+                    continue
+                if deadline is not None and not late and clock.now() > deadline:
+                    late = True
+                if late:  # over a settle's budget: the newest of each only
+                    self._superseded += max(0, len(ms) - 1) + max(0, len(ts) - 1)
+                    ms, ts = ms[-1:], ts[-1:]
+                for s in ms:
                     n += 1
                     node.on_mocap_payload(s.t_rx, s.payload)
-                for s in tel.get(did, ()):
+                for s in ts:
                     n += 1
                     if node.on_telemetry_payload(s.t_rx, s.payload):
                         self._put(did, tr.forward_telemetry, s.payload)
-        for s in got.fleet_mocap:
+        frames = got.fleet_mocap
+        if deadline is not None and len(frames) > 1 and (late or clock.now() > deadline):
+            frames = newest_fleet_frames(frames)
+            self._superseded += len(got.fleet_mocap) - len(frames)
+        for s in frames:
             n += 1
             self._ingest_fleet_mocap(s.t_rx, s.payload)
         return n
@@ -671,6 +745,8 @@ class Daemon:
             elif self.recording_error:
                 extra["recording_error"] = self.recording_error
             extra["publish_errors"] = self.publish_errors[node.id]
+            if self.settles["settles"]:
+                extra.update({f"settle_{k}" if k != "settles" else k: v for k, v in self.settles.items()})
             if self.fleet_mocap["frames"] or self.fleet_mocap["malformed"]:
                 extra.update({f"fleet_mocap_{k}": v for k, v in self.fleet_mocap.items()})
             extra["command_path"] = self.transport.command_path(node.id)

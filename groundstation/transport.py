@@ -27,6 +27,8 @@ class Sample:
 
     t_rx: float
     payload: bytes
+    key: str = ""
+    """The key it came on, where it matters (fleet mocap frames: one key per fleet)."""
 
 
 @dataclass(slots=True)
@@ -312,7 +314,7 @@ class ZenohStationTransport:
                     into.setdefault(did, []).append(Sample(r.t_rx, r.payload))
         sub = self._subs.get("fleet")
         if sub is not None:
-            out.fleet_mocap = [Sample(r.t_rx, r.payload) for r in sub.drain()]
+            out.fleet_mocap = [Sample(r.t_rx, r.payload, r.key) for r in sub.drain()]
         return out
 
     def put_command(self, drone: str, data: bytes) -> None:

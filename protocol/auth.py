@@ -35,7 +35,7 @@ import math
 import secrets
 import struct
 from collections.abc import Iterable, Sequence
-from typing import Generic, Literal, TypeVar, cast
+from typing import Any, Generic, Literal, TypeVar, cast
 
 import msgpack
 
@@ -322,9 +322,10 @@ class CommandCodec:
         if not 0 <= history <= MAX_HISTORY:
             raise ConfigError("history", f"must be in 0..{MAX_HISTORY}")
         self.history = history
-        self._past: list[tuple[int, float, float]] = []  # (seq, phi, theta) of recent encodes
+        self._past: list[tuple[int, int, int]] = []  # (seq, phi, theta) of recent encodes, quantized
         self.replay = ReplayWindow(replay_window)
         self.stats = CodecStats()
+        self._mac0 = self._mac_state()
 
     def __repr__(self) -> str:
         return f"CommandCodec(drone_id={self.drone_id!r}, history={self.history})"
@@ -337,9 +338,23 @@ class CommandCodec:
     @boot.setter
     def boot(self, value: int) -> None:
         self._boot = _boot_bytes(value)
+        self._mac0 = self._mac_state()
+
+    def _mac_state(self) -> Any:
+        """The keyed BLAKE2b state after ``len(id) || id || boot``: every tag continues a copy
+        of it (a copy costs a fraction of a keyed initialisation; the same tag as
+        :func:`mac`)."""
+        h = hashlib.blake2b(key=self._key, digest_size=MAC_LEN, person=self.DOMAIN)
+        h.update(len(self._id).to_bytes(1, "big"))
+        h.update(self._id)
+        h.update(self._boot)
+        return h
 
     def _tag(self, body: bytes) -> bytes:
-        return mac(self._key, self.DOMAIN, self._id, self._boot + body)
+        h = self._mac0.copy()
+        h.update(body)
+        tag: bytes = h.digest()
+        return tag
 
     # -- encode ------------------------------------------------------------------------------
     def body(self, cmd: Command) -> bytes:
@@ -381,24 +396,67 @@ class CommandCodec:
 
     def encode(self, cmd: Command) -> bytes:
         """Authenticated bytes of ``cmd``. If ``cmd.history`` is empty and ``history > 0``,
-        the codec fills it from the previously encoded consecutive commands."""
-        if self.history and not cmd.history:
-            past = {s: (p, th) for s, p, th in self._past}
-            hist = []
+        the codec fills it from the previously encoded consecutive commands. The same bytes
+        as ``body(cmd with that history) + tag`` (tests/protocol/test_command_fast.py), built
+        without a second Command, from the quantized past, the MAC state kept (~3x faster:
+        one encode per drone per tick)."""
+        seq = cmd.seq
+        if type(seq) is not int or not 0 <= seq <= SEQ_MAX:
+            _int(seq, "seq", 0, SEQ_MAX)
+        t = cmd.t_send
+        if type(t) is not float or not 0.0 <= t < math.inf:
+            t = _float(t, "t_send")
+            if t < 0:
+                raise ProtocolError("t_send: negative")
+        tq = round(t / TIME_LSB)
+        arr: list[int | float | None] = [VERSION, seq, tq if tq <= TIME_INT_MAX else t]
+        phi, theta = cmd.phi_r, cmd.theta_r
+        if type(phi) is float and type(theta) is float and -ANGLE_MAX <= phi <= ANGLE_MAX \
+                and -ANGLE_MAX <= theta <= ANGLE_MAX:
+            qphi, qtheta = round(phi / ANGLE_LSB), round(theta / ANGLE_LSB)
+        else:
+            qphi, qtheta = _q_angle(phi, "phi_r"), _q_angle(theta, "theta_r")
+        arr.append(qphi)
+        arr.append(qtheta)
+        z = cmd.z_r
+        if z is None:
+            arr.append(None)
+        else:
+            if type(z) is not float or not Z_MIN <= z <= Z_MAX:
+                z = _float(z, "z_r")
+                if not Z_MIN <= z <= Z_MAX:
+                    raise ProtocolError(f"z_r: {z} out of [{Z_MIN}, {Z_MAX}]")
+            arr.append(round(z / ALT_LSB))
+        arr.append(_q_flags(cmd.flags))
+        epoch = cmd.epoch
+        if type(epoch) is not int or not 0 <= epoch <= EPOCH_MAX:
+            _int(epoch, "epoch", 0, EPOCH_MAX)
+        if epoch:  # epoch 0 (the lab) is sent as nothing: an odd array length
+            arr.append(epoch)
+        hist: tuple[object, ...] = cmd.history
+        if hist:
+            if len(hist) > MAX_HISTORY:
+                raise ProtocolError(f"history: more than {MAX_HISTORY} entries")
+            for i, h in enumerate(hist):
+                if not isinstance(h, tuple | list) or len(h) != 2:
+                    raise ProtocolError(f"history[{i}]: expected (phi_r, theta_r)")
+                arr.append(_q_angle(h[0], f"history[{i}].phi_r"))
+                arr.append(_q_angle(h[1], f"history[{i}].theta_r"))
+        elif self.history:
+            past = {ps: (pp, pt) for ps, pp, pt in self._past}
             for i in range(1, self.history + 1):
-                if cmd.seq - i not in past:
+                q = past.get(seq - i)
+                if q is None:
                     break
-                hist.append(past[cmd.seq - i])
-            if hist:
-                cmd = Command(
-                    cmd.seq, cmd.t_send, cmd.phi_r, cmd.theta_r, cmd.z_r, cmd.flags, tuple(hist),
-                    cmd.epoch,
-                )
-        body = self.body(cmd)
+                arr.append(q[0])
+                arr.append(q[1])
+        body: bytes = msgpack.packb(arr, use_bin_type=True)
         if self.history:
-            self._past.append((cmd.seq, cmd.phi_r, cmd.theta_r))
+            self._past.append((seq, qphi, qtheta))
             del self._past[: -self.history]
-        return body + self._tag(body)
+        h = self._mac0.copy()
+        h.update(body)
+        return body + h.digest()
 
     # -- decode ------------------------------------------------------------------------------
     def decode(self, data: bytes, *, check_replay: bool = True) -> Command:
@@ -818,6 +876,13 @@ def fleet_counter(data: bytes) -> int:
     if len(data) < 5 + FLEET_HEADER.size or not data.startswith(_FLEET_PREFIX + _FLEET_HDR_BIN):
         return -1
     return int.from_bytes(data[5:13], "big")
+
+
+def fleet_frame_seq(data: bytes) -> int:
+    """The capture instant's seq of a fleet mocap frame, **unverified** (-1 when not one)."""
+    if len(data) < 5 + FLEET_HEADER.size or not data.startswith(_FLEET_PREFIX + _FLEET_HDR_BIN):
+        return -1
+    return int.from_bytes(data[13:17], "big")
 
 
 class FleetMocapSealer:
