@@ -456,7 +456,8 @@ class CommandCodec:
             del self._past[: -self.history]
         h = self._mac0.copy()
         h.update(body)
-        return body + h.digest()
+        tag: bytes = h.digest()
+        return body + tag
 
     # -- decode ------------------------------------------------------------------------------
     def decode(self, data: bytes, *, check_replay: bool = True) -> Command:
