@@ -37,7 +37,7 @@ from mambo.vehicle.params import VehicleParams
 from protocol.auth import CommandCodec
 from protocol.jitter_buffer import JitterBuffer, Setpoint
 from protocol.link import LinkConfig, LinkModel
-from protocol.messages import ArgValue, DroneTelemetry, OperatorReply, Scalar
+from protocol.messages import ArgValue, DroneTelemetry, FrozenDict, OperatorReply, Scalar
 from protocol.vocab import CommandFlags, DroneMode, Op, SetpointStatus
 
 TICK = paper.T_s_i
@@ -340,38 +340,67 @@ class Drone:
         """Drone telemetry (true pose of the emulation, estimates, references, statistics)."""
         s = self.plant.state
         e = self.estimator
-        link = {f"jb_{k}": float(v) for k, v in self.jitter.stats.as_dict().items()}
-        link.update({f"codec_{k}": v for k, v in self.codec.stats.as_dict().items()})
+        es = e.s
+        jb, cd = _JB_KEY, _CODEC_KEY
+        link = {jb[k]: float(v) for k, v in self.jitter.stats.as_dict().items()}
+        for k, v in self.codec.stats.as_dict().items():
+            link[cd[k]] = v
         link["rejected"] = self.rejected
         if self.link is not None:
             link.update({f"link_{k}": v for k, v in self.link.stats.as_dict().items()})
         m = self.modes
+        pl = self.plant
+        r = self.readings
+        sp = self.setpoint
+        u0 = self.u_prev[0]
+        nom = self.nominal
+        psi = e.psi
+        cps, sps = math.cos(psi), math.sin(psi)
+        vx, vy = es[3], es[4]
         extra: dict[str, Scalar] = {
-            "armed": m.armed, "failsafe": m.failsafe, "crashed": self.plant.crashed,
-            "crash_time": self.plant.crash_time, "crash_reason": self.plant.crash_reason[:200],
-            "b_est": e.b, "temperature": self.readings.temperature if self.readings else None,
-            "baro": self.readings.baro if self.readings else None,
-            "z_us": self.readings.z_us if self.readings and self.readings.us_valid else None,
+            "armed": m.armed, "failsafe": m.failsafe, "crashed": pl.crashed,
+            "crash_time": pl.crash_time, "crash_reason": pl.crash_reason[:200],
+            "b_est": e.b, "temperature": r.temperature if r else None,
+            "baro": r.baro if r else None,
+            "z_us": r.z_us if r and r.us_valid else None,
             "filter": e.variant, "spikes_rejected": e.spikes_rejected,
-            "setpoint": self.setpoint.status if self.setpoint else SetpointStatus.NONE,
-            "zdot_est": e.s[5], "u_coll": self.u_prev[0] + self.nominal.m * self.nominal.g,
+            "setpoint": sp.status if sp else _SP_NONE,
+            "zdot_est": es[5], "u_coll": u0 + nom.m * nom.g,
             "saturated": self.inner.n_saturated,
             # set by the real-time shell (drone_emulator.runtime): how far behind its own
             # schedule the emulator ran since the previous sample, ticks it caught up / skipped
             "behind_ms": self.behind_ms, "catchup_ticks": self.catchup_ticks,
             "skipped_ticks": self.skipped_ticks, "commands_in": self.commands_in,
+            # the onboard (optical-flow aided) horizontal velocity estimate, world frame: an
+            # independent check of the mocap stream at the station (groundstation.detector)
+            "vx_est": cps * vx - sps * vy, "vy_est": sps * vx + cps * vy,
         }
-        # the onboard (optical-flow aided) horizontal velocity estimate, world frame: an
-        # independent check of the mocap stream at the station (groundstation.detector)
-        cps, sps = math.cos(e.psi), math.sin(e.psi)
-        extra["vx_est"] = cps * e.s[3] - sps * e.s[4]
-        extra["vy_est"] = sps * e.s[3] + cps * e.s[4]
         f = self.jitter.in_force
         if f is not None:  # the command in force: seq, its send time (station clock), apply time
-            extra.update(cmd_seq=f[0], cmd_t_send=f[1], cmd_t_apply=f[2], cmd_delay_ms=round(f[3], 3))
+            extra["cmd_seq"], extra["cmd_t_send"], extra["cmd_t_apply"] = f[0], f[1], f[2]
+            extra["cmd_delay_ms"] = round(f[3], 3)
+        codec = self.codec
+        # read-only mappings made here (the message keeps a FrozenDict as it is: no second copy)
         return DroneTelemetry(
-            t=self.drone_time(now), mode=m.mode, x=s[0], y=s[1], z=s[2], phi=s[3], theta=s[4],
-            psi=s[5], z_est=e.s[0], phi_est=e.s[1], theta_est=e.s[2], psi_est=e.psi,
-            phi_r=self.phi_r, theta_r=self.theta_r, z_r=m.z_r, link=link, extra=extra,
-            boot=self.codec.boot, epoch=self.codec.epoch,
+            self.clock_offset + (1.0 + self.clock_drift) * now, m.mode, s[0], s[1], s[2], s[3],
+            s[4], s[5], es[0], es[1], es[2], psi, self.phi_r, self.theta_r, m.z_r,
+            FrozenDict(link), FrozenDict(extra), codec.boot, codec.epoch,
         )
+
+
+class _Keys(dict[str, str]):
+    """``prefix + name`` per statistic name, made once per name (the telemetry's keys)."""
+
+    __slots__ = ("prefix",)
+
+    def __init__(self, prefix: str) -> None:
+        super().__init__()
+        self.prefix = prefix
+
+    def __missing__(self, k: str) -> str:
+        v = self[k] = self.prefix + k
+        return v
+
+
+_JB_KEY = _Keys("jb_")
+_CODEC_KEY = _Keys("codec_")

@@ -47,46 +47,61 @@ class MocapEmulator:
         self.dropped_overrun = 0
 
     def _pose(self, tc: float, now: float, s: Sequence[float]) -> tuple[float, ...]:
-        if self.prev is None or self.prev[0] >= now:
+        prev = self.prev
+        if prev is None or prev[0] >= now:
             return tuple(s[:6])
-        t0, s0 = self.prev
+        t0, s0 = prev
         a = (tc - t0) / (now - t0)
         a = min(1.0, max(0.0, a))
-        return tuple(s0[i] + a * (s[i] - s0[i]) for i in range(6))
+        a0, a1, a2, a3, a4, a5 = s0[:6]
+        return (a0 + a * (s[0] - a0), a1 + a * (s[1] - a1), a2 + a * (s[2] - a2),
+                a3 + a * (s[3] - a3), a4 + a * (s[4] - a4), a5 + a * (s[5] - a5))
 
-    def sample(self, now: float, true_state: Sequence[float]) -> MocapFrame | None:
-        """Capture every frame instant up to ``now``; return the newest frame due by ``now``."""
+    def _capture(self, now: float, true_state: Sequence[float]) -> None:
+        """Every capture instant up to ``now``: draws, losses, dropouts, the frames queued."""
         c = self.cfg
-        while self.k * self.period <= now + 1e-12:
+        rng = self.rng
+        due = now + 1e-12
+        while self.k * self.period <= due:
             tc = self.k * self.period
             self.k += 1
             self.captured += 1
-            u = self.rng.random(3).tolist()
+            u0, u1, u2 = rng.random(3).tolist()
             if tc < self.dropout_until:
                 self.lost += 1
                 continue
-            if u[0] < c.dropout_prob:
-                self.dropout_until = tc - c.dropout_mean * math.log(1.0 - u[1])
+            if u0 < c.dropout_prob:
+                self.dropout_until = tc - c.dropout_mean * math.log(1.0 - u1)
                 self.lost += 1
                 continue
-            if u[2] < c.loss_prob:
+            if u2 < c.loss_prob:
                 self.lost += 1
                 continue
-            n = self.rng.standard_normal(6).tolist()
+            n0, n1, n2, n3, n4, n5 = rng.standard_normal(6).tolist()
             x, y, z, phi, th, psi = self._pose(tc, now, true_state)
             sn, an = c.noise_std, c.angle_noise_std
-            q = euler_to_quat(phi + an * n[3], th + an * n[4], psi + an * n[5])
-            self.queue.append(MocapFrame(self.k - 1, tc, x + sn * n[0], y + sn * n[1],
-                                         z + sn * n[2], q[0], q[1], q[2], q[3], True))
-        self.prev = (now, tuple(true_state[:6]))
-        out = None
-        lat = c.latency
-        while self.queue and self.queue[0].t + lat <= now + 1e-12:
-            if out is not None:
-                self.dropped_overrun += 1
-            out = self.queue.popleft()
-        if out is not None:
-            self.delivered += 1
+            q = euler_to_quat(phi + an * n3, th + an * n4, psi + an * n5)
+            self.queue.append(MocapFrame(self.k - 1, tc, x + sn * n0, y + sn * n1,
+                                         z + sn * n2, q[0], q[1], q[2], q[3], True))
+
+    def sample(self, now: float, true_state: Sequence[float]) -> MocapFrame | None:
+        """Capture every frame instant up to ``now``; return the newest frame due by ``now``."""
+        if self.k * self.period <= now + 1e-12:
+            self._capture(now, true_state)
+        # the state as passed when it is a tuple (immutable: only its first six are read)
+        self.prev = (now, true_state if type(true_state) is tuple else tuple(true_state[:6]))
+        q = self.queue
+        if not q:
+            return None
+        due = now + 1e-12
+        lat = self.cfg.latency
+        if q[0].t + lat > due:  # (the same comparison as below, not rearranged: rounding)
+            return None
+        out = q.popleft()
+        while q and q[0].t + lat <= due:
+            self.dropped_overrun += 1
+            out = q.popleft()
+        self.delivered += 1
         return out
 
     @property
