@@ -319,9 +319,15 @@ class StationConfig(Settings):
     """A standby takes over once the active station's state samples have been missing this
     long (s); below the drone's 0.5 s command watchdog."""
     min_separation: Annotated[Meters, Field(ge=0.0, le=10.0)] = 0.3
-    """Separation guard of a fleet (m): a go-to or scenario whose path comes closer than this
-    to another flying drone's reference or goal is refused, and two flying drones measured
-    closer than this both hold where they are (:mod:`groundstation.formation`). 0 disables."""
+    """Separation guard of a fleet (m): two flying drones predicted to come closer than this
+    within 1 s (each along its own reference, offset by how far and how fast it is leaving
+    it) both hold where they are; a go-to, scenario or formation whose path comes closer
+    than this plus ``plan_margin`` to another drone's is refused
+    (:mod:`groundstation.formation`). 0 disables."""
+    plan_margin: Annotated[Meters, Field(ge=0.0, le=10.0)] = 0.1
+    """Room (m) a plan must leave above ``min_separation`` for tracking error: plans are
+    checked for ``min_separation + plan_margin``, the measured guard holds at
+    ``min_separation``."""
     health: HealthConfig = Field(default_factory=HealthConfig)
     realtime: RealtimeConfig = Field(default_factory=RealtimeConfig)
     """``[realtime]``: real-time scheduling of ``groundstation run`` (:mod:`mambo.rt`)."""

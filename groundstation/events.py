@@ -8,6 +8,7 @@ event type (:func:`groundstation.daemon.level_of`) and records every event on
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -148,15 +149,18 @@ class SteppedDown:
 
 @dataclass(frozen=True, slots=True)
 class SeparationAlarm:
-    """Two flying drones' measured positions came closer than ``station.min_separation``:
-    both now hold where they are (a go-to or scenario afterwards is checked again)."""
+    """Two flying drones are predicted to come closer than ``station.min_separation`` within
+    the guard's horizon (1 s): both now hold where they are (a go-to or scenario afterwards is checked again)."""
 
     t: float
     drone: str
     other: str
     """The drone it came too close to."""
     distance: float
-    """Measured distance (m)."""
+    """Measured distance (m) now."""
+    closest: float = math.nan
+    """Closest approach (m) predicted within the guard's horizon, each drone along its own
+    reference (:meth:`groundstation.node.StationCore._predicted`)."""
 
 
 Event = (

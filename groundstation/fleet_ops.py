@@ -503,12 +503,13 @@ def resolve_formation(daemon: Daemon, node: StationNode, now: float,
             scenarios[did].check_volume(nodes[did].config.volume)
         except ConfigError as exc:
             raise Refused("refused", f"formation refused: drone {did}: {exc}"[:256]) from None
-    sep = daemon.core.min_separation
+    core = daemon.core
+    sep = core.plan_separation
     if sep > 0:
         bad = fm.check_plan(plan, sep)
         if bad:
-            raise Refused("refused", f"formation refused: {bad[0].describe(ids)} (station.min_separation = "
-                          f"{sep:g} m)"[:256])
+            raise Refused("refused", f"formation refused: {bad[0].describe(ids)} "
+                          f"({core.separation_why()})"[:256])
         why = daemon.core.guard_scenarios(now, scenarios, with_each_other=False)  # check_plan did
         if why is not None:
             raise Refused("refused", ("formation " + why)[:256])

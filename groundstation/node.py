@@ -60,9 +60,20 @@ GUARD_DT = 0.1
 """Sampling step (s) of the timed scenario check of the separation guard (at 0.5 m/s the
 sampled minimum is at most ~2.5 cm above the true one)."""
 SEPARATION_HORIZON = 1.0
-"""Look-ahead (s) of the measured-separation guard: two drones that would come closer than
-``station.min_separation`` within this time at their measured velocities are held now
-(the delay tau and the braking distance at the tilt limit, ~0.12 s + v / 2 m/s^2)."""
+"""Look-ahead (s) of the measured-separation guard: two drones predicted to come closer than
+``station.min_separation`` within this time are held now. The prediction follows each
+drone's own reference, offset by how far the drone is off it now and where its deviation
+velocity takes it (:meth:`StationCore._predicted`)."""
+DEVIATION_TAU = 0.3
+"""Time (s) in which the outer loop takes back a drone's deviation from a playing scenario,
+for the guard's prediction: a deviation velocity ``e'`` adds ``e' tau (1 - exp(-h / tau))``
+at ``h`` ahead (at most 0.3 s of it), not ``e' h``. At the end of a move at the acceleration
+limit a drone lags its reference by ~3 cm and then overshoots it at up to 0.3 m/s for a
+few tenths of a second; extrapolated for the whole second, that predicted 0.3 m of
+overshoot per pair and held two drones whose plan kept 0.45 m (and, in the 100-drone
+tour, 1 332 alarms)."""
+GRID_WINDOW = 600
+"""Samples (at GUARD_DT: 60 s) of a playing scenario the guard keeps at a time."""
 AUTO_START = 2
 """Redundancy of ``"auto"`` before the drone has reported any loss (42 B packets)."""
 REPLAY_MAX = 0.4
@@ -549,13 +560,32 @@ class StationCore:
     """
 
     def __init__(self, nodes: Iterable[StationNode], health: HealthConfig, *,
-                 min_separation: float = 0.0) -> None:
+                 min_separation: float = 0.0, plan_margin: float = 0.1) -> None:
         self.nodes: dict[str, StationNode] = {n.id: n for n in nodes}
         self.loop_health = Health(health)
         self.min_separation = float(min_separation)
-        """Separation guard (m, ``station.min_separation``); 0 disables it."""
+        """Separation guard (m, ``station.min_separation``): two flying drones predicted to
+        come closer are both held; 0 disables the guard."""
+        self.plan_margin = float(plan_margin)
+        """Room (m, ``station.plan_margin``) a go-to, scenario or formation must leave above
+        ``min_separation``: a plan accepted at exactly ``min_separation`` would be held by
+        the measured guard at the first centimetre of tracking error."""
         self.separation = (SeparationMonitor(self.min_separation)
                            if self.min_separation > 0 and len(self.nodes) > 1 else None)
+        self._grids: dict[str, tuple[Scenario, float, int, Any]] = {}
+        """Per drone, the part of its playing scenario the guard samples: (scenario, its
+        t0 on the station clock, first sample index, samples (k, 3) at GUARD_DT)."""
+
+    @property
+    def plan_separation(self) -> float:
+        """Distance (m) every plan must keep between two drones: ``min_separation +
+        plan_margin`` (0 when the guard is off)."""
+        return self.min_separation + self.plan_margin if self.min_separation > 0 else 0.0
+
+    def separation_why(self) -> str:
+        """The settings behind a plan refusal, for its message."""
+        return (f"station.min_separation {self.min_separation:g} m + station.plan_margin "
+                f"{self.plan_margin:g} m")
 
     def flying(self) -> list[str]:
         return [n.id for n in self.nodes.values() if n.station.flying()]
@@ -620,12 +650,12 @@ class StationCore:
             if other == drone:
                 continue
             d = path_distance(mine, path)
-            if d < self.min_separation and (worst is None or d < worst[0]):
+            if d < self.plan_separation and (worst is None or d < worst[0]):
                 worst = (d, other)
         if worst is None:
             return None
         return (f"{op} refused: the path of drone {drone} comes within {worst[0]:.2f} m of drone "
-                f"{worst[1]} (station.min_separation = {self.min_separation:g} m)")
+                f"{worst[1]} ({self.separation_why()})")
 
     def guard_scenarios(self, now: float, scenarios: Mapping[str, Scenario], *,
                         with_each_other: bool = True) -> str | None:
@@ -662,7 +692,7 @@ class StationCore:
                 continue
             st = n.station
             g = st.filter.last
-            if st.flying() and st.refs.playing not in ("hold", ""):
+            if st.flying() and len(st.refs.scenario.points) > 1 and not st.refs.done(now):
                 timed[did] = sample_scenario(st.refs.scenario, ts - (now - st.refs.elapsed(now)))
             elif st.flying():
                 here = (g.x, g.y, g.z) if g is not None else st.refs.at(now)
@@ -673,7 +703,7 @@ class StationCore:
             return None
         mine = {did: sample_scenario(sc, ts - now) for did, sc in mine.items()}
         worst: tuple[float, str, str] | None = None
-        sep = self.min_separation
+        sep = self.plan_separation
         names = list(mine)
         timed_names = list(timed)
         held_names = list(held)
@@ -706,34 +736,110 @@ class StationCore:
         if worst is None:
             return None
         return (f"scenario refused: drone {worst[1]} comes within {worst[0]:.2f} m of drone "
-                f"{worst[2]} (station.min_separation = {self.min_separation:g} m)")
+                f"{worst[2]} ({self.separation_why()})")
+
+    def _predicted(self, now: float) -> tuple[list[str], Any, Any]:
+        """Every drone's predicted position over the next SEPARATION_HORIZON, for the guard:
+        (ids, paths (n, k, 3) at GUARD_DT steps from now, valid (n,): flying with fresh
+        mocap).
+
+        Every drone is predicted along its own reference, plus its deviation from it: ``p(now
+        + h) = p + (r(now + h) - r(now)) + e' h_eff(h)``, with ``p`` and the velocity ``v``
+        measured (the mocap filter; horizontal), ``r`` the reference, ``e = p - r`` the
+        deviation and ``e' = v - v_r`` its rate. While the deviation closes (``e'`` points
+        back to the reference) it is extrapolated on a straight line until it would be
+        closed, ``t_c = -e.e' / |e'|^2``; beyond that, or when it grows, for
+        ``tau (1 - exp(-h / tau))`` (``tau`` = :data:`DEVIATION_TAU`): the outer loop takes
+        a deviation back in a few tenths of a second.
+
+        So a drone that follows its plan is predicted on its plan (the plan was checked for
+        ``min_separation + plan_margin``); a drone flying to a go-to target (``r`` constant,
+        ``e`` the way still to go) on a straight line at its measured velocity, as far as
+        the target; a drone leaving its reference (a gust, a fault, the overshoot at the end
+        of a move) where the next ~0.3 s take it: at 0.5 m/s 14 cm, more than the 12 cm it
+        needs to stop (the delay tau and 2 m/s^2 of braking at the tilt limit)."""
+        import numpy as np
+
+        ids = list(self.nodes)
+        n = len(ids)
+        k = int(round(SEPARATION_HORIZON / GUARD_DT)) + 1
+        hs = np.arange(k) * GUARD_DT
+        pos = [(0.0, 0.0, 0.0)] * n
+        dev = [(0.0, 0.0, 0.0, 0.0)] * n  # e_x, e_y, e'_x, e'_y: horizontal deviation, its rate
+        ok = [False] * n
+        moving: list[tuple[int, Any]] = []  # (drone, r(now + h) - r(now)) of the playing ones
+        grids = self._grids
+        fresh = MocapTier.FRESH
+        for i, did in enumerate(ids):
+            st = self.nodes[did].station
+            g = st.filter.last
+            if g is None:
+                grids.pop(did, None)
+                continue
+            pos[i] = (g.x, g.y, g.z)
+            if not (st.flying() and st.filter.tier(now) == fresh):
+                grids.pop(did, None)
+                continue
+            ok[i] = True
+            vx, vy = st.filter.velocity()
+            sc, el = st.refs.scenario, st.refs.elapsed(now)
+            if len(sc.points) < 2 or el >= sc.duration:  # a point held: r constant
+                grids.pop(did, None)
+                rx, ry, _ = sc.at(el)
+                dev[i] = (g.x - rx, g.y - ry, vx, vy)
+                continue
+            u = el / GUARD_DT
+            k0 = int(u)
+            c = grids.get(did)
+            if (c is None or c[0] is not sc or abs(c[1] - (now - el)) > 1e-6
+                    or k0 < c[2] or k0 + k + 1 > c[2] + len(c[3])):
+                from groundstation.formation import sample_scenario
+
+                n_s = max(GRID_WINDOW, k + 2)
+                c = (sc, now - el, k0, sample_scenario(sc, (k0 + np.arange(n_s)) * GUARD_DT))
+                grids[did] = c
+            w = c[3][k0 - c[2]: k0 - c[2] + k + 1]
+            f = u - k0
+            r = w[:-1] * (1.0 - f) + w[1:] * f  # r(now + h) for h in hs
+            dr = r - r[0]
+            moving.append((i, dr))
+            vrx, vry = (float(dr[1, 0]) / GUARD_DT, float(dr[1, 1]) / GUARD_DT) if sc.kind != "step" else (0.0, 0.0)
+            dev[i] = (g.x - float(r[0, 0]), g.y - float(r[0, 1]), vx - vrx, vy - vry)
+        paths = np.repeat(np.array(pos, dtype=float)[:, None, :], k, axis=1)
+        for i, dr in moving:
+            paths[i] += dr
+        # the deviation e + e' h while it closes (until e' has taken it back to the
+        # reference: the closest point along e'), then decaying with DEVIATION_TAU
+        ex, ey, dx, dy = np.array(dev, dtype=float).T
+        num = -(ex * dx + ey * dy)
+        den = dx * dx + dy * dy
+        t_close = np.where((num > 0.0) & (den > 1e-12), num / np.where(den > 1e-12, den, 1.0), 0.0)
+        t_close = np.minimum(t_close, hs[-1])[:, None]
+        heff = np.minimum(hs, t_close) + DEVIATION_TAU * -np.expm1(-np.maximum(0.0, hs - t_close) / DEVIATION_TAU)
+        paths[:, :, 0] += dx[:, None] * heff
+        paths[:, :, 1] += dy[:, None] * heff
+        return ids, paths, np.array(ok, dtype=bool)
 
     def _separation(self, now: float) -> list[Event]:
-        """Hold every flying drone measured too close to another (and say so once)."""
+        """Hold every flying drone predicted too close to another (and say so once)."""
         mon = self.separation
         if mon is None:
             return []
-        ids = list(self.nodes)
-        pos, vel, ok = [], [], []
-        for did in ids:
-            st = self.nodes[did].station
-            g = st.filter.last
-            fresh = g is not None and st.filter.tier(now) == MocapTier.FRESH
-            pos.append((g.x, g.y, g.z) if g is not None else (0.0, 0.0, 0.0))
-            vx, vy = st.filter.velocity()
-            vel.append((vx, vy, 0.0))
-            ok.append(bool(fresh and st.flying()))
+        import numpy as np
+
+        ids, paths, ok = self._predicted(now)
         before = mon.pairs
-        mon.step(pos, ok, vel, SEPARATION_HORIZON)
+        mon.step_paths(paths, ok)
         events: list[Event] = []
         for i, j in sorted(mon.pairs - before):
-            d = math.dist(pos[i], pos[j])
+            d = float(np.linalg.norm(paths[i, 0] - paths[j, 0]))
+            closest = mon.distance(paths, i, j)
             for a, b in ((i, j), (j, i)):
                 st = self.nodes[ids[a]].station
                 if st.mode in (StationMode.TAKEOFF, StationMode.FLIGHT):
-                    x, y, z = pos[a]
-                    st.refs.goto(x, y, st.refs.at(now)[2])
-                events.append(SeparationAlarm(now, ids[a], ids[b], d))
+                    x, y, _ = paths[a, 0]
+                    st.refs.goto(float(x), float(y), st.refs.at(now)[2])
+                events.append(SeparationAlarm(now, ids[a], ids[b], d, closest))
         return events
 
     def tick(self, now: float, late: float = 0.0) -> tuple[list[TickOutput], list[Event]]:

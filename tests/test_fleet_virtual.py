@@ -72,7 +72,7 @@ def test_separation_guard_refuses_a_colliding_goto() -> None:
     # through f001 (and beyond it): refused, naming the other drone and the setting
     r = sim.request(t, 0, "goto", {"x": float(b[0]) + 0.8, "y": float(b[1]), "z": 1.0})
     assert not r.ok and r.data["code"] == "refused"
-    assert "comes within 0.00 m of drone f001" in r.message and "min_separation = 0.3 m" in r.message
+    assert "comes within 0.00 m of drone f001" in r.message and "station.min_separation 0.3 m + station.plan_margin 0.1 m" in r.message
     # a scenario through it too
     from groundstation.references import Scenario
 
@@ -105,3 +105,68 @@ def test_drones_measured_too_close_both_hold() -> None:
     assert closest[0] > 0.2, closest[0]
     assert sim.drones[0].crashed is False and sim.drones[1].crashed is False
     assert all(str(nd.station.mode) == "flight" for nd in sim.nodes)
+
+
+def test_a_dense_plan_flown_to_its_end_raises_no_alarm() -> None:
+    """Two drones converge to places 0.45 m apart (above min_separation 0.3 + plan_margin
+    0.1), each 0.175 m in 2.4 s: near the end they close at ~0.3 m/s and overshoot by
+    ~2.5 cm each. A guard extrapolating the measured velocities 1 s ahead held them (the
+    100-drone tour: 1 332 alarms); predicted along their references they are not, and they
+    arrive."""
+    from groundstation.events import SeparationAlarm
+    from groundstation.references import Scenario
+
+    sim = _hovering(2)
+    a, b = sim.homes[0], sim.homes[1]
+    mid = (a + b) / 2.0
+    u = (b - a) / float(np.linalg.norm(b - a))
+    goals = [mid - 0.225 * u, mid + 0.225 * u]
+    t = sim.clock.now
+    for i, (p, q) in enumerate(((a, goals[0]), (b, goals[1]))):
+        sc = Scenario(((0.0, float(p[0]), float(p[1]), 1.0), (2.4, float(q[0]), float(q[1]), 1.0)), "minjerk")
+        r = sim.request(t, i, "scenario", scenario=sc)
+        assert r.ok, r.message
+    closest = [9.0]
+    sim.on_tick.append(lambda _t: closest.__setitem__(0, min(closest[0], float(
+        np.linalg.norm(sim.positions()[0] - sim.positions()[1])))))
+    sim.run_until(t + 5.0)
+    assert [e for e in sim.events if isinstance(e, SeparationAlarm)] == []
+    for i in range(2):
+        assert float(np.linalg.norm(sim.positions()[i][:2] - goals[i][:2])) < 0.05
+    assert closest[0] > 0.35, closest[0]
+    # the same move planned 0.05 m closer (0.35 m: above the guard, inside the margin): refused
+    sim2 = _hovering(2)
+    sc = Scenario(((0.0, float(a[0]), float(a[1]), 1.0),
+                   (1.6, float(mid[0] - 0.05 * u[0]), float(mid[1] - 0.05 * u[1]), 1.0)), "minjerk")
+    r = sim2.request(sim2.clock.now, 0, "scenario", scenario=sc)
+    assert r.ok, r.message  # f001 holds at b: 0.45 m from this goal
+    sc = Scenario(((0.0, float(b[0]), float(b[1]), 1.0),
+                   (1.6, float(mid[0] + 0.3 * u[0]), float(mid[1] + 0.3 * u[1]), 1.0)), "minjerk")
+    r = sim2.request(sim2.clock.now, 1, "scenario", scenario=sc)
+    assert not r.ok and "comes within 0.35 m" in r.message and "plan_margin 0.1 m" in r.message, r.message
+
+
+def test_the_guard_predicts_along_the_reference() -> None:
+    """The guard's prediction: a drone on its plan is predicted on its plan; one leaving it
+    is predicted leaving it at its measured rate."""
+    sim = _hovering(2)
+    core = sim.core
+    t = sim.clock.now
+    ids, paths, ok = core._predicted(t)
+    assert list(ok) == [True, True] and paths.shape == (2, 11, 3)
+    # hovering at its target: predicted where it is
+    for i in range(2):
+        assert float(np.abs(paths[i] - paths[i, 0]).max()) < 0.05
+    from groundstation.references import Scenario
+
+    a = sim.homes[0]
+    sc = Scenario(((0.0, float(a[0]), float(a[1]), 1.0), (4.0, float(a[0]) - 1.0, float(a[1]), 1.0)), "minjerk")
+    assert sim.request(t, 0, "scenario", scenario=sc).ok
+    sim.run_until(t + 1.5)
+    now = sim.clock.now
+    _, paths, _ = core._predicted(now)
+    st = core.nodes[ids[0]].station
+    r0, r1 = st.refs.at(now), st.refs.at(now + 1.0)
+    here = paths[0, 0]
+    # the predicted displacement over the horizon is the reference's (to the tracking-rate term)
+    assert float(np.linalg.norm((paths[0, -1] - here) - (np.array(r1) - np.array(r0)))) < 0.05

@@ -285,7 +285,7 @@ def test_takeoff_goto_land_a_fleet_with_one_wrong_key_and_one_missing_drone(
         _reach(common, good, goals)
         # a formation that would bring two drones too close: refused as a whole, nothing moves
         rc, out_, err_ = _gs_here(["formation", "--drone", "fl-000..fl-002", "circle", "--radius", "0.1", *common])
-        assert rc == 1 and "come within" in err_ and "station.min_separation = 0.3 m" in err_, err_
+        assert rc == 1 and "come within" in err_ and "station.min_separation 0.3 m + station.plan_margin 0.1 m" in err_, err_
         view = _fleet(common, "fl-000..fl-002")
         assert all(np.allclose([view[d]["data"][k] for k in ("x_ref", "y_ref", "z_ref")], goals[d], atol=1e-3)
                    for d in good), view
