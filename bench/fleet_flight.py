@@ -11,7 +11,9 @@ user flies one, through the project's own commands only (issue 14, "Must show").
    separation guard checks it as a whole), repeated until ``--minutes`` of flight are over;
 5. ``groundstation status --drone all --json``: the station's tick lateness p99 / p99.9 /
    max and missed ticks over its whole run, and per drone the worst formation error of its
-   last tour (``track_err_max_m``); then ``groundstation land --drone all``.
+   last tour (``track_err_max_m``); then ``groundstation land --drone all``, waiting (60 s at
+   most) until ``fleet --json`` shows every drone on the ground; separation alarms and crashes
+   counted from the two logs.
 
 The emulator's battery limit (``modes.flight_time_limit``, 120 s as the paper's Mambo) is
 raised to the flight's length in its config. Prints one summary table (markdown) and writes
@@ -141,8 +143,18 @@ def main() -> int:
                        in_flight=sum(1 for d in data if d.get("mode") == "flight"), load_end=os.getloadavg()[0])
         code, _ = gs("land", "--drone", "all", "--json", "--timeout", "10")
         summary["land_rc"] = code
-        time.sleep(15.0)
-        rc = 0 if summary.get("tours") and summary["in_flight"] == a.drones else 1
+        t_land, landed = time.monotonic(), 0
+        while time.monotonic() - t_land < 60.0:
+            time.sleep(3.0)
+            code, rep = gs("fleet", "--json", "--timeout", "10")
+            rows = [d.get("row", {}) for d in rep.get("drones", [])] if isinstance(rep, dict) else []
+            landed = sum(1 for r in rows if r.get("mode") in ("idle", "landed"))
+            if rows and landed == len(rows):
+                break
+        summary["landed"] = landed
+        summary["landed_after_s"] = round(time.monotonic() - t_land, 1)
+        say(f"land: {landed} of {a.drones} on the ground after {summary['landed_after_s']} s")
+        rc = 0 if (summary.get("tours") and summary["in_flight"] == a.drones and landed == a.drones) else 1
     finally:
         for p in (station, emulator):
             p.terminate()
@@ -151,12 +163,17 @@ def main() -> int:
                 p.wait(20)
             except subprocess.TimeoutExpired:
                 p.kill()
+        log = (out / "groundstation.log").read_text(errors="replace").splitlines()
+        summary["separation_alarms"] = sum(1 for ln in log if " separation drone=" in ln)
+        summary["crashed"] = sum(1 for ln in (out / "emulator.log").read_text(errors="replace").splitlines()
+                                 if "crash" in ln.lower())
         (out / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
     lp = summary.get("loop", {})
     print(f"\n| drones | flight | tours | station late p99 / p99.9 / max (ms) | missed ticks | in flight at the end "
-          f"| worst formation error | load |\n|---|---|---|---|---|---|---|---|\n"
+          f"| landed | separation alarms | worst formation error | load |\n|---|---|---|---|---|---|---|---|---|---|\n"
           f"| {a.drones} | {a.minutes:g} min | {summary.get('tours')} | {lp.get('late_p99_ms')} / {lp.get('late_p999_ms')}"
           f" / {lp.get('late_max_ms')} | {lp.get('overruns')} | {summary.get('in_flight')} of {a.drones} | "
+          f"{summary.get('landed')} | {summary.get('separation_alarms')} | "
           + (f"{100 * summary['worst_formation_error'][0][0]:.1f} cm ({summary['worst_formation_error'][0][1]})"
              if summary.get("worst_formation_error") else "-")
           + f" | {summary['load_start']:.1f} -> {summary.get('load_end', float('nan')):.1f} |")
