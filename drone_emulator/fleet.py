@@ -844,6 +844,12 @@ class FleetMocap:
         self.queue: deque[tuple[float, int, list[int], list[list[float]]]] = deque()
         """Captured, not yet delivered: (t, seq, members kept, their poses)."""
         self.dropout_until = [-math.inf] * n
+        self._DU: Arr = np.full(n, -math.inf)
+        """``dropout_until`` as an array (the same values)."""
+        self._U: Arr = np.zeros((n, 3))
+        self._urows = list(self._U)
+        self._N: Arr = np.zeros((n, 6))
+        self._nrows = list(self._N)
         self.n_captured = 0
         """Capture instants so far (every member's ``captured``)."""
         self.lost = [0] * n
@@ -854,23 +860,26 @@ class FleetMocap:
         c = self.cfg
         du, lost = self.dropout_until, self.lost
         dp, dm, lp = c.dropout_prob, c.dropout_mean, c.loss_prob
-        kept: list[int] = []
-        noise: list[npt.NDArray[np.float64]] = []
-        norm = self._norm
-        for i, rand in enumerate(self._rand):
-            u0, u1, u2 = rand(3).tolist()
-            if tc < du[i]:
+        # every member's 3 uniforms in place (each generator: its 3 uniforms, then its 6
+        # normals if its frame is kept: the lone emulator's order); the decisions over the
+        # fleet axis, a dropout's length with math.log as the lone emulator computes it
+        U = self._U
+        for g, r in zip(self._rand, self._urows, strict=True):
+            g(out=r)
+        DU = self._DU
+        out_of = tc < DU
+        starts = ~out_of & (U[:, 0] < dp)
+        keep = ~out_of & ~starts & ~(U[:, 2] < lp)
+        if starts.any():
+            for i in np.flatnonzero(starts).tolist():
+                du[i] = DU[i] = tc - dm * math.log(1.0 - float(U[i, 1]))
+        kept: list[int] = np.flatnonzero(keep).tolist()
+        if len(kept) < self.n:
+            for i in np.flatnonzero(~keep).tolist():
                 lost[i] += 1
-                continue
-            if u0 < dp:
-                du[i] = tc - dm * math.log(1.0 - u1)
-                lost[i] += 1
-                continue
-            if u2 < lp:
-                lost[i] += 1
-                continue
-            kept.append(i)
-            noise.append(norm[i](6))
+        norm, nrows = self._norm, self._nrows
+        for i in kept:
+            norm[i](out=nrows[i])
         self.n_captured += 1
         if not kept:
             return
@@ -880,7 +889,7 @@ class FleetMocap:
             a = min(1.0, max(0.0, (tc - t0) / (now - t0)))
             s0 = self.prev[:, kept]
             s = s0 + a * (s - s0)
-        nz = np.array(noise).T
+        nz = self._N[kept].T
         sn, an = c.noise_std, c.angle_noise_std
         h = 0.5 * (s[3:6] + an * nz[3:6])
         cs, sn_ = np.cos(h), np.sin(h)

@@ -135,6 +135,30 @@ class FleetResult:
         }
 
 
+_new = object.__new__
+_MF_SET = tuple(getattr(MocapFrame, f).__set__ for f in (
+    "seq", "t", "x", "y", "z", "qw", "qx", "qy", "qz", "valid"))
+
+
+def _mocap_frame(seq: int, t: float, pose: list[float]) -> MocapFrame:
+    """``MocapFrame(seq, t, *pose, True)`` without the frozen dataclass's per-field
+    ``object.__setattr__`` (the same object; ~12 000 frames per simulated s at N = 100)."""
+    f = _new(MocapFrame)
+    s0, s1, s2, s3, s4, s5, s6, s7, s8, s9 = _MF_SET
+    x, y, z, qw, qx, qy, qz = pose
+    s0(f, seq)
+    s1(f, t)
+    s2(f, x)
+    s3(f, y)
+    s4(f, z)
+    s5(f, qw)
+    s6(f, qx)
+    s7(f, qy)
+    s8(f, qz)
+    s9(f, True)
+    return f
+
+
 def _drone_ids(n: int) -> list[str]:
     return [f"f{i:03d}" for i in range(n)]
 
@@ -244,7 +268,7 @@ class FleetSim:
         fl.tick(t)
         nodes = self.nodes
         for i, seq, tc, pose in self.mocap.sample(t, fl.S if fl.batched else fl.true_states().T):
-            nodes[i].on_mocap(t, MocapFrame(seq, tc, *pose, True))
+            nodes[i].on_mocap(t, _mocap_frame(seq, tc, pose))
         self._downlink(t, self._k)
         self._k += 1
 

@@ -29,12 +29,26 @@ from collections.abc import Mapping
 
 from groundstation.config import HealthConfig
 
+_KEYS: dict[str, tuple[str, str, str]] = {}
+"""A link counter's name -> the keys it may come under (itself, ``jb_``, ``jitter_``)."""
+_isfinite = math.isfinite
+
 
 def _link_num(link: Mapping[str, object], *names: str) -> float | None:
+    get = link.get
     for n in names:
-        for k in (n, f"jb_{n}", f"jitter_{n}"):
-            v = link.get(k)
-            if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v):
+        ks = _KEYS.get(n)
+        if ks is None:
+            ks = _KEYS[n] = (n, f"jb_{n}", f"jitter_{n}")
+        for k in ks:
+            v = get(k)
+            if v is None:
+                continue
+            t = type(v)
+            if t is float or t is int:  # the common case (bool is neither)
+                if _isfinite(v):  # type: ignore[arg-type]
+                    return float(v)  # type: ignore[arg-type]
+            elif isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v):
                 return float(v)
     return None
 

@@ -57,8 +57,16 @@ from groundstation.references import References, Scenario
 from mambo import paper
 from mambo.errors import ConfigError, ProtocolError, SafetyError
 from protocol.auth import CommandCodec, session_clock
-from protocol.messages import Command, DroneTelemetry, MocapFrame, StationTelemetry
+from protocol.messages import Command, DroneTelemetry, FrozenDict, MocapFrame, StationTelemetry
 from protocol.vocab import CommandFlags, DroneMode, StationMode
+
+_NO_FLAGS = CommandFlags(0)
+_LAND = CommandFlags.ARM | CommandFlags.LAND
+_TAKEOFF = CommandFlags.ARM | CommandFlags.TAKEOFF
+_LAND_S = _LAND | CommandFlags.SCENARIO
+_TAKEOFF_S = _TAKEOFF | CommandFlags.SCENARIO
+_ARM_S = CommandFlags.ARM | CommandFlags.SCENARIO
+"""The command flags of a tick, made once (an IntFlag operation costs ~1 us)."""
 
 
 class StationInput(StrEnum):
@@ -690,16 +698,15 @@ class DroneStation:
             self._track(now, g, tier, None if smooth else (xr, yr, zr))
         data: bytes | None = None
         F = CommandFlags
-        flags = F(0)
+        flags = _NO_FLAGS
         if self.mode in FLYING and g is not None:
+            scen = self.refs.playing not in ("hold", "")
             if self.mode == StationMode.LANDING:
-                flags = F.ARM | F.LAND
+                flags = _LAND_S if scen else _LAND
             elif self.mode == StationMode.TAKEOFF:
-                flags = F.ARM | F.TAKEOFF
+                flags = _TAKEOFF_S if scen else _TAKEOFF
             else:
-                flags = F.ARM
-            if self.refs.playing not in ("hold", ""):
-                flags |= F.SCENARIO
+                flags = _ARM_S if scen else F.ARM
             # the predictor records the command only once it is really encoded (a failed
             # encode sends nothing: the drone keeps its previous command, so does the FSP)
             wm = (0.0, 0.0)
@@ -748,7 +755,7 @@ class DroneStation:
             seq=self.seq,
             late_ms=late * 1e3,
             mode=str(self.mode),
-            extra={
+            extra=FrozenDict({  # what StationTelemetry makes of a dict (scalar values)
                 "mocap": str(tier),
                 "mocap_age_ms": _r(f.age(now) * 1e3) if g else None,
                 "mocap_rate": _r(f.rate(now)),
@@ -760,7 +767,7 @@ class DroneStation:
                 "sat": bool(self.loop.saturated[0] or self.loop.saturated[1]),
                 "fsp": self.loop.has_fsp,
                 "drone_mode": str(self.drone_mode),
-            },
+            }),
         )
         return data, tel
 

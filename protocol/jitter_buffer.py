@@ -438,6 +438,24 @@ class JitterBuffer:
 
     def current(self, now: float) -> Setpoint:
         """The setpoint to apply at drone time ``now`` (s); call once per inner tick."""
+        k = self._next
+        if k is not None:
+            p = self._pending.get(k)
+            clk = self.clock
+            if p is not None and type(clk) is ClockEstimator and clk.c is not None:
+                # the common tick: the next command is here and not yet due, so the one in
+                # force stays (what the loop below and its tail return: t_apply inlined)
+                ts = p[0].t_send
+                if ts + (clk.c + clk.skew * ts) + self.tau - self.d_min - self.lead > now:
+                    sp = self._sp
+                    if sp.status == _NONE:
+                        return _setpoint(sp.phi_r, sp.theta_r, sp.z_r, sp.seq, _NONE, sp.t_apply,
+                                         sp.flags, 0.0)
+                    return _setpoint(sp.phi_r, sp.theta_r, sp.z_r, sp.seq, sp.status, sp.t_apply,
+                                     sp.flags, now - sp.t_apply)
+        return self._current(now)
+
+    def _current(self, now: float) -> Setpoint:
         st = self.stats
         pend = self._pending
         holding = False
