@@ -97,7 +97,7 @@ CASES: list[tuple[str, str, list[str], int, str]] = [
     ("gs-fleet-config-prefix-slash", "gs", ["fleet-config", "--drones", "3", "--id-prefix", "a/b"], 2,
      "argument --id-prefix: 'a/b' is not allowed: expected 1 to 28 characters"),
     ("gs-fleet-config-spacing-small", "gs", ["fleet-config", "--drones", "3", "--spacing", "0.2"], 2,
-     "argument --spacing: must be a number in (0.3, 10], got '0.2'"),
+     "argument --spacing: must be a number in [0.4, 10], got '0.2'"),
     ("gs-fleet-config-key-missing", "gs", ["fleet-config", "--drones", "3", "--fleet-key-file", "{missing}"], 2,
      "argument --fleet-key-file: {missing}: no such file"),
     ("gs-fleet-config-key-not-hex", "gs", ["fleet-config", "--drones", "3", "--fleet-key-file", "{file}",

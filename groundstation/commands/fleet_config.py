@@ -60,9 +60,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--id-prefix", type=_prefix, default="1", metavar="ID",
                         help="base id of the fleet, the emulator's drone.id / --id (default: 1, the "
                         "emulator's default)")
-    parser.add_argument("--spacing", type=float_in(0.3, 10.0, open_lo=True), default=1.0, metavar="M",
-                        help="grid spacing of the homes (m), as the emulator's --fleet-spacing; more "
-                        "than the station's default separation guard, 0.3 m (default: 1.0, the emulator's)")
+    parser.add_argument("--spacing", type=float_in(0.4, 10.0), default=1.0, metavar="M",
+                        help="grid spacing of the homes (m), as the emulator's --fleet-spacing; at least "
+                        "the separation the station's plans keep by default (min_separation 0.3 m + "
+                        "plan_margin 0.1 m = 0.4 m) (default: 1.0, the emulator's)")
     parser.add_argument("--x0", type=float_in(-1000.0, 1000.0), default=0.0, metavar="M",
                         help="centre x of the grid (m), the emulator's plant.x0 (default: 0)")
     parser.add_argument("--y0", type=float_in(-1000.0, 1000.0), default=0.0, metavar="M",
