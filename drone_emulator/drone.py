@@ -48,6 +48,8 @@ _SP_NONE = SetpointStatus.NONE
 """Enum members as module constants (an Enum attribute read is ~0.1 us on Python 3.11)."""
 _HOLD_TIERS = (Failsafe.LEVEL, Failsafe.LAND)
 _HOLD_BIT = int(CommandFlags.HOLD)
+_ESTOP_BIT, _LAND_BIT, _TAKEOFF_BIT = (int(CommandFlags.ESTOP), int(CommandFlags.LAND),
+                                       int(CommandFlags.TAKEOFF))
 _int_and = int.__and__
 """``flags & HOLD`` as a plain int (IntFlag's ``&`` is a Python-level call, ~1 us)."""
 TRIM_TAU = 1.0
@@ -127,7 +129,9 @@ class Drone:
         self.phi_r = 0.0
         self.theta_r = 0.0
         self.setpoint: Setpoint | None = None
-        self.readings: Readings | None = None
+        self._readings: Readings | None = None
+        self._lazy_readings = False
+        """``readings`` is the sensors' last sample, made into a Readings on first read."""
         self.t = 0.0
         self.ticks = 0
         self.rejected = 0
@@ -172,16 +176,19 @@ class Drone:
             m.crash(now, pl.crash_reason)
         se, est = self.sensors, self.estimator
         mon = m.motors_on
-        r = se.sample(now, pl, mon)
-        self.readings = r
         mode = m.mode
         ground = mode in _ON_GROUND or not mon
         calibrate = mode == _IDLE and m.t_takeoff is None and not mon
         taking_off = mode == _TAKEOFF_M
         if type(est) is Estimator and type(se) is Sensors and "sample" not in se.__dict__:
-            # the sensors' readings array as it is (no one edited the Readings in between)
+            # the sensors' readings array as it is; the Readings made only if read
+            se.sample_rd(now, pl, mon)
+            self._readings = None
+            self._lazy_readings = True
             est.step_rd(se._RD, self.u_prev, ground, calibrate, taking_off)
         else:
+            r = se.sample(now, pl, mon)
+            self.readings = r
             est.step(r, self.u_prev, on_ground=ground, calibrate=calibrate,
                      taking_off=taking_off)
         if self.link is not None:
@@ -242,11 +249,11 @@ class Drone:
         drone's own estimate, as in the watchdog tiers; level attitude without ``failsafe_hold``)."""
         z = self.estimator.s[0]
         try:
-            if flags & CommandFlags.ESTOP:
+            if _int_and(flags, _ESTOP_BIT):
                 self.modes.estop(now)
-            elif flags & CommandFlags.LAND:
+            elif _int_and(flags, _LAND_BIT):
                 self.modes.land(now, z)
-            elif flags & CommandFlags.TAKEOFF:
+            elif _int_and(flags, _TAKEOFF_BIT):
                 alt = z_r if z_r is not None and 0.1 <= z_r <= 3.0 else None
                 self.modes.takeoff_on_command(now, z, alt)
         except SafetyError:
@@ -269,7 +276,7 @@ class Drone:
     def _deliver(self, now: float, data: bytes) -> bool:
         try:
             cmd = self.codec.decode(data)
-            if cmd.flags & CommandFlags.ESTOP and self.modes.mode != DroneMode.CRASHED:
+            if _int_and(cmd.flags, _ESTOP_BIT) and self.modes.mode != _CRASHED:
                 # acted upon at arrival, not at playout (docs/protocol.md)
                 self.modes.estop(now)
             self.jitter.push(self.drone_time(now), cmd)
@@ -305,6 +312,19 @@ class Drone:
                 "crashed": pl.crashed, "z_est": self.estimator.s[0]}
 
     # -- views -------------------------------------------------------------------------------
+    @property
+    def readings(self) -> Readings | None:
+        """The sensor readings of the last tick (None before the first)."""
+        if self._lazy_readings:
+            self._readings = self.sensors.readings()
+            self._lazy_readings = False
+        return self._readings
+
+    @readings.setter
+    def readings(self, r: Readings | None) -> None:
+        self._readings = r
+        self._lazy_readings = False
+
     @property
     def true_state(self) -> tuple[float, ...]:
         """True 12-state of the plant (x, y, z, phi, theta, psi, xdot, ..., psidot)."""

@@ -170,6 +170,8 @@ class Sensors:
         """This tick's draws (12 normals, ultrasound uniforms, flow normals and uniforms,
         the baro normal), written in place; stale rows are not read by the kernel."""
         self._n12r, self._uur, self._frr, self._fur = (a[0] for a in self._draw[:4])
+        self._at = (0.0, False, False)
+        """(now, us_new, fl_new) of the last :meth:`sample_rd`."""
 
     # -- state attributes over the arrays ------------------------------------------------------
     def _get(self, k: int) -> float:
@@ -262,10 +264,31 @@ class Sensors:
 
     def sample(self, now: float, plant: Plant, motors_on: bool) -> Readings:
         """Sample every sensor at ``now`` from the true plant (after ``plant.advance(now)``)."""
+        self.sample_rd(now, plant, motors_on)
+        return self.readings()
+
+    def sample_rd(self, now: float, plant: Plant, motors_on: bool) -> None:
+        """:meth:`sample` leaving the readings in their array only (``_RD``, rows
+        ``drone_emulator.kernels.R_*``); :meth:`readings` makes the Readings of it."""
         rng = self.rng
         n12, uu, fr, fu, bn = self._draw
         rng.standard_normal(out=self._n12r)  # in place, the same draws
-        us_new, fl_new, ba_new = self.schedule(now)
+        # schedule(now), written out
+        us_new = now + 1e-9 >= self.us_next
+        if us_new:
+            self.us_next += self.us_period
+            if self.us_next < now:
+                self.us_next = now + self.us_period
+        fl_new = now + 1e-9 >= self.fl_next
+        if fl_new:
+            self.fl_next += self.fl_period
+            if self.fl_next < now:
+                self.fl_next = now + self.fl_period
+        ba_new = now + 1e-9 >= self.ba_next
+        if ba_new:
+            self.ba_next += self.ba_period
+            if self.ba_next < now:
+                self.ba_next = now + self.ba_period
         if us_new:
             rng.random(out=self._uur)
         if fl_new:
@@ -279,14 +302,20 @@ class Sensors:
             SF = np.array([plant.specific_force], dtype=float).T
         else:
             SF = plant._SF
-        self._MON[0] = motors_on
+        MON = self._MON
+        MON[0] = motors_on
         RD = self._RD
         DBA, DBG, DBU, DBF, DBB = self._DB
-        kn.sensors_sample(S, SF, self._MON, n12, uu, fr, fu, bn, us_new, fl_new, ba_new,
+        kn.sensors_sample(S, SF, MON, n12, uu, fr, fu, bn, us_new, fl_new, ba_new,
                           self._SS, self._SB, self._C, DBA, DBG, DBU, DBF, DBB, self._DC, RD)
         RD[kn.R_USN, 0] = us_new
         RD[kn.R_FLN, 0] = fl_new
-        ax, ay, az, gp, gq, gr, temp, zus, usv, _, vx, vy, flv, _, baro = RD[:, 0].tolist()
+        self._at = (now, us_new, fl_new)
+
+    def readings(self) -> Readings:
+        """The Readings of the last :meth:`sample_rd` (read from its array now)."""
+        now, us_new, fl_new = self._at
+        ax, ay, az, gp, gq, gr, temp, zus, usv, _, vx, vy, flv, _, baro = self._RD[:, 0].tolist()
         return Readings(now, (ax, ay, az), (gp, gq, gr), temp, zus, usv != 0.0, us_new,
                         vx, vy, flv != 0.0, fl_new, baro)
 

@@ -266,19 +266,23 @@ def run_case(case: Case) -> Result:
     """Non-empty once the drone crashed or left the volume (checked after each inner tick,
     the only event that moves the plant; ``run_until`` stops after it)."""
 
+    plant = drone.plant
+    d_tick, m_sample, on_mocap = drone.tick, mocap.sample, node.on_mocap
+
     def drone_tick(t: float) -> None:
-        drone.tick(t)
-        s = drone.true_state
-        if drone.crashed or abs(s[0]) > ESCAPE_RADIUS or abs(s[1]) > ESCAPE_RADIUS:
+        d_tick(t)
+        s = plant.state  # drone.true_state, drone.crashed: the plant's
+        if plant.crashed or abs(s[0]) > ESCAPE_RADIUS or abs(s[1]) > ESCAPE_RADIUS:
             escape.append(True)
-        f = mocap.sample(t, s)
-        if f is not None and attack is not None:
+        f = m_sample(t, s)
+        if f is None:
+            return
+        if attack is not None:
             for g in attack.mocap(t, f):
-                node.on_mocap(t, g)
-            state["frame"] = f
-        elif f is not None:
-            node.on_mocap(t, f)
-            state["frame"] = f
+                on_mocap(t, g)
+        else:
+            on_mocap(t, f)
+        state["frame"] = f
 
     def station_tick(t: float) -> None:
         if not state["started"] and t >= t_takeoff and state["frame"] is not None:
@@ -304,7 +308,7 @@ def run_case(case: Case) -> Result:
         if state["started"]:
             samples.append((t - t_takeoff, drone.true_state, tel))
 
-    _every(clock, paper.T_s_i, drone_tick, t0=0.0, priority=10)
+    clock.lane(paper.T_s_i, drone_tick, t0=0.0, priority=10)  # 60 % of the events, no heap
     _every(clock, paper.T_s_o, station_tick, t0=0.0011, priority=30)
     _every(clock, 0.02, downlink, t0=0.0012, priority=20)
 

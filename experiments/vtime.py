@@ -10,7 +10,9 @@ of its inputs and seed.
 from __future__ import annotations
 
 import heapq
+import math
 from collections.abc import Callable
+from dataclasses import dataclass
 from itertools import count
 from typing import Protocol
 
@@ -24,12 +26,36 @@ class VirtualClock:
         self.now = 0.0
         self._heap: list[tuple[float, int, int, Callable[[float], None]]] = []
         self._seq = count()
+        self._lane: _Lane | None = None
+        self._lane_priority: int | None = None
 
     def at(self, t: float, fn: Callable[[float], None], priority: int = 50) -> None:
         """Run ``fn(t)`` at virtual time ``t`` (lower priority value runs first on ties)."""
         if t < self.now:
             raise ValueError(f"cannot schedule in the past: t={t!r} < now={self.now!r}")
+        if priority == self._lane_priority:
+            raise ValueError(f"priority {priority} is the lane's (see VirtualClock.lane)")
         heapq.heappush(self._heap, (t, priority, next(self._seq), fn))
+
+    def lane(self, period: float, fn: Callable[[float], None], *, t0: float = 0.0,
+             priority: int = 50) -> None:
+        """Run ``fn(t)`` at ``t0 + k*period`` for k = 0, 1, ... (no end), kept outside the
+        event heap: for the one task that makes most of the events (the inner tick).
+
+        The same instants as ``at(t0 + k*period, ...)`` re-armed after each ``fn`` returns
+        (the same float expression) and the same order against every other event (time,
+        then priority): ``priority`` is then the lane's alone (``at`` refuses it, so no tie
+        needs the insertion order). One lane per clock."""
+        if self._lane is not None:
+            raise ValueError("this clock already has a lane")
+        if period <= 0.0 or not math.isfinite(period) or not math.isfinite(t0):
+            raise ValueError(f"lane: period {period!r} and t0 {t0!r} must be finite, period > 0")
+        if t0 < self.now:
+            raise ValueError(f"cannot schedule in the past: t={t0!r} < now={self.now!r}")
+        if any(e[1] == priority for e in self._heap):
+            raise ValueError(f"priority {priority} is already used by a scheduled event")
+        self._lane = _Lane(fn, float(t0), float(period), priority)
+        self._lane_priority = priority
 
     def every(self, period: float, fn: Callable[[float], None], *, t0: float = 0.0,
               priority: int = 50, until: float | None = None) -> None:
@@ -49,6 +75,8 @@ class VirtualClock:
     def run_until(self, t_end: float, stop: Callable[[], bool] | None = None) -> float:
         """Process events with time <= t_end (or until ``stop()`` is true); return now."""
         heap = self._heap
+        if self._lane is not None:
+            return self._run_lane(t_end, stop)
         while heap and heap[0][0] <= t_end + 1e-12:
             t, _, _, fn = heapq.heappop(heap)
             self.now = t
@@ -58,6 +86,61 @@ class VirtualClock:
         else:
             self.now = t_end
         return self.now
+
+    def _run_lane(self, t_end: float, stop: Callable[[], bool] | None) -> float:
+        """:meth:`run_until` with the lane: its next instant against the heap's top, by
+        (time, priority) as the heap orders them."""
+        heap, pop = self._heap, heapq.heappop
+        ln = self._lane
+        assert ln is not None
+        fl, t0, period, prio = ln.fn, ln.t0, ln.period, ln.priority
+        k = ln.k
+        tl = t0 + k * period
+        lim = t_end + 1e-12
+        stopped = False
+        try:
+            while True:
+                if heap:
+                    top = heap[0]
+                    th = top[0]
+                    if th < tl or (th == tl and top[1] < prio):
+                        if th > lim:
+                            break
+                        t, _, _, fn = pop(heap)
+                        self.now = t
+                        fn(t)
+                        if stop is not None and stop():
+                            stopped = True
+                            break
+                        continue
+                if tl > lim:
+                    break
+                self.now = tl
+                fl(tl)
+                k += 1
+                tl = t0 + k * period
+                if stop is not None and stop():
+                    stopped = True
+                    break
+        finally:
+            ln.k = k
+        if not stopped:
+            self.now = t_end
+        return self.now
+
+
+@dataclass(slots=True)
+class _Lane:
+    """The periodic task of :meth:`VirtualClock.lane`."""
+
+    fn: Callable[[float], None]
+    t0: float
+    """First instant (s)."""
+    period: float
+    """Period (s)."""
+    priority: int
+    k: int = 0
+    """Index of the next instant ``t0 + k * period``."""
 
 
 class LinkScheduler(Protocol):
