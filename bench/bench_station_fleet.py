@@ -1,8 +1,8 @@
 """The station serving a fleet on the real path: real processes on loopback (issue 14.3/14.6).
 
     python bench/bench_station_fleet.py [--sizes 1,10,50,100,200] [--hover 25] [--profile]
-        [--fleet-mocap frame|members] [--telemetry full|compact] [--realtime none|station|both]
-        [--no-mirror]
+        [--fleet-mocap frame|members] [--telemetry compact|full] [--realtime none|station|both]
+        [--no-mirror] [--no-batch]
 
 Issue 14.3's goal at N = 100 (p99 <= 2 ms, 0 missed ticks) was met once, in a 25 s hover,
 with ``--realtime both --no-mirror --telemetry compact`` (fleet mocap frames; load 7.2-7.7:
@@ -90,7 +90,13 @@ def threads_cpu(pid: int) -> dict[str, float]:
 
 
 def kind_of(key: str) -> str:
+    """``cmd``, ``telemetry/station``, ... of a drone's key; ``fleet/cmd`` (a fleet's
+    batched commands), ``fleet/mocap``, ``station/fleet/state`` (the mirror's fleet sample)."""
     parts = key.split("/")
+    if len(parts) > 3 and parts[1] == "fleet":
+        return "fleet/" + "/".join(parts[3:])
+    if parts[1:] == ["station", "fleet", "state"]:
+        return "station/fleet/state"
     return "/".join(parts[2:]) if len(parts) > 2 else key
 
 
@@ -116,7 +122,7 @@ def measure_rates(session: Any, seconds: float) -> dict[str, tuple[float, float]
 
 def run_one(n: int, hover: float, *, profile: Path | None = None, say: Any = print,
             fleet_mocap: str = "frame", realtime: str = "none", mirror: bool = True,
-            telemetry: str = "full") -> dict[str, Any]:
+            telemetry: str = "compact", batch: bool = True) -> dict[str, Any]:
     tmp = Path(tempfile.mkdtemp(prefix=f"bench_sf{n}_"))
     kf = tmp / "fleet.key"
     kf.write_text(secrets.token_hex(32))
@@ -124,6 +130,8 @@ def run_one(n: int, hover: float, *, profile: Path | None = None, say: Any = pri
     env = dict(os.environ, MAMBO_KEY_DIR=str(tmp / "keys"),
                PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     env.pop("MAMBO_DRONE_KEY", None)
+    if not batch:  # the station sends every command on its drone's own key
+        env["MAMBO_BATCH_COMMANDS"] = "0"
     os.environ["MAMBO_KEY_DIR"] = env["MAMBO_KEY_DIR"]  # the client's operator seq files, here too
     subprocess.run([PY, "-m", "groundstation.cli", "fleet-config", "--drones", str(n), "--id-prefix", "b",
                     "--fleet-key-file", str(kf), "--out", str(out)], check=True, env=env, cwd=tmp,
@@ -140,16 +148,15 @@ def run_one(n: int, hover: float, *, profile: Path | None = None, say: Any = pri
     gs_err = open(tmp / "gs.err", "w")  # noqa: SIM115 - closed below
     emu_err = open(tmp / "emu.err", "w")  # noqa: SIM115
     gs = subprocess.Popen(gs_cmd, cwd=tmp, env=env, stdout=subprocess.DEVNULL, stderr=gs_err)
-    emu_toml = tmp / "emulator.toml"  # members: the default (and the only form before the frames)
-    emu_toml.write_text("[runtime]\n" + ('fleet_mocap = "frame"\n' if fleet_mocap == "frame" else "")
-                        + ('telemetry_form = "compact"\n' if telemetry == "compact" else ""))
+    emu_toml = tmp / "emulator.toml"  # frame and compact: a fleet's defaults (members and full before)
+    emu_toml.write_text(f'[runtime]\nfleet_mocap = "{fleet_mocap}"\ntelemetry_form = "{telemetry}"\n')
     emu = subprocess.Popen([PY, "-m", "drone_emulator", "run", "--fleet", str(n), "--id", "b",
                             "--config", str(emu_toml),
                             "--fleet-key-file", str(kf), "--connect", ep, "--log-level", "WARNING",
                             *(["--realtime"] if realtime == "both" else [])],
                            cwd=tmp, env=env, stdout=subprocess.PIPE, stderr=emu_err, text=True)
     res: dict[str, Any] = {"n": n, "fleet_mocap": fleet_mocap, "realtime": realtime, "mirror": mirror,
-                           "telemetry": telemetry}
+                           "telemetry": telemetry, "batch": batch}
     session = None
     try:
         session = open_session(connect=[ep])
@@ -190,12 +197,14 @@ def run_one(n: int, hover: float, *, profile: Path | None = None, say: Any = pri
             res["in_flight_after_takeoff"] = sum(m == "flight" for m in modes)
             say(f"  N={n}: {accepted} take-offs accepted, {res['in_flight_after_takeoff']} in flight "
                 f"after {res['airborne_s']} s")
+            res["load_hover_start"] = round(os.getloadavg()[0], 2)
             c_gs, c_emu, th0 = cpu_s(gs.pid), cpu_s(emu.pid), threads_cpu(gs.pid)
             code, st0 = ask(ids[0], "status")
             h0 = time.monotonic()
             time.sleep(hover)
             code1, st1 = ask(ids[0], "status")
             dt = time.monotonic() - h0
+            res["load_hover_end"] = round(os.getloadavg()[0], 2)
             res["cpu_station"] = (cpu_s(gs.pid) - c_gs) / dt
             res["cpu_emulator"] = (cpu_s(emu.pid) - c_emu) / dt
             th1 = threads_cpu(gs.pid)
@@ -208,7 +217,8 @@ def run_one(n: int, hover: float, *, profile: Path | None = None, say: Any = pri
                                capture_output=True, text=True, timeout=60)
             st = json.loads(r.stdout)["data"] if r.returncode == 0 else {}
             res["status"] = {k: st.get(k) for k in ("ticks", "overruns", "gaps", "late_p50_ms", "late_p99_ms",
-                                                    "late_p999_ms", "late_max_ms")}
+                                                    "late_p999_ms", "late_max_ms", "settles", "settle_superseded",
+                                                    "settle_over_budget", "command_path")}
             if code == 0 and code1 == 0:
                 d0, d1 = st0.data, st1.data
                 res["hover_ticks"] = int(d1.get("ticks", 0)) - int(d0.get("ticks", 0))
@@ -258,8 +268,8 @@ def table(rows: list[dict[str, Any]]) -> str:
     out = ["| N | in flight (after take-off / after hover) | station late p50 / p99 / p99.9 / max (ms) | "
            "missed ticks (overruns): run / hover | hover ticks run / due | station CPU (cores) | station CPU per drone-tick (us) | "
            "station CPU by thread (cores) | emulator CPU (cores) | emulator late mean / max (ms), overruns / skipped | "
-           "RSS station / emulator (MB) | msgs/s: station out (kB/s) + drones out |",
-           "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+           "RSS station / emulator (MB) | msgs/s: station out (kB/s) + drones out | load (1 min) hover start / end |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         s = r.get("status", {})
         e = r.get("emulator", {})
@@ -278,7 +288,8 @@ def table(rows: list[dict[str, Any]]) -> str:
             f"{1e6 * r.get('cpu_station', float('nan')) * 0.030 / r['n']:.0f} | {th} | "
             f"{r.get('cpu_emulator', float('nan')):.2f} | {e.get('mean_late_ms', '?')} / {e.get('max_late_ms', '?')}, "
             f"{e.get('overruns', '?')} / {e.get('skipped_ticks', '?')} | {r.get('rss_station_mb', float('nan')):.0f} / "
-            f"{r.get('rss_emulator_mb', float('nan')):.0f} | {st_out:.0f} ({kb:.0f}) + {tot - st_out:.0f} |")
+            f"{r.get('rss_emulator_mb', float('nan')):.0f} | {st_out:.0f} ({kb:.0f}) + {tot - st_out:.0f} | "
+            f"{r.get('load_hover_start', '?')} / {r.get('load_hover_end', '?')} |")
     return "\n".join(out)
 
 
@@ -325,20 +336,26 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--realtime", choices=["none", "station", "both"], default="none",
                     help="start the station (and the emulator) with --realtime ([realtime] of their "
                          "configs: SCHED_FIFO 50, memory locked), as the deploy/ units do")
-    ap.add_argument("--telemetry", choices=["full", "compact"], default="full",
-                    help="the members' downlink (runtime.telemetry_form): full at 10 Hz or compact at 20 Hz")
+    ap.add_argument("--telemetry", choices=["full", "compact"], default="compact",
+                    help="the members' downlink (runtime.telemetry_form): compact at 20 Hz (a fleet's "
+                         "default) or full at 10 Hz")
     ap.add_argument("--no-mirror", action="store_true",
-                    help="station.mirror = false: no per-drone state samples for a standby")
+                    help="station.mirror = false: no state samples for a standby")
+    ap.add_argument("--no-batch", action="store_true",
+                    help="every command on its drone's own key (MAMBO_BATCH_COMMANDS=0), not one sample "
+                         "per tick for the fleet")
     a = ap.parse_args(argv)
     sizes = [int(s) for s in a.sizes.split(",")]
     print(f"load average before: {os.getloadavg()}; fleet mocap {a.fleet_mocap}, realtime {a.realtime}, "
-          f"mirror {'off' if a.no_mirror else 'on'}, telemetry {a.telemetry}",
+          f"mirror {'off' if a.no_mirror else 'on'}, telemetry {a.telemetry}, "
+          f"commands {'per drone' if a.no_batch else 'batched'}",
           file=sys.stderr)
     rows = []
     for n in sizes:
         t = time.monotonic()
         rows.append(run_one(n, a.hover, say=lambda m: print(m, file=sys.stderr), fleet_mocap=a.fleet_mocap,
-                            realtime=a.realtime, mirror=not a.no_mirror, telemetry=a.telemetry))
+                            realtime=a.realtime, mirror=not a.no_mirror, telemetry=a.telemetry,
+                            batch=not a.no_batch))
         print(f"  N={n}: {time.monotonic() - t:.0f} s, rc {rows[-1]['rc']}, load {os.getloadavg()[0]:.2f}",
               file=sys.stderr)
     print(table(rows))
@@ -348,7 +365,8 @@ def main(argv: list[str] | None = None) -> int:
         kept = [r["n"] for r in rows if r.get("in_flight_after_hover") == r["n"] and r.get("hover_overruns") == 0]
         pn = a.profile_n or (max(kept) if kept else min(sizes))
         r = run_one(pn, a.hover, profile=prof, say=lambda m: print(m, file=sys.stderr), fleet_mocap=a.fleet_mocap,
-                   realtime=a.realtime, mirror=not a.no_mirror, telemetry=a.telemetry)
+                   realtime=a.realtime, mirror=not a.no_mirror, telemetry=a.telemetry,
+                   batch=not a.no_batch)
         rows.append({"profile": r})
         print(f"\nStation under cProfile at N = {pn} ({a.hover:g} s hover; cProfile slows it: "
               f"late p99 {r.get('status', {}).get('late_p99_ms')} ms, CPU {r.get('cpu_station', 0):.2f} cores), "

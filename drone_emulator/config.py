@@ -384,17 +384,19 @@ class RuntimeSection(Settings):
     telemetry_rate: Annotated[Hertz, Field(gt=0.0, le=200.0)] = 50.0
     mocap: bool = True
     """Publish emulated mocap frames (direct path)."""
-    fleet_mocap: Literal["members", "frame"] = "members"
-    """A fleet's mocap (``run --fleet``): ``"members"``, one sealed ``MocapFrame`` per member
-    and capture instant on each member's ``<prefix>/<id>/mocap``; ``"frame"``, one fleet
-    mocap frame per capture instant carrying every member's body on
-    ``<prefix>/fleet/<id>/mocap`` (docs/protocol.md 3b), as a real mocap system delivers it.
-    A single drone always publishes its own frames."""
-    telemetry_form: Literal["full", "compact"] = "full"
+    fleet_mocap: Literal["members", "frame"] = "frame"
+    """A fleet's mocap (``run --fleet``): ``"frame"`` (default), one fleet mocap frame per
+    capture instant carrying every member's body on ``<prefix>/fleet/<id>/mocap``
+    (docs/protocol.md 3b), as a real mocap system delivers it (and what lets a station batch
+    the fleet's commands, docs/protocol.md 2b); ``"members"``, one sealed ``MocapFrame`` per
+    member and capture instant on each member's ``<prefix>/<id>/mocap``. A single drone
+    always publishes its own frames."""
+    telemetry_form: Literal["auto", "full", "compact"] = "auto"
     """Drone telemetry on the downlink: ``"full"`` (every field, link statistic and extra,
     ~730 B sealed) or ``"compact"`` (the same state as float32, the link statistics by
     position, only the extras the station reads: ~270 B, docs/protocol.md 3c), sized for
-    the 64 kbit/s link; a fleet member then sends up to 20 Hz instead of 10 Hz."""
+    the 64 kbit/s link; a fleet member then sends up to 20 Hz instead of 10 Hz. ``"auto"``
+    (default): compact for the members of a fleet (``run --fleet``), full for a lone drone."""
     listen: _Endpoints = ()
     """zenoh endpoints to listen on, e.g. ``udp/127.0.0.1:7447``."""
     connect: _Endpoints = ("tcp/127.0.0.1:7447",)

@@ -18,22 +18,31 @@ missed ticks in order, the rest skipped), over one zenoh session:
   if absent: the file the ground station reads for that id).
 - **Commands**: one wildcard subscriber (``<prefix>/<id>-$*/cmd``, or ``link/cmd``), drained
   once per tick and dispatched by key to the member's ``Drone.receive_command``; samples for
-  unknown ids are counted (``unknown_in``). No UDP command path in the fleet shell (yet).
+  unknown ids are counted (``unknown_in``). And the fleet's batch key
+  ``<prefix>/fleet/<id>/cmd`` (:func:`protocol.keys.fleet_cmd_key`): a station that knows
+  the members (from their bodies in the fleet's mocap frames) sends one sample per tick
+  with every member's command, each sealed with that member's key as alone
+  (:func:`protocol.auth.pack_fleet_commands`); it is split here and each command goes
+  through its member's ``receive_command`` (link stage, codec, jitter buffer) like one on
+  its own key: a bad entry is that member's counted rejection, an entry for an unknown id
+  counts in ``unknown_in``, a sample that is not one in ``cmd_batches_malformed``
+  (``cmd_batches_in``: accepted samples). No UDP command path in the fleet shell (yet).
 - **NatNet** (``natnet=PORT``): one NatNet server streaming every member as a rigid body
   (name = member id, NatNet id = index + 1), one NatNet frame per capture instant with all
   the bodies captured in it, as Motive streams a capture volume.
-- **Telemetry**: each member's sealed ``DroneTelemetry`` (unchanged wire format) at
-  ``runtime.telemetry_rate`` but at most ``FLEET_TELEMETRY_RATE`` (10 Hz: a full sample is
-  ~730 B, 10 Hz is ~58 kbit/s, what the 64 kbit/s Bluetooth profile carries; 50 Hz for 100
-  drones was ~26 % of a core alone), staggered over the ticks of one period (member i on
-  ticks with ``(k + i) % every == 0``) so the encoding load is spread.
+- **Telemetry**: each member's sealed ``DroneTelemetry``, compact by default
+  (``runtime.telemetry_form = "auto"``: ~270 B, at most ``FLEET_COMPACT_RATE``, 20 Hz) or
+  full (``"full"``: ~730 B, at most ``FLEET_TELEMETRY_RATE``, 10 Hz: ~58 kbit/s, what the
+  64 kbit/s Bluetooth profile carries; 50 Hz for 100 drones was ~26 % of a core alone), at
+  ``runtime.telemetry_rate`` within those caps, staggered over the ticks of one period
+  (member i on ticks with ``(k + i) % every == 0``) so the encoding load is spread.
 - **Mocap**: emulated frames per member (``runtime.mocap``, ``[mocap]`` rate, 120 Hz by
   default), generated for the whole fleet at once (:class:`drone_emulator.fleet.FleetMocap`).
-  ``runtime.fleet_mocap = "frame"``: one fleet mocap frame per capture instant on
+  ``runtime.fleet_mocap = "frame"`` (default): one fleet mocap frame per capture instant on
   ``<prefix>/fleet/<id>/mocap`` carrying every member's body, each body tagged with its
   member's key (:class:`protocol.auth.FleetMocapSealer`, docs/protocol.md 3b); a fleet of
   more than ``FLEET_BODIES_MAX`` (256) members sends each instant as several frames.
-  ``"members"`` (default): one sealed ``MocapFrame`` per member and frame on its own key,
+  ``"members"``: one sealed ``MocapFrame`` per member and frame on its own key,
   sealed without building message objects (:class:`MocapSealer`, byte-identical to
   ``SealCodec.encode``).
 - **Operator**: one wildcard queryable ``<prefix>/<id>-$*/ctl/drone``, each request checked
@@ -68,10 +77,12 @@ from mambo.clock import Clock, WallClock
 from mambo.errors import ConfigError, MamboError
 from mambo.schedule import DeadlineSchedule
 from protocol.auth import (
+    FLEET_CMD_MAX_BYTES,
     MAX_COMMAND_BYTES,
     FleetMocapSealer,
     OperatorCodec,
     SealCodec,
+    open_fleet_commands,
     request_refusal,
     seal_counter0,
 )
@@ -79,6 +90,7 @@ from protocol.auth_keys import resolve_drone_key
 from protocol.keys import (  # noqa: F401 - FLEET_MAX, read_fleet_key re-exported
     FLEET_MAX,
     KeySpace,
+    fleet_cmd_key,
     grid_offsets,
     member_ids,
     member_key,
@@ -133,6 +145,11 @@ class MocapSealer:
 
 
 log = logging.getLogger("drone_emulator.fleet")
+
+
+def _t_rx(c: tuple[float, int, bytes]) -> float:
+    return c[0]
+
 
 def member_keys(cfg: EmulatorConfig, ids: list[str], fleet_key: bytes | None = None,
                 env: dict[str, str] | None = None) -> list[bytes]:
@@ -214,7 +231,7 @@ class FleetRuntime:
         self.tel_seals = [SealCodec(DroneTelemetry, i, k, counter0=c0)
                           for i, k in zip(self.ids, self.keys, strict=True)]
         self.stats = RuntimeStats()
-        self.stats.extra.update(unknown_in=0, members=n)
+        self.stats.extra.update(unknown_in=0, members=n, cmd_batches_in=0, cmd_batches_malformed=0)
         self._stop = asyncio.Event()
         # key -> member index (commands and operator requests)
         cmd_sfx = "cmd" if rc.command_key == "cmd" else "link/cmd"
@@ -226,6 +243,9 @@ class FleetRuntime:
         self.ctl_key = f"{prefix}/{base}-$*/ctl/drone"
         self.fleet_mocap_key = f"{prefix}/fleet/{base}/mocap"
         """Where the fleet mocap frames go (``runtime.fleet_mocap = "frame"``)."""
+        self.fleet_cmd_key = fleet_cmd_key(prefix, base)
+        """Where a station sends the fleet's commands of one tick in one sample."""
+        self._index_of = {d: i for i, d in enumerate(self.ids)}
 
     def stop(self) -> None:
         self._stop.set()
@@ -240,6 +260,7 @@ class FleetRuntime:
         session = open_session(listen=list(rc.listen), connect=list(rc.connect),
                                mode=rc.zenoh_mode, config_file=rc.zenoh_config or None)
         sub = AsyncSubscriber(session, self.cmd_key, maxsize=64 * n, max_bytes=MAX_COMMAND_BYTES)
+        batch_sub = AsyncSubscriber(session, self.fleet_cmd_key, maxsize=64, max_bytes=FLEET_CMD_MAX_BYTES)
         qbl = AsyncQueryable(session, self.ctl_key, max_bytes=16384)
         pub_tel = [telemetry_publisher(session, ks.telemetry_drone, encoding_of("DroneTelemetry"))
                    for ks in self.ks]
@@ -261,7 +282,7 @@ class FleetRuntime:
         log.info("fleet of %d drones (%s .. %s) running: cmd %s, ctl %s", n, self.ids[0],
                  self.ids[-1], self.cmd_key, self.ctl_key)
         T = paper.T_s_i
-        self.compact = rc.telemetry_form == "compact"
+        self.compact = rc.telemetry_form != "full"  # "auto": compact for a fleet
         self.telemetry_rate = min(rc.telemetry_rate, FLEET_COMPACT_RATE if self.compact else FLEET_TELEMETRY_RATE)
         every = max(1, round(1.0 / (self.telemetry_rate * T)))
         log.info("fleet telemetry %.1f Hz per member (runtime.telemetry_rate %.1f Hz, fleet cap %.0f Hz), "
@@ -305,6 +326,9 @@ class FleetRuntime:
                         st.extra["unknown_in"] += 1
                         continue
                     cmds.append((r.t_rx - t0, i, r.payload))
+                batched = self._split_batches(batch_sub.drain(), t0)
+                if batched:
+                    cmds = deque(sorted((*cmds, *batched), key=_t_rx)) if cmds else deque(batched)
                 st.commands_in += len(cmds)
                 for k in range(w.k - n_run, w.k + 1):
                     tk = k * T
@@ -352,7 +376,7 @@ class FleetRuntime:
             st.extra["caught_up_ticks"] = caught
             st.max_late_ms = lat.max_late * 1e3
             st.mean_late_ms = lat.mean_late * 1e3
-            closers: list[Any] = [sub.close, qbl.close]
+            closers: list[Any] = [sub.close, batch_sub.close, qbl.close]
             closers += [tk.undeclare for tk in tokens]
             closers += [p.undeclare for p in pub_tel + pub_moc]
             if pub_fleet is not None:
@@ -369,6 +393,29 @@ class FleetRuntime:
                      "%d commands in, %d rejected", st.ticks, st.overruns, st.skipped_ticks,
                      st.max_late_ms, st.commands_in, sum(d.rejected for d in drones))
         return st
+
+    def _split_batches(self, samples: list[Any], t0: float) -> list[tuple[float, int, bytes]]:
+        """Fleet command samples -> (t_rx - t0, member index, command bytes) in order; a
+        sample that is not one is counted once (``cmd_batches_malformed``), an entry for an
+        id not of this fleet in ``unknown_in``."""
+        out: list[tuple[float, int, bytes]] = []
+        ex = self.stats.extra
+        index_of = self._index_of
+        for r in samples:
+            try:
+                entries = open_fleet_commands(r.payload)
+            except Exception:  # noqa: BLE001 - network input must never kill the fleet
+                ex["cmd_batches_malformed"] += 1
+                continue
+            ex["cmd_batches_in"] += 1
+            t = r.t_rx - t0
+            for did, data in entries:
+                i = index_of.get(did)
+                if i is None:
+                    ex["unknown_in"] += 1
+                    continue
+                out.append((t, i, data))
+        return out
 
     def _put_fleet_mocap(self, pub: Any, frames: list[tuple[int, int, float, list[float]]], t0: float,
                          floor: int) -> None:

@@ -24,6 +24,11 @@ both.
   seqs the drone has seen) and carry a session-relative ``t_send``.
 * isolation: every sample is handled on its own; an exception in one drone's ingest or tick
   is counted, reported once and lands that drone; the other drones go on.
+* commands of the members of an emulator fleet go as one sample per tick for the fleet
+  (:meth:`groundstation.transport.ZenohStationTransport.put_commands`, docs/protocol.md 2b;
+  the environment variable ``MAMBO_BATCH_COMMANDS=0`` sends each on its drone's key, for
+  ``bench/bench_station_fleet.py --no-batch``).
+* after a gap in ticks the settle (:meth:`Daemon._settle`) is bounded in wall time.
 * drone telemetry is re-published unchanged on ``<prefix>/<id>/telemetry/forwarded/drone``
   for clients connected to the station only.
 * SIGINT/SIGTERM: every flying drone is told to land, ticks go on until all are down or
@@ -257,7 +262,8 @@ class Daemon:
             transport if transport is not None
             else ZenohStationTransport(listen=cfg.listen, connect=cfg.connect, prefix=prefix,
                                        command_udp=command_udp_address(cfg), keys=self._keys,
-                                       mode=cfg.zenoh_mode, zenoh_config=cfg.zenoh_config)
+                                       mode=cfg.zenoh_mode, zenoh_config=cfg.zenoh_config,
+                                       batch_commands=os.environ.get("MAMBO_BATCH_COMMANDS", "1") != "0")
         )
         self.handle_signals = handle_signals
         self.pacer = Pacer(cfg.period, self.clock)
@@ -298,6 +304,10 @@ class Daemon:
         self.fleet_mocap = {"frames": 0, "malformed": 0, "foreign": 0}
         """Fleet mocap frames ingested, refused as not one, bodies for drones not ours."""
         self._fleet_nodes = {did: n for did, n in self.nodes.items() if n.config.mocap == "zenoh"}
+        self._put_commands: Callable[[list[tuple[str, bytes]], float], list[tuple[str, Exception]]] | None = \
+            getattr(self.transport, "put_commands", None)
+        self._note_member: Callable[[str, str, float], None] | None = getattr(self.transport, "note_fleet_member",
+                                                                              None)
         self._tick_cost = 0.0
         """A decaying maximum of the ticks' wall cost (s): what a settle leaves room for."""
         self._superseded = 0
@@ -614,15 +624,17 @@ class Daemon:
             self._superseded += len(got.fleet_mocap) - len(frames)
         for s in frames:
             n += 1
-            self._ingest_fleet_mocap(s.t_rx, s.payload)
+            self._ingest_fleet_mocap(s.t_rx, s.payload, s.key)
         return n
 
-    def _ingest_fleet_mocap(self, t_rx: float, payload: bytes) -> None:
+    def _ingest_fleet_mocap(self, t_rx: float, payload: bytes, key: str = "") -> None:
         """One fleet mocap frame: every body to its drone's node as that drone's mocap
         (:meth:`StationNode.on_mocap_payload`: its own key, freshness and replay window, so a
         forged, stale or malformed body is a counted rejection for that drone alone). A frame
         that is not one is counted (``fleet_mocap_malformed``); bodies of drones not served
-        here, or whose mocap is not ``zenoh``, are counted (``fleet_mocap_foreign``)."""
+        here, or whose mocap is not ``zenoh``, are counted (``fleet_mocap_foreign``). A body
+        accepted tells the transport that drone is a member of that fleet (its commands may go
+        in the fleet's batch: ``ZenohStationTransport.note_fleet_member``)."""
         from protocol.auth import open_fleet_mocap
 
         try:
@@ -632,12 +644,14 @@ class Daemon:
             return
         self.fleet_mocap["frames"] += 1
         nodes = self._fleet_nodes
+        note = self._note_member if key else None
         for did, body in bodies:
             node = nodes.get(did)
             if node is None:
                 self.fleet_mocap["foreign"] += 1
                 continue
-            node.on_mocap_payload(t_rx, body)
+            if node.on_mocap_payload(t_rx, body) and note is not None:
+                note(did, key, t_rx)
 
     def tick(self, now: float, late: float) -> list[TickOutput]:
         """One tick: drain the transport into the nodes, tick the core, send, record, log."""
@@ -647,8 +661,14 @@ class Daemon:
         self._ingest()
         outs, loop_events = self.core.tick(now, late)
         rec, live = self.recorder, self.live
+        put_many = self._put_commands
+        if put_many is not None:  # one sample per fleet (ZenohStationTransport.put_commands)
+            cmds = [(out.drone, out.command) for out in outs if out.command is not None]
+            if cmds:
+                for did, exc in put_many(cmds, now):
+                    self._publish_failed(did, exc)
         for out in outs:
-            if out.command is not None:
+            if out.command is not None and put_many is None:
                 self._put(out.drone, tr.put_command, out.command)
             if out.telemetry_payload is not None:
                 self._put(out.drone, tr.put_telemetry, out.telemetry_payload)
@@ -668,9 +688,12 @@ class Daemon:
         try:
             put(did, data)
         except Exception as exc:  # noqa: BLE001 - transport errors: counted, never fatal
-            self.publish_errors[did] += 1
-            if self.publish_errors[did] == 1:
-                log_event(logging.WARNING, "publish_error", drone=did, error=str(exc))
+            self._publish_failed(did, exc)
+
+    def _publish_failed(self, did: str, exc: Exception) -> None:
+        self.publish_errors[did] += 1
+        if self.publish_errors[did] == 1:
+            log_event(logging.WARNING, "publish_error", drone=did, error=str(exc))
 
     def _log_events(self, events: tuple[Event, ...] | list[Event]) -> None:
         rec = self.recorder
@@ -824,7 +847,8 @@ class Daemon:
         return True
 
     def _mirror_out(self, now: float) -> None:
-        """After an active tick: publish every drone's state; step down if a drone follows a
+        """After an active tick: publish every drone's state (one fleet state sample,
+        :meth:`groundstation.standby.Mirror.publish_all`); step down if a drone follows a
         newer station (its telemetry reported a higher epoch)."""
         if self.role != "active":
             return
@@ -834,8 +858,8 @@ class Daemon:
             self._step_down(now, f"drone {st.drone_id} follows epoch {st.stepped_down} > ours {st.epoch}",
                             st.stepped_down)
             return
-        for node in self.nodes.values():
-            self.mirror.publish(node.snapshot(now, self.station_id, node.station.epoch))
+        sid = self.station_id
+        self.mirror.publish_all([node.snapshot(now, sid, node.station.epoch) for node in self.nodes.values()])
 
     def _step_down(self, now: float, reason: str, epoch: int) -> None:
         """A newer station flies: stop sending (every drone fenced), serve no request, follow it."""

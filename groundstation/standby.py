@@ -3,8 +3,10 @@ takeover when the active one stops (``groundstation run --standby``, docs/faults
 
 Every tick the active daemon publishes, per drone, a :class:`StationState` (the outer loop's
 integrators, derivative memory and Smith-predictor / observer filter states, the references
-and the scenario's progress, the station mode, the command seq and session clock, the epoch)
-on ``<prefix>/<id>/station/state``, sealed with the drone key in its own key domain
+and the scenario's progress, the station mode, the command seq and session clock, the epoch),
+all drones' in one fleet state sample per tick on ``<prefix>/station/fleet/state``
+(:func:`pack_states`; one sample per drone on ``<prefix>/<id>/station/state`` before, still
+followed), each state sealed with its drone's key in its own key domain
 (:data:`STATE_DOMAIN`: a command, mocap frame or telemetry sample is worthless here and vice
 versa) with a strictly increasing counter (:class:`StateCodec`; forgeries are refused in the
 zenoh callback, before queueing, replays by the high-water mark). An unauthenticated state
@@ -48,6 +50,8 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+import msgpack
+
 from mambo.errors import AuthError, ProtocolError
 from protocol.auth import MAC_LEN, _check_key, _drone_id_bytes, mac, seal_counter0
 from protocol.keys import KeySpace
@@ -77,6 +81,66 @@ COUNTER_LEN = 8
 def state_key(prefix: str, drone: str) -> str:
     """``<prefix>/<id>/station/state``."""
     return f"{KeySpace(drone, prefix).root}/station/state"
+
+
+def fleet_state_key(prefix: str) -> str:
+    """``<prefix>/station/fleet/state``: the states of every drone of a station, one sample
+    per tick (no drone's key: a drone's keys are ``<prefix>/<id>/<suffix>`` and no suffix is
+    ``fleet/state``)."""
+    return f"{prefix}/station/fleet/state"
+
+
+FLEET_STATE_VERSION = 1
+FLEET_STATE_MAX_BYTES = 30000
+"""Largest fleet state sample (below zenoh's 32 KiB message,
+``protocol.zenoh_transport.MAX_MESSAGE_BYTES``): more states go as several samples."""
+FLEET_STATES_MAX = 1000
+"""Most states in one fleet state sample."""
+
+
+def pack_states(entries: list[tuple[str, bytes]], max_bytes: int = FLEET_STATE_MAX_BYTES) -> list[bytes]:
+    """Sealed states (drone id, :meth:`StateCodec.encode` bytes) as fleet state samples:
+    msgpack ``[1, [id, ...], [sealed, ...]]``, as few as fit in ``max_bytes`` each (a state
+    larger than that alone goes in a sample of its own) (pure)."""
+    out: list[bytes] = []
+    ids: list[str] = []
+    blobs: list[bytes] = []
+    size = 0
+    for did, blob in entries:
+        n = len(did) + len(blob) + 8
+        if ids and (size + n > max_bytes - 16 or len(ids) >= FLEET_STATES_MAX):
+            out.append(msgpack.packb([FLEET_STATE_VERSION, ids, blobs], use_bin_type=True))
+            ids, blobs, size = [], [], 0
+        ids.append(did)
+        blobs.append(blob)
+        size += n
+    if ids:
+        out.append(msgpack.packb([FLEET_STATE_VERSION, ids, blobs], use_bin_type=True))
+    return out
+
+
+def open_states(data: bytes) -> list[tuple[str, bytes]]:
+    """Split a fleet state sample into (drone id, sealed state), **unverified** (each entry
+    is its drone's :meth:`StateCodec.decode` business). ProtocolError for a sample that is
+    not one (pure)."""
+    try:
+        if not isinstance(data, bytes) or not 0 < len(data) <= FLEET_STATE_MAX_BYTES + STATE_MAX_BYTES:
+            raise ProtocolError("fleet state sample: bad length")
+        obj = msgpack.unpackb(data, raw=False, max_bin_len=STATE_MAX_BYTES, max_str_len=32,
+                              max_array_len=FLEET_STATES_MAX, max_map_len=0, max_ext_len=0)
+        if type(obj) is not list or len(obj) != 3 or obj[0] != FLEET_STATE_VERSION:
+            raise ProtocolError("fleet state sample: expected [1, ids, states]")
+        ids, blobs = obj[1], obj[2]
+        if type(ids) is not list or type(blobs) is not list or len(ids) != len(blobs):
+            raise ProtocolError("fleet state sample: ids and states do not match")
+        for did, blob in zip(ids, blobs, strict=True):
+            if type(did) is not str or type(blob) is not bytes:
+                raise ProtocolError("fleet state sample: bad entry")
+        return list(zip(ids, blobs, strict=True))
+    except ProtocolError:
+        raise
+    except Exception:  # noqa: BLE001 - remote input: nothing but ProtocolError escapes
+        raise ProtocolError("malformed fleet state sample") from None
 
 
 # ------------------------------------------------------------------------------------------
@@ -300,19 +364,81 @@ def state_from_dict(d: Mapping[str, Any]) -> StationState:
         raise ProtocolError(f"malformed station state ({type(exc).__name__})") from None
 
 
+def state_to_wire(st: StationState) -> list[Any]:
+    """The packed form (pure): :func:`state_to_dict`'s values by position (``v`` = 2), for
+    msgpack: ~half the bytes of the JSON form and a fraction of its encoding time."""
+    lp = st.loop
+
+    def filt(x: FilterState | None) -> list[Any] | None:
+        return None if x is None else [list(x.fr), list(x.s), x.u]
+
+    def obs(x: ObserverState | None) -> list[Any] | None:
+        return None if x is None else [list(x.x), list(x.u), x.i, x.innovation, x.predicted]
+
+    r = st.refs
+    return [
+        2, st.drone, st.station, st.epoch, st.seq, st.t_send, str(st.mode), st.mode_age, st.reason,
+        st.failure, [r.name, r.kind, [list(p) for p in r.points], r.elapsed],
+        [lp.eix, lp.eiy, lp.first, lp.px, lp.py, filt(lp.fx), filt(lp.fy), obs(lp.ox), obs(lp.oy),
+         list(lp.comp), None if lp.anchor is None else list(lp.anchor), list(lp.last_ref)],
+        st.attack_hold, st.crashed, st.crash_reason, st.redundancy, [[k, v] for k, v in st.link0],
+    ]
+
+
+def state_from_wire(w: object) -> StationState:
+    """The typed state from its packed form (:func:`state_to_wire`), through the checks of
+    :func:`state_from_dict`; ProtocolError naming what is wrong (pure)."""
+    try:
+        if not isinstance(w, list) or len(w) != 17 or w[0] != 2:
+            raise ValueError("not a packed station state")
+        r, lp = w[10], w[11]
+        if not isinstance(r, list) or len(r) != 4 or not isinstance(lp, list) or len(lp) != 12:
+            raise ValueError("refs or loop")
+
+        def filt(x: object) -> dict[str, Any] | None:
+            if x is None:
+                return None
+            if not isinstance(x, list) or len(x) != 3:
+                raise ValueError("filter state")
+            return {"fr": x[0], "s": x[1], "u": x[2]}
+
+        def obs(x: object) -> dict[str, Any] | None:
+            if x is None:
+                return None
+            if not isinstance(x, list) or len(x) != 5:
+                raise ValueError("observer state")
+            return {"x": x[0], "u": x[1], "i": x[2], "innovation": x[3], "predicted": x[4]}
+
+        d = {
+            "v": 1, "drone": w[1], "station": w[2], "epoch": w[3], "seq": w[4], "t_send": w[5],
+            "mode": w[6], "mode_age": w[7], "reason": w[8], "failure": w[9],
+            "refs": {"name": r[0], "kind": r[1], "points": r[2], "elapsed": r[3]},
+            "loop": {"eix": lp[0], "eiy": lp[1], "first": lp[2], "px": lp[3], "py": lp[4],
+                     "fx": filt(lp[5]), "fy": filt(lp[6]), "ox": obs(lp[7]), "oy": obs(lp[8]),
+                     "comp": lp[9], "anchor": lp[10], "last_ref": lp[11]},
+            "attack_hold": w[12], "crashed": w[13], "crash_reason": w[14], "redundancy": w[15],
+            "link0": w[16],
+        }
+    except (TypeError, ValueError) as exc:
+        raise ProtocolError(f"malformed station state ({type(exc).__name__})") from None
+    return state_from_dict(d)
+
+
 # ------------------------------------------------------------------------------------------
 # the sealed wire form (pure)
 # ------------------------------------------------------------------------------------------
 
 
 class StateCodec:
-    """``json(state) || counter (8 B) || BLAKE2b-64 tag`` keyed with the drone key,
+    """``body || counter (8 B) || BLAKE2b-64 tag`` keyed with the drone key,
     personalisation :data:`STATE_DOMAIN`, over ``len(id) || id || body || counter``; a strict
     high-water mark on the counter (checked before the MAC, moved only on acceptance). The
     encoder numbers from ``counter0`` (:func:`protocol.auth.seal_counter0` of the wall clock:
     a restarted station continues above); a station taking over continues above the counters
     it accepted (:meth:`continue_above`). Raises only ProtocolError / AuthError, counted in
-    ``stats``."""
+    ``stats``. The body is the packed form, msgpack of :func:`state_to_wire` (~0.3 kB at
+    hover, encoded ~4x faster than the JSON of :func:`state_to_dict`, which was the body
+    before and is still decoded: a body starting with ``{``)."""
 
     def __init__(self, drone_id: str, key: bytes, *, counter0: int = 0) -> None:
         self.drone_id = drone_id
@@ -331,7 +457,7 @@ class StateCodec:
         self.counter = max(self.counter, self._mark + 1) & (2**64 - 1)
 
     def encode(self, st: StationState) -> bytes:
-        body = json.dumps(state_to_dict(st), separators=(",", ":"), allow_nan=False).encode()
+        body: bytes = msgpack.packb(state_to_wire(st), use_bin_type=True)
         signed = body + self.counter.to_bytes(COUNTER_LEN, "big")
         self.counter = (self.counter + 1) & (2**64 - 1)
         return signed + mac(self._key, STATE_DOMAIN, self._id, signed)
@@ -358,10 +484,15 @@ class StateCodec:
             if not hmac.compare_digest(tag, mac(self._key, STATE_DOMAIN, self._id, signed)):
                 self.stats.bad_mac += 1
                 raise AuthError("bad MAC on a station state (forged, or for another drone)")
-            raw = json.loads(signed[:-COUNTER_LEN])
-            if not isinstance(raw, dict):
-                raise ProtocolError("malformed station state (not an object)")
-            st = state_from_dict(raw)
+            body = signed[:-COUNTER_LEN]
+            if body[:1] == b"{":  # the JSON body of former stations
+                raw = json.loads(body)
+                if not isinstance(raw, dict):
+                    raise ProtocolError("malformed station state (not an object)")
+                st = state_from_dict(raw)
+            else:
+                st = state_from_wire(msgpack.unpackb(body, raw=False, strict_map_key=True,
+                                                     max_bin_len=0, max_ext_len=0))
             if st.drone != self.drone_id:
                 raise ProtocolError("station state for another drone")
         except AuthError:
@@ -472,13 +603,18 @@ class Follower:
 
 
 class Mirror:
-    """Per drone a state publisher (best effort, express, real-time priority: a stale state
-    is worthless), and for all drones one wildcard subscriber (one zenoh callback thread,
-    one bounded drop-oldest queue: :class:`protocol.zenoh_transport.RoutedSubscriber`) whose
-    callback drops anything but an authentic sample of a served drone before queueing
-    (:meth:`StateCodec.verify`, per drone), and never sees this station's own states
-    (remote samples only: the active station decoded its own states every tick before).
-    ``codecs`` decode on the loop thread."""
+    """The daemon's zenoh side of the mirrored state. The active station publishes, once per
+    tick, the states of all its drones in one fleet state sample on
+    :func:`fleet_state_key` (:meth:`publish_all`; each state sealed with its own drone's key
+    exactly as alone, :func:`pack_states`; best effort, express, real-time priority: a stale
+    state is worthless) instead of one sample per drone (3 300 samples/s at N = 100, ~16 %
+    of the loop thread). A follower subscribes that key (one zenoh callback thread, one
+    bounded drop-oldest queue: :class:`protocol.zenoh_transport.RoutedSubscriber`) whose
+    callback refuses a sample whose first state for a served drone is not authentic under
+    that drone's key before queueing, and, for stations that still publish one sample per
+    drone, the per-drone keys ``<prefix>/*/station/state`` (:meth:`StateCodec.verify` per
+    drone). Neither delivers this station's own states (remote samples only). ``codecs``
+    decode every state on the loop thread (MAC, counter, checks), each for its drone alone."""
 
     def __init__(self, session: Any, prefix: str, keys: Mapping[str, bytes],
                  loop: asyncio.AbstractEventLoop, *, wall_time: float | None = None) -> None:
@@ -488,30 +624,83 @@ class Mirror:
         self.codecs = {did: StateCodec(did, k, counter0=c0) for did, k in keys.items()}
         self.pubs: dict[str, Any] = {}
         self.published = 0
+        """States published."""
+        self.samples = 0
+        """Samples put (fleet state samples, or per-drone ones through :meth:`publish`)."""
         self.publish_errors = 0
+        self.entries_unknown = 0
+        """States in fleet samples for drones this station does not serve."""
         self._did_of: dict[str, str] = {}
+        self._prefix = prefix
+        self._session = session
         routes: dict[str, Route] = {}
         for did, codec in self.codecs.items():
             key = state_key(prefix, did)
-            self.pubs[did] = command_publisher(session, key, None)
             self._did_of[key] = did
             routes[key] = Route(did, max_bytes=STATE_MAX_BYTES, accept=codec.verify)
         self.routes = routes
         self.sub: Any = RoutedSubscriber(session, f"{prefix}/*/station/state", routes, maxsize=max(64, 4 * len(routes)),
                                          loop=loop, max_bytes=STATE_MAX_BYTES, remote_only=True)
+        self.fleet_pub: Any = command_publisher(session, fleet_state_key(prefix), None)
+        self.fleet_routes = {did: Route(did) for did in self.codecs}
+        self._fleet_forged = Route("fleet-state", accept=lambda _d: False)
+        self.fleet_sub: Any = RoutedSubscriber(
+            session, fleet_state_key(prefix), self.fleet_routes, maxsize=64, loop=loop,
+            route_of=self._fleet_route, max_bytes=FLEET_STATE_MAX_BYTES + STATE_MAX_BYTES, remote_only=True)
+
+    def _fleet_route(self, key: str, data: bytes) -> Any:
+        """Zenoh thread: a fleet state sample's gate is that of its first state for a drone
+        served here whose MAC verifies; none authentic: refused (``state_forged``); no drone
+        of ours in it: unknown."""
+        try:
+            entries = open_states(data)
+        except ProtocolError:
+            return self._fleet_forged
+        for did, blob in entries:
+            codec = self.codecs.get(did)
+            if codec is not None:
+                return self.fleet_routes[did] if codec.verify(blob) else self._fleet_forged
+        return None
 
     def publish(self, st: StationState) -> None:
+        """One drone's state on its own key (the former form, one sample per drone)."""
         codec = self.codecs.get(st.drone)
         if codec is None:
             return
         try:
-            self.pubs[st.drone].put(codec.encode(st))
+            pub = self.pubs.get(st.drone)
+            if pub is None:
+                from protocol.zenoh_transport import command_publisher
+
+                pub = self.pubs[st.drone] = command_publisher(self._session, state_key(self._prefix, st.drone), None)
+            pub.put(codec.encode(st))
             self.published += 1
+            self.samples += 1
+        except Exception:  # noqa: BLE001 - a failed put is counted, never fatal
+            self.publish_errors += 1
+
+    def publish_all(self, states: Iterable[StationState]) -> None:
+        """Every drone's state of this tick in one fleet state sample (or a few, each below
+        FLEET_STATE_MAX_BYTES)."""
+        entries = []
+        codecs = self.codecs
+        for st in states:
+            codec = codecs.get(st.drone)
+            if codec is not None:
+                entries.append((st.drone, codec.encode(st)))
+        if not entries:
+            return
+        try:
+            for data in pack_states(entries):
+                self.fleet_pub.put(data)
+                self.samples += 1
+            self.published += len(entries)
         except Exception:  # noqa: BLE001 - a failed put is counted, never fatal
             self.publish_errors += 1
 
     def drain(self) -> list[tuple[float, StationState]]:
-        """The authentic, fresh state samples received since the last call (decoded here)."""
+        """The authentic, fresh state samples received since the last call (decoded here):
+        per-drone samples, then every state of the fleet samples, in arrival order."""
         out: list[tuple[float, StationState]] = []
         for r in self.sub.drain():
             did = self._did_of.get(r.key)
@@ -521,13 +710,32 @@ class Mirror:
                 out.append((r.t_rx, self.codecs[did].decode(r.payload)))
             except ProtocolError:
                 pass  # counted in codec.stats
+        if self.fleet_sub is None:
+            return out
+        codecs = self.codecs
+        for r in self.fleet_sub.drain():
+            try:
+                entries = open_states(r.payload)
+            except ProtocolError:  # checked in the callback already
+                continue
+            for did, blob in entries:
+                codec = codecs.get(did)
+                if codec is None:
+                    self.entries_unknown += 1
+                    continue
+                try:
+                    out.append((r.t_rx, codec.decode(blob)))
+                except ProtocolError:
+                    pass  # counted in codec.stats
         return out
 
     def refused(self) -> dict[str, int]:
         """What was refused, summed over drones (callback + decoder)."""
-        out = {"state_forged": 0, "state_oversize": 0, "state_replayed": 0, "state_malformed": 0,
+        out = {"state_forged": self._fleet_forged.refused, "state_oversize": 0, "state_replayed": 0,
+               "state_malformed": 0,
                # oversize before any route, or a drone this station does not serve
-               "state_unknown": int(self.sub.unknown) if self.sub is not None else 0}
+               "state_unknown": (int(self.sub.unknown) if self.sub is not None else 0)
+               + (int(self.fleet_sub.unknown) if self.fleet_sub is not None else 0) + self.entries_unknown}
         for key, r in self.routes.items():
             out["state_forged"] += r.refused
             out["state_oversize"] += r.oversize
@@ -537,10 +745,11 @@ class Mirror:
         return out
 
     def close(self) -> None:
-        if self.sub is not None:
-            self.sub.close()
-            self.sub = None
-        for p in self.pubs.values():
+        for sub in (self.sub, self.fleet_sub):
+            if sub is not None:
+                sub.close()
+        self.sub = self.fleet_sub = None
+        for p in (*self.pubs.values(), self.fleet_pub):
             try:
                 p.undeclare()
             except Exception:  # noqa: BLE001 - closing anyway

@@ -126,6 +126,9 @@ MOCAP_RATE_MAX = 1000.0
 emulator sends 120/s; more is a compromised or broken sender (``mocap_rate_limited``)."""
 TELEMETRY_RATE_MAX = 200.0
 """Authentic drone telemetry samples per second let through per drone (burst 100)."""
+FLEET_CMD_HOLD = 1.0
+"""Seconds a drone stays a fleet member for the batched commands after its last authentic
+body in that fleet's mocap frames (then its commands go on its own key again)."""
 
 
 class ZenohStationTransport:
@@ -133,14 +136,25 @@ class ZenohStationTransport:
     telemetry publishers, bounded subscribers for mocap and drone telemetry, a liveliness
     token; one queryable ``<prefix>/*/ctl`` for operator requests. With ``command_udp``
     (host, port) and the drones' keys, commands go as UDP datagrams to every drone that said
-    hello there (:mod:`protocol.command_udp`), over zenoh to the others. ``mode`` (peer or
+    hello there (:mod:`protocol.command_udp`), over zenoh to the others. ``batch_commands``
+    (default on): the commands of one tick for the members of one emulator fleet (drones
+    ``<fleet-id>-NNN`` whose authentic bodies came in that fleet's mocap frames within
+    FLEET_CMD_HOLD s, :meth:`note_fleet_member`) go as one sample on
+    ``<prefix>/fleet/<fleet-id>/cmd`` (:func:`protocol.auth.pack_fleet_commands`, each
+    command sealed for its drone as alone) instead of one per drone; any other drone's on
+    its own key. ``mode`` (peer or
     client) and ``zenoh_config`` (a json5 file, "" none) go to
     :func:`protocol.zenoh_transport.open_session`. Every sample declares its encoding
     (:func:`protocol.zenoh_transport.encoding_of`)."""
 
     def __init__(self, *, listen: Iterable[str], connect: Iterable[str], prefix: str = "mambo",
                  command_udp: tuple[str, int] | None = None, keys: dict[str, bytes] | None = None,
-                 mode: str = "peer", zenoh_config: str = "") -> None:
+                 mode: str = "peer", zenoh_config: str = "", batch_commands: bool = True) -> None:
+        self.batch_commands = batch_commands
+        self.members: dict[str, tuple[str, float]] = {}
+        """Drone id -> (fleet id, daemon time of its last authentic fleet mocap body)."""
+        self.batches = 0
+        """Fleet command samples put."""
         self.listen = tuple(listen)
         self.connect = tuple(connect)
         self.mode = mode
@@ -323,10 +337,68 @@ class ZenohStationTransport:
         self.zenoh_commands[drone] = self.zenoh_commands.get(drone, 0) + 1
         self._pubs[drone, "cmd"].put(data)
 
+    def note_fleet_member(self, drone: str, key: str, t_rx: float) -> None:
+        """An authentic body of ``drone`` came in the fleet mocap frame on ``key``
+        (``<prefix>/fleet/<fleet-id>/mocap``) at ``t_rx``: its commands may go in that
+        fleet's batch (when its id is ``<fleet-id>-NNN``)."""
+        m = self.members.get(drone)
+        if m is not None:
+            self.members[drone] = (m[0], t_rx)
+            return
+        from protocol.keys import fleet_of
+
+        parts = key.split("/")
+        fid = parts[-2] if len(parts) >= 3 else ""
+        if fid and fleet_of(drone) == fid:
+            self.members[drone] = (fid, t_rx)
+
+    def put_commands(self, items: list[tuple[str, bytes]], now: float) -> list[tuple[str, Exception]]:
+        """The commands of one tick: UDP where the drone's hellos are fresh, one sample per
+        fleet for its members (``batch_commands``), the others on their own keys. Returns the
+        (drone, error) of every command that could not be put (never raises)."""
+        failed: list[tuple[str, Exception]] = []
+        groups: dict[str, list[tuple[str, bytes]]] = {}
+        members, hold, udp = self.members, FLEET_CMD_HOLD, self.udp
+        zc = self.zenoh_commands
+        for did, data in items:
+            try:
+                if udp is not None and udp.send(did, data):
+                    continue
+                zc[did] = zc.get(did, 0) + 1
+                m = members.get(did) if self.batch_commands else None
+                if m is not None and now - m[1] <= hold:
+                    groups.setdefault(m[0], []).append((did, data))
+                else:
+                    self._pubs[did, "cmd"].put(data)
+            except Exception as exc:  # noqa: BLE001 - transport errors: counted, never fatal
+                failed.append((did, exc))
+        if groups:
+            from protocol.auth import pack_fleet_commands
+
+            for fid, entries in groups.items():
+                try:
+                    pub = self._pubs.get((fid, "fleet-cmd"))
+                    if pub is None:
+                        from protocol.keys import fleet_cmd_key
+                        from protocol.zenoh_transport import command_publisher, encoding_of
+
+                        pub = self._pubs[fid, "fleet-cmd"] = command_publisher(
+                            self.session, fleet_cmd_key(self.prefix, fid), encoding_of("FleetCommands"))
+                    for data in pack_fleet_commands(entries):
+                        pub.put(data)
+                        self.batches += 1
+                except Exception as exc:  # noqa: BLE001 - counted for every drone of the batch
+                    failed.extend((did, exc) for did, _d in entries)
+        return failed
+
     def command_path(self, drone: str) -> str:
-        """``udp host:port`` while the drone's hellos are fresh, else ``zenoh``."""
+        """``udp host:port`` while the drone's hellos are fresh, ``zenoh fleet <id>`` while
+        its commands go in its fleet's batch, else ``zenoh``."""
         addr = self.udp.target(drone) if self.udp is not None else None
-        return f"udp {addr[0]}:{addr[1]}" if addr else "zenoh"
+        if addr:
+            return f"udp {addr[0]}:{addr[1]}"
+        m = self.members.get(drone) if self.batch_commands else None
+        return f"zenoh fleet {m[0]}" if m is not None else "zenoh"
 
     def put_telemetry(self, drone: str, data: bytes) -> None:
         self._pubs[drone, "tel"].put(data)

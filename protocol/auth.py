@@ -56,6 +56,7 @@ from .messages import (
 from .vocab import FLAGS_ALL, CommandFlags
 from .wire import (
     MAX_MESSAGE_BYTES,
+    TYPE_FLEET_COMMANDS,
     TYPE_FLEET_MOCAP,
     VERSION,
     CodecStats,
@@ -1018,3 +1019,70 @@ def open_fleet_mocap(data: bytes) -> list[tuple[str, bytes]]:
         raise
     except Exception as e:  # noqa: BLE001 - remote input: nothing but ProtocolError escapes
         raise unexpected("open fleet mocap", e) from None
+
+
+# ============================================================================================
+# fleet commands: every command of one tick for the members of one fleet in one sample
+# ============================================================================================
+
+FLEET_CMDS_MAX = 256
+"""Most commands in one fleet command sample (a larger fleet's tick goes as several)."""
+FLEET_CMD_MAX_BYTES = 30000
+"""Largest fleet command sample sent or accepted (below zenoh's 32 KiB message)."""
+_FLEET_CMD_PREFIX = bytes((0x94, VERSION, TYPE_FLEET_COMMANDS))
+
+
+def fleet_commands_prefix() -> bytes:
+    """The first 3 bytes of every fleet command sample: msgpack fixarray 4, version, type 9."""
+    return _FLEET_CMD_PREFIX
+
+
+def pack_fleet_commands(entries: Sequence[tuple[str, bytes]]) -> list[bytes]:
+    """Commands of one tick, (member id, :meth:`CommandCodec.encode` bytes, each sealed
+    with its member's own key exactly as alone), as fleet command samples: msgpack
+    ``[1, 9, [id, ...], [command, ...]]`` (docs/protocol.md 2b), as few as fit in
+    FLEET_CMD_MAX_BYTES and FLEET_CMDS_MAX each. The batch itself carries no MAC: each
+    command is verified by its member's codec, so a forged or altered entry is that
+    member's counted rejection."""
+    out: list[bytes] = []
+    ids: list[str] = []
+    cmds: list[bytes] = []
+    size = 0
+    for did, data in entries:
+        n = len(did) + len(data) + 4
+        if ids and (size + n > FLEET_CMD_MAX_BYTES - 16 or len(ids) >= FLEET_CMDS_MAX):
+            out.append(msgpack.packb([VERSION, TYPE_FLEET_COMMANDS, ids, cmds], use_bin_type=True))
+            ids, cmds, size = [], [], 0
+        ids.append(did)
+        cmds.append(data)
+        size += n
+    if ids:
+        out.append(msgpack.packb([VERSION, TYPE_FLEET_COMMANDS, ids, cmds], use_bin_type=True))
+    return out
+
+
+def open_fleet_commands(data: bytes) -> list[tuple[str, bytes]]:
+    """Split a fleet command sample into (member id, command bytes), **unverified** (each
+    command is its member's ``CommandCodec.decode`` business). ProtocolError for a sample
+    that is not one (layout, lengths, more than FLEET_CMDS_MAX entries, an entry that is not
+    an id and bytes)."""
+    try:
+        if not isinstance(data, bytes | bytearray | memoryview):
+            raise ProtocolError(f"expected bytes, got {type(data).__name__}")
+        data = bytes(data)
+        if len(data) > FLEET_CMD_MAX_BYTES or not data.startswith(_FLEET_CMD_PREFIX):
+            raise ProtocolError("not a fleet command sample")
+        obj = unpack(data, FLEET_CMD_MAX_BYTES)
+        if type(obj) is not list or len(obj) != 4:
+            raise ProtocolError("fleet commands: expected array of 4 elements")
+        ids, cmds = obj[2], obj[3]
+        if type(ids) is not list or type(cmds) is not list or len(ids) != len(cmds) or len(ids) > FLEET_CMDS_MAX:
+            raise ProtocolError("fleet commands: ids and commands do not match")
+        for did, c in zip(ids, cmds, strict=True):
+            if type(did) is not str or not 0 < len(did) <= 32 or type(c) is not bytes:
+                raise ProtocolError("fleet commands: bad entry")
+        return list(zip(ids, cmds, strict=True))
+    except ProtocolError:
+        raise
+    except Exception as e:  # noqa: BLE001 - remote input: nothing but ProtocolError escapes
+        raise unexpected("open fleet commands", e) from None

@@ -104,6 +104,28 @@ def member_ids(base: str, n: int) -> list[str]:
     return ids
 
 
+def fleet_of(drone_id: str) -> str | None:
+    """The fleet id of a member id ``<fleet-id>-NNN`` (three or more digits), else None (a
+    lone drone's id can look the same: whether it *is* in a fleet is for the caller to know,
+    e.g. from its authentic bodies in that fleet's mocap frames)."""
+    base, sep, num = drone_id.rpartition("-")
+    if not sep or not base or len(num) < 3 or not num.isdigit() or not num.isascii():
+        return None
+    return base
+
+
+def fleet_cmd_key(prefix: str, fleet_id: str) -> str:
+    """``<prefix>/fleet/<fleet-id>/cmd``: the fleet's commands of one tick in one sample
+    (:func:`protocol.auth.pack_fleet_commands`), beside its mocap frames on
+    ``<prefix>/fleet/<fleet-id>/mocap``."""
+    return f"{prefix}/fleet/{fleet_id}/cmd"
+
+
+def fleet_mocap_key(prefix: str, fleet_id: str) -> str:
+    """``<prefix>/fleet/<fleet-id>/mocap``: the fleet's mocap frames."""
+    return f"{prefix}/fleet/{fleet_id}/mocap"
+
+
 def member_key(fleet_key: bytes, drone_id: str) -> bytes:
     """Per-member 32-byte key: BLAKE2b-256 keyed by the fleet key (16..64 bytes),
     personalised ``mambo-fleet-v1``, over the member id (UTF-8)."""

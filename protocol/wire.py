@@ -69,6 +69,8 @@ TYPE_FLEET_MOCAP = 7
 """The fleet mocap frame (its own layout, :class:`protocol.auth.FleetMocapSealer`)."""
 TYPE_DRONE_TELEMETRY_COMPACT = 8
 """The compact downlink: a ``DroneTelemetry`` sized for the link (:func:`encode_compact_telemetry`)."""
+TYPE_FLEET_COMMANDS = 9
+"""A fleet's commands of one tick in one sample (its own layout, :func:`protocol.auth.pack_fleet_commands`)."""
 
 TYPE_IDS: dict[type[Message], int] = {
     MocapFrame: TYPE_MOCAP,

@@ -207,6 +207,7 @@ ENCODINGS: Mapping[str, str] = {
     "OperatorRequest": f"{AUTHENTICATED};mambo.OperatorRequest",
     "MocapFrame": f"{AUTHENTICATED};mambo.MocapFrame",
     "FleetMocap": f"{AUTHENTICATED};mambo.FleetMocap",
+    "FleetCommands": f"{AUTHENTICATED};mambo.FleetCommands",
     "DroneTelemetry": f"{AUTHENTICATED};mambo.DroneTelemetry",
     "StationTelemetry": f"{MSGPACK};mambo.StationTelemetry",
     "OperatorReply": f"{MSGPACK};mambo.OperatorReply",

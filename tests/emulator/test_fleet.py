@@ -120,8 +120,10 @@ def test_fleet_refuses_members_that_differ_beyond_id_and_pose() -> None:
 
 def test_fleet_process_flies_one_member_and_keeps_the_others_apart(tmp_path) -> None:
     """``drone-emulator run --fleet 3`` as a real process over zenoh on loopback: sealed
-    telemetry of every member under its own derived key; one member armed, taken off and
-    commanded while the others stay idle; a command made with another member's key is refused."""
+    telemetry of every member under its own derived key (compact: a fleet's default), the
+    members' mocap in one fleet frame per instant (the default); one member armed, taken off
+    and commanded while the others stay idle; a command made with another member's key is
+    refused."""
     import json
     import os
     import signal
@@ -134,7 +136,7 @@ def test_fleet_process_flies_one_member_and_keeps_the_others_apart(tmp_path) -> 
     from drone_emulator.fleet_runtime import member_key
     from drone_emulator.runtime import drone_ctl_key
     from protocol.auth import OperatorCodec, SealCodec, generate_key
-    from protocol.keys import KeySpace
+    from protocol.keys import KeySpace, fleet_mocap_key
     from protocol.messages import DroneTelemetry, MocapFrame, OperatorReply, OperatorRequest
     from protocol.wire import decode_message
     from protocol.zenoh_transport import free_tcp_port, open_session
@@ -168,13 +170,14 @@ def test_fleet_process_flies_one_member_and_keeps_the_others_apart(tmp_path) -> 
                 tel[i].append(codec.decode(sample.payload.to_bytes()))
         return cb
 
-    def on_moc(i: str):
-        codec = SealCodec(MocapFrame, i, keys[i])
+    moc_codecs = {i: SealCodec(MocapFrame, i, keys[i]) for i in ids}
 
-        def cb(sample) -> None:
-            with lock:
-                moc[i].append(codec.decode(sample.payload.to_bytes()))
-        return cb
+    def on_fleet_moc(sample) -> None:  # a fleet's mocap: one frame per instant (the default)
+        from protocol.auth import open_fleet_mocap
+
+        with lock:
+            for i, body in open_fleet_mocap(sample.payload.to_bytes()):
+                moc[i].append(moc_codecs[i].decode(body))
 
     def query(key: str, payload: bytes) -> OperatorReply:
         for r in session.get(key, payload=payload, timeout=3.0):
@@ -185,7 +188,7 @@ def test_fleet_process_flies_one_member_and_keeps_the_others_apart(tmp_path) -> 
     try:
         for i in ids:
             subs.append(session.declare_subscriber(KeySpace(i).telemetry_drone, on_tel(i)))
-            subs.append(session.declare_subscriber(KeySpace(i).mocap, on_moc(i)))
+        subs.append(session.declare_subscriber(fleet_mocap_key("mambo", "fl"), on_fleet_moc))
         t_end = time.monotonic() + 30.0
         while time.monotonic() < t_end:
             assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
@@ -224,7 +227,7 @@ def test_fleet_process_flies_one_member_and_keeps_the_others_apart(tmp_path) -> 
         with lock:
             last = {i: tel[i][-1] for i in ids}
         assert last[fly].mode in ("takeoff", "flight") and last[fly].z > 0.2, last[fly]
-        with lock:  # mocap sees each member where it is (unbatched fleet of 3 included)
+        with lock:  # mocap (one fleet frame per instant) sees each member where it is
             frames = {i: moc[i][-1] for i in ids}
         assert abs(frames[fly].z - last[fly].z) < 0.1, (frames[fly], last[fly])
         for i in ("fl-000", "fl-002"):

@@ -2,12 +2,14 @@
 each body authenticated for its own drone (docs/protocol.md section 3b).
 
 The codec (pure), then real processes on loopback: ``drone-emulator run --fleet 3`` with
-``runtime.fleet_mocap = "frame"`` and ``groundstation run`` of a generated fleet config; a
-third session forges one body of a frame: a counted rejection for that drone alone.
+``runtime.fleet_mocap = "frame"`` and ``groundstation run`` of a generated fleet config (its
+commands batched per tick, docs/protocol.md 2b); a third session forges one body of a
+frame: a counted rejection for that drone alone.
 """
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import secrets
@@ -211,6 +213,8 @@ def test_station_ingests_fleet_frames_from_the_emulator_fleet(tmp_path: Path) ->
         for d in ids:  # the compact downlink: the station follows each drone from it
             st = status(d)
             assert st["drone_mode"] == "idle" and float(st["drone_seen_s"]) < 1.0, st  # type: ignore[arg-type]
+            # members known from their fleet bodies: their commands go in one sample per tick
+            assert st["command_path"] == "zenoh fleet fm", st
         before = {d: status(d) for d in ids}
         # a third party holding fm-000's and fm-002's keys but not fm-001's: one frame
         keys = [member_key(fleet_key, i) for i in ids]
@@ -246,6 +250,7 @@ def test_station_ingests_fleet_frames_from_the_emulator_fleet(tmp_path: Path) ->
     assert gs.returncode == 0, gs_err
     stats = out.strip().splitlines()[-1]
     assert '"publish_errors": 0' in stats, stats
+    assert json.loads(stats)["commands_in"] > 3 * 30, stats  # the batches, split per member
 
 
 def test_mocap_fast_decode_accepts_only_what_the_schema_path_accepts() -> None:
