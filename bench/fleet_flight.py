@@ -9,6 +9,9 @@ user flies one, through the project's own commands only (issue 14, "Must show").
    drone in flight;
 4. ``groundstation formation --drone all tour`` (grid -> circle -> line -> grid, the
    separation guard checks it as a whole), repeated until ``--minutes`` of flight are over;
+   Meanwhile ``groundstation fleet --json --watch 1`` (the operator's fleet view, one
+   ``fleet_status`` a second) is kept in ``watch.jsonl``: a top-down figure and an
+   error-vs-time figure (``fleetN-topdown.png``, ``fleetN-error.png``) are drawn from it;
 5. ``groundstation status --drone all --json``: the station's tick lateness p99 / p99.9 /
    max and missed ticks over its whole run, and per drone the worst formation error of its
    last tour (``track_err_max_m``); then ``groundstation land --drone all``, waiting (60 s at
@@ -119,6 +122,11 @@ def main() -> int:
             time.sleep(2.0)
         summary["airborne_s"] = round(time.monotonic() - t_up, 1)
         say(f"take-off: rc {summary['takeoff_rc']}, all in flight after {summary['airborne_s']} s")
+        # the fleet view once a second, as an operator watches it (one fleet_status per refresh)
+        watch_out = open(out / "watch.jsonl", "w")  # noqa: SIM115
+        watcher = subprocess.Popen([PY, "-m", "groundstation.cli", "fleet", "--json", "--watch", "1",
+                                    "--timeout", "5", "--config", str(cfg), "--connect", ep],
+                                   env=env, cwd=out, stdout=watch_out, stderr=subprocess.DEVNULL)
         t_fly = time.monotonic()
         tours = 0
         while time.monotonic() - t_fly < 60.0 * a.minutes:
@@ -134,6 +142,13 @@ def main() -> int:
             say(f"tour {tours} started ({dur:.0f} s)")
             time.sleep(dur + 3.0)
         summary["tours"] = tours
+        watcher.terminate()
+        watcher.wait(10)
+        watch_out.close()
+        try:
+            summary["figures"] = figures(out / "watch.jsonl", out / f"fleet{a.drones}")
+        except (OSError, ValueError) as exc:
+            say(f"no figures: {exc}")
         code, st = gs("status", "--drone", "all", "--per-drone", "--json", "--timeout", "30")
         data = [d.get("data", {}) for d in st.get("drones", [])] if isinstance(st, dict) else []
         loop = {k: data[0].get(k) for k in ("ticks", "overruns", "gaps", "late_p50_ms", "late_p99_ms",
@@ -178,6 +193,65 @@ def main() -> int:
              if summary.get("worst_formation_error") else "-")
           + f" | {summary['load_start']:.1f} -> {summary.get('load_end', float('nan')):.1f} |")
     return rc
+
+
+def figures(watch: Path, prefix: Path) -> list[str]:
+    """A top-down figure (references grey, measured positions in colour) and an
+    error-vs-time figure (|measured - reference| per drone: worst, median) from the fleet
+    view's refreshes (one ``fleet --json`` document a second); their paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    keys = ("x", "y", "z", "x_ref", "y_ref", "z_ref")
+    frames: list[dict[str, list[float]]] = []
+    for line in watch.read_text().splitlines():
+        try:
+            doc = json.loads(line)
+        except ValueError:
+            continue
+        row = {}
+        for d in doc.get("drones", []):
+            v = [d.get("data", {}).get(k) for k in keys]
+            if all(isinstance(x, (int, float)) for x in v):
+                row[str(d["drone"])] = [float(x) for x in v]
+        if row:
+            frames.append(row)
+    if len(frames) < 2:
+        raise ValueError(f"{watch}: fewer than 2 fleet views")
+    ids = sorted(set().union(*frames))
+    arr = np.full((len(frames), len(ids), 6), np.nan)
+    for k, fr in enumerate(frames):
+        for i, did in enumerate(ids):
+            if did in fr:
+                arr[k, i] = fr[did]
+    t = np.arange(len(frames), dtype=float)  # one refresh a second
+    fig, ax = plt.subplots(figsize=(7, 7))
+    for i in range(len(ids)):
+        ax.plot(arr[:, i, 3], arr[:, i, 4], color="0.75", lw=0.8)
+        ax.plot(arr[:, i, 0], arr[:, i, 1], lw=0.8)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(f"{len(ids)} drones, real processes (grey: reference; colour: measured, 1 s samples)")
+    p1 = f"{prefix}-topdown.png"
+    fig.savefig(p1, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    err = 100.0 * np.linalg.norm(arr[:, :, :3] - arr[:, :, 3:], axis=2)
+    fig, ax = plt.subplots(figsize=(9, 3.5))
+    ax.plot(t, err, color="0.6", lw=0.4)
+    ax.plot(t, np.nanmax(err, axis=1), color="C3", lw=1.2, label="worst drone")
+    ax.plot(t, np.nanmedian(err, axis=1), color="C0", lw=1.2, label="median drone")
+    ax.set_xlabel("time in flight (s, one fleet view a second)")
+    ax.set_ylabel("|measured - reference| (cm)")
+    ax.legend(loc="upper right")
+    ax.grid(alpha=0.3)
+    p2 = f"{prefix}-error.png"
+    fig.savefig(p2, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return [p1, p2]
 
 
 if __name__ == "__main__":
