@@ -28,6 +28,7 @@ from collections import deque
 from collections.abc import Mapping
 
 from groundstation.config import HealthConfig
+from protocol.messages import FrozenDict
 
 _KEYS: dict[str, tuple[str, str, str]] = {}
 """A link counter's name -> the keys it may come under (itself, ``jb_``, ``jitter_``)."""
@@ -58,7 +59,7 @@ class Health:
 
     __slots__ = (
         "cfg", "tau_ms", "active", "_last_log", "_counts", "loss_rate", "latency_ms", "_mocap_first",
-        "drone_tau_ms",
+        "drone_tau_ms", "_link_of", "_link_vals",
     )
 
     def __init__(self, cfg: HealthConfig, tau_ms: float = 0.0) -> None:
@@ -72,6 +73,11 @@ class Health:
         self._mocap_first: float | None = None
         self.drone_tau_ms: float | None = None
         """The drone's tau (ms), reported or inferred, at the last check."""
+        self._link_of: object = None
+        """The read-only link mapping whose numbers ``_link_vals`` holds (a FrozenDict, which
+        cannot change: the station keeps the drone's between two telemetry messages)."""
+        self._link_vals: tuple[float | None, float | None, float | None, float | None, float] = (
+            None, None, None, None, 0.0)
 
     def check(
         self,
@@ -96,13 +102,20 @@ class Health:
                     f"mocap rate {mocap_rate:.0f} Hz outside [{c.mocap_rate_min:g}, {c.mocap_rate_max:g}] Hz"
                 )
         if link:
-            lat = _link_num(link, "delay_ms_mean")
+            if link is self._link_of:
+                lat, tau_s, tau_ms, lost, ok = self._link_vals
+            else:
+                lat = _link_num(link, "delay_ms_mean")
+                tau_s = _link_num(link, "tau")
+                tau_ms = _link_num(link, "tau_ms")
+                lost = _link_num(link, "lost")
+                ok = (_link_num(link, "applied") or 0.0) + (_link_num(link, "recovered") or 0.0)
+                if type(link) is FrozenDict:
+                    self._link_of, self._link_vals = link, (lat, tau_s, tau_ms, lost, ok)
             self.latency_ms = lat
             if lat is not None and lat > self.tau_ms + c.latency_max_ms:
                 w["latency"] = f"command delay {lat:.0f} ms > tau {self.tau_ms:.0f} ms + {c.latency_max_ms:g} ms"
-            self._check_tau(link, lat, w)
-            lost = _link_num(link, "lost")
-            ok = (_link_num(link, "applied") or 0.0) + (_link_num(link, "recovered") or 0.0)
+            self._check_tau(tau_s, tau_ms, lat, w)
             if lost is not None:
                 q = self._counts
                 q.append((now, lost, ok))
@@ -123,9 +136,9 @@ class Health:
             w["late"] = f"tick {late_ms:.1f} ms late (> {c.late_max_ms:g} ms)"
         return w
 
-    def _check_tau(self, link: Mapping[str, object], delay_ms: float | None, w: dict[str, str]) -> None:
-        tau_s = _link_num(link, "tau")
-        tau_ms = _link_num(link, "tau_ms")
+    def _check_tau(self, tau_s: float | None, tau_ms: float | None, delay_ms: float | None,
+                   w: dict[str, str]) -> None:
+        """The drone's ``tau`` (s) and ``tau_ms`` from its link statistics, if it reports them."""
         if tau_s is not None:
             t, tol, how = 1e3 * tau_s, 1.0, "reported"
         elif tau_ms is not None:

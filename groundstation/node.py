@@ -44,6 +44,7 @@ from mambo.errors import AuthError, ConfigError, MamboError, ProtocolError, Safe
 from protocol.auth import CommandCodec, OperatorCodec, SealCodec, request_refusal
 from protocol.messages import (
     DroneTelemetry,
+    FrozenDict,
     MocapFrame,
     OperatorReply,
     OperatorRequest,
@@ -223,6 +224,9 @@ class StationNode:
         self._records: list[Record] = []
         self._events: list[Event] = []
         self._rej: deque[tuple[float, float, float]] = deque()
+        self._rej_of: object = None
+        """The read-only link mapping (a FrozenDict) ``_rej_vals`` was read from."""
+        self._rej_vals: tuple[float, float] | None = None
         self._loss: deque[tuple[float, float, float, float]] = deque()
 
     # -- epoch (fencing token) ---------------------------------------------------------------
@@ -453,11 +457,19 @@ class StationNode:
         """A warning when the drone refused commands of ours over the last health window
         (from its own link statistics), else ''."""
         link = self.station.drone_link
-        vals = [link.get(k) for k in ("codec_bad_mac", "codec_malformed", "codec_replayed")]
-        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals):
+        if link is self._rej_of:  # the same read-only mapping as at the previous tick
+            got = self._rej_vals
+        else:
+            vals = [link.get(k) for k in ("codec_bad_mac", "codec_malformed", "codec_replayed")]
+            if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals):
+                got = None
+            else:
+                got = (float(vals[0]), float(sum(vals)))  # type: ignore[arg-type]
+            if type(link) is FrozenDict:
+                self._rej_of, self._rej_vals = link, got
+        if got is None:
             return ""
-        bad_mac = float(vals[0])  # type: ignore[arg-type]
-        total = float(sum(vals))  # type: ignore[arg-type]
+        bad_mac, total = got
         q = self._rej
         if not q or q[-1][0] < now:
             q.append((now, total, bad_mac))

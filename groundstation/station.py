@@ -401,7 +401,9 @@ class DroneStation:
             self._fenced(now, tel.epoch)
         self.drone_mode = tel.mode
         self.drone_t_rx = now
-        self.drone_link = dict(tel.link)
+        link = tel.link  # read-only (a FrozenDict): kept as it is, so that the health checks
+        # can tell by identity that it is the same as at their previous tick
+        self.drone_link = link if type(link) is FrozenDict else dict(link)
         self.drone_extra = dict(tel.extra)
         self.drone_pos = (tel.x, tel.y, tel.z)
         if self.detector is not None and self.mode in FLYING:
