@@ -147,6 +147,9 @@ class Drone:
         self.operator_rejected = 0
         self._last_valid: float | None = None
         self._last_seq = -1
+        self._t_level = config.modes.t_level
+        self._z_cap = config.plant.z_max - 0.5
+        """The highest altitude reference a command may set (m)."""
         z0 = config.plant.z0
         if z0 > 0.0:  # airborne start (plant.z0): hovering in flight mode
             self.modes.start_airborne(0.0, z0)
@@ -201,10 +204,11 @@ class Drone:
             self._last_valid = now
             if sp.flags:
                 self._flags(now, sp.flags, sp.z_r)
-        s = self.estimator.s
+        s = est.s
         lv = self._last_valid
         # the watchdog only counts commands of this flight (or streaming when it started)
-        if lv is None or (m.t_takeoff is not None and lv < m.t_takeoff - self.config.modes.t_level):
+        tto = m.t_takeoff
+        if lv is None or (tto is not None and lv < tto - self._t_level):
             cmd_age = None
         else:
             cmd_age = now - lv
@@ -213,7 +217,7 @@ class Drone:
         if use_cmd and sp.status != _SP_NONE and not _int_and(sp.flags, _HOLD_BIT):
             self.phi_r, self.theta_r = sp.phi_r, sp.theta_r
             if sp.z_r is not None:
-                m.follow_altitude(min(self.config.plant.z_max - 0.5, max(0.2, sp.z_r)))
+                m.follow_altitude(min(self._z_cap, max(0.2, sp.z_r)))
             if hold is not None:
                 a = TICK / TRIM_TAU
                 tp, tt = self._trim
@@ -233,7 +237,7 @@ class Drone:
             self.phi_r = self.theta_r = 0.0
             self.holding = False
         if m.motors_on:
-            il, est = self.inner, self.estimator
+            il = self.inner
             if type(il) is InnerLoop and type(est) is Estimator:  # the arrays, no tuples
                 self.thrust_cmd = il.step_estimate(est, m.z_r, self.phi_r, self.theta_r)
             else:

@@ -62,9 +62,11 @@ class MocapEmulator:
         c = self.cfg
         rng = self.rng
         due = now + 1e-12
-        while self.k * self.period <= due:
-            tc = self.k * self.period
-            self.k += 1
+        period = self.period
+        k = self.k
+        while (tc := k * period) <= due:
+            k += 1
+            self.k = k
             self.captured += 1
             u0, u1, u2 = rng.random(3).tolist()
             if tc < self.dropout_until:
@@ -81,7 +83,7 @@ class MocapEmulator:
             x, y, z, phi, th, psi = self._pose(tc, now, true_state)
             sn, an = c.noise_std, c.angle_noise_std
             q = euler_to_quat(phi + an * n3, th + an * n4, psi + an * n5)
-            self.queue.append(MocapFrame(self.k - 1, tc, x + sn * n0, y + sn * n1,
+            self.queue.append(MocapFrame(k - 1, tc, x + sn * n0, y + sn * n1,
                                          z + sn * n2, q[0], q[1], q[2], q[3], True))
 
     def sample(self, now: float, true_state: Sequence[float]) -> MocapFrame | None:
