@@ -40,7 +40,7 @@ def main() -> None:
     ap.add_argument("--t-stop", type=float, default=20.0)
     ap.add_argument("--dwell", type=float, default=30.0)
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--min-separation", type=float, default=FleetCase.min_separation)
+    ap.add_argument("--min-separation", type=float, default=FleetCase().min_separation)
     ap.add_argument("--profile", type=int, default=0)
     ap.add_argument("--top", type=int, default=40)
     a = ap.parse_args()
