@@ -217,6 +217,8 @@ class Estimator:
         self._FL = np.zeros((3, 1))
         self._s: tuple[float, ...] | None = None
         self._reject_since: float | None = None
+        self._tail = (*self._tables, self._EP)
+        """PTR, IDX, CF, EP: the last arguments of kn.estimator_step (never rebound)."""
 
     @property
     def f_full(self) -> _Compiled:
@@ -332,7 +334,7 @@ class Estimator:
         F[2, 0] = taking_off
         self._s = None
         PTR, IDX, CF = self._tables
-        kn.estimator_step(self._E, self._X, self._REJ, RD, self._UP, F, PTR, IDX, CF, self._EP)
+        kn.estimator_step(self._E, self._X, self._REJ, RD, self._UP, F, *self._tail)
 
     # ------------------------------------------------------------------------------------
     @property

@@ -37,7 +37,7 @@ class InnerLoop:
     :func:`_step_py`, bit for bit)."""
 
     __slots__ = ("K", "p", "tilt_max", "tilt_comp", "saturated", "n_saturated", "_rows",
-                 "_E", "_X", "_REF", "_IP", "_STEP", "_T", "_U", "_SAT")
+                 "_E", "_X", "_REF", "_IP", "_STEP", "_T", "_U", "_SAT", "_tail")
 
     def __init__(self, K: npt.ArrayLike, params: VehicleParams, tilt_max: float,
                  tilt_compensation: bool = False) -> None:
@@ -57,6 +57,8 @@ class InnerLoop:
         self._T = np.zeros((4, 1))
         self._U = np.zeros((4, 1))
         self._SAT = np.zeros(1)
+        self._tail = (self._IP, self._STEP, self._T, self._U, self._SAT)
+        """The arrays of kn.inner_step after K, in its order (never rebound)."""
         self.saturated = False
         self.n_saturated = 0
 
@@ -91,7 +93,7 @@ class InnerLoop:
         R[1, 0] = phi_r
         R[2, 0] = theta_r
         R[3, 0] = psi_r
-        sat = kn.inner_step(E, X, R, self.K, self._IP, self._STEP, self._T, self._U, self._SAT)
+        sat = kn.inner_step(E, X, R, self.K, *self._tail)
         self.saturated = bool(sat)
         if sat:
             self.n_saturated += 1

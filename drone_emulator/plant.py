@@ -60,7 +60,7 @@ class Plant:
         "p", "cfg", "rng", "t", "crashed", "crash_time", "crash_reason", "wind",
         "_dt", "_drag", "_drag_z", "_tau", "_gust_tc", "_gust_sigma", "_gust_on",
         "_xr", "_yr", "_zmax", "_tilt", "_vcrash", "_lag_cache",
-        "_S", "_TH", "_CMD", "_U", "_SF", "_G", "_B", "_XY", "_P", "_st",
+        "_S", "_TH", "_CMD", "_U", "_SF", "_G", "_B", "_XY", "_P", "_st", "_args",
     )
 
     def __init__(self, cfg: EmulatorConfig, rng: np.random.Generator) -> None:
@@ -107,6 +107,10 @@ class Plant:
         self._lag_cache: dict[float, tuple[float, float]] = {}
         self._P = kn.plant_params(self.p, cfg.uncertainty.thrust_scale, pc.dt, pc.drag_z,
                                   self.wind, pc.z_max, pc.crash_tilt, pc.crash_speed)
+        self._args = (self._S, self._TH, self._CMD, self._U, self._SF, self._G, self._B,
+                      self._XY, self._P)
+        """The arrays of kn.plant_advance, in its order (a call with ``*`` of one tuple is
+        ~0.5 us cheaper than nine attribute reads; the arrays are never rebound)."""
 
     # -- the numbers, as tuples ----------------------------------------------------------------
     @property
@@ -241,8 +245,7 @@ class Plant:
         self._CMD[:, 0] = thrust_cmd
         t0 = self.t
         self._st = None
-        if kn.plant_advance(now, t0, self._S, self._TH, self._CMD, self._U, self._SF, self._G,
-                            self._B, self._XY, self._P):
+        if kn.plant_advance(now, t0, *self._args):
             self._event(now)
         self.t = now
 

@@ -170,6 +170,8 @@ class Sensors:
         """This tick's draws (12 normals, ultrasound uniforms, flow normals and uniforms,
         the baro normal), written in place; stale rows are not read by the kernel."""
         self._n12r, self._uur, self._frr, self._fur = (a[0] for a in self._draw[:4])
+        self._tail = (self._SS, self._SB, self._C, *self._DB, self._DC, self._RD)
+        """The arrays of kn.sensors_sample after the flags, in its order (never rebound)."""
         self._at = (0.0, False, False)
         """(now, us_new, fl_new) of the last :meth:`sample_rd`."""
 
@@ -305,9 +307,7 @@ class Sensors:
         MON = self._MON
         MON[0] = motors_on
         RD = self._RD
-        DBA, DBG, DBU, DBF, DBB = self._DB
-        kn.sensors_sample(S, SF, MON, n12, uu, fr, fu, bn, us_new, fl_new, ba_new,
-                          self._SS, self._SB, self._C, DBA, DBG, DBU, DBF, DBB, self._DC, RD)
+        kn.sensors_sample(S, SF, MON, n12, uu, fr, fu, bn, us_new, fl_new, ba_new, *self._tail)
         RD[kn.R_USN, 0] = us_new
         RD[kn.R_FLN, 0] = fl_new
         self._at = (now, us_new, fl_new)
