@@ -13,6 +13,25 @@ and after. ``--profile N``: one cProfile run at N drones instead, the top functi
 total and by cumulative time.
 
 Not a test: figures depend on the machine and its load.
+
+Measured (13:40-13:45 UTC, 2 shared cores, load 2.6-5.0; ``--min-separation 0.2``, since
+the guard's plan margin refuses the default 100-drone tour, see below): the tree without
+this session's fleet speed-ups (station.py, health.py, jitter_buffer.py, fleet.py, node.py,
+experiments/fleet.py as before them, everything else as at 9f70176) against 9f70176,
+alternating run by run, 5 pairs each, process CPU during the run:
+
+    N = 100, 12 simulated s: CPU 8.03 -> 7.37 s (median; per-pair ratio 0.92, 0.86-0.95):
+              1.49x -> 1.63x per CPU s (~200 -> ~184 us CPU per drone per 30 ms tick);
+              the two pairs not preempted: 1.75 / 1.81x -> 1.91 / 1.96x real time
+    N = 10,  30 simulated s: CPU 2.58 -> 2.25 s (per-pair ratio 0.87, 0.81-0.95):
+              11.6x -> 13.3x per CPU s; wall 11.0x -> 11.6x (medians)
+
+Where the time goes at N = 100 now (wall shares, wrappers timing each part): the emulator
+fleet tick 34 % (the members' own Python logic about two thirds of it), the station nodes'
+ticks 26 % (DroneStation.tick: outer loop, Smith predictor, command encode, telemetry;
+health), the separation guard 6.5 %, command reception on the drones 6 % (decode, jitter
+buffer), mocap ingest 6 % and sampling 5 %, drone telemetry 5 %, the uplink model 2 %:
+~180 us of Python per drone per 30 ms tick against the ~30 us that 10x real time needs.
 """
 
 from __future__ import annotations
