@@ -2,13 +2,25 @@
 
     python bench/bench_station_fleet.py [--sizes 1,10,50,100,200] [--hover 25] [--profile]
         [--fleet-mocap frame|members] [--telemetry compact|full] [--realtime none|station|both]
-        [--no-mirror] [--no-batch]
+        [--no-mirror] [--no-batch] [--flight-time S]
 
 Issue 14.3's goal at N = 100 (p99 <= 2 ms, 0 missed ticks) was met once, in a 25 s hover,
 with ``--realtime both --no-mirror --telemetry compact`` (fleet mocap frames; load 7.2-7.7:
 p99 1.16 ms, p99.9 2.39 ms, 0 missed, station 0.82 cores, emulator 0.70); with the standby
 mirror on (the default ``station.mirror``) the same run missed 404 ticks (p99 66 ms, load
-2.3-14).
+2.3-14). Since the mirror's one state sample per tick, the batched fleet commands and the
+fleet defaults (frame mocap, compact downlink), ``--realtime both`` with the mirror on
+(2026-12-15, four 25 s hovers, load 4.2-22): p99 0.43 / 0.10 / 1.36 / 0.45 ms, p99.9
+7.5 / 1.0 / 2.8 / 1.8 ms, 0 missed ticks in every run, station 0.71-0.78 cores, emulator
+0.47-0.51; commands per drone (``--no-batch``, same hour, load 4.8-16.6): p99 0.08 / 8.98 /
+- / 0.08 ms, one run of three collapsed (189 missed ticks at load 10-16.6), station
+0.71-0.89 cores, emulator 0.54-0.69. Batched is therefore the default. The 10 minutes
+(``--hover 600``, the emulated battery lengthened to 720 s, ``--flight-time``; load 2.5-5):
+all 100 flying throughout, p99 0.32 ms, p99.9 9.17 ms, max 91 ms, 9 missed ticks, every one
+in five gaps of 34-91 ms at wall-clock two-minute marks (13:35:00, 13:37:00, 13:39:00 twice,
+13:43:00; an earlier 600 s run: 13:19:00, 13:21:00, 13:23:00) in which the emulator stalled
+too (765 overruns, max 100 ms): the host, not the station (its full collections: 153, the
+longest 9.1 ms). The issue's 0 missed ticks over 10 minutes is not met on this shared host.
 
 For each N: ``groundstation fleet-config --drones N`` writes the station config (derived
 keys), then ``drone-emulator run --fleet N --fleet-key-file F`` and ``groundstation run
@@ -122,7 +134,7 @@ def measure_rates(session: Any, seconds: float) -> dict[str, tuple[float, float]
 
 def run_one(n: int, hover: float, *, profile: Path | None = None, say: Any = print,
             fleet_mocap: str = "frame", realtime: str = "none", mirror: bool = True,
-            telemetry: str = "compact", batch: bool = True) -> dict[str, Any]:
+            telemetry: str = "compact", batch: bool = True, flight_time: float = 0.0) -> dict[str, Any]:
     tmp = Path(tempfile.mkdtemp(prefix=f"bench_sf{n}_"))
     kf = tmp / "fleet.key"
     kf.write_text(secrets.token_hex(32))
@@ -149,14 +161,15 @@ def run_one(n: int, hover: float, *, profile: Path | None = None, say: Any = pri
     emu_err = open(tmp / "emu.err", "w")  # noqa: SIM115
     gs = subprocess.Popen(gs_cmd, cwd=tmp, env=env, stdout=subprocess.DEVNULL, stderr=gs_err)
     emu_toml = tmp / "emulator.toml"  # frame and compact: a fleet's defaults (members and full before)
-    emu_toml.write_text(f'[runtime]\nfleet_mocap = "{fleet_mocap}"\ntelemetry_form = "{telemetry}"\n')
+    emu_toml.write_text(f'[runtime]\nfleet_mocap = "{fleet_mocap}"\ntelemetry_form = "{telemetry}"\n'
+                        + (f"[modes]\nflight_time_limit = {flight_time:g}\n" if flight_time > 0 else ""))
     emu = subprocess.Popen([PY, "-m", "drone_emulator", "run", "--fleet", str(n), "--id", "b",
                             "--config", str(emu_toml),
                             "--fleet-key-file", str(kf), "--connect", ep, "--log-level", "WARNING",
                             *(["--realtime"] if realtime == "both" else [])],
                            cwd=tmp, env=env, stdout=subprocess.PIPE, stderr=emu_err, text=True)
     res: dict[str, Any] = {"n": n, "fleet_mocap": fleet_mocap, "realtime": realtime, "mirror": mirror,
-                           "telemetry": telemetry, "batch": batch}
+                           "telemetry": telemetry, "batch": batch, "flight_time": flight_time}
     session = None
     try:
         session = open_session(connect=[ep])
@@ -218,7 +231,8 @@ def run_one(n: int, hover: float, *, profile: Path | None = None, say: Any = pri
             st = json.loads(r.stdout)["data"] if r.returncode == 0 else {}
             res["status"] = {k: st.get(k) for k in ("ticks", "overruns", "gaps", "late_p50_ms", "late_p99_ms",
                                                     "late_p999_ms", "late_max_ms", "settles", "settle_superseded",
-                                                    "settle_over_budget", "command_path")}
+                                                    "settle_over_budget", "command_path", "gc_full",
+                                                    "gc_full_max_ms")}
             if code == 0 and code1 == 0:
                 d0, d1 = st0.data, st1.data
                 res["hover_ticks"] = int(d1.get("ticks", 0)) - int(d0.get("ticks", 0))
@@ -344,7 +358,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-batch", action="store_true",
                     help="every command on its drone's own key (MAMBO_BATCH_COMMANDS=0), not one sample "
                          "per tick for the fleet")
+    ap.add_argument("--flight-time", type=float, default=-1.0,
+                    help="the emulated battery (modes.flight_time_limit, s; the Mambo's ~2 min by default): "
+                         "default the hover + 120 s when the hover is longer than 100 s, else the emulator's")
     a = ap.parse_args(argv)
+    if a.flight_time < 0:
+        a.flight_time = a.hover + 120.0 if a.hover > 100.0 else 0.0
     sizes = [int(s) for s in a.sizes.split(",")]
     print(f"load average before: {os.getloadavg()}; fleet mocap {a.fleet_mocap}, realtime {a.realtime}, "
           f"mirror {'off' if a.no_mirror else 'on'}, telemetry {a.telemetry}, "
@@ -355,7 +374,7 @@ def main(argv: list[str] | None = None) -> int:
         t = time.monotonic()
         rows.append(run_one(n, a.hover, say=lambda m: print(m, file=sys.stderr), fleet_mocap=a.fleet_mocap,
                             realtime=a.realtime, mirror=not a.no_mirror, telemetry=a.telemetry,
-                            batch=not a.no_batch))
+                            batch=not a.no_batch, flight_time=a.flight_time))
         print(f"  N={n}: {time.monotonic() - t:.0f} s, rc {rows[-1]['rc']}, load {os.getloadavg()[0]:.2f}",
               file=sys.stderr)
     print(table(rows))
@@ -366,7 +385,7 @@ def main(argv: list[str] | None = None) -> int:
         pn = a.profile_n or (max(kept) if kept else min(sizes))
         r = run_one(pn, a.hover, profile=prof, say=lambda m: print(m, file=sys.stderr), fleet_mocap=a.fleet_mocap,
                    realtime=a.realtime, mirror=not a.no_mirror, telemetry=a.telemetry,
-                   batch=not a.no_batch)
+                   batch=not a.no_batch, flight_time=a.flight_time)
         rows.append({"profile": r})
         print(f"\nStation under cProfile at N = {pn} ({a.hover:g} s hover; cProfile slows it: "
               f"late p99 {r.get('status', {}).get('late_p99_ms')} ms, CPU {r.get('cpu_station', 0):.2f} cores), "

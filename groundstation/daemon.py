@@ -39,6 +39,7 @@ both.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import errno
 import json
 import logging
@@ -311,6 +312,9 @@ class Daemon:
         self._tick_cost = 0.0
         """A decaying maximum of the ticks' wall cost (s): what a settle leaves room for."""
         self._superseded = 0
+        self.gc_full: dict[str, float] = {"gc_full": 0, "gc_full_max_ms": 0.0}
+        """Full collections of the interpreter since start and the longest (ms)."""
+        self._gc_cb: Any = None
         self.settles = {"settles": 0, "superseded": 0, "over_budget": 0}
         """Settles after a gap, queued inputs they left out as superseded by a newer one of
         the same drone (or fleet), settles that overran their budget (:meth:`_settle`)."""
@@ -461,8 +465,34 @@ class Daemon:
             self.live.close()
             log_event(logging.INFO, "foxglove_live_closed", **scalars(self.live.stats()))
 
+    def _watch_gc(self) -> None:
+        """Time the interpreter's full (generation 2) collections: they stop the loop thread
+        (with 100 drones, tens of ms); counted in ``gc_full`` / ``gc_full_max_ms`` of
+        ``status``, one ``gc_pause`` line each above 5 ms."""
+        import gc
+
+        t0 = [0.0]
+
+        def cb(phase: str, info: dict[str, int]) -> None:
+            if info.get("generation") != 2:
+                return
+            if phase == "start":
+                t0[0] = time.perf_counter()
+                return
+            ms = 1e3 * (time.perf_counter() - t0[0])
+            g = self.gc_full
+            g["gc_full"] += 1
+            g["gc_full_max_ms"] = round(max(g["gc_full_max_ms"], ms), 2)
+            if ms > 5.0:
+                log_event(logging.WARNING, "gc_pause", generation=2, ms=round(ms, 2),
+                          collected=info.get("collected", 0))
+
+        gc.callbacks.append(cb)
+        self._gc_cb = cb
+
     async def run(self) -> int:
         loop = asyncio.get_running_loop()
+        self._watch_gc()
         await self._open()
         if self.handle_signals:
             for sig in (signal.SIGINT, signal.SIGTERM):
@@ -498,6 +528,10 @@ class Daemon:
                         pass
             log_event(logging.INFO, "stopped", **self.pacer.stats())
             self._close()
+            import gc
+
+            with contextlib.suppress(ValueError):
+                gc.callbacks.remove(self._gc_cb)
         return 0
 
     # -- the tick ---------------------------------------------------------------------------
@@ -560,7 +594,9 @@ class Daemon:
         :meth:`settle_budget`: once the budget is spent, what is still queued is ingested
         newest only (per drone its last mocap and telemetry sample, per fleet its last
         frame; the older ones counted as ``superseded``, as if lost on the way), and no
-        further round starts. Returns the tick's time and lateness, taken after the
+        further round starts (none at all when the first drain already overran it: the
+        receive threads had that time to hand over; at N = 100 the two rounds' 4 ms were
+        the settle's idle part). Returns the tick's time and lateness, taken after the
         settling; logs ``tick_gap`` (stall, settle time, budget, inputs drained and
         superseded, rounds)."""
         budget = self.settle_budget(late)
@@ -568,8 +604,9 @@ class Daemon:
         self._superseded = 0
         n = self._ingest(end)
         rounds = 0
+        spent = self._superseded > 0  # the backlog alone overran the budget: no round
         for i in range(self.SETTLE_ROUNDS):
-            if self.clock.now() + self.SETTLE_STEP > end and i >= 2:
+            if spent or (self.clock.now() + self.SETTLE_STEP > end and i >= 2):
                 break  # a lone drone always gets two rounds (SETTLE_MIN)
             await asyncio.sleep(self.SETTLE_STEP)  # real time: the threads are real
             rounds += 1
@@ -768,6 +805,7 @@ class Daemon:
             elif self.recording_error:
                 extra["recording_error"] = self.recording_error
             extra["publish_errors"] = self.publish_errors[node.id]
+            extra.update(self.gc_full)
             if self.settles["settles"]:
                 extra.update({f"settle_{k}" if k != "settles" else k: v for k, v in self.settles.items()})
             if self.fleet_mocap["frames"] or self.fleet_mocap["malformed"]:

@@ -60,7 +60,7 @@ def _seals(ids: list[str]):  # type: ignore[no-untyped-def]
     return {did: SealCodec(MocapFrame, did, KEY, counter0=seal_counter0(time.time())) for did in ids}
 
 
-def test_lone_drone_settle_ingests_everything(frame) -> None:  # type: ignore[no-untyped-def]
+def test_lone_drone_settle_ingests_everything(frame, caplog) -> None:  # type: ignore[no-untyped-def]
     """Within the budget nothing is left out: every queued frame reaches the node."""
     clock = _Clock(100.0)
     d, tr = _daemon(["a"], clock)
@@ -68,13 +68,16 @@ def test_lone_drone_settle_ingests_everything(frame) -> None:  # type: ignore[no
     for i in range(12):
         tr.push_mocap("a", 100.0 + i * 0.008, seal.encode(frame(100 + i, 100.0 + i * 0.008)))
     node = d.nodes["a"]
-    t, _late = asyncio.run(d._settle(100.1, 0.0))
+    with caplog.at_level("WARNING", logger="groundstation"):
+        t, _late = asyncio.run(d._settle(100.1, 0.0))
     assert d.settles == {"settles": 1, "superseded": 0, "over_budget": 0}
+    (gap,) = [r for r in caplog.records if getattr(r, "event", "") == "tick_gap"]
+    assert gap.fields["rounds"] >= 2  # type: ignore[attr-defined]  # a lone drone: two rounds at least
     assert node.mocap_codec.stats.accepted == 12
     assert node.station._last_frame.seq == 111
 
 
-def test_settle_over_budget_takes_the_newest_only(frame) -> None:  # type: ignore[no-untyped-def]
+def test_settle_over_budget_takes_the_newest_only(frame, caplog) -> None:  # type: ignore[no-untyped-def]
     """An ingest that costs 1 ms a drone (a large fleet): past the budget, each remaining
     drone gets only its newest frame (the older ones counted as superseded), and the settle
     ends within about its budget instead of draining everything."""
@@ -87,14 +90,18 @@ def test_settle_over_budget_takes_the_newest_only(frame) -> None:  # type: ignor
             tr.push_mocap(did, 100.0 + i * 0.008, seals[did].encode(frame(100 + i, 100.0 + i * 0.008)))
     clock.step = 0.001
     now = clock.now()
-    t, _late = asyncio.run(d._settle(now, 0.0))
+    with caplog.at_level("WARNING", logger="groundstation"):
+        t, _late = asyncio.run(d._settle(now, 0.0))
     budget = d.settle_budget(0.0)
+    (gap,) = [r for r in caplog.records if getattr(r, "event", "") == "tick_gap"]
+    assert gap.fields["rounds"] == 0 and gap.fields["superseded"] > 0  # type: ignore[attr-defined]
     assert d.settles["superseded"] > 0
     assert t - now < budget + 0.05  # a look per drone past the end, not 240 frames' worth
     for did in ids:  # every drone decides on its newest frame
         assert d.nodes[did].station._last_frame.seq == 107
     late_ones = [did for did in ids if d.nodes[did].mocap_codec.stats.accepted == 1]
     assert late_ones and d.settles["superseded"] == 7 * len(late_ones)
+    assert d.settles["over_budget"] == 1
 
 
 def test_newest_fleet_frames_keeps_each_fleets_last_instant() -> None:
@@ -111,3 +118,15 @@ def test_newest_fleet_frames_keeps_each_fleets_last_instant() -> None:
     assert [(x.key, fleet_frame_seq(x.payload)) for x in out] == [
         ("m/fleet/g/mocap", 9), ("m/fleet/f/mocap", 2), ("m/fleet/f/mocap", 2)]
     assert fleet_frame_seq(b"junk") == -1
+
+
+def test_full_collections_are_timed_and_counted() -> None:
+    import gc
+
+    d, _ = _daemon(["a"], _Clock(100.0))
+    d._watch_gc()
+    try:
+        gc.collect()
+        assert d.gc_full["gc_full"] >= 1 and d.gc_full["gc_full_max_ms"] >= 0.0
+    finally:
+        gc.callbacks.remove(d._gc_cb)
