@@ -47,9 +47,8 @@ imported: that module is the zenoh shell)."""
 LINE_MAX = 14.0
 """Longest rank (m) of the tour's line formation (inside the 18 m volume)."""
 HALF_SIZE = 9.0
-"""Half-width (m) of the square flight volume given to every drone of a fleet run."""
-RADIUS_MAX = HALF_SIZE - 1.0
-"""Largest default circle radius (m) of the tour: 1 m inside the flight volume."""
+"""Smallest half-width (m) of the square flight volume given to every drone of a fleet run
+(wider when the tour's circle needs it: :func:`half_size`)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -72,7 +71,10 @@ class FleetCase:
     """n_tau of every drone."""
     link: str = "bluetooth"
     min_separation: float = 0.3
-    """Separation (m) the plan is checked against (refused when violated)."""
+    """The station's separation guard (m, ``station.min_separation``)."""
+    plan_margin: float = 0.1
+    """Room (m) the plan keeps above the guard (``station.plan_margin``): the plan is checked
+    for ``min_separation + plan_margin`` and refused when it violates it."""
     v_max: float = 0.5
     a_max: float = 0.4
     variant: str = "inner-model"
@@ -163,13 +165,27 @@ def _drone_ids(n: int) -> list[str]:
     return [f"f{i:03d}" for i in range(n)]
 
 
+def tour_radius(case: FleetCase) -> float:
+    """The tour's circle radius (m): ``case.radius``, or the smallest circle whose neighbours
+    are ``spacing`` apart and at least sqrt(2) x the plan's separation. CAPT's guarantee
+    (starts and goals 2 sqrt(2) R apart: never closer than 2 R on the way) then keeps the
+    moves into and out of it at the plan's separation (an 8 m cap at 100 drones gave 0.50 m
+    neighbours and a move passing 0.39 m: refused at 0.4)."""
+    n = case.n
+    chord = max(case.spacing, math.sqrt(2.0) * (case.min_separation + case.plan_margin))
+    return case.radius or max(case.spacing, chord / (2.0 * math.sin(math.pi / n)) if n > 1 else 0.0)
+
+
+def half_size(case: FleetCase) -> float:
+    """Half-width (m) of every drone's square flight volume: HALF_SIZE, or 1 m beyond the
+    tour's circle (a virtual room as large as the fleet's tour needs)."""
+    return max(HALF_SIZE, tour_radius(case) + 1.0)
+
+
 def tour_for(case: FleetCase) -> FleetScenario:
     """The formation tour of a case (grid -> circle -> line -> grid)."""
     n = case.n
-    # the smallest circle keeping ``spacing`` between neighbours, within the flight volume
-    # (at 0.8 m, beyond ~60 drones that circle would leave it: its neighbours come closer)
-    radius = case.radius or min(RADIUS_MAX, max(
-        case.spacing, case.spacing / (2.0 * math.sin(math.pi / n)) if n > 1 else 0.0))
+    radius = tour_radius(case)
     # a line of ranks of at most 25, no longer than LINE_MAX
     rows = case.rows or max(1, math.ceil(n / 25))
     per = math.ceil(n / rows)
@@ -184,9 +200,12 @@ class FleetSim:
     (an action at the first station tick at or after t), ``run_until``. ``on_tick``
     callbacks see every station tick; ``events`` collects the core's events."""
 
-    def __init__(self, case: FleetCase) -> None:
+    def __init__(self, case: FleetCase, flight_time_limit: float | None = None) -> None:
+        """``flight_time_limit``: every drone's battery limit (s, ``modes.flight_time_limit``;
+        None: the emulator's default, 120 s as the paper's Mambo)."""
         n = case.n
         self.case = case
+        half = half_size(case)
         self.ids = ids = _drone_ids(n)
         self.homes = homes = grid(n, case.spacing)
         variant = get_variant(case.variant)
@@ -203,9 +222,10 @@ class FleetSim:
             cfgs.append(EmulatorConfig.from_dict({
                 **({"inner": {"attitude_weight_scale": ATTITUDE_WEIGHT_SCALE}} if variant.separated else {}),
                 "drone": {"id": did},
+                **({"modes": {"flight_time_limit": flight_time_limit}} if flight_time_limit else {}),
                 "plant": {"x0": float(homes[i, 0]), "y0": float(homes[i, 1]),
-                          "x_range": [-HALF_SIZE - 1, HALF_SIZE + 1],
-                          "y_range": [-HALF_SIZE - 1, HALF_SIZE + 1]},
+                          "x_range": [-half - 1, half + 1],
+                          "y_range": [-half - 1, half + 1]},
                 "link": {"tau": case.delay * paper.T_s_o, "profile": ""},
             }))
         # the batched fleet core (drone_emulator.fleet): each member is the single-drone Drone,
@@ -224,14 +244,15 @@ class FleetSim:
                 extra = {"uio": True, "inner_attitude_weight_scale":
                          ATTITUDE_WEIGHT_SCALE if variant.separated else 1.0}
             scfg = DroneConfig(id=did, n_tau=case.delay, fsp=True, tilt_max=0.2,
-                               volume={"x": [-HALF_SIZE, HALF_SIZE], "y": [-HALF_SIZE, HALF_SIZE]},
+                               volume={"x": [-half, half], "y": [-half, half]},
                                **extra)
             self.nodes.append(StationNode(scfg, d.key, outer, HealthConfig(), period=paper.T_s_o,
                                           fsp=fsp, redundancy=0, telemetry_every=0))
             self._sends.append(link_sender(clock, LinkModel(lc, r_links[i]), d.receive_command))
         self._send_of = dict(zip(ids, self._sends, strict=True))
         """Drone id -> its uplink sender (a command of the core's output to its drone)."""
-        self.core = StationCore(self.nodes, HealthConfig(), min_separation=case.min_separation)
+        self.core = StationCore(self.nodes, HealthConfig(), min_separation=case.min_separation,
+                                plan_margin=case.plan_margin)
         self.events: list[Event] = []
         self.on_tick: list[Callable[[float], None]] = []
         self._actions: list[tuple[float, Callable[[float], None]]] = []
@@ -299,13 +320,16 @@ def run_fleet(case: FleetCase, t_stop: float | None = None) -> FleetResult:
     ids = _drone_ids(n)
     start = np.column_stack([grid(n, case.spacing), np.full(n, paper.z_r)])
     fplan = plan(tour_for(case), start, Limits(v_max=case.v_max, a_max=case.a_max))
-    conflicts = check_plan(fplan, case.min_separation)
+    conflicts = check_plan(fplan, case.min_separation + case.plan_margin)
     if conflicts:
-        raise ValueError(f"fleet plan refused: {conflicts[0].describe(ids)}")
-    sim = FleetSim(case)
+        raise ValueError(f"fleet plan refused: {conflicts[0].describe(ids)} (min_separation "
+                         f"{case.min_separation:g} m + plan_margin {case.plan_margin:g} m)")
     t_takeoff = 0.5
     t_tour = t_takeoff + case.hover + 3.0
     t_land = t_tour + fplan.end + 3.0
+    # the battery (paper.MAX_FLIGHT_TIME, the paper's Mambo) would land a long tour before its
+    # end (at --dwell 40, mid-tour): flown on a battery long enough for the run
+    sim = FleetSim(case, flight_time_limit=max(paper.MAX_FLIGHT_TIME, t_land + 30.0))
     t_end = t_land + 6.0 if t_stop is None else min(t_land + 6.0, t_stop)
     tr = FleetTrace()
     phase = {"now": "ground"}

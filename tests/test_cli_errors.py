@@ -131,7 +131,7 @@ CASES: list[tuple[str, str, list[str], int, str]] = [
     # mambo-lab experiment fleet
     ("lab-fleet-drones-0", "lab", ["experiment", "fleet", "--drones", "0"], 2, "argument --drones: must be a whole number >= 1, got '0'"),
     ("lab-fleet-drones-201", "lab", ["experiment", "fleet", "--drones", "201"], 2, "argument --drones: must be a whole number <= 200, got '201'"),
-    ("lab-fleet-spacing-small", "lab", ["experiment", "fleet", "--spacing", "0.1"], 2, "argument --spacing: must be a number in [0.3, 5], got '0.1'"),
+    ("lab-fleet-spacing-small", "lab", ["experiment", "fleet", "--spacing", "0.1"], 2, "argument --spacing: must be a number in [0.4, 5], got '0.1'"),
     ("lab-fleet-dwell-short", "lab", ["experiment", "fleet", "--dwell", "1"], 2, "argument --dwell: must be a number in [5, 120], got '1'"),
     # mambo-lab demo
     ("lab-demo-t-end-0", "lab", ["demo", "--t-end", "0"], 2, "argument --t-end: must be a number >= 1"),

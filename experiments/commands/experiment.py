@@ -91,8 +91,8 @@ FLEET_MAX = 200
 FLEET_DESCRIPTION = """\
 Fly N drones in virtual time, each with the real station node and the real emulator core: all
 take off from a grid, hover, fly the formation tour grid -> circle -> line -> grid (minimum-jerk
-moves within 0.5 m/s and 0.4 m/s^2, the plan checked for 0.3 m separation before anything
-flies), land. Prints each drone's worst formation error and the closest approach; writes a
+moves within 0.5 m/s and 0.4 m/s^2, the plan checked for 0.4 m separation - the guard's
+0.3 m plus the 0.1 m plan margin - before anything flies), land. Prints each drone's worst formation error and the closest approach; writes a
 top-down figure and an error-vs-time figure under --out."""
 
 FLEET_EXAMPLES = """\
@@ -120,11 +120,11 @@ def _fleet(args: argparse.Namespace) -> int:
         sys.stdout.write("\n")
     else:
         print("| drones | worst formation error (m) | worst drone | RMS (m) | closest approach (m) | "
-              "crashed | speed (x real time) |")
-        print("|---|---|---|---|---|---|---|")
+              "separation alarms | crashed | speed (x real time) |")
+        print("|---|---|---|---|---|---|---|---|")
         print(f"| {case.n} | {summ['formation_error_max_m']:.3f} | {summ['formation_error_max_drone']} | "
               f"{summ['formation_error_rms_m']:.3f} | {summ['min_distance_m']:.3f} | "
-              f"{len(res.crashed)} | {summ['speed_x']:.1f} |")
+              f"{summ['separation_alarms']} | {len(res.crashed)} | {summ['speed_x']:.1f} |")
         print(f"\nfigures: {', '.join(figs)}")
     return 0 if not res.crashed else 1
 
@@ -173,8 +173,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     f.add_argument("--variant", default=RECOMMENDED, choices=variant_names(), metavar="NAME",
                    help=variant_help(RECOMMENDED))
     f.add_argument("--seed", type=non_negative_int, default=1, metavar="N", help="random seed, >= 0")
-    f.add_argument("--spacing", type=float_in(0.3, 5.0), default=0.8, metavar="M",
-                   help="grid and line spacing in m, 0.3 to 5 (default 0.8)")
+    f.add_argument("--spacing", type=float_in(0.4, 5.0), default=0.8, metavar="M",
+                   help="grid and line spacing in m, 0.4 (the plan's separation) to 5 (default 0.8)")
     f.add_argument("--dwell", type=float_in(5.0, 120.0), default=15.0, metavar="S",
                    help="seconds between formations, 5 to 120 (default 15)")
     f.add_argument("--out", type=output_dir, default=Path("out/fleet"), metavar="DIR",
