@@ -51,10 +51,12 @@ def test_benchmark_script_runs():
                        capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert r.returncode == 0, r.stderr
     s = json.loads(r.stdout)
-    assert s["ticks"] >= 90 and s["overruns"] <= 2
-    # a smoke test of the benchmark, sanity bounds only (its figures: bench/, docs/benchmarks.md);
-    # under a CPU hog on both cores the per-tick work's p99 reached 25 ms (preempted)
-    assert s["late_p50_ms"] < 5 and s["late_max_ms"] < 60 and s["work_p50_ms"] < 10
+    # a smoke test of the benchmark: every deadline of the 3 s accounted for (a tick or an
+    # overrun), most of them kept, sane medians. Not its figures (bench/, docs/benchmarks.md):
+    # the overruns and the maximum depend on the machine's load (a stock-priority loop; 10
+    # overruns at load 8-10, the per-tick work's p99 25 ms under a CPU hog on both cores)
+    assert s["ticks"] + s["overruns"] >= 90 and s["overruns"] <= s["ticks"]
+    assert s["late_p50_ms"] < 5 and s["work_p50_ms"] < 10 and s["late_max_ms"] >= s["late_p50_ms"]
 
 
 def test_deploy_files_are_the_defaults():
