@@ -49,6 +49,9 @@ LINE_MAX = 14.0
 HALF_SIZE = 9.0
 """Smallest half-width (m) of the square flight volume given to every drone of a fleet run
 (wider when the tour's circle needs it: :func:`half_size`)."""
+RADIUS_MAX = HALF_SIZE - 1.0
+"""Largest default circle radius (m) for neighbours ``spacing`` apart (1 m inside the
+smallest volume); a larger one only when the plan's separation needs it."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -167,13 +170,22 @@ def _drone_ids(n: int) -> list[str]:
 
 def tour_radius(case: FleetCase) -> float:
     """The tour's circle radius (m): ``case.radius``, or the smallest circle whose neighbours
-    are ``spacing`` apart and at least sqrt(2) x the plan's separation. CAPT's guarantee
-    (starts and goals 2 sqrt(2) R apart: never closer than 2 R on the way) then keeps the
-    moves into and out of it at the plan's separation (an 8 m cap at 100 drones gave 0.50 m
-    neighbours and a move passing 0.39 m: refused at 0.4)."""
+    are ``spacing`` apart, at most RADIUS_MAX, but never with neighbours closer than sqrt(2)
+    x the plan's separation: CAPT's guarantee (starts and goals 2 sqrt(2) R apart: never
+    closer than 2 R on the way) then keeps the moves into and out of it at the plan's
+    separation (the 8 m cap alone, at 100 drones: 0.50 m neighbours and a move passing
+    0.39 m, refused at 0.4)."""
+    if case.radius:
+        return case.radius
     n = case.n
-    chord = max(case.spacing, math.sqrt(2.0) * (case.min_separation + case.plan_margin))
-    return case.radius or max(case.spacing, chord / (2.0 * math.sin(math.pi / n)) if n > 1 else 0.0)
+    if n < 2:
+        return case.spacing
+
+    def of(chord: float) -> float:
+        return chord / (2.0 * math.sin(math.pi / n))
+
+    need = of(math.sqrt(2.0) * (case.min_separation + case.plan_margin))
+    return max(case.spacing, min(RADIUS_MAX, of(case.spacing)), need)
 
 
 def half_size(case: FleetCase) -> float:
