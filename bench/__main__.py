@@ -48,6 +48,14 @@ BENCHES: dict[str, tuple[str, str, list[str], list[str], str]] = {
         "bench_emulator.py", "Emulator core and virtual-time speed",
         ["--seconds", "20", "--drones", "10"], ["--seconds", "5", "--drones", "10"],
         "one drone's tick and its parts, the virtual-time speed factor, a fleet of 10."),
+    "fleet_virtual": (
+        "bench_fleet_virtual.py", "Fleet in virtual time",
+        ["--sizes", "10,100", "--t-stop", "20", "--dwell", "40", "--repeats", "3"],
+        ["--sizes", "10", "--t-stop", "5", "--dwell", "40", "--repeats", "1"],
+        "the formation-tour experiment (`experiments.fleet`: the real station nodes and the "
+        "batched emulator core, a link model per drone) cut after 20 simulated s (take-off, hover, "
+        "the tour's start); simulated s per wall s and per CPU s, CPU per drone per 30 ms tick "
+        "(issue 14.5's goal: >= 10x real time at N = 100)."),
     "rotorpy": (
         "bench_rotorpy.py", "Closed loop vs rotorpy (virtual time)",
         ["--repeats", "3"], ["--seconds", "3", "--repeats", "1"],

@@ -1,7 +1,7 @@
 """Speed of the fleet in virtual time (experiments.fleet, issue 14.5): the real station nodes
 and the batched emulator core, take-off, hover and the first part of the formation tour.
 
-    python bench/bench_fleet_virtual.py [--sizes 10,100] [--t-stop 20] [--dwell 30]
+    python bench/bench_fleet_virtual.py [--sizes 10,100] [--t-stop 20] [--dwell 40]
                                         [--repeats 3] [--profile N]
 
 Each repeat runs ``run_fleet(FleetCase(n, dwell=...), t_stop=...)``: take-off at 0.5 s, the
@@ -14,8 +14,9 @@ total and by cumulative time.
 
 Not a test: figures depend on the machine and its load.
 
-Measured (13:40-13:45 UTC, 2 shared cores, load 2.6-5.0; ``--min-separation 0.2``, since
-the guard's plan margin refuses the default 100-drone tour, see below): the tree without
+Measured (13:40-13:45 UTC, 2 shared cores, load 2.6-5.0; ``--min-separation 0.2``: the
+default 100-drone tour was then refused by the guard's new plan margin, since fixed by a
+larger circle): the tree without
 this session's fleet speed-ups (station.py, health.py, jitter_buffer.py, fleet.py, node.py,
 experiments/fleet.py as before them, everything else as at 9f70176) against 9f70176,
 alternating run by run, 5 pairs each, process CPU during the run:
@@ -57,7 +58,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sizes", default="10,100")
     ap.add_argument("--t-stop", type=float, default=20.0)
-    ap.add_argument("--dwell", type=float, default=30.0)
+    ap.add_argument("--dwell", type=float, default=40.0,
+                    help="seconds between the tour's steps (default 40: the 100-drone circle move takes ~34 s)")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--min-separation", type=float, default=FleetCase().min_separation)
     ap.add_argument("--profile", type=int, default=0)
