@@ -294,7 +294,8 @@ class Daemon:
                 record=bool(cfg.record or cfg.foxglove_port),
             ))
             self.publish_errors[did] = 0
-        self.core = StationCore(nodes, cfg.health, min_separation=cfg.min_separation)
+        self.core = StationCore(nodes, cfg.health, min_separation=cfg.min_separation,
+                                plan_margin=cfg.plan_margin)
         self.epoch = station_epoch(wall_time()) if epoch is None else int(epoch)
         """This station's epoch (fencing token, uint32): :meth:`set_epoch` changes it."""
         floor = seal_floor(wall_time())  # issue 12: mocap/telemetry sealed before our start: refused

@@ -92,3 +92,16 @@ def test_daemon_uses_wall_clock_seq_and_session_clock():
     st = d.nodes["1"].station
     assert initial_seq(w) <= st.seq <= initial_seq(time.time())
     assert st.t0 == d.started
+
+
+def test_daemon_applies_the_separation_settings():
+    """station.min_separation and station.plan_margin reach the fleet's guard: its plans are
+    checked for 0.3 + 0.25 = 0.55 m, and its refusals name both settings."""
+    from groundstation.daemon import Daemon
+
+    cfg = StationConfig.from_dict({"station": {"min_separation": 0.3, "plan_margin": 0.25},
+                                   "drones": {"a": {"key": KEY.hex()}, "b": {"key": KEY.hex()}}})
+    d = Daemon(cfg)
+    assert (d.core.min_separation, d.core.plan_margin) == (0.3, 0.25)
+    assert abs(d.core.plan_separation - 0.55) < 1e-12
+    assert "station.plan_margin 0.25 m" in d.core.separation_why()
