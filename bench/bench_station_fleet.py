@@ -142,14 +142,13 @@ def run_one(n: int, hover: float, *, profile: Path | None = None, say: Any = pri
     env = dict(os.environ, MAMBO_KEY_DIR=str(tmp / "keys"),
                PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     env.pop("MAMBO_DRONE_KEY", None)
-    if not batch:  # the station sends every command on its drone's own key
-        env["MAMBO_BATCH_COMMANDS"] = "0"
     os.environ["MAMBO_KEY_DIR"] = env["MAMBO_KEY_DIR"]  # the client's operator seq files, here too
     subprocess.run([PY, "-m", "groundstation.cli", "fleet-config", "--drones", str(n), "--id-prefix", "b",
                     "--fleet-key-file", str(kf), "--out", str(out)], check=True, env=env, cwd=tmp,
                    capture_output=True, text=True, timeout=120)
-    if not mirror:  # no state samples for a standby (station.mirror)
-        out.write_text(out.read_text() + "\n[station]\nmirror = false\n")
+    station = ([] if mirror else ["mirror = false"]) + ([] if batch else ["batch_commands = false"])
+    if station:  # no state samples for a standby (station.mirror); every command on its own key
+        out.write_text(out.read_text() + "\n[station]\n" + "\n".join(station) + "\n")
     cfg = StationConfig.from_toml(out)
     ids = list(cfg.drones)
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"
@@ -356,7 +355,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-mirror", action="store_true",
                     help="station.mirror = false: no state samples for a standby")
     ap.add_argument("--no-batch", action="store_true",
-                    help="every command on its drone's own key (MAMBO_BATCH_COMMANDS=0), not one sample "
+                    help="every command on its drone's own key (station.batch_commands = false), not one sample "
                          "per tick for the fleet")
     ap.add_argument("--flight-time", type=float, default=-1.0,
                     help="the emulated battery (modes.flight_time_limit, s; the Mambo's ~2 min by default): "

@@ -310,6 +310,10 @@ class StationConfig(Settings):
     shutdown_timeout: Annotated[Seconds, Field(gt=0.0, le=600.0)] = 8.0
     """On SIGINT/SIGTERM, keep ticking this long (s) for flying drones to land (the systemd
     unit allows 10 s)."""
+    batch_commands: bool = True
+    """Send the commands of one tick for the members of one emulator fleet as one sample on
+    ``<prefix>/fleet/<fleet>/cmd`` (each still sealed with its own drone's key; docs/protocol.md
+    2b); false: every command on its drone's own key."""
     mirror: bool = True
     """Publish every drone's control state (integrators, predictor, references, mode, seq,
     epoch) each tick on ``<prefix>/<id>/station/state``, sealed with the drone key (key domain

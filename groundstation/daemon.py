@@ -26,8 +26,8 @@ both.
   is counted, reported once and lands that drone; the other drones go on.
 * commands of the members of an emulator fleet go as one sample per tick for the fleet
   (:meth:`groundstation.transport.ZenohStationTransport.put_commands`, docs/protocol.md 2b;
-  the environment variable ``MAMBO_BATCH_COMMANDS=0`` sends each on its drone's key, for
-  ``bench/bench_station_fleet.py --no-batch``).
+  ``station.batch_commands = false`` sends each on its drone's key, as
+  ``bench/bench_station_fleet.py --no-batch`` does).
 * after a gap in ticks the settle (:meth:`Daemon._settle`) is bounded in wall time.
 * drone telemetry is re-published unchanged on ``<prefix>/<id>/telemetry/forwarded/drone``
   for clients connected to the station only.
@@ -264,7 +264,7 @@ class Daemon:
             else ZenohStationTransport(listen=cfg.listen, connect=cfg.connect, prefix=prefix,
                                        command_udp=command_udp_address(cfg), keys=self._keys,
                                        mode=cfg.zenoh_mode, zenoh_config=cfg.zenoh_config,
-                                       batch_commands=os.environ.get("MAMBO_BATCH_COMMANDS", "1") != "0")
+                                       batch_commands=cfg.batch_commands)
         )
         self.handle_signals = handle_signals
         self.pacer = Pacer(cfg.period, self.clock)
