@@ -18,7 +18,6 @@ events of the tick. Bad remote input is counted and reported as throttled
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import traceback
 from collections import deque
@@ -127,28 +126,6 @@ class TickOutput:
     """Encoded telemetry when due this tick (every ``telemetry_every`` ticks), else None."""
     records: tuple[Record, ...]
     events: tuple[Event, ...]
-
-
-_OUT_FIELDS = ("drone", "command", "telemetry", "telemetry_payload", "records", "events")
-if tuple(f.name for f in dataclasses.fields(TickOutput)) != _OUT_FIELDS:  # pragma: no cover
-    raise ImportError("TickOutput's fields changed: update groundstation.node._tick_output")
-_O_DRONE, _O_CMD, _O_TEL, _O_PAY, _O_REC, _O_EV = (getattr(TickOutput, f).__set__ for f in _OUT_FIELDS)
-_new = object.__new__
-
-
-def _tick_output(drone: str, command: bytes | None, telemetry: StationTelemetry,
-                 telemetry_payload: bytes | None, records: tuple[Record, ...],
-                 events: tuple[Event, ...]) -> TickOutput:
-    """``TickOutput(...)`` without the frozen dataclass's per-field ``object.__setattr__``
-    (the same object; one per drone per tick)."""
-    o = _new(TickOutput)
-    _O_DRONE(o, drone)
-    _O_CMD(o, command)
-    _O_TEL(o, telemetry)
-    _O_PAY(o, telemetry_payload)
-    _O_REC(o, records)
-    _O_EV(o, events)
-    return o
 
 
 def mocap_record(drone: str, t_rx: float, f: MocapFrame) -> Record:
@@ -443,7 +420,7 @@ class StationNode:
         records = tuple(self._records)
         self._records.clear()
         self._events = []
-        return _tick_output(self.id, data, tel, payload, records, tuple(events))
+        return TickOutput(self.id, data, tel, payload, records, tuple(events))
 
     def fail(self, now: float, where: str, exc: BaseException) -> TickOutput | None:
         """An exception escaped :meth:`tick`: counted, reported, the drone lands."""

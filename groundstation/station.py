@@ -36,7 +36,6 @@ argument), both with the reason. A ``scenario`` request is handed a :class:`Scen
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from enum import StrEnum
 from typing import TYPE_CHECKING, Any, TypeAlias
@@ -60,40 +59,6 @@ from mambo.errors import ConfigError, ProtocolError, SafetyError
 from protocol.auth import CommandCodec, session_clock
 from protocol.messages import Command, DroneTelemetry, FrozenDict, MocapFrame, StationTelemetry
 from protocol.vocab import CommandFlags, DroneMode, StationMode
-
-_TEL_FIELDS = ("t", "x", "y", "z", "x_ref", "y_ref", "z_ref", "x_pred", "y_pred", "phi_r", "theta_r",
-               "seq", "late_ms", "mode", "extra")
-if tuple(f.name for f in dataclasses.fields(StationTelemetry)) != _TEL_FIELDS:  # pragma: no cover
-    raise ImportError("StationTelemetry's fields changed: update groundstation.station._telemetry")
-(_S_T, _S_X, _S_Y, _S_Z, _S_XR, _S_YR, _S_ZR, _S_XP, _S_YP, _S_PHI, _S_TH, _S_SEQ, _S_LATE, _S_MODE,
- _S_EXTRA) = (getattr(StationTelemetry, f).__set__ for f in _TEL_FIELDS)
-_new = object.__new__
-
-
-def _telemetry(t: float, x: float, y: float, z: float, x_ref: float, y_ref: float, z_ref: float,
-               x_pred: float, y_pred: float, phi_r: float, theta_r: float, seq: int, late_ms: float,
-               mode: str, extra: FrozenDict[Any]) -> StationTelemetry:
-    """``StationTelemetry(...)`` with ``extra`` already a FrozenDict (what its
-    ``__post_init__`` makes of it), without the frozen dataclass's per-field
-    ``object.__setattr__``: the same object, ~2.5x cheaper (one per drone per tick)."""
-    tel = _new(StationTelemetry)
-    _S_T(tel, t)
-    _S_X(tel, x)
-    _S_Y(tel, y)
-    _S_Z(tel, z)
-    _S_XR(tel, x_ref)
-    _S_YR(tel, y_ref)
-    _S_ZR(tel, z_ref)
-    _S_XP(tel, x_pred)
-    _S_YP(tel, y_pred)
-    _S_PHI(tel, phi_r)
-    _S_TH(tel, theta_r)
-    _S_SEQ(tel, seq)
-    _S_LATE(tel, late_ms)
-    _S_MODE(tel, mode)
-    _S_EXTRA(tel, extra)
-    return tel
-
 
 _NO_FLAGS = CommandFlags(0)
 _LAND = CommandFlags.ARM | CommandFlags.LAND
@@ -777,23 +742,22 @@ class DroneStation:
         else:
             self.out = OuterOutput(NAN, NAN, NAN, NAN)
         self.flags = flags
-        out = self.out
-        tel = _telemetry(
-            now,
-            g.x if g else NAN,
-            g.y if g else NAN,
-            g.z if g else NAN,
-            xr,
-            yr,
-            zr,
-            out.x_pred,
-            out.y_pred,
-            out.phi_r,
-            out.theta_r,
-            self.seq,
-            late * 1e3,
-            str(self.mode),
-            FrozenDict({  # what StationTelemetry makes of a dict (scalar values)
+        tel = StationTelemetry(
+            t=now,
+            x=g.x if g else NAN,
+            y=g.y if g else NAN,
+            z=g.z if g else NAN,
+            x_ref=xr,
+            y_ref=yr,
+            z_ref=zr,
+            x_pred=self.out.x_pred,
+            y_pred=self.out.y_pred,
+            phi_r=self.out.phi_r,
+            theta_r=self.out.theta_r,
+            seq=self.seq,
+            late_ms=late * 1e3,
+            mode=str(self.mode),
+            extra=FrozenDict({  # what StationTelemetry makes of a dict (scalar values)
                 "mocap": str(tier),
                 "mocap_age_ms": _r(f.age(now) * 1e3) if g else None,
                 "mocap_rate": _r(f.rate(now)),
