@@ -91,7 +91,12 @@ def main() -> int:
     if a.no_mirror:
         cfg.write_text(cfg.read_text() + "\n[station]\nmirror = false\n")
     runtime = '[runtime]\ntelemetry_form = "compact"\nfleet_mocap = "frame"\n' if a.compact else ""
-    (out / "emulator.toml").write_text(f"[modes]\nflight_time_limit = {60.0 * a.minutes + 300.0:.0f}\n{runtime}")
+    # the room: the emulator's flight volume (widened by its home grid) as large as the station's
+    # (each drone's home +- reach): with the emulator's default +-4 m, a 9.5 m circle "crashed"
+    # 60 of 100 drones out of the room the station had planned in
+    (out / "emulator.toml").write_text(f"[modes]\nflight_time_limit = {60.0 * a.minutes + 300.0:.0f}\n"
+                                       f"[plant]\nx_range = [{-reach:.1f}, {reach:.1f}]\n"
+                                       f"y_range = [{-reach:.1f}, {reach:.1f}]\n{runtime}")
     logs = {k: open(out / f"{k}.log", "w") for k in ("groundstation", "emulator")}  # noqa: SIM115
     station = subprocess.Popen([PY, "-m", "groundstation.cli", "run", "--config", str(cfg), "--listen", ep, *rt],
                                env=env, cwd=out, stdout=logs["groundstation"], stderr=subprocess.STDOUT)
@@ -180,15 +185,15 @@ def main() -> int:
                 p.kill()
         log = (out / "groundstation.log").read_text(errors="replace").splitlines()
         summary["separation_alarms"] = sum(1 for ln in log if " separation drone=" in ln)
-        summary["crashed"] = sum(1 for ln in (out / "emulator.log").read_text(errors="replace").splitlines()
-                                 if "crash" in ln.lower())
+        summary["crashed"] = len({ln.split(" drone=")[1].split()[0] for ln in log
+                                  if 'reason="drone crashed' in ln and " drone=" in ln})
         (out / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
     lp = summary.get("loop", {})
     print(f"\n| drones | flight | tours | station late p99 / p99.9 / max (ms) | missed ticks | in flight at the end "
-          f"| landed | separation alarms | worst formation error | load |\n|---|---|---|---|---|---|---|---|---|---|\n"
+          f"| landed | crashed | separation alarms | worst formation error | load |\n|---|---|---|---|---|---|---|---|---|---|---|\n"
           f"| {a.drones} | {a.minutes:g} min | {summary.get('tours')} | {lp.get('late_p99_ms')} / {lp.get('late_p999_ms')}"
           f" / {lp.get('late_max_ms')} | {lp.get('overruns')} | {summary.get('in_flight')} of {a.drones} | "
-          f"{summary.get('landed')} | {summary.get('separation_alarms')} | "
+          f"{summary.get('landed')} | {summary.get('crashed')} | {summary.get('separation_alarms')} | "
           + (f"{100 * summary['worst_formation_error'][0][0]:.1f} cm ({summary['worst_formation_error'][0][1]})"
              if summary.get("worst_formation_error") else "-")
           + f" | {summary['load_start']:.1f} -> {summary.get('load_end', float('nan')):.1f} |")
