@@ -1,7 +1,8 @@
 """``groundstation fleet-config`` against the emulator fleet it describes (issue 14.3).
 
 - pure: the generated sections load through the station's config loader and agree with
-  ``drone_emulator.fleet_runtime`` (ids, homes = the centres of the volumes, derived keys);
+  ``drone_emulator.fleet_runtime`` (ids, derived keys, one flight volume for all: the homes'
+  grid widened by ``reach``);
 - real processes on loopback: the file written by the CLI (mode 0600), ``drone-emulator run
   --fleet 3`` with the same fleet key and ``groundstation run --config <it>``: one member
   taken off through the operator client (its requests and the station's commands accepted
@@ -25,7 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_generated_config_matches_the_emulator_fleet(tmp_path: Path) -> None:
     from drone_emulator.config import EmulatorConfig
     from drone_emulator.fleet_runtime import member_configs, member_keys
-    from groundstation.commands.fleet_config import fleet_toml
+    from groundstation.commands.fleet_config import REACH, fleet_toml
     from groundstation.config import StationConfig, resolve_key
     from protocol.auth import generate_key
 
@@ -41,9 +42,13 @@ def test_generated_config_matches_the_emulator_fleet(tmp_path: Path) -> None:
     for m, k in zip(members, keys, strict=True):
         d = cfg.drones[m.drone.id]
         assert resolve_key(d, env={}) == k
-        cx, cy = sum(d.volume.x) / 2, sum(d.volume.y) / 2
-        assert abs(cx - m.plant.x0) < 1e-9 and abs(cy - m.plant.y0) < 1e-9, (m.drone.id, cx, cy)
         assert d.volume.contains(m.plant.x0, m.plant.y0, d.z_r)
+        assert d.volume == cfg.drones[ids[0]].volume  # one room for the fleet
+    xs = [m.plant.x0 for m in members]
+    ys = [m.plant.y0 for m in members]
+    v = cfg.drones[ids[0]].volume
+    assert abs(v.x[0] - (min(xs) - REACH)) < 1e-9 and abs(v.x[1] - (max(xs) + REACH)) < 1e-9, v.x
+    assert abs(v.y[0] - (min(ys) - REACH)) < 1e-9 and abs(v.y[1] - (max(ys) + REACH)) < 1e-9, v.y
     # without a fleet key: no keys in the file (each member's own key, the usual rule)
     plain = fleet_toml(3, "sw")
     assert "\nkey = " not in plain

@@ -69,7 +69,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--y0", type=float_in(-1000.0, 1000.0), default=0.0, metavar="M",
                         help="centre y of the grid (m), the emulator's plant.y0 (default: 0)")
     parser.add_argument("--reach", type=float_in(0.0, 100.0, open_lo=True), default=REACH, metavar="M",
-                        help="half-width of each member's flight volume in x and y around its home (m) "
+                        help="how far (m) the fleet may fly beyond its home grid in x and y: every "
+                        "member gets the same flight volume, the grid's extent widened by this (one room: "
+                        "a formation puts any drone anywhere in it) "
                         f"(default: {REACH:g}, the station's default volume)")
     parser.add_argument("--fleet-key-file", type=existing_file, metavar="FILE",
                         help="hex fleet key (16 to 64 bytes), as the emulator's --fleet-key-file: each "
@@ -85,22 +87,30 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def fleet_toml(n: int, prefix: str = "1", spacing: float = 1.0, *, x0: float = 0.0, y0: float = 0.0,
                reach: float = REACH, fleet_key: bytes | None = None) -> str:
-    """The TOML text: one ``[drones.<id>]`` per member (pure; no file touched)."""
+    """The TOML text: one ``[drones.<id>]`` per member (pure; no file touched). Every member
+    gets one shared flight volume, the home grid's extent widened by ``reach``: a formation
+    may send any drone to any part of the room (a volume around each drone's own home refused
+    a third 100-drone tour, whose assignment sent a drone from the grid's bottom row to the
+    circle's top)."""
     ids = member_ids(prefix, n)
+    offs = grid_offsets(n, spacing)
+    xs = [x0 + dx for dx, _ in offs]
+    ys = [y0 + dy for _, dy in offs]
+    vol = (f"volume = {{ x = [{min(xs) - reach!r}, {max(xs) + reach!r}], "
+           f"y = [{min(ys) - reach!r}, {max(ys) + reach!r}], z = [0.2, 2.0] }}")
     lines = [f"# groundstation fleet-config --drones {n} --id-prefix {prefix} --spacing {spacing:g}"
              f" --x0 {x0:g} --y0 {y0:g} --reach {reach:g}"
              + (" --fleet-key-file ..." if fleet_key is not None else ""),
              "# the station side of `drone-emulator run --fleet N` (ids, homes, keys); mode 0600",
              "# (keys inside)" if fleet_key is not None else "# (no keys: each member's own key by the usual rule)",
              ""]
-    for did, (dx, dy) in zip(ids, grid_offsets(n, spacing), strict=True):
+    for did, (dx, dy) in zip(ids, offs, strict=True):
         hx, hy = x0 + dx, y0 + dy
         lines.append(f"[drones.{did}]")
         lines.append(f"# home ({hx:.6g}, {hy:.6g}) m")
         if fleet_key is not None:
             lines.append(f'key = "{member_key(fleet_key, did).hex()}"')
-        lines.append(f"volume = {{ x = [{hx - reach!r}, {hx + reach!r}], y = [{hy - reach!r}, {hy + reach!r}],"
-                     " z = [0.2, 2.0] }")
+        lines.append(vol)
         lines.append("")
     return "\n".join(lines)
 
