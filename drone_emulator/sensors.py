@@ -275,22 +275,7 @@ class Sensors:
         rng = self.rng
         n12, uu, fr, fu, bn = self._draw
         rng.standard_normal(out=self._n12r)  # in place, the same draws
-        # schedule(now), written out
-        us_new = now + 1e-9 >= self.us_next
-        if us_new:
-            self.us_next += self.us_period
-            if self.us_next < now:
-                self.us_next = now + self.us_period
-        fl_new = now + 1e-9 >= self.fl_next
-        if fl_new:
-            self.fl_next += self.fl_period
-            if self.fl_next < now:
-                self.fl_next = now + self.fl_period
-        ba_new = now + 1e-9 >= self.ba_next
-        if ba_new:
-            self.ba_next += self.ba_period
-            if self.ba_next < now:
-                self.ba_next = now + self.ba_period
+        us_new, fl_new, ba_new = self.schedule(now)
         if us_new:
             rng.random(out=self._uur)
         if fl_new:

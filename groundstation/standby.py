@@ -102,21 +102,10 @@ def pack_states(entries: list[tuple[str, bytes]], max_bytes: int = FLEET_STATE_M
     """Sealed states (drone id, :meth:`StateCodec.encode` bytes) as fleet state samples:
     msgpack ``[1, [id, ...], [sealed, ...]]``, as few as fit in ``max_bytes`` each (a state
     larger than that alone goes in a sample of its own) (pure)."""
-    out: list[bytes] = []
-    ids: list[str] = []
-    blobs: list[bytes] = []
-    size = 0
-    for did, blob in entries:
-        n = len(did) + len(blob) + 8
-        if ids and (size + n > max_bytes - 16 or len(ids) >= FLEET_STATES_MAX):
-            out.append(msgpack.packb([FLEET_STATE_VERSION, ids, blobs], use_bin_type=True))
-            ids, blobs, size = [], [], 0
-        ids.append(did)
-        blobs.append(blob)
-        size += n
-    if ids:
-        out.append(msgpack.packb([FLEET_STATE_VERSION, ids, blobs], use_bin_type=True))
-    return out
+    from protocol.auth import pack_batches
+
+    return pack_batches((FLEET_STATE_VERSION,), entries, max_bytes=max_bytes, max_entries=FLEET_STATES_MAX,
+                        overhead=8)
 
 
 def open_states(data: bytes) -> list[tuple[str, bytes]]:

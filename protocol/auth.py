@@ -1037,6 +1037,30 @@ def fleet_commands_prefix() -> bytes:
     return _FLEET_CMD_PREFIX
 
 
+def pack_batches(head: Sequence[int], entries: Sequence[tuple[str, bytes]], *, max_bytes: int,
+                 max_entries: int, overhead: int) -> list[bytes]:
+    """``(id, blob)`` entries as msgpack samples ``[*head, [id, ...], [blob, ...]]``, as few as
+    fit in ``max_bytes`` (counting ``overhead`` bytes per entry and 16 for the frame) and
+    ``max_entries`` each; an entry larger than that alone goes in a sample of its own (pure).
+    The fleet command batch (:func:`pack_fleet_commands`) and the standby's fleet state
+    samples (``groundstation.standby.pack_states``)."""
+    out: list[bytes] = []
+    ids: list[str] = []
+    blobs: list[bytes] = []
+    size = 0
+    for did, blob in entries:
+        n = len(did) + len(blob) + overhead
+        if ids and (size + n > max_bytes - 16 or len(ids) >= max_entries):
+            out.append(msgpack.packb([*head, ids, blobs], use_bin_type=True))
+            ids, blobs, size = [], [], 0
+        ids.append(did)
+        blobs.append(blob)
+        size += n
+    if ids:
+        out.append(msgpack.packb([*head, ids, blobs], use_bin_type=True))
+    return out
+
+
 def pack_fleet_commands(entries: Sequence[tuple[str, bytes]]) -> list[bytes]:
     """Commands of one tick, (member id, :meth:`CommandCodec.encode` bytes, each sealed
     with its member's own key exactly as alone), as fleet command samples: msgpack
@@ -1044,21 +1068,8 @@ def pack_fleet_commands(entries: Sequence[tuple[str, bytes]]) -> list[bytes]:
     FLEET_CMD_MAX_BYTES and FLEET_CMDS_MAX each. The batch itself carries no MAC: each
     command is verified by its member's codec, so a forged or altered entry is that
     member's counted rejection."""
-    out: list[bytes] = []
-    ids: list[str] = []
-    cmds: list[bytes] = []
-    size = 0
-    for did, data in entries:
-        n = len(did) + len(data) + 4
-        if ids and (size + n > FLEET_CMD_MAX_BYTES - 16 or len(ids) >= FLEET_CMDS_MAX):
-            out.append(msgpack.packb([VERSION, TYPE_FLEET_COMMANDS, ids, cmds], use_bin_type=True))
-            ids, cmds, size = [], [], 0
-        ids.append(did)
-        cmds.append(data)
-        size += n
-    if ids:
-        out.append(msgpack.packb([VERSION, TYPE_FLEET_COMMANDS, ids, cmds], use_bin_type=True))
-    return out
+    return pack_batches((VERSION, TYPE_FLEET_COMMANDS), entries, max_bytes=FLEET_CMD_MAX_BYTES,
+                        max_entries=FLEET_CMDS_MAX, overhead=4)
 
 
 def open_fleet_commands(data: bytes) -> list[tuple[str, bytes]]:
