@@ -32,9 +32,11 @@ BEGIN, END = "<!-- bench:begin -->", "<!-- bench:end -->"
 BENCHES: dict[str, tuple[str, str, list[str], list[str], str]] = {
     "station_fleet": (
         "bench_station_fleet.py", "Station serving a fleet (real processes)",
-        ["--sizes", "1,10,20,50,100,200", "--hover", "20", "--profile"], ["--sizes", "1,10", "--hover", "8"],
+        ["--sizes", "1,10,20,50,100,200", "--hover", "20", "--realtime", "both", "--profile"],
+        ["--sizes", "1,10", "--hover", "8"],
         "`groundstation run` with a generated fleet config (`groundstation fleet-config`) and "
-        "`drone-emulator run --fleet N` on loopback zenoh; every drone taken off through the "
+        "`drone-emulator run --fleet N` on loopback zenoh, both as deployed (`--realtime`: SCHED_FIFO, "
+        "memory locked), every default on (standby mirror, batched commands, frame mocap, compact downlink); every drone taken off through the "
         "operator client, a hover, then `groundstation status --json` (station tick lateness over "
         "the whole run, missed ticks), CPU (cores, from /proc over the hover) and RSS per process, "
         "message rates; cProfile of the station at the largest N that kept the budget."),
