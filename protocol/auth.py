@@ -260,6 +260,17 @@ def _dq_angle(v: object, name: str) -> float:
     return v * ANGLE_LSB
 
 
+def _q_history(arr: list[Any], hist: Sequence[object]) -> None:
+    """Append a command's past (phi_r, theta_r) pairs to its wire array, quantized."""
+    if len(hist) > MAX_HISTORY:
+        raise ProtocolError(f"history: more than {MAX_HISTORY} entries")
+    for i, h in enumerate(hist):
+        if not isinstance(h, tuple | list) or len(h) != 2:
+            raise ProtocolError(f"history[{i}]: expected (phi_r, theta_r)")
+        arr.append(_q_angle(h[0], f"history[{i}].phi_r"))
+        arr.append(_q_angle(h[1], f"history[{i}].theta_r"))
+
+
 def _q_flags(v: object) -> int:
     """CommandFlags or a plain int (not a bool) with only defined bits -> the wire int."""
     if type(v) is int:
@@ -384,14 +395,7 @@ class CommandCodec:
         epoch = _int(cmd.epoch, "epoch", 0, EPOCH_MAX)
         if epoch:  # epoch 0 (the lab) is sent as nothing: an odd array length
             arr.append(epoch)
-        hist: tuple[object, ...] = cmd.history
-        if len(hist) > MAX_HISTORY:
-            raise ProtocolError(f"history: more than {MAX_HISTORY} entries")
-        for i, h in enumerate(hist):
-            if not isinstance(h, tuple | list) or len(h) != 2:
-                raise ProtocolError(f"history[{i}]: expected (phi_r, theta_r)")
-            arr.append(_q_angle(h[0], f"history[{i}].phi_r"))
-            arr.append(_q_angle(h[1], f"history[{i}].theta_r"))
+        _q_history(arr, cmd.history)
         packed: bytes = msgpack.packb(arr, use_bin_type=True)
         return packed
 
@@ -436,13 +440,7 @@ class CommandCodec:
             arr.append(epoch)
         hist: tuple[object, ...] = cmd.history
         if hist:
-            if len(hist) > MAX_HISTORY:
-                raise ProtocolError(f"history: more than {MAX_HISTORY} entries")
-            for i, h in enumerate(hist):
-                if not isinstance(h, tuple | list) or len(h) != 2:
-                    raise ProtocolError(f"history[{i}]: expected (phi_r, theta_r)")
-                arr.append(_q_angle(h[0], f"history[{i}].phi_r"))
-                arr.append(_q_angle(h[1], f"history[{i}].theta_r"))
+            _q_history(arr, hist)
         elif self.history:
             past = {ps: (pp, pt) for ps, pp, pt in self._past}
             for i in range(1, self.history + 1):
