@@ -385,6 +385,8 @@ class FleetRuntime:
                 closers.append(self.natnet.close)
             st.extra["mocap_frames_out"] = st.extra.get("mocap_frames_out", 0)
             st.extra["mocap_bodies_refused"] = self.fleet_seal.refused
+            st.commands_dropped = sub.dropped + batch_sub.dropped
+            st.commands_oversize = sub.oversize + batch_sub.oversize
             closers.append(session.close)
             for closer in closers:
                 with contextlib.suppress(Exception):

@@ -88,6 +88,11 @@ class RuntimeStats:
     commands_in: int = 0
     commands_udp: int = 0
     """Of commands_in, those that came as UDP datagrams (protocol.command_udp)."""
+    commands_dropped: int = 0
+    """Command samples dropped unread because the bounded command queue was full (a flood
+    faster than the 5 ms tick drains it; the oldest go first)."""
+    commands_oversize: int = 0
+    """Command samples refused unread for their size (over ``MAX_COMMAND_BYTES``)."""
     operator_in: int = 0
     operator_rejected: int = 0
     telemetry_out: int = 0
@@ -340,6 +345,7 @@ class EmulatorRuntime:
         finally:
             st.overruns, st.skipped_ticks = lat.overruns, skipped
             st.extra["caught_up_ticks"] = caught
+            st.commands_dropped, st.commands_oversize = sub.dropped, sub.oversize
             st.max_late_ms = lat.max_late * 1e3
             st.mean_late_ms = lat.mean_late * 1e3
             if udp is not None:

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import zenoh
 from emulator_sim import report
 
 from drone_emulator.runtime import LateStats, drone_ctl_key
@@ -114,7 +115,9 @@ def test_process_survives_network_garbage(emulator):
         good = CommandCodec("t1", key, boot=boot)
         forged = CommandCodec("t1", generate_key())
         other = CommandCodec("t2", key)
-        pub = session.declare_publisher(ks.cmd)
+        # blocking congestion control: zenoh itself drops nothing of the burst, so every
+        # junk sample reaches the emulator (where a flood may overflow its bounded queue)
+        pub = session.declare_publisher(ks.cmd, congestion_control=zenoh.CongestionControl.BLOCK)
         junk = []
         for _ in range(600):
             junk.append(rng.bytes(int(rng.integers(0, 64))))
@@ -165,7 +168,8 @@ def test_process_survives_network_garbage(emulator):
         assert last.mode in ("takeoff", "flight")
         assert last.z > 0.2
         assert last.link["codec_accepted"] >= 30
-        assert last.link["rejected"] >= len(junk)
+        # what the telemetry saw so far; the exact account (with the queue's drops) is below
+        assert last.link["rejected"] > 0
         with lock:
             fr = list(frames)
         assert len(fr) > 100 and fr[-1].z > 0.2  # the direct mocap path sees the flight
@@ -179,7 +183,10 @@ def test_process_survives_network_garbage(emulator):
     assert proc.returncode == 0, err
     stats = json.loads(out.strip().splitlines()[-1])
     report(f"process stats after SIGTERM: {stats}")
-    assert stats["commands_rejected"] >= len(junk)
+    # every junk sample is accounted for: rejected by the codec, or dropped unread by the
+    # bounded command queue in the flood (drop-oldest), or refused for its size
+    assert (stats["commands_rejected"] + stats["commands_dropped"]
+            + stats["commands_oversize"]) >= len(junk), stats
     assert stats["operator_rejected"] >= 5
     assert stats["ticks"] > 400
     assert stats["publish_errors"] == 0
