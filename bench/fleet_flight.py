@@ -19,13 +19,24 @@ user flies one, through the project's own commands only (issue 14, "Must show").
    counted from the two logs.
 
 The emulator's battery limit (``modes.flight_time_limit``, 120 s as the paper's Mambo) is
-raised to the flight's length in its config. Prints one summary table (markdown) and writes
+raised to the flight's length in its config. With ``--realtime`` the emulator, a stand-in for
+drones that fly their inner loops on their own boards, runs at ``--emulator-priority`` (40 by
+default: below the station's 50, so that on this one computer the station's 30 ms tick is not
+queued behind the 100 drones' 5 ms ticks; its own lateness and skipped ticks are reported).
+
+Beside the flight, ``bench/host_stalls.py`` (``SCHED_FIFO`` 90, above everything of ours) is
+the witness of host stalls: every station ``tick_gap`` (a wake-up more than two periods late)
+is attributed to a host stall when the witness saw the machine stop at that time too. A
+lateness-over-time figure (``fleetN-lateness.png``: the station's ``late_p99_recent_ms`` and
+``late_max_recent_ms`` of its 10 s status lines, tour starts and host stalls marked) shows
+the phases. Prints one summary table (markdown) and writes
 ``summary.json`` in ``--out``. Not a test: the figures depend on the machine and its load.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import secrets
@@ -59,6 +70,9 @@ def main() -> int:
     ap.add_argument("--compact", action="store_true",
                     help="the emulator's compact downlink and one mocap frame for all bodies "
                          "(runtime.telemetry_form = compact, fleet_mocap = frame)")
+    ap.add_argument("--emulator-priority", type=int, default=40,
+                    help="the emulator's SCHED_FIFO priority with --realtime (default 40, below the station's 50)")
+    ap.add_argument("--no-stall-witness", action="store_true", help="do not run bench/host_stalls.py beside")
     ap.add_argument("--out", type=Path, default=None, help="folder for configs, logs, summary")
     a = ap.parse_args()
     out = a.out or Path(tempfile.mkdtemp(prefix=f"fleet{a.drones}-"))
@@ -94,9 +108,15 @@ def main() -> int:
     # the room: the emulator's flight volume (widened by its home grid) as large as the station's
     # (each drone's home +- reach): with the emulator's default +-4 m, a 9.5 m circle "crashed"
     # 60 of 100 drones out of the room the station had planned in
+    prio = f"[realtime]\npriority = {a.emulator_priority}\n" if a.realtime else ""
     (out / "emulator.toml").write_text(f"[modes]\nflight_time_limit = {60.0 * a.minutes + 300.0:.0f}\n"
                                        f"[plant]\nx_range = [{-reach:.1f}, {reach:.1f}]\n"
-                                       f"y_range = [{-reach:.1f}, {reach:.1f}]\n{runtime}")
+                                       f"y_range = [{-reach:.1f}, {reach:.1f}]\n{runtime}{prio}")
+    witness = None
+    if not a.no_stall_witness:
+        witness = subprocess.Popen([PY, str(ROOT / "bench" / "host_stalls.py"), "--duration",
+                                    f"{60.0 * a.minutes + 600.0:.0f}", "--out", str(out / "stalls.jsonl")],
+                                   cwd=out, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     logs = {k: open(out / f"{k}.log", "w") for k in ("groundstation", "emulator")}  # noqa: SIM115
     station = subprocess.Popen([PY, "-m", "groundstation.cli", "run", "--config", str(cfg), "--listen", ep, *rt],
                                env=env, cwd=out, stdout=logs["groundstation"], stderr=subprocess.STDOUT)
@@ -106,6 +126,7 @@ def main() -> int:
                                 env=env, cwd=out, stdout=logs["emulator"], stderr=subprocess.STDOUT)
     summary: dict[str, Any] = {"drones": a.drones, "minutes": a.minutes, "realtime": a.realtime,
                                "mirror": not a.no_mirror, "compact": a.compact,
+                               "emulator_priority": a.emulator_priority if a.realtime else None,
                                "load_start": os.getloadavg()[0]}
     rc = 1
     try:
@@ -145,6 +166,7 @@ def main() -> int:
             tours += 1
             dur = float((rep.get("data") or {}).get("duration") or 4 * a.dwell) if isinstance(rep, dict) else 4 * a.dwell
             say(f"tour {tours} started ({dur:.0f} s)")
+            summary.setdefault("tour_starts", []).append(time.time())
             time.sleep(dur + 3.0)
         summary["tours"] = tours
         watcher.terminate()
@@ -176,14 +198,24 @@ def main() -> int:
         say(f"land: {landed} of {a.drones} on the ground after {summary['landed_after_s']} s")
         rc = 0 if (summary.get("tours") and summary["in_flight"] == a.drones and landed == a.drones) else 1
     finally:
-        for p in (station, emulator):
+        for p in (station, emulator, *([witness] if witness else [])):
             p.terminate()
-        for p in (station, emulator):
+        for p in (station, emulator, *([witness] if witness else [])):
             try:
                 p.wait(20)
             except subprocess.TimeoutExpired:
                 p.kill()
         log = (out / "groundstation.log").read_text(errors="replace").splitlines()
+        emu = (out / "emulator.log").read_text(errors="replace").splitlines()
+        with contextlib.suppress(ValueError, IndexError):
+            summary["emulator_exit"] = {k: v for k, v in json.loads(emu[-1]).items() if k != "modes"}
+        summary["stalls"] = attribute_gaps(log, out / "stalls.jsonl")
+        try:
+            summary.setdefault("figures", []).append(
+                lateness_figure(log, out / "stalls.jsonl", summary.get("tour_starts", []),
+                                out / f"fleet{a.drones}-lateness.png"))
+        except (OSError, ValueError) as exc:
+            say(f"no lateness figure: {exc}")
         summary["separation_alarms"] = sum(1 for ln in log if " separation drone=" in ln)
         summary["crashed"] = len({ln.split(" drone=")[1].split()[0] for ln in log
                                   if 'reason="drone crashed' in ln and " drone=" in ln})
@@ -197,7 +229,99 @@ def main() -> int:
           + (f"{100 * summary['worst_formation_error'][0][0]:.1f} cm ({summary['worst_formation_error'][0][1]})"
              if summary.get("worst_formation_error") else "-")
           + f" | {summary['load_start']:.1f} -> {summary.get('load_end', float('nan')):.1f} |")
+    st = summary["stalls"]
+    print(f"\nstation tick gaps (wake-ups > 2 periods late): {st['tick_gaps']}, of which during a host stall "
+          f"seen by the witness: {st['during_host_stall']}; host stalls > 10 ms: {st['host_stalls']} "
+          f"(> 30 ms: {st['host_stalls_30ms']}, longest {st['longest_ms']} ms, witness fifo: {st['witness_fifo']})")
+    em = summary.get("emulator_exit") or {}
+    print(f"emulator: {em.get('ticks')} ticks, {em.get('overruns')} overruns ({em.get('skipped_ticks')} skipped), "
+          f"late mean {em.get('mean_late_ms')} / max {em.get('max_late_ms')} ms")
     return rc
+
+
+def _log_time(line: str) -> float | None:
+    """Unix time of a text log line (``2026-12-15 14:11:01,736 ...``, local time), or None."""
+    try:
+        stamp, ms = line[:23].split(",")
+        return time.mktime(time.strptime(stamp, "%Y-%m-%d %H:%M:%S")) + int(ms) / 1e3
+    except ValueError:
+        return None
+
+
+def _stalls(path: Path) -> tuple[list[tuple[float, float]], bool | None]:
+    """The witness's gaps as (end time, gap s), and whether it ran at SCHED_FIFO (None: no file)."""
+    if not path.exists():
+        return [], None
+    gaps, fifo = [], None
+    for line in path.read_text().splitlines():
+        with contextlib.suppress(ValueError):
+            d = json.loads(line)
+            if d.get("done"):
+                fifo = bool(d.get("fifo"))
+            elif "gap_ms" in d:
+                gaps.append((float(d["t"]), 1e-3 * float(d["gap_ms"])))
+    return gaps, fifo
+
+
+def attribute_gaps(log: list[str], stalls: Path, slack: float = 0.06) -> dict[str, Any]:
+    """Each station ``tick_gap`` line (logged after the settle that follows a stall of
+    ``stall_ms``) is "during a host stall" when a witness gap overlaps the stall's interval
+    (widened by ``slack`` s on each side for the two clocks' logging)."""
+    gaps, fifo = _stalls(stalls)
+    ticks = []
+    for ln in log:
+        if " tick_gap " in ln:
+            t = _log_time(ln)
+            with contextlib.suppress(ValueError, IndexError):
+                stall = 1e-3 * float(ln.split("stall_ms=")[1].split()[0])
+                settle = 1e-3 * float(ln.split("settle_ms=")[1].split()[0])
+                if t is not None:
+                    ticks.append((t - settle - stall, t - settle))
+    host = sum(1 for a, b in ticks if any(e - g - slack <= b and e + slack >= a for e, g in gaps))
+    return {"tick_gaps": len(ticks), "during_host_stall": host, "host_stalls": len(gaps),
+            "host_stalls_30ms": sum(1 for _, g in gaps if g > 0.03),
+            "longest_ms": round(1e3 * max((g for _, g in gaps), default=0.0), 1), "witness_fifo": fifo,
+            "unexplained": [time.strftime("%H:%M:%S", time.localtime(b)) for a, b in ticks
+                            if not any(e - g - slack <= b and e + slack >= a for e, g in gaps)][:20]}
+
+
+def lateness_figure(log: list[str], stalls: Path, tours: list[float], path: Path) -> str:
+    """The station's lateness over the run from its status lines (every 10 s: p99 and max of
+    the last 10 s), tour starts (dotted) and the witness's host stalls > 30 ms (red ticks)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = []
+    for ln in log:
+        if " status ticks=" in ln and "late_p99_recent_ms=" in ln:
+            t = _log_time(ln)
+            with contextlib.suppress(ValueError, IndexError):
+                p99 = float(ln.split("late_p99_recent_ms=")[1].split()[0])
+                mx = float(ln.split("late_max_recent_ms=")[1].split()[0])
+                if t is not None:
+                    rows.append((t, p99, mx))
+    if len(rows) < 2:
+        raise ValueError("fewer than 2 status lines in the station's log")
+    t0 = rows[0][0]
+    fig, ax = plt.subplots(figsize=(10, 3.8))
+    ax.plot([(r[0] - t0) / 60 for r in rows], [r[2] for r in rows], color="C1", lw=1, label="max of the last 10 s")
+    ax.plot([(r[0] - t0) / 60 for r in rows], [r[1] for r in rows], color="C0", lw=1.4, label="p99 of the last 10 s")
+    ax.axhline(2.0, color="0.4", ls="--", lw=0.8, label="goal p99 2 ms")
+    for i, ts in enumerate(tours):
+        ax.axvline((ts - t0) / 60, color="0.6", ls=":", lw=1, label="tour start" if i == 0 else None)
+    big = [(e - t0) / 60 for e, g in _stalls(stalls)[0] if g > 0.03]
+    if big:
+        ax.plot(big, [0.5] * len(big), "|", color="C3", ms=14, mew=2, label="host stall > 30 ms (witness)")
+    ax.set_yscale("log")
+    ax.set_xlabel("minutes since the station's first status line")
+    ax.set_ylabel("tick lateness (ms)")
+    ax.legend(loc="upper left", fontsize=8, ncol=2)
+    ax.grid(alpha=0.3, which="both")
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return str(path)
 
 
 def figures(watch: Path, prefix: Path) -> list[str]:
