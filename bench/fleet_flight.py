@@ -73,6 +73,9 @@ def main() -> int:
     ap.add_argument("--emulator-priority", type=int, default=40,
                     help="the emulator's SCHED_FIFO priority with --realtime (default 40, below the station's 50)")
     ap.add_argument("--no-stall-witness", action="store_true", help="do not run bench/host_stalls.py beside")
+    ap.add_argument("--profile-tour", type=int, default=0,
+                    help="sample the station with py-spy (on PATH; --nonblocking, 100 Hz, every thread) "
+                         "through tour K (0: not); collapsed stacks in station-tourK.txt, top frames in the summary")
     ap.add_argument("--out", type=Path, default=None, help="folder for configs, logs, summary")
     a = ap.parse_args()
     out = a.out or Path(tempfile.mkdtemp(prefix=f"fleet{a.drones}-"))
@@ -167,6 +170,14 @@ def main() -> int:
             dur = float((rep.get("data") or {}).get("duration") or 4 * a.dwell) if isinstance(rep, dict) else 4 * a.dwell
             say(f"tour {tours} started ({dur:.0f} s)")
             summary.setdefault("tour_starts", []).append(time.time())
+            if tours == a.profile_tour:
+                prof = out / f"station-tour{tours}.txt"
+                spy = subprocess.run(["py-spy", "record", "--nonblocking", "-r", "100", "-t", "-f", "raw",
+                                      "-d", f"{dur:.0f}", "-p", str(station.pid), "-o", str(prof)],
+                                     capture_output=True, text=True, timeout=dur + 60)
+                summary["profile"] = top_frames(prof) if prof.exists() else spy.stderr[-300:]
+                time.sleep(3.0)
+                continue
             time.sleep(dur + 3.0)
         summary["tours"] = tours
         watcher.terminate()
@@ -237,6 +248,34 @@ def main() -> int:
     print(f"emulator: {em.get('ticks')} ticks, {em.get('overruns')} overruns ({em.get('skipped_ticks')} skipped), "
           f"late mean {em.get('mean_late_ms')} / max {em.get('max_late_ms')} ms")
     return rc
+
+
+def top_frames(path: Path, n: int = 25) -> dict[str, Any]:
+    """From py-spy's collapsed stacks (``thread;frame;frame ... count``): samples per thread,
+    and of the main thread's samples the share of each function's own (leaf) time and of
+    its inclusive time, the n largest."""
+    threads: dict[str, int] = {}
+    leaf: dict[str, int] = {}
+    incl: dict[str, int] = {}
+    main_n = 0
+    for line in path.read_text().splitlines():
+        stack, _, cnt = line.rpartition(" ")
+        if not cnt.isdigit():
+            continue
+        c = int(cnt)
+        frames = stack.split(";")
+        th = frames[0]
+        threads[th] = threads.get(th, 0) + c
+        if not any(k in th for k in ("MainThread", "main")):
+            continue
+        main_n += c
+        leaf[frames[-1]] = leaf.get(frames[-1], 0) + c
+        for f in set(frames[1:]):
+            incl[f] = incl.get(f, 0) + c
+    def pct(d: dict[str, int]) -> list[tuple[str, float]]:
+        return [(k, round(100.0 * v / max(main_n, 1), 1)) for k, v in sorted(d.items(), key=lambda kv: -kv[1])[:n]]
+    return {"samples_by_thread": dict(sorted(threads.items(), key=lambda kv: -kv[1])[:12]),
+            "main_samples": main_n, "main_own": pct(leaf), "main_inclusive": pct(incl)}
 
 
 def _log_time(line: str) -> float | None:
