@@ -157,6 +157,8 @@ class Health:
 
     def due(self, now: float, warnings: dict[str, str]) -> tuple[dict[str, str], list[str]]:
         """(warnings to log now, names of warnings that cleared since the last call)."""
+        if not warnings and not self.active:  # the common case: nothing to say
+            return {}, []
         out = {}
         for k, msg in warnings.items():
             last = self._last_log.get(k)

@@ -188,6 +188,19 @@ class MocapFilter:
                 self.rejected_invalid += 1
                 return False
             g = Good(now, t_frame, x, y, z)
+            last = self.last
+            if last is not None and not self._cand:
+                # the common case, a frame following the last good one: _check inline
+                dt = t_frame - last.t_frame
+                if dt > 0:
+                    da = now - last.t_arrival
+                    tol = self.time_tolerance
+                    if not dt > da + tol:
+                        lim = (da if da > 0.0 else 0.0) + tol
+                        if dt > lim:
+                            dt = lim
+                        if math.hypot(x - last.x, y - last.y, z - last.z) <= self.gate_speed * dt + self.gate_margin:
+                            return self._accept(g)
         else:
             try:
                 ok = all(

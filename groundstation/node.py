@@ -39,7 +39,14 @@ from groundstation.formation import SeparationMonitor, path_distance
 from groundstation.health import Health
 from groundstation.mocap_filter import MocapTier
 from groundstation.references import Scenario
-from groundstation.station import DroneStation, FspChoice, drone_line, station_line
+from groundstation.station import (
+    DroneStation,
+    FspChoice,
+    TelValues,
+    drone_line,
+    station_line,
+    telemetry_of,
+)
 from mambo.errors import AuthError, ConfigError, MamboError, ProtocolError, SafetyError
 from protocol.auth import CommandCodec, OperatorCodec, SealCodec, request_refusal
 from protocol.messages import (
@@ -121,11 +128,18 @@ class TickOutput:
     drone: str
     command: bytes | None
     """Authenticated command packet to send now (None: nothing to send)."""
-    telemetry: StationTelemetry
+    tel_values: TelValues
+    """The tick's telemetry values (:attr:`DroneStation.tel_values`): :attr:`telemetry` is
+    built from them when asked for (most ticks of a fleet never are)."""
     telemetry_payload: bytes | None
     """Encoded telemetry when due this tick (every ``telemetry_every`` ticks), else None."""
     records: tuple[Record, ...]
     events: tuple[Event, ...]
+
+    @property
+    def telemetry(self) -> StationTelemetry:
+        """The station telemetry of this tick (:func:`groundstation.station.telemetry_of`)."""
+        return telemetry_of(self.tel_values)
 
 
 def mocap_record(drone: str, t_rx: float, f: MocapFrame) -> Record:
@@ -228,6 +242,9 @@ class StationNode:
         """The read-only link mapping (a FrozenDict) ``_rej_vals`` was read from."""
         self._rej_vals: tuple[float, float] | None = None
         self._loss: deque[tuple[float, float, float, float]] = deque()
+        self._loss_of: object = None
+        """The read-only link mapping (a FrozenDict) ``_loss_vals`` was read from."""
+        self._loss_vals: tuple[float, float, float] | None = None
 
     # -- epoch (fencing token) ---------------------------------------------------------------
 
@@ -405,14 +422,17 @@ class StationNode:
     def tick(self, now: float, late: float = 0.0) -> TickOutput:
         """One outer tick at ``now`` (s); ``late``: this tick's lateness (s), for telemetry."""
         st = self.station
-        data, tel = st.tick(now, late=late)
+        data = st.step(now, late=late)
+        vals = st.tel_values
+        assert vals is not None
         every = self.telemetry_every
-        payload = encode_message(tel) if every and st.ticks % every == 0 else None
+        tel = telemetry_of(vals) if self.record or every and st.ticks % every == 0 else None
+        payload = encode_message(tel) if tel is not None and every and st.ticks % every == 0 else None
         if self.auto_redundancy:
             p = self._raw_loss(now)
             if p is not None:
                 st.codec.history = auto_redundancy(p, self.config.n_tau)
-        if self.record:
+        if self.record and tel is not None:
             self._records.append(Record(f"/mambo/{self.id}/station", now, station_line(self.id, tel)))
         events = self._events
         events.extend(st.take_events())
@@ -420,7 +440,7 @@ class StationNode:
         records = tuple(self._records)
         self._records.clear()
         self._events = []
-        return TickOutput(self.id, data, tel, payload, records, tuple(events))
+        return TickOutput(self.id, data, vals, payload, records, tuple(events))
 
     def fail(self, now: float, where: str, exc: BaseException) -> TickOutput | None:
         """An exception escaped :meth:`tick`: counted, reported, the drone lands."""
@@ -438,10 +458,19 @@ class StationNode:
         drone's jitter-buffer counters: (lost + recovered) / (applied + recovered + lost)
         (a recovered command is one whose own packet was lost). None until measurable."""
         link = self.station.drone_link
-        vals = [link.get(f"jb_{k}") for k in ("applied", "recovered", "lost")]
-        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals):
+        if link is self._loss_of:  # the same read-only mapping as at the previous tick
+            got = self._loss_vals
+        else:
+            vals = [link.get(f"jb_{k}") for k in ("applied", "recovered", "lost")]
+            if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals):
+                got = None
+            else:
+                got = (float(vals[0]), float(vals[1]), float(vals[2]))  # type: ignore[arg-type]
+            if type(link) is FrozenDict:
+                self._loss_of, self._loss_vals = link, got
+        if got is None:
             return None
-        a, r, lo = (float(v) for v in vals)  # type: ignore[arg-type]
+        a, r, lo = got
         q = self._loss
         if not q or q[-1][0] < now:
             q.append((now, a, r, lo))
@@ -779,7 +808,13 @@ class StationCore:
         pos = [(0.0, 0.0, 0.0)] * n
         dev = [(0.0, 0.0, 0.0, 0.0)] * n  # e_x, e_y, e'_x, e'_y: horizontal deviation, its rate
         ok = [False] * n
-        moving: list[tuple[int, Any]] = []  # (drone, r(now + h) - r(now)) of the playing ones
+        # the playing ones, interpolated on their grids below all at once: drone, grid window
+        # (k + 1, 3) from the sample before now, fraction of a step, step kind, (x, y, vx, vy)
+        mv_i: list[int] = []
+        mv_w: list[Any] = []
+        mv_f: list[float] = []
+        mv_step: list[bool] = []
+        mv_g: list[tuple[float, float, float, float]] = []
         grids = self._grids
         fresh = MocapTier.FRESH
         for i, did in enumerate(ids):
@@ -810,19 +845,29 @@ class StationCore:
                 n_s = max(GRID_WINDOW, k + 2)
                 c = (sc, now - el, k0, sample_scenario(sc, (k0 + np.arange(n_s)) * GUARD_DT))
                 grids[did] = c
-            w = c[3][k0 - c[2]: k0 - c[2] + k + 1]
-            f = u - k0
-            r = w[:-1] * (1.0 - f) + w[1:] * f  # r(now + h) for h in hs
-            dr = r - r[0]
-            moving.append((i, dr))
-            vrx, vry = (float(dr[1, 0]) / GUARD_DT, float(dr[1, 1]) / GUARD_DT) if sc.kind != "step" else (0.0, 0.0)
-            dev[i] = (g.x - float(r[0, 0]), g.y - float(r[0, 1]), vx - vrx, vy - vry)
+            mv_i.append(i)
+            mv_w.append(c[3][k0 - c[2]: k0 - c[2] + k + 1])
+            mv_f.append(u - k0)
+            mv_step.append(sc.kind == "step")
+            mv_g.append((g.x, g.y, vx, vy))
         paths = np.repeat(np.array(pos, dtype=float)[:, None, :], k, axis=1)
-        for i, dr in moving:
-            paths[i] += dr
+        devs = np.array(dev, dtype=float)
+        if mv_i:
+            # r(now + h) for h in hs, every playing drone at once (elementwise: the same
+            # floats as one drone at a time)
+            w = np.stack(mv_w)
+            f = np.array(mv_f)[:, None, None]
+            r = w[:, :-1] * (1.0 - f) + w[:, 1:] * f
+            dr = r - r[:, :1]
+            paths[mv_i] += dr
+            gm = np.array(mv_g)
+            vr = dr[:, 1, :2] / GUARD_DT
+            vr[np.array(mv_step)] = 0.0
+            devs[mv_i] = np.column_stack([gm[:, 0] - r[:, 0, 0], gm[:, 1] - r[:, 0, 1],
+                                          gm[:, 2] - vr[:, 0], gm[:, 3] - vr[:, 1]])
         # the deviation e + e' h while it closes (until e' has taken it back to the
         # reference: the closest point along e'), then decaying with DEVIATION_TAU
-        ex, ey, dx, dy = np.array(dev, dtype=float).T
+        ex, ey, dx, dy = devs.T
         num = -(ex * dx + ey * dy)
         den = dx * dx + dy * dy
         t_close = np.where((num > 0.0) & (den > 1e-12), num / np.where(den > 1e-12, den, 1.0), 0.0)

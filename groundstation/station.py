@@ -309,6 +309,8 @@ class DroneStation:
         """Latched when the drone reports ``crashed``: take-off is refused until ``reset``."""
         self.crash_reason = ""
         self._link0: dict[str, float] = {}
+        self._link0_of: object = None
+        self._link0_tuple: tuple[tuple[str, float], ...] = ()
         """The drone's link counters when the take-off started (what it did with our commands since)."""
         self._low_since: float | None = None
         self._last_frame: object = None
@@ -332,6 +334,8 @@ class DroneStation:
         self._last_tick: float | None = None
         self._gap_at = -math.inf
         self._resync = False
+        self.tel_values: TelValues | None = None
+        """The last tick's telemetry values (:func:`telemetry_of`), None before the first."""
 
     @property
     def epoch(self) -> int:
@@ -665,7 +669,23 @@ class DroneStation:
     def tick(self, now: float, frame: MocapFrame | None = None, *, late: float = 0.0) -> tuple[bytes | None, StationTelemetry]:
         """One outer tick at ``now`` (s). ``frame``: newest mocap frame if not yet ingested
         with :meth:`on_mocap` (a frame already seen is ignored). ``late``: lateness of this
-        tick (s), for telemetry. Returns (command bytes or None, station telemetry)."""
+        tick (s), for telemetry. Returns (command bytes or None, station telemetry):
+        :meth:`step`, then :meth:`telemetry`."""
+        data = self.step(now, frame, late=late)
+        return data, self.telemetry()
+
+    def telemetry(self) -> StationTelemetry:
+        """The station telemetry of the last tick (:meth:`step`), built now from the values
+        that tick recorded (:func:`telemetry_of`): the same object :meth:`tick` returns."""
+        vals = self.tel_values
+        if vals is None:
+            raise RuntimeError("no tick yet: no station telemetry")
+        return telemetry_of(vals)
+
+    def step(self, now: float, frame: MocapFrame | None = None, *, late: float = 0.0) -> bytes | None:
+        """:meth:`tick` without building the telemetry: the command bytes (or None); the
+        tick's telemetry values are kept as :attr:`tel_values` (a tuple, cheap), so that a
+        fleet whose telemetry is not due this tick pays nothing for it."""
         self.ticks += 1
         last, self._last_tick = self._last_tick, now
         if last is not None and now - last > self.gap_periods * self.period:
@@ -742,36 +762,11 @@ class DroneStation:
         else:
             self.out = OuterOutput(NAN, NAN, NAN, NAN)
         self.flags = flags
-        tel = StationTelemetry(
-            t=now,
-            x=g.x if g else NAN,
-            y=g.y if g else NAN,
-            z=g.z if g else NAN,
-            x_ref=xr,
-            y_ref=yr,
-            z_ref=zr,
-            x_pred=self.out.x_pred,
-            y_pred=self.out.y_pred,
-            phi_r=self.out.phi_r,
-            theta_r=self.out.theta_r,
-            seq=self.seq,
-            late_ms=late * 1e3,
-            mode=str(self.mode),
-            extra=FrozenDict({  # what StationTelemetry makes of a dict (scalar values)
-                "mocap": str(tier),
-                "mocap_age_ms": _r(f.age(now) * 1e3) if g else None,
-                "mocap_rate": _r(f.rate(now)),
-                "rejected": f.rejected,
-                "flags": int(flags),
-                "sent": data is not None,
-                "e_ix": _r(self.loop.integrators[0]),
-                "e_iy": _r(self.loop.integrators[1]),
-                "sat": bool(self.loop.saturated[0] or self.loop.saturated[1]),
-                "fsp": self.loop.has_fsp,
-                "drone_mode": str(self.drone_mode),
-            }),
-        )
-        return data, tel
+        lp = self.loop
+        self.tel_values = (now, g, xr, yr, zr, self.out, self.seq, late, self.mode, tier,
+                           f.age(now) if g else None, f.rate(now), f.rejected, flags, data is not None,
+                           lp.integrators, lp.saturated, lp.has_fsp, self.drone_mode)
+        return data
 
     def _track(self, now: float, g: Good | None, tier: MocapTier,
                ref: tuple[float, float, float] | None) -> None:
@@ -911,8 +906,16 @@ class DroneStation:
             t_send=session_clock(now, self.t0), mode=self.mode, mode_age=now - self.mode_since,
             reason=self.reason[:256], failure=self.failure[:256], refs=refs, loop=self.loop.snapshot(),
             attack_hold=self.attack_hold, crashed=self.crashed, crash_reason=self.crash_reason[:256],
-            redundancy=int(self.codec.history), link0=tuple(sorted(self._link0.items()))[:64],
+            redundancy=int(self.codec.history), link0=self._link0_items(),
         )
+
+    def _link0_items(self) -> tuple[tuple[str, float], ...]:
+        """``_link0`` as the snapshot carries it (sorted, at most 64), made once per
+        take-off (``_link0`` is only ever replaced, never changed in place)."""
+        if self._link0_of is not self._link0:
+            self._link0_of = self._link0
+            self._link0_tuple = tuple(sorted(self._link0.items()))[:64]
+        return self._link0_tuple
 
     def restore(self, now: float, st: StationState, age: float = 0.0, *, seq_jump: int = 0) -> None:
         """Fly on from ``st`` (another station's snapshot, ``age`` s old at ``now``): mode and
@@ -1005,6 +1008,48 @@ def _j(v: Any) -> Any:
     if isinstance(v, float) and not math.isfinite(v):
         return None
     return v
+
+
+TelValues: TypeAlias = "tuple[Any, ...]"
+"""What one tick records for its telemetry (:attr:`DroneStation.tel_values`): (now, good
+frame or None, x_ref, y_ref, z_ref, OuterOutput, seq, late (s), mode, mocap tier, mocap age
+(s) or None, mocap rate (Hz), rejected frames, flags, sent, (e_ix, e_iy), (sat phi, sat
+theta), has FSP, drone mode)."""
+
+
+def telemetry_of(v: TelValues) -> StationTelemetry:
+    """The :class:`StationTelemetry` of one tick's recorded values (:attr:`DroneStation.tel_values`)."""
+    (now, g, xr, yr, zr, out, seq, late, mode, tier, age, rate, rejected, flags, sent,
+     integ, sat, fsp, drone_mode) = v
+    return StationTelemetry(
+        t=now,
+        x=g.x if g else NAN,
+        y=g.y if g else NAN,
+        z=g.z if g else NAN,
+        x_ref=xr,
+        y_ref=yr,
+        z_ref=zr,
+        x_pred=out.x_pred,
+        y_pred=out.y_pred,
+        phi_r=out.phi_r,
+        theta_r=out.theta_r,
+        seq=seq,
+        late_ms=late * 1e3,
+        mode=str(mode),
+        extra=FrozenDict({  # what StationTelemetry makes of a dict (scalar values)
+            "mocap": str(tier),
+            "mocap_age_ms": _r(age * 1e3) if age is not None else None,
+            "mocap_rate": _r(rate),
+            "rejected": rejected,
+            "flags": int(flags),
+            "sent": sent,
+            "e_ix": _r(integ[0]),
+            "e_iy": _r(integ[1]),
+            "sat": bool(sat[0] or sat[1]),
+            "fsp": fsp,
+            "drone_mode": str(drone_mode),
+        }),
+    )
 
 
 STATION_FIELDS = (

@@ -60,7 +60,9 @@ def test_daemon_isolates_a_failing_drone(monkeypatch, caplog, frame, fly):
 
     monkeypatch.setattr(a.station, "on_mocap", flaky)
     # drone b: its tick raises every time
-    monkeypatch.setattr(b.station, "tick", lambda now, late=0.0: (_ for _ in ()).throw(RuntimeError("bug")))
+    # (the node ticks its station through DroneStation.step; tick is step + telemetry)
+    for name in ("tick", "step"):
+        monkeypatch.setattr(b.station, name, lambda now, late=0.0: (_ for _ in ()).throw(RuntimeError("bug")))
     for i in range(12):  # good frames for both
         for did in ("a", "b"):
             tr.push_mocap(did, t + i * T, seals[did].encode(frame(1000 + i, t + i * T)))
