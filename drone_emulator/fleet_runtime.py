@@ -311,6 +311,10 @@ class FleetRuntime:
                 lat.add(w, T)
                 t = w.k * T
                 if duration is not None and t >= duration:
+                    # the run ends: deadlines before its end missed by this last wake-up are
+                    # not run, and counted as skipped (every deadline ticked or skipped)
+                    k_end = math.ceil(duration / T - 1e-9)
+                    skipped += max(0, k_end - (w.k - w.missed))
                     break
                 late = w.late + w.missed * T
                 n_run = min(w.missed, catchup_n)

@@ -36,6 +36,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import secrets
 import signal
 import time
@@ -285,6 +286,10 @@ class EmulatorRuntime:
                 lat.add(w, T)
                 t = w.k * T
                 if duration is not None and t >= duration:
+                    # the run ends: deadlines before its end missed by this last wake-up are
+                    # not run, and counted as skipped (every deadline ticked or skipped)
+                    k_end = math.ceil(duration / T - 1e-9)
+                    skipped += max(0, k_end - (w.k - w.missed))
                     break
                 late = w.late + w.missed * T
                 if late > behind:

@@ -208,8 +208,14 @@ async def test_realtime_schedule_in_process():
            f"{st.telemetry_out} telemetry, {st.mocap_out} mocap frames")
     assert st.ticks + st.skipped_ticks == 400
     assert 1.99 < wall < 30.0  # a sanity bound only (the figures live in bench/): holds under a CPU hog
-    assert 95 <= st.telemetry_out <= 101
-    assert 200 <= st.mocap_out <= 241
+    # telemetry every 4th tick (50 Hz), mocap at 120 Hz with ~3 % frames lost: counted on the
+    # ticks that ran (a stall on a loaded machine skips ticks, and their samples with them;
+    # the missed ticks run late to catch up send one telemetry sample for the whole wake-up;
+    # each of the at most overruns + 1 runs of ticks loses at most 3 of its 4-tick phases)
+    runs = st.overruns + 1
+    on_time = st.ticks - st.extra.get("caught_up_ticks", 0)
+    assert (on_time - 3 * runs) / 4 <= st.telemetry_out <= 101, st
+    assert 200 * st.ticks / 400 - 3 * runs <= st.mocap_out <= 241
 
 
 async def test_runtime_no_task_per_tick_and_stop_within_one_tick():
