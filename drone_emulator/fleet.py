@@ -11,11 +11,18 @@ over its numerical parts and leaves it its discrete logic:
   contact, crash checks), the sensors (noise, biases, heating, delays, slow-sensor
   sampling), the steady-state Kalman update of Sec. IV, and the inner LQR (7) + mixer +
   saturation;
-- per drone: ``Fleet._member_tick`` runs ``Drone.tick``'s statements for every member (less
-  the calls its views make no-ops: plant advance, sensor sample, estimator step) with views
-  in place of its plant, sensors, estimator and inner loop, so the link stage, the jitter
-  buffer, the command flags, the watchdog tiers, the velocity hold and the flight modes are
-  the single-drone objects; so are ``receive_command``, ``operator`` and ``telemetry``.
+- the members' discrete logic (``Drone.tick`` after the estimator: the watchdog's command
+  age, ``FlightModes.update``, the velocity hold, the attitude references) in one compiled
+  pass, :func:`drone_emulator.kernels.member_logic`, on the members' state kept in the
+  fleet's array ``_L`` (:mod:`drone_emulator.fleet_members`: each member is still its
+  ``Drone``, ``FlightModes`` and ``VelocityHold``, whose per-tick attributes are properties
+  onto that array). Per member in Python only what is rare or per packet: the jitter
+  buffer when it may act this tick (a command due, recovered or missing:
+  ``JitterBuffer.quiet_until``; else its setpoint in force applies, made on read), a tick
+  with an event (a mode change, a watchdog tier entered or left: the same statements in
+  Python, ``Fleet._member_rest``), a member whose method was replaced (all in Python); the
+  link stage, the codec, ``receive_command``, ``operator`` and ``telemetry`` are the
+  single-drone objects'.
 
 Random numbers: each drone's generators (spawned by ``Drone``) are drawn in the order the
 single-drone path draws them: the plant generator for the gusts (only while not crashed),
@@ -33,13 +40,11 @@ start pose and flight volume (``plant.x0``, ``y0``, ``z0``, ``psi0``, ``x_range`
 rest synced into the member's own objects on first read of an attribute).
 
 Cost (``bench/bench_fleet.py``: hovering, commands streaming; 2-core machine at load 7-9,
-medians of 5 repeats): 0.035 / 0.091 / 0.48 / 0.98 / 2.3 ms wall (thread CPU 0.034 / 0.091 /
-0.47 / 0.85 / 1.65 ms) per fleet tick for N = 1 / 10 / 50 / 100 / 200, against 0.97 / 1.01 /
-1.64 / 3.5 / 11.2 ms (CPU 0.96 / 1.0 / 1.45 / 2.0 / 4.2) for the numpy batching before the
-kernels, in the same hour. Where a tick goes at N = 100 (thread CPU, load ~6): the kernels
-~0.22 ms (plant 0.14 of it), the draws from 100 generators ~0.1 ms, the members' own
-discrete logic (``JitterBuffer.current``, ``FlightModes.update``, the watchdog and hold
-statements of ``Drone.tick``) ~0.38 ms, ~3.8 us per member in Python: the largest part.
+medians of 5 repeats, before the compiled member logic): 0.035 / 0.091 / 0.48 / 0.98 /
+2.3 ms wall (thread CPU 0.034 / 0.091 / 0.47 / 0.85 / 1.65 ms) per fleet tick for N = 1 /
+10 / 50 / 100 / 200; the members' own discrete logic was then ~3.8 us per member in Python,
+the largest part. With it compiled (``--against`` the former fleet.py, alternating, load
+5.6): CPU 0.340 against 0.697 ms at N = 100 (ratio 0.47), 0.060 against 0.089 ms at N = 10.
 
 Pure step object: explicit state, ``now`` passed in, generators passed in, no I/O, no clock.
 """
@@ -58,7 +63,6 @@ from drone_emulator import kernels as kn
 from drone_emulator.config import EmulatorConfig
 from drone_emulator.drone import (
     _APPLIED,
-    _CRASHED,
     _HOLD_BIT,
     _HOLD_TIERS,
     _SP_NONE,
@@ -79,15 +83,19 @@ from drone_emulator.estimator import (
     IZ,
     IZD,
 )
+from drone_emulator.fleet_members import Member, adopt, set_rows
 from drone_emulator.inner_loop import InnerLoop
+from drone_emulator.modes import LANDED_ZR
 from drone_emulator.plant import Plant
 from drone_emulator.sensors import Sensors, delay_buffers
 from mambo.errors import ConfigError
-from protocol.vocab import DroneMode
+from protocol.jitter_buffer import Setpoint
+from protocol.vocab import DroneMode, SetpointStatus
 
 Arr = npt.NDArray[np.float64]
 BArr = npt.NDArray[np.bool_]
 
+_SP_HELD = SetpointStatus.HELD
 _PER_DRONE_PLANT = ("x0", "y0", "z0", "psi0", "x_range", "y_range")
 _GROUND = (DroneMode.IDLE, DroneMode.LANDED, DroneMode.CRASHED)
 _VARIANTS = ("full", "takeoff", "ground")
@@ -95,9 +103,6 @@ _ZERO4 = (0.0, 0.0, 0.0, 0.0)
 BATCH_MIN = 3
 """Fleets from this size on batch their numerics by default (bench/bench_fleet.py, load
 ~4.5: one batched tick 33 / 40 / 47 us for N = 1 / 2 / 3 against N lone ticks of 18 us)."""
-_MODE_CODE = {DroneMode.IDLE: 0, DroneMode.LANDED: 1, DroneMode.CRASHED: 2,
-              DroneMode.TAKEOFF: 3, DroneMode.FLIGHT: 4, DroneMode.LANDING: 5}
-"""Flight modes as small ints (<= 2: on the ground, as ``drone._ON_GROUND``)."""
 
 
 def _shared_part(cfg: EmulatorConfig) -> dict[str, Any]:
@@ -162,20 +167,12 @@ class Fleet:
         self.t = 0.0
         self.batched = n >= BATCH_MIN if batch is None else bool(batch)
         """False: every member ticks its own plant, sensors, estimator and inner loop."""
-        self._modes = [d.modes for d in self.drones]
         self.tick_errors = [0] * n
         """Per member: exceptions its ``Drone.tick`` raised (counted; the others fly on)."""
         self._init_plant(configs)
         self._init_sensors()
         self._init_estimator()
         self._init_inner()
-        # per-tick collections of the inner-loop views
-        self._ref_z = [0.0] * n
-        self._ref_phi = [0.0] * n
-        self._ref_theta = [0.0] * n
-        self._stepped = [False] * n
-        self._zl: list[float] = []
-        self._zdl: list[float] = []
         self._readings: list[_ReadingsView] = []
         mc = configs[0].modes
         self._t_level = mc.t_level
@@ -189,6 +186,27 @@ class Fleet:
             d.estimator = _EstimatorView(self, i, d.estimator)  # type: ignore[assignment]
             d.inner = _InnerView(self, i, d.inner)  # type: ignore[assignment]
         self._readings = [d.sensors._readings for d in self.drones]  # type: ignore[attr-defined]
+        self._started = False
+        self._L: Arr = np.zeros((kn.NL, n))
+        """The members' discrete state and this tick's flags (``drone_emulator.kernels.L_*``),
+        read and written by the members' objects through properties (fleet_members)."""
+        self._mem = [adopt(self, i, d, self._L) for i, d in enumerate(self.drones)]
+        self.drones = list(self._mem)
+        self._isp: list[Setpoint | None] = [d.jitter.setpoint_in_force for d in self._mem]
+        """Per member: the setpoint in force whose values its rows hold."""
+        self._OFF: Arr = np.array(offs, dtype=float)
+        self._DRIFT1: Arr = 1.0 + np.array(drifts, dtype=float)
+        d0 = self.drones[0]
+        hold = d0.hold
+        KP = np.zeros(kn.NK)
+        KP[kn.K_TLEVEL], KP[kn.K_TLAND], KP[kn.K_LIMIT] = mc.t_level, mc.t_land, mc.flight_time_limit
+        KP[kn.K_CLIMB], KP[kn.K_DESCENT], KP[kn.K_TS] = mc.climb_rate, mc.descent_rate, d0.modes.Ts
+        KP[kn.K_TOL], KP[kn.K_ZCAP], KP[kn.K_TRIMA] = mc.takeoff_tolerance, self._z_cap, TICK / TRIM_TAU
+        KP[kn.K_LANDEDZR], KP[kn.K_TRIMMAX] = LANDED_ZR, self._trim_max
+        if hold is not None:
+            KP[kn.K_HOLD], KP[kn.K_KP], KP[kn.K_KI] = 1.0, hold.kp, hold.ki
+            KP[kn.K_TILT], KP[kn.K_HTS] = hold.tilt_max, hold.Ts
+        self._KP = KP
 
     # -- construction ----------------------------------------------------------------------
     def _init_plant(self, configs: Sequence[EmulatorConfig]) -> None:
@@ -317,68 +335,116 @@ class Fleet:
                     self.tick_errors[i] += 1
             self.t = now
             return
-        ms = self._modes
-        n = self.n
-        mc = _MODE_CODE
-        mon = np.array([m.motors_on for m in ms], dtype=bool)
-        code = np.array([mc[m.mode] for m in ms], dtype=np.int8)
-        tnone = np.array([m.t_takeoff is None for m in ms], dtype=bool)
+        L = self._L
+        mon = L[kn.L_MON] != 0.0
         self._advance(now, mon)
         crashed = self.crashed
         if np.count_nonzero(crashed):
             for i in np.flatnonzero(crashed).tolist():  # Drone.tick's crash check, before
-                m = ms[i]                               # the batched sensors
+                m = drones[i].modes                     # the batched sensors
                 if m.mode != DroneMode.CRASHED:
                     m.crash(now, drones[i].plant._plant.crash_reason)  # type: ignore[attr-defined]
-            mon &= ~crashed  # FlightModes.crash stops the motors
-            code[crashed] = _MODE_CODE[DroneMode.CRASHED]
-        ground = (code <= 2) | ~mon
-        calib = (code == 0) & tnone & ~mon
-        taking_off = code == _MODE_CODE[DroneMode.TAKEOFF]
+            mon = L[kn.L_MON] != 0.0  # FlightModes.crash stops the motors
+        code = L[kn.L_MODE]
+        ground = (code <= 2.0) | ~mon
+        calib = (code == 0.0) & np.isnan(L[kn.L_TTO]) & ~mon
+        taking_off = code == 3.0
         self._sample(now, mon)
         self._estimate(ground, calib, taking_off)
-        self._zl = self.E[0].tolist()  # what every member's tick reads of its estimate
-        self._zdl = self.E[5].tolist()
-        self._stepped = [False] * n
-        mt = self._member_tick
-        for i, d in enumerate(drones):
-            try:
-                mt(i, d, now)
-            except Exception:  # noqa: BLE001 - one member's bug must not stop the others
-                self.tick_errors[i] += 1
+        self._members(now)
         self._inner()
         self.t = now
 
-    def _member_tick(self, i: int, d: Drone, now: float) -> None:
-        """:meth:`drone_emulator.drone.Drone.tick` of batched member ``i``: the same
-        statements in the same order, less the calls its views make no-ops (plant advance,
-        sensor sample, estimator step: done by the fleet) and with the inner loop's
-        references recorded directly; ``Drone.tick`` with the views does the same
-        (tests/emulator/test_fleet.py checks the members against lone drones)."""
-        d.t = now
-        d.ticks += 1
-        pl = d.plant
-        m = d.modes
-        if pl.crashed and m.mode != _CRASHED:
-            m.crash(now, pl.crash_reason)
-        d.readings = self._readings[i]  # type: ignore[assignment]
+    def _members(self, now: float) -> None:
+        """``Drone.tick``'s statements after the estimator for every member: in Python the
+        jitter buffers that may change this tick (a command due, recovered or missing) and the
+        members with an event (:meth:`_member_rest`); the rest in one compiled pass
+        (:func:`drone_emulator.kernels.member_logic`, the same statements)."""
+        L = self._L
+        drones = self._mem
+        if not self._started:  # the readings views (None before the first tick, as a lone drone)
+            for d, r in zip(drones, self._readings, strict=True):
+                d.readings = r  # type: ignore[assignment]
+            self._started = True
+        L[kn.L_T] = now
+        L[kn.L_TICKS] += 1.0
+        DT = L[kn.L_DT]
+        np.multiply(self._DRIFT1, now, out=DT)
+        DT += self._OFF  # each member's drone clock: offset + (1 + drift) now
+        Q = DT < L[kn.L_JT]
+        custom = L[kn.L_CUSTOM] != 0.0
+        if custom.any():
+            Q &= ~custom
+        L[kn.L_Q] = Q
+        L[kn.L_SKIP] = 0.0
+        L[kn.L_RUSE] = 0.0
+        STEP = self._STEP
+        STEP[:] = 0.0
+        if not Q.all():
+            js = self._jitter_stage
+            for i in np.flatnonzero(~Q).tolist():
+                d = drones[i]
+                try:
+                    if custom[i]:
+                        L[kn.L_SKIP, i] = 1.0
+                        self._member_tick(i, d, now)
+                    else:
+                        js(i, d, now, float(DT[i]))
+                except Exception:  # noqa: BLE001 - one member's bug must not stop the others
+                    L[kn.L_SKIP, i] = 1.0
+                    self.tick_errors[i] += 1
+        if kn.member_logic(now, L, self.E, self._REF, STEP, self._KP):
+            for i in np.flatnonzero(L[kn.L_PY]).tolist():
+                d = drones[i]
+                try:
+                    self._member_rest(i, d, now, d.setpoint)  # type: ignore[arg-type]
+                except Exception:  # noqa: BLE001
+                    self.tick_errors[i] += 1
+
+    def _jitter_stage(self, i: int, d: Member, now: float, dt: float) -> None:
+        """``Drone.tick`` from the link stage to the flags of a command taking effect, for a
+        member whose buffer may change at drone time ``dt``."""
         if d.link is not None:
             for data in d.link.poll(now):
                 d._deliver(now, data)
-        sp = d.jitter.current(d.clock_offset + (1.0 + d.clock_drift) * now)
-        d.setpoint = sp
-        if sp.status in _APPLIED and sp.seq != d._last_seq:
+        jb = d.jitter
+        sp = jb.current(dt)
+        d._sp_obj = sp  # d.setpoint (not quiet: L_Q is 0)
+        st = sp.status
+        if st in _APPLIED and sp.seq != d._last_seq:
             d._last_seq = sp.seq
             d._last_valid = now
             if sp.flags:
                 d._flags(now, sp.flags, sp.z_r)
+        L = self._L
+        isp = jb.setpoint_in_force
+        if isp is not self._isp[i]:  # a command taken: the rows of the setpoint in force
+            set_rows(L, i, kn.L_IPHI, isp)
+            self._isp[i] = isp
+        if st is _SP_HELD:  # this tick's setpoint is not the one in force
+            set_rows(L, i, kn.L_RPHI, sp)
+            L[kn.L_RUSE, i] = 1.0
+        L[kn.L_JT, i] = jb.quiet_until() if d.link is None else -math.inf
+
+    def _member_tick(self, i: int, d: Member, now: float) -> None:
+        """:meth:`drone_emulator.drone.Drone.tick` of batched member ``i`` after the batched
+        numerics, all in Python (a member with a patched method); the compiled pass runs the
+        same statements for the others (tests/emulator/test_fleet.py checks the members
+        against lone drones)."""
+        self._jitter_stage(i, d, now, d.clock_offset + (1.0 + d.clock_drift) * now)
+        self._member_rest(i, d, now, d.setpoint)  # type: ignore[arg-type]
+
+    def _member_rest(self, i: int, d: Member, now: float, sp: Setpoint) -> None:
+        """``Drone.tick`` from the watchdog's command age to the inner loop's references."""
+        m = d.modes
         lv = d._last_valid
         tto = m.t_takeoff
         if lv is None or (tto is not None and lv < tto - self._t_level):
             cmd_age = None
         else:
             cmd_age = now - lv
-        use_cmd = m.update(now, self._zl[i], self._zdl[i], cmd_age)
+        E = self.E
+        use_cmd = m.update(now, float(E[0, i]), float(E[5, i]), cmd_age)
         hold = d.hold
         if use_cmd and sp.status != _SP_NONE and not _int_and(sp.flags, _HOLD_BIT):
             d.phi_r, d.theta_r = sp.phi_r, sp.theta_r
@@ -396,18 +462,16 @@ class Fleet:
                 tp, tt = d._trim
                 hold.start(min(tmax, max(-tmax, tp)), min(tmax, max(-tmax, tt)))
                 d.holding = True
-            E = self.E
             d.phi_r, d.theta_r = hold.step(float(E[IXD, i]), float(E[IYD, i]))
         else:
             d.phi_r = d.theta_r = 0.0
             d.holding = False
         if m.motors_on:
-            self._ref_z[i] = m.z_r
-            self._ref_phi[i] = d.phi_r
-            self._ref_theta[i] = d.theta_r
-            self._stepped[i] = True
-        d.thrust_cmd = _ZERO4
-        d.u_prev = _ZERO4
+            REF = self._REF
+            REF[0, i] = m.z_r
+            REF[1, i] = d.phi_r
+            REF[2, i] = d.theta_r
+            self._STEP[i] = 1.0
 
     # -- plant -----------------------------------------------------------------------------
     def _advance(self, now: float, mon: BArr) -> None:
@@ -535,38 +599,21 @@ class Fleet:
         """:meth:`drone_emulator.inner_loop.InnerLoop.step` for the drones whose Drone.tick
         called it this tick (motors on): the same compiled kernel."""
         STEP = self._STEP
-        STEP[:] = self._stepped
         if not STEP.any():
             self.thrust_cmd = np.zeros((4, self.n))
             self.u_prev = np.zeros((4, self.n))
             return
-        REF = self._REF
-        REF[0] = self._ref_z
-        REF[1] = self._ref_phi
-        REF[2] = self._ref_theta
         T, U = self._T, self._IU
-        if kn.inner_step(self.E, self._X, REF, self.K_i, self._IP, STEP, T, U, self._SAT):
+        if kn.inner_step(self.E, self._X, self._REF, self.K_i, self._IP, STEP, T, U, self._SAT):
             for i in np.flatnonzero(self._SAT * STEP).tolist():
                 self.n_sat[i] += 1
-        if STEP.all():
+        if STEP.all():  # the members' thrust_cmd and u_prev read these (fleet_members)
             self.thrust_cmd = T.copy()
             self.u_prev = U.copy()
-            for d, tt, uu in zip(self.drones, map(tuple, T.T.tolist()), map(tuple, U.T.tolist()),
-                                 strict=True):
-                d.thrust_cmd = tt
-                d.u_prev = uu
             return
         stepped = STEP != 0.0
         self.thrust_cmd = np.where(stepped, T, 0.0)
         self.u_prev = np.where(stepped, U, 0.0)
-        tl = self.thrust_cmd.T.tolist()
-        ul = self.u_prev.T.tolist()
-        for i, d in enumerate(self.drones):
-            if stepped[i]:
-                a, b, c2, e = tl[i]
-                d.thrust_cmd = (a, b, c2, e)
-                a, b, c2, e = ul[i]
-                d.u_prev = (a, b, c2, e)
 
     # -- views -----------------------------------------------------------------------------
     def true_state(self, i: int) -> tuple[float, ...]:
@@ -794,10 +841,10 @@ class _InnerView:
     def step(self, xi: object, z_r: float, phi_r: float, theta_r: float, psi_r: float = 0.0
              ) -> tuple[float, float, float, float]:
         f, i = self._fleet, self._i
-        f._ref_z[i] = z_r
-        f._ref_phi[i] = phi_r
-        f._ref_theta[i] = theta_r
-        f._stepped[i] = True
+        f._REF[0, i] = z_r
+        f._REF[1, i] = phi_r
+        f._REF[2, i] = theta_r
+        f._STEP[i] = 1.0
         return _ZERO4
 
     @property

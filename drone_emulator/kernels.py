@@ -743,3 +743,172 @@ def sensors_sample(S: np.ndarray, SF: np.ndarray, MON: np.ndarray, N12: np.ndarr
         RD[R_BARO, i] = SS[S_BA, i]
     for d in range(5):
         _delay_tick(DC, d)
+
+
+# -- the members' discrete logic (drone_emulator.fleet) ---------------------------------------
+(L_MODE, L_MON, L_FS, L_ZR, L_ZT, L_TTO, L_SETTLE, L_TOUCH, L_WA, L_PHI, L_TH, L_TRP, L_TRT,
+ L_HOLDING, L_HX, L_HY, L_LV, L_JT, L_IPHI, L_ITH, L_IZ, L_IZN, L_IST, L_IHOLD, L_RPHI, L_RTH,
+ L_RZ, L_RZN, L_RST, L_RHOLD, L_RUSE, L_Q, L_SKIP, L_PY, L_CUSTOM, L_T, L_TICKS, L_DT
+ ) = range(38)
+NL = 38
+"""Rows of the fleet's per-member logic array (one column per member). The member's own
+state, read and written by its objects through properties: flight mode (code: 0 idle,
+1 landed, 2 crashed, 3 takeoff, 4 flight, 5 landing), motors on, failsafe (0 none, 1 level,
+2 land, 3 battery, 4 estop), z_r, z_target, t_takeoff (nan: None), the take-off settle and
+touchdown timers, watchdog armed (``drone_emulator.modes.FlightModes``); phi_r, theta_r, the
+trim low-pass (2), holding, the velocity hold's integrals X, Y, the last valid command time
+(nan: None) (``drone_emulator.drone.Drone``). The jitter buffer: the drone-clock instant
+before which its ``current`` only returns the setpoint in force (``JitterBuffer.quiet_until``)
+and that setpoint (phi_r, theta_r, z_r, has z_r, status code 0 none 1 fresh 2 recovered
+3 held, HOLD flag); this tick's setpoint when it is not that one (held: the same six) and
+whether it is; this tick: quiet (the buffer was not asked: its setpoint in force, aged,
+applies), skip (handled in Python), Python needed
+(an event: written by :func:`member_logic`), custom (a patched method: always Python); the
+tick's time, the tick count, the drone-clock instant of the tick."""
+(K_TLEVEL, K_TLAND, K_LIMIT, K_CLIMB, K_DESCENT, K_TS, K_TOL, K_ZCAP, K_HOLD, K_TRIMA,
+ K_LANDEDZR, K_KP, K_KI, K_TILT, K_TRIMMAX, K_HTS) = range(16)
+NK = 16
+
+
+@njit(cache=True, inline="always")
+def _pmin(a: float, b: float) -> float:
+    # Python's min(a, b): b only if b < a
+    return b if b < a else a
+
+
+@njit(cache=True, inline="always")
+def _pmax(a: float, b: float) -> float:
+    # Python's max(a, b): b only if b > a
+    return b if b > a else a
+
+
+@njit(cache=True)
+def member_logic(now: float, L: np.ndarray, E: np.ndarray, REF: np.ndarray, STEP: np.ndarray,
+                 KP: np.ndarray) -> int:
+    """The discrete part of :meth:`drone_emulator.drone.Drone.tick` after the jitter buffer,
+    for every column without ``L_SKIP``: the watchdog's command age, ``FlightModes.update``,
+    the velocity hold and the attitude references (the same statements, Python's min/max
+    picks), writing the members' state rows and the inner loop's references REF (4, N) and
+    STEP (N). A column where ``update`` would fire an event (a mode change, a watchdog tier
+    entered or left, the battery limit) is left untouched with ``L_PY`` set: the caller runs
+    the Python statements for it. E (13, N): the estimates (z row 0, the heading-frame
+    velocities rows 3, 4, zdot row 5). Returns the number of such columns."""
+    t_level, t_land, limit = KP[K_TLEVEL], KP[K_TLAND], KP[K_LIMIT]
+    climb, descent, Ts, tol, zcap = KP[K_CLIMB], KP[K_DESCENT], KP[K_TS], KP[K_TOL], KP[K_ZCAP]
+    has_hold = KP[K_HOLD] != 0.0
+    ta, landed_zr = KP[K_TRIMA], KP[K_LANDEDZR]
+    kp, ki, tm, tmax, hts = KP[K_KP], KP[K_KI], KP[K_TILT], KP[K_TRIMMAX], KP[K_HTS]
+    npy = 0
+    for i in range(L.shape[1]):
+        L[L_PY, i] = 0.0
+        if L[L_SKIP, i] != 0.0:
+            continue
+        if L[L_RUSE, i] == 0.0:
+            sphi, sth, sz, szn, sst, shold = (L[L_IPHI, i], L[L_ITH, i], L[L_IZ, i], L[L_IZN, i],
+                                              L[L_IST, i], L[L_IHOLD, i])
+        else:
+            sphi, sth, sz, szn, sst, shold = (L[L_RPHI, i], L[L_RTH, i], L[L_RZ, i], L[L_RZN, i],
+                                              L[L_RST, i], L[L_RHOLD, i])
+        mode = L[L_MODE, i]
+        fs = L[L_FS, i]
+        lv = L[L_LV, i]
+        tto = L[L_TTO, i]
+        has_tto = not math.isnan(tto)
+        has_age = not (math.isnan(lv) or (has_tto and lv < tto - t_level))
+        cmd_age = now - lv if has_age else 0.0
+        zr, zt = L[L_ZR, i], L[L_ZT, i]
+        settle, touch = L[L_SETTLE, i], L[L_TOUCH, i]
+        wa = L[L_WA, i] != 0.0
+        # FlightModes.update
+        ev = False
+        if mode <= 2.0:
+            use = False
+        else:
+            use = True
+            if has_age:
+                wa = True
+            flying = mode == 3.0 or mode == 4.0
+            if wa and flying:
+                age = cmd_age if has_age else math.inf
+                if age > t_level + t_land:
+                    ev = True
+                elif age > t_level:
+                    if fs != 1.0:
+                        ev = True
+                    use = False
+                elif fs == 1.0:
+                    ev = True
+            if not ev and flying and has_tto and now - tto > limit:
+                ev = True
+            if not ev:
+                if mode == 3.0:
+                    zr = _pmin(zt, zr + climb * Ts)
+                    zh, zd = E[0, i], E[5, i]
+                    if zr >= zt and (abs(zh - zt) < tol or abs(zd) < 0.05):
+                        settle = settle + Ts
+                        if settle >= 0.5:
+                            ev = True
+                    else:
+                        settle = 0.0
+                elif mode == 4.0:
+                    if fs != 1.0:
+                        d = zt - zr
+                        step = climb * Ts
+                        zr += _pmax(-step, _pmin(step, d))
+                else:
+                    if fs == 2.0 or fs == 3.0:
+                        use = False
+                    zr -= descent * Ts
+                    if zr < landed_zr:
+                        ev = True
+                    elif zr < E[0, i] - 0.1 and abs(E[5, i]) < 0.1:
+                        touch = touch + Ts
+                        if touch >= 0.2:
+                            ev = True
+                    else:
+                        touch = 0.0
+            use = use and not (fs == 1.0 or fs == 2.0 or fs == 3.0)
+        if ev:
+            L[L_PY, i] = 1.0
+            npy += 1
+            continue
+        # the references (Drone.tick after modes.update)
+        mon = L[L_MON, i] != 0.0
+        holding = L[L_HOLDING, i] != 0.0
+        trp, trt = L[L_TRP, i], L[L_TRT, i]
+        if use and sst != 0.0 and shold == 0.0:
+            phi, th = sphi, sth
+            if szn != 0.0 and mode == 4.0:
+                zt = _pmin(zcap, _pmax(0.2, sz))
+            if has_hold:
+                trp, trt = trp + ta * (sphi - trp), trt + ta * (sth - trt)
+            holding = False
+        elif has_hold and mon and (fs == 1.0 or fs == 2.0 or (use and sst != 0.0)):
+            hx, hy = L[L_HX, i], L[L_HY, i]
+            if not holding:
+                p0 = _pmin(tmax, _pmax(-tmax, trp))
+                t0 = _pmin(tmax, _pmax(-tmax, trt))
+                hx = -t0 / ki if ki > 0.0 else 0.0
+                hy = p0 / ki if ki > 0.0 else 0.0
+                holding = True
+            vx, vy = E[3, i], E[4, i]
+            thu = -(kp * vx + ki * hx)
+            phu = kp * vy + ki * hy
+            th = _pmin(tm, _pmax(-tm, thu))
+            phi = _pmin(tm, _pmax(-tm, phu))
+            if th == thu or (thu > tm) == (vx > 0.0):
+                hx += hts * vx
+            if phi == phu or (phu > tm) == (vy < 0.0):
+                hy += hts * vy
+            L[L_HX, i], L[L_HY, i] = hx, hy
+        else:
+            phi = th = 0.0
+            holding = False
+        L[L_ZR, i], L[L_ZT, i], L[L_SETTLE, i], L[L_TOUCH, i] = zr, zt, settle, touch
+        L[L_WA, i] = 1.0 if wa else 0.0
+        L[L_PHI, i], L[L_TH, i], L[L_TRP, i], L[L_TRT, i] = phi, th, trp, trt
+        L[L_HOLDING, i] = 1.0 if holding else 0.0
+        if mon:
+            REF[0, i], REF[1, i], REF[2, i] = zr, phi, th
+            STEP[i] = 1.0
+    return npy

@@ -455,6 +455,36 @@ class JitterBuffer:
                                      sp.flags, now - sp.t_apply)
         return self._current(now)
 
+    def quiet_until(self) -> float:
+        """Drone-clock instant (s) before which :meth:`current` changes nothing and returns
+        :meth:`steady` (the next command is here, not yet due); ``-inf`` when the next call
+        may take, recover or hold a command (``inf`` while no command is expected). Valid
+        until the next ``push``, ``reset`` or ``current`` (a batched caller asks ``current``
+        only from that instant on)."""
+        k = self._next
+        if k is None:
+            return math.inf
+        p = self._pending.get(k)
+        clk = self.clock
+        if p is None or type(clk) is not ClockEstimator or clk.c is None:
+            return -math.inf
+        ts = p[0].t_send
+        return ts + (clk.c + clk.skew * ts) + self.tau - self.d_min - self.lead
+
+    def steady(self, now: float) -> Setpoint:
+        """What :meth:`current` returns at drone time ``now`` before :meth:`quiet_until`:
+        the setpoint in force, aged (no state change)."""
+        sp = self._sp
+        if sp.status == _NONE:
+            return _setpoint(sp.phi_r, sp.theta_r, sp.z_r, sp.seq, _NONE, sp.t_apply, sp.flags, 0.0)
+        return _setpoint(sp.phi_r, sp.theta_r, sp.z_r, sp.seq, sp.status, sp.t_apply, sp.flags,
+                         now - sp.t_apply)
+
+    @property
+    def setpoint_in_force(self) -> Setpoint:
+        """The setpoint taken last (status FRESH, RECOVERED or NONE; age 0)."""
+        return self._sp
+
     def _current(self, now: float) -> Setpoint:
         st = self.stats
         pend = self._pending
@@ -473,7 +503,7 @@ class JitterBuffer:
                     now,
                     k,
                     cmd.t_send,
-                    Setpoint(cmd.phi_r, cmd.theta_r, cmd.z_r, k, _FRESH, ta, cmd.flags),
+                    _setpoint(cmd.phi_r, cmd.theta_r, cmd.z_r, k, _FRESH, ta, cmd.flags, 0.0),
                 )
                 continue
             later = sorted(j for j in pend if j > k) if pend else []
@@ -507,7 +537,7 @@ class JitterBuffer:
                 phi, theta = rec.history[rec.seq - k - 1]
                 st.recovered += 1
                 self._take(
-                    now, k, s_k, Setpoint(phi, theta, rec.z_r, k, _RECOVERED, ta, rec.flags)
+                    now, k, s_k, _setpoint(phi, theta, rec.z_r, k, _RECOVERED, ta, rec.flags, 0.0)
                 )
                 continue
             if ta > now:  # k itself may still arrive in time: declared missing only at ta
