@@ -231,6 +231,10 @@ class StationNode:
         ``telemetry_forged``, ...), set by the shell; counted in :meth:`auth_hint`."""
         self.health = Health(health, 1e3 * config.n_tau * period)
         self.telemetry_every = max(0, int(telemetry_every))
+        self.telemetry_phase = 0
+        """Ticks by which this node's telemetry is shifted (it is due when ``ticks +
+        telemetry_phase`` is a multiple of ``telemetry_every``): :class:`StationCore` spreads
+        a fleet's nodes over the ticks, so that no tick encodes every drone's at once."""
         self.record = record
         self.bad = {"mocap": _Throttle(), "telemetry": _Throttle(), "request": _Throttle()}
         self.errors = 0
@@ -426,8 +430,9 @@ class StationNode:
         vals = st.tel_values
         assert vals is not None
         every = self.telemetry_every
-        tel = telemetry_of(vals) if self.record or every and st.ticks % every == 0 else None
-        payload = encode_message(tel) if tel is not None and every and st.ticks % every == 0 else None
+        due = every > 0 and (st.ticks + self.telemetry_phase) % every == 0
+        tel = telemetry_of(vals) if due or self.record else None
+        payload = encode_message(tel) if due and tel is not None else None
         if self.auto_redundancy:
             p = self._raw_loss(now)
             if p is not None:
@@ -603,6 +608,8 @@ class StationCore:
     def __init__(self, nodes: Iterable[StationNode], health: HealthConfig, *,
                  min_separation: float = 0.0, plan_margin: float = 0.1) -> None:
         self.nodes: dict[str, StationNode] = {n.id: n for n in nodes}
+        for i, n in enumerate(self.nodes.values()):  # telemetry spread over the ticks
+            n.telemetry_phase = i % n.telemetry_every if n.telemetry_every > 1 else 0
         self.loop_health = Health(health)
         self.min_separation = float(min_separation)
         """Separation guard (m, ``station.min_separation``): two flying drones predicted to

@@ -48,12 +48,12 @@ import math
 import time
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import msgpack
 
 from mambo.errors import AuthError, ProtocolError
-from protocol.auth import MAC_LEN, _check_key, _drone_id_bytes, mac, seal_counter0
+from protocol.auth import MAC_LEN, MacOf, _check_key, _drone_id_bytes, seal_counter0
 from protocol.keys import KeySpace
 from protocol.vocab import StationMode
 from protocol.wire import CodecStats
@@ -374,6 +374,24 @@ def state_to_wire(st: StationState) -> list[Any]:
     ]
 
 
+def _packed_state(st: StationState) -> bytes:
+    """msgpack of :func:`state_to_wire` (the same bytes: msgpack writes a tuple as the
+    array a list is), without copying the tuples into lists (once per drone per tick)."""
+    lp = st.loop
+    fx, fy, ox, oy = lp.fx, lp.fy, lp.ox, lp.oy
+    r = st.refs
+    return cast(bytes, msgpack.packb([
+        2, st.drone, st.station, st.epoch, st.seq, st.t_send, str(st.mode), st.mode_age, st.reason,
+        st.failure, (r.name, r.kind, r.points, r.elapsed),
+        (lp.eix, lp.eiy, lp.first, lp.px, lp.py,
+         None if fx is None else (fx.fr, fx.s, fx.u), None if fy is None else (fy.fr, fy.s, fy.u),
+         None if ox is None else (ox.x, ox.u, ox.i, ox.innovation, ox.predicted),
+         None if oy is None else (oy.x, oy.u, oy.i, oy.innovation, oy.predicted),
+         lp.comp, lp.anchor, lp.last_ref),
+        st.attack_hold, st.crashed, st.crash_reason, st.redundancy, st.link0,
+    ], use_bin_type=True))
+
+
 def state_from_wire(w: object) -> StationState:
     """The typed state from its packed form (:func:`state_to_wire`), through the checks of
     :func:`state_from_dict`; ProtocolError naming what is wrong (pure)."""
@@ -433,6 +451,7 @@ class StateCodec:
         self.drone_id = drone_id
         self._id = _drone_id_bytes(drone_id)
         self._key = _check_key(key)
+        self._mac = MacOf(self._key, STATE_DOMAIN, self._id)
         self.counter = int(counter0)
         self._mark = -1
         """Highest counter accepted (-1: none yet)."""
@@ -446,17 +465,17 @@ class StateCodec:
         self.counter = max(self.counter, self._mark + 1) & (2**64 - 1)
 
     def encode(self, st: StationState) -> bytes:
-        body: bytes = msgpack.packb(state_to_wire(st), use_bin_type=True)
+        body = _packed_state(st)
         signed = body + self.counter.to_bytes(COUNTER_LEN, "big")
         self.counter = (self.counter + 1) & (2**64 - 1)
-        return signed + mac(self._key, STATE_DOMAIN, self._id, signed)
+        return signed + self._mac(signed)
 
     def verify(self, data: bytes) -> bool:
         """Length and MAC right (pure, stateless: for the zenoh callback)."""
         if not isinstance(data, bytes) or not COUNTER_LEN + MAC_LEN < len(data) <= STATE_MAX_BYTES:
             return False
         signed, tag = data[:-MAC_LEN], data[-MAC_LEN:]
-        return hmac.compare_digest(tag, mac(self._key, STATE_DOMAIN, self._id, signed))
+        return hmac.compare_digest(tag, self._mac(signed))
 
     def decode(self, data: bytes) -> StationState:
         try:
@@ -470,7 +489,7 @@ class StateCodec:
                 self.stats.replayed += 1
                 raise AuthError(f"stale or replayed station state (counter {ctr})")
             signed, tag = data[:-MAC_LEN], data[-MAC_LEN:]
-            if not hmac.compare_digest(tag, mac(self._key, STATE_DOMAIN, self._id, signed)):
+            if not hmac.compare_digest(tag, self._mac(signed)):
                 self.stats.bad_mac += 1
                 raise AuthError("bad MAC on a station state (forged, or for another drone)")
             body = signed[:-COUNTER_LEN]

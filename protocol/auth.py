@@ -125,6 +125,27 @@ def mac(key: bytes, domain: bytes, drone_id: bytes, body: bytes) -> bytes:
     return h.digest()
 
 
+class MacOf:
+    """:func:`mac` for one (key, domain, drone id): the keyed state after the drone id made
+    once and copied per tag (the same tag at about half the cost: one per sample received)."""
+
+    __slots__ = ("_h0",)
+
+    def __init__(self, key: bytes, domain: bytes, drone_id: bytes) -> None:
+        h = hashlib.blake2b(key=key, digest_size=MAC_LEN, person=domain)
+        h.update(len(drone_id).to_bytes(1, "big"))
+        h.update(drone_id)
+        self._h0 = h
+
+    def __call__(self, body: bytes) -> bytes:
+        h = self._h0.copy()
+        h.update(body)
+        return h.digest()
+
+    def __repr__(self) -> str:
+        return "MacOf(...)"  # never the key
+
+
 EPOCH_MAX = 2**32 - 1
 """Largest station epoch (uint32)."""
 BOOT_MAX = 2**32 - 1
@@ -686,6 +707,9 @@ class SealCodec(Generic[_S]):
         self._domain = SEAL_DOMAINS[cls]
         self._fleet = cls is MocapFrame
         """A mocap codec also opens the bodies of fleet mocap frames (section 3b)."""
+        self._mac = MacOf(self._key, self._domain, self._id)
+        self._fleet_mac = MacOf(self._key, FLEET_MOCAP_DOMAIN, self._id)
+        """The tags of a fleet mocap body (a mocap codec's; unused by the others)."""
         self.max_bytes = SEAL_MAX_BYTES[cls] if max_bytes is None else max_bytes
         if type(counter0) is not int or not 0 <= counter0 <= COUNTER_MAX:
             raise ConfigError("counter0", "must be an int in 0 .. 2^64-1")
@@ -724,7 +748,7 @@ class SealCodec(Generic[_S]):
         ctr = self.counter.to_bytes(COUNTER_LEN, "big")
         self.counter = (self.counter + 1) & COUNTER_MAX
         signed = body + ctr
-        return signed + mac(self._key, self._domain, self._id, signed)
+        return signed + self._mac(signed)
 
     def verify(self, data: bytes) -> bool:
         """True when the length and the MAC are right (pure, no state: usable from another
@@ -733,12 +757,11 @@ class SealCodec(Generic[_S]):
         if not isinstance(data, bytes):
             return False
         if self._fleet and len(data) == FLEET_BODY_LEN and data[0] == FLEET_BODY_MARK:
-            return hmac.compare_digest(data[-MAC_LEN:], mac(self._key, FLEET_MOCAP_DOMAIN, self._id,
-                                                            data[:-MAC_LEN]))
+            return hmac.compare_digest(data[-MAC_LEN:], self._fleet_mac(data[:-MAC_LEN]))
         if not SEAL_LEN < len(data) <= self.max_bytes:
             return False
         signed, tag = data[:-MAC_LEN], data[-MAC_LEN:]
-        return hmac.compare_digest(tag, mac(self._key, self._domain, self._id, signed))
+        return hmac.compare_digest(tag, self._mac(signed))
 
     def decode(self, data: bytes, *, check_replay: bool = True) -> _S:
         if self._fleet and type(data) is bytes and data[:1] == b"\xc1":
@@ -757,7 +780,7 @@ class SealCodec(Generic[_S]):
                 self.stats.replayed += 1
                 raise AuthError(f"stale or replayed {self.cls.__name__} (counter {ctr})")
             signed, tag = data[:-MAC_LEN], data[-MAC_LEN:]
-            if not hmac.compare_digest(tag, mac(self._key, self._domain, self._id, signed)):
+            if not hmac.compare_digest(tag, self._mac(signed)):
                 self.stats.bad_mac += 1
                 raise AuthError(f"bad MAC on {self.cls.__name__} (forged, or for another drone)")
             msg = decode_message(self.cls, signed[:-COUNTER_LEN])
@@ -788,8 +811,7 @@ class SealCodec(Generic[_S]):
             if check_replay and not self.replay.check(ctr):
                 self.stats.replayed += 1
                 raise AuthError(f"stale or replayed fleet mocap body (counter {ctr})")
-            if not hmac.compare_digest(data[-MAC_LEN:], mac(self._key, FLEET_MOCAP_DOMAIN, self._id,
-                                                            data[:-MAC_LEN])):
+            if not hmac.compare_digest(data[-MAC_LEN:], self._fleet_mac(data[:-MAC_LEN])):
                 self.stats.bad_mac += 1
                 raise AuthError("bad MAC on a fleet mocap body (forged, or for another drone)")
             x, y, z, qw, qx, qy, qz, v = FLEET_POSE.unpack_from(data, _FB_HDR_END)

@@ -38,6 +38,10 @@ examples:
 
 #: half-width of a member's flight volume around its home (m): the station's default volume
 REACH = 2.0
+FLEET_TELEMETRY_EVERY = 3
+"""``station.telemetry_every`` of a fleet's config: 10 Hz of station telemetry per drone
+(the members' own downlink is 20 Hz; :class:`groundstation.node.StationCore` spreads the
+drones over the ticks)."""
 
 
 def _prefix(text: str) -> str:
@@ -103,6 +107,11 @@ def fleet_toml(n: int, prefix: str = "1", spacing: float = 1.0, *, x0: float = 0
              + (" --fleet-key-file ..." if fleet_key is not None else ""),
              "# the station side of `drone-emulator run --fleet N` (ids, homes, keys); mode 0600",
              "# (keys inside)" if fleet_key is not None else "# (no keys: each member's own key by the usual rule)",
+             "",
+             "[station]",
+             f"# every drone's station telemetry every {FLEET_TELEMETRY_EVERY} ticks (10 Hz), the drones spread over",
+             "# the ticks (at every tick: 3 300 samples/s to build, encode and publish for 100 drones)",
+             f"telemetry_every = {FLEET_TELEMETRY_EVERY}",
              ""]
     for did, (dx, dy) in zip(ids, offs, strict=True):
         hx, hy = x0 + dx, y0 + dy

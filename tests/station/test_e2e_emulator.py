@@ -206,7 +206,8 @@ def test_natnet_path_flies_and_sigterm_lands(tmp_path):
         assert r.returncode == 0, r.stderr
         d, s = rig.wait_for(lambda d, s: abs(d["x"] - 0.3) < 0.08 and abs(d["y"] + 0.2) < 0.08, 40, "go-to via NatNet")
         assert abs(s["x"] - d["x"]) < 0.05  # the station's mocap position is the drone's
-        assert "natnet_connected" in rig.log()
+        rig.gs_log.flush()  # the whole log: on a loaded host "late" warnings fill rig.log()'s tail
+        assert "natnet_connected" in (rig.tmp / "gs.log").read_text()
         rig.gs.send_signal(signal.SIGTERM)
         assert rig.gs.wait(20) == 0
         text = rig.log()

@@ -103,3 +103,24 @@ async def _two_mirrors(design) -> None:  # type: ignore[no-untyped-def]
     finally:
         for s in (c, b, a):
             s.close()
+
+
+def test_the_packed_body_is_msgpack_of_the_wire_form(design, fly, hear) -> None:  # type: ignore[no-untyped-def]
+    """StateCodec packs the state's tuples as they are (groundstation.standby._packed_state):
+    the same bytes as msgpack of state_to_wire, for a station on the ground and a flying one
+    with the predictor, the observer, a playing scenario and the take-off's link counters."""
+    import msgpack
+
+    from groundstation.references import Scenario
+    from groundstation.standby import _packed_state
+
+    idle = _state(design)
+    s = DroneStation(DroneConfig(id="2", n_tau=4, fsp=True, uio=True), CommandCodec("2", KEY, 2), design)
+    t, _seq, _ = fly(s, n=10)
+    s.operator(t, "scenario", scenario=Scenario(((0.0, 0.0, 0.0, 1.0), (5.0, 0.5, 0.0, 1.0),
+                                                 (9.0, 0.5, 0.5, 1.0)), kind="minjerk", name="m"))
+    s._link0 = {"jb_lost": 1.0, "codec_accepted": 3.0}  # what a take-off after link reports keeps
+    flying = s.snapshot(t + 1.0, "aaaa", 7)
+    assert flying.loop.ox is not None and flying.loop.fx is not None and flying.link0
+    for st in (idle, flying):
+        assert _packed_state(st) == msgpack.packb(state_to_wire(st), use_bin_type=True)
