@@ -591,9 +591,10 @@ class DroneStation:
                 out[k] = float(v)
         return out
 
-    def _since_takeoff(self, key: str) -> float:
-        """How much one of the drone's link counters grew since the take-off started."""
-        now_v = self._link_counters().get(key)
+    def _since_takeoff(self, key: str, counters: dict[str, float] | None = None) -> float:
+        """How much one of the drone's link counters grew since the take-off started
+        (``counters``: :meth:`_link_counters` already read)."""
+        now_v = (self._link_counters() if counters is None else counters).get(key)
         if now_v is None:
             return 0.0
         return now_v - self._link0.get(key, 0.0)
@@ -888,8 +889,9 @@ class DroneStation:
 
     def _rejecting(self) -> bool:
         """The drone refused our take-off commands and accepted none of them."""
-        refused = sum(self._since_takeoff(k) for k in self.REJECT_COUNTERS)
-        return refused >= 5 and self._since_takeoff("codec_accepted") == 0
+        c = self._link_counters()  # once per tick, not once per counter
+        refused = sum(self._since_takeoff(k, c) for k in self.REJECT_COUNTERS)
+        return refused >= 5 and self._since_takeoff("codec_accepted", c) == 0
 
     # -- mirrored state (a standby station, groundstation.standby) ---------------------------
 
