@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -362,9 +363,24 @@ class Drone:
 
     def telemetry(self, now: float) -> DroneTelemetry:
         """Drone telemetry (true pose of the emulation, estimates, references, statistics)."""
-        s = self.plant.state
         e = self.estimator
-        es = e.s
+        m = self.modes
+        r = self.readings
+        sp = self.setpoint
+        return self._telemetry(
+            now, self.plant.state, e.s, e.psi, e.b, e.variant, e.spikes_rejected,
+            r.temperature if r else None, r.baro if r else None,
+            r.z_us if r and r.us_valid else None, m.mode, m.failsafe, m.z_r,
+            sp.status if sp else _SP_NONE, self.u_prev[0], self.inner.n_saturated, self.phi_r,
+            self.theta_r)
+
+    def _telemetry(self, now: float, s: Sequence[float], es: Sequence[float], psi: float,
+                   b: float, variant: str, spikes: int, temperature: float | None,
+                   baro: float | None, z_us: float | None, mode: DroneMode, failsafe: Failsafe,
+                   z_r: float, sp_status: SetpointStatus, u0: float, saturated: int,
+                   phi_r: float, theta_r: float) -> DroneTelemetry:
+        """The telemetry message of the values :meth:`telemetry` reads (a fleet member reads
+        them from the fleet's arrays: drone_emulator.fleet_members)."""
         jb, cd = _JB_KEY, _CODEC_KEY
         link = {jb[k]: float(v) for k, v in self.jitter.stats.as_dict().items()}
         for k, v in self.codec.stats.as_dict().items():
@@ -372,25 +388,16 @@ class Drone:
         link["rejected"] = self.rejected
         if self.link is not None:
             link.update({f"link_{k}": v for k, v in self.link.stats.as_dict().items()})
-        m = self.modes
         pl = self.plant
-        r = self.readings
-        sp = self.setpoint
-        u0 = self.u_prev[0]
         nom = self.nominal
-        psi = e.psi
         cps, sps = math.cos(psi), math.sin(psi)
         vx, vy = es[3], es[4]
         extra: dict[str, Scalar] = {
-            "armed": m.armed, "failsafe": m.failsafe, "crashed": pl.crashed,
+            "armed": self.modes.armed, "failsafe": failsafe, "crashed": pl.crashed,
             "crash_time": pl.crash_time, "crash_reason": pl.crash_reason[:200],
-            "b_est": e.b, "temperature": r.temperature if r else None,
-            "baro": r.baro if r else None,
-            "z_us": r.z_us if r and r.us_valid else None,
-            "filter": e.variant, "spikes_rejected": e.spikes_rejected,
-            "setpoint": sp.status if sp else _SP_NONE,
-            "zdot_est": es[5], "u_coll": u0 + nom.m * nom.g,
-            "saturated": self.inner.n_saturated,
+            "b_est": b, "temperature": temperature, "baro": baro, "z_us": z_us,
+            "filter": variant, "spikes_rejected": spikes, "setpoint": sp_status,
+            "zdot_est": es[5], "u_coll": u0 + nom.m * nom.g, "saturated": saturated,
             # set by the real-time shell (drone_emulator.runtime): how far behind its own
             # schedule the emulator ran since the previous sample, ticks it caught up / skipped
             "behind_ms": self.behind_ms, "catchup_ticks": self.catchup_ticks,
@@ -406,8 +413,8 @@ class Drone:
         codec = self.codec
         # read-only mappings made here (the message keeps a FrozenDict as it is: no second copy)
         return DroneTelemetry(
-            self.clock_offset + (1.0 + self.clock_drift) * now, m.mode, s[0], s[1], s[2], s[3],
-            s[4], s[5], es[0], es[1], es[2], psi, self.phi_r, self.theta_r, m.z_r,
+            self.clock_offset + (1.0 + self.clock_drift) * now, mode, s[0], s[1], s[2], s[3],
+            s[4], s[5], es[0], es[1], es[2], psi, phi_r, theta_r, z_r,
             FrozenDict(link), FrozenDict(extra), codec.boot, codec.epoch,
         )
 

@@ -228,9 +228,10 @@ class Fleet:
         self.thrust_cmd: Arr = np.array([d.thrust_cmd for d in self.drones], dtype=float).T.copy()
         self.u_prev: Arr = np.zeros((4, self.n))
         self._prng = [pl.rng for pl in pls]
-        self._pnorm = [r.standard_normal for r in self._prng]
+        self._pG = kn.bitgen_table(self._prng)
+        """The plant generators for compiled draws (``kernels.draw_normals``)."""
         self._gdraw: Arr = np.zeros((self.n, 3))
-        self._grows = list(self._gdraw)
+        self._ones: Arr = np.ones(self.n)
         self._gust_on = p0._gust_on
         self._gust_sigma = np.array(p0._gust_sigma, dtype=float)
         self._gust_tc = p0._gust_tc
@@ -253,8 +254,8 @@ class Fleet:
         n = self.n
         self.s0 = s0
         self._srng = [s.rng for s in ss]
-        self._snorm = [r.standard_normal for r in self._srng]
-        self._srand = [r.random for r in self._srng]
+        self._sG = kn.bitgen_table(self._srng)
+        """The sensor generators for compiled draws (``kernels.sensor_draws``)."""
         cat = np.concatenate
         self._SS: Arr = cat([s._SS for s in ss], axis=1)
         """Sensor state per drone (``drone_emulator.kernels.S_*``)."""
@@ -269,8 +270,6 @@ class Fleet:
                        np.zeros(n))
         """This tick's draws per drone: 12 normals, ultrasound uniforms, flow normals and
         uniforms, the baro normal (rows filled in place by each drone's generator)."""
-        self._rows = [list(a) for a in self._draws[:4]] + [
-            [self._draws[4][i:i + 1] for i in range(n)]]
         self.us_next = s0.us_next
         self.fl_next = s0.fl_next
         self.ba_next = s0.ba_next
@@ -490,8 +489,7 @@ class Fleet:
             sgb = self._gust_sigma * b
             G = self.gust
             if not crashed.any():
-                for f, r in zip(self._pnorm, self._grows, strict=True):
-                    f(out=r)
+                kn.draw_normals(self._pG, self._gdraw, self._ones)  # each rng.standard_normal(3)
                 np.multiply(G, a, G)
                 G += sgb[:, None] * self._gdraw.T
             else:
@@ -554,21 +552,8 @@ class Fleet:
             self.ba_next += s0.ba_period
             if self.ba_next < now:
                 self.ba_next = now + s0.ba_period
-        snorm, srand, rows = self._snorm, self._srand, self._rows
-        for f, r in zip(snorm, rows[0], strict=True):  # into preallocated rows (the same draws)
-            f(out=r)
-        if us_new:
-            for g, r in zip(srand, rows[1], strict=True):
-                g(out=r)
-        if fl_new:
-            for f, r in zip(snorm, rows[2], strict=True):
-                f(out=r)
-            for g, r in zip(srand, rows[3], strict=True):
-                g(out=r)
-        if ba_new:
-            for f, r in zip(snorm, rows[4], strict=True):
-                f(out=r)
         n12, uu, fr, fu, bn = self._draws
+        kn.sensor_draws(self._sG, n12, uu, fr, fu, bn, us_new, fl_new, ba_new)
         MON = self._MON
         MON[:] = mon
         RD = self._RD
@@ -881,8 +866,8 @@ class FleetMocap:
         self.n = n
         self.cfg = mc
         self.rngs = list(rngs)
-        self._rand = [r.random for r in self.rngs]
-        self._norm = [r.standard_normal for r in self.rngs]
+        self._G = kn.bitgen_table(self.rngs)
+        """The generators for compiled draws (``kernels.mocap_draws``)."""
         self.period = 1.0 / mc.rate
         self.k = 0
         """Index of the next capture instant k * period (the same for every member)."""
@@ -894,9 +879,9 @@ class FleetMocap:
         self._DU: Arr = np.full(n, -math.inf)
         """``dropout_until`` as an array (the same values)."""
         self._U: Arr = np.zeros((n, 3))
-        self._urows = list(self._U)
         self._N: Arr = np.zeros((n, 6))
-        self._nrows = list(self._N)
+        self._KEEP: Arr = np.zeros(n)
+        self._all = list(range(n))
         self.n_captured = 0
         """Capture instants so far (every member's ``captured``)."""
         self.lost = [0] * n
@@ -910,33 +895,28 @@ class FleetMocap:
         # every member's 3 uniforms in place (each generator: its 3 uniforms, then its 6
         # normals if its frame is kept: the lone emulator's order); the decisions over the
         # fleet axis, a dropout's length with math.log as the lone emulator computes it
-        U = self._U
-        for g, r in zip(self._rand, self._urows, strict=True):
-            g(out=r)
-        DU = self._DU
-        out_of = tc < DU
-        starts = ~out_of & (U[:, 0] < dp)
-        keep = ~out_of & ~starts & ~(U[:, 2] < lp)
-        if starts.any():
-            for i in np.flatnonzero(starts).tolist():
-                du[i] = DU[i] = tc - dm * math.log(1.0 - float(U[i, 1]))
-        kept: list[int] = np.flatnonzero(keep).tolist()
-        if len(kept) < self.n:
-            for i in np.flatnonzero(~keep).tolist():
+        KEEP = self._KEEP
+        nk = kn.mocap_draws(self._G, self._U, self._N, self._DU, KEEP, tc, dp, dm, lp)
+        if nk == self.n:
+            kept = self._all
+        else:
+            kept = np.flatnonzero(KEEP == 1.0).tolist()
+            DU = self._DU
+            for i in np.flatnonzero(KEEP != 1.0).tolist():
                 lost[i] += 1
-        norm, nrows = self._norm, self._nrows
-        for i in kept:
-            norm[i](out=nrows[i])
+                if KEEP[i] == 2.0:  # a dropout started
+                    du[i] = float(DU[i])
         self.n_captured += 1
         if not kept:
             return
-        s = S[0:6, kept]
+        every = nk == self.n  # (then the columns themselves: the same values, no gather)
+        s = S[0:6] if every else S[0:6, kept]
         t0 = self.prev_t
         if t0 is not None and t0 < now:
             a = min(1.0, max(0.0, (tc - t0) / (now - t0)))
-            s0 = self.prev[:, kept]
+            s0 = self.prev if every else self.prev[:, kept]
             s = s0 + a * (s - s0)
-        nz = self._N[kept].T
+        nz = self._N.T if every else self._N[kept].T
         sn, an = c.noise_std, c.angle_noise_std
         h = 0.5 * (s[3:6] + an * nz[3:6])
         cs, sn_ = np.cos(h), np.sin(h)

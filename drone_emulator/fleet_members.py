@@ -24,9 +24,11 @@ import numpy.typing as npt
 
 from drone_emulator import kernels as kn
 from drone_emulator.drone import Drone
+from drone_emulator.estimator import IB
 from drone_emulator.inner_loop import VelocityHold
 from drone_emulator.modes import Failsafe, FlightModes
 from protocol.jitter_buffer import Setpoint
+from protocol.messages import DroneTelemetry
 from protocol.vocab import CommandFlags, DroneMode, SetpointStatus
 
 if TYPE_CHECKING:
@@ -44,6 +46,9 @@ FS_OF = {v: k for k, v in FS_CODE.items()}
 SP_CODE = {SetpointStatus.NONE: 0, SetpointStatus.FRESH: 1, SetpointStatus.RECOVERED: 2,
            SetpointStatus.HELD: 3}
 _HOLD_BIT = int(CommandFlags.HOLD)
+_SP_NONE = SetpointStatus.NONE
+_VARIANTS = ("full", "takeoff", "ground")
+"""The estimator's variants by code (``kernels.X_VAR``)."""
 _MODE_METHODS = frozenset(n for n in dir(FlightModes) if not n.startswith("__")
                           and callable(getattr(FlightModes, n)))
 
@@ -186,6 +191,29 @@ class Member(Drone):
     def setpoint(self, v: Setpoint | None) -> None:
         self._sp_obj = v
         self._L[kn.L_Q, self._i] = 0.0
+
+    def telemetry(self, now: float) -> DroneTelemetry:
+        """:meth:`Drone.telemetry`, the values read from the fleet's arrays (the same message)."""
+        f, L, i = self._f, self._L, self._i
+        X = f._X
+        es = f.E[:, i].tolist()
+        if self.readings is None:  # before the first tick
+            temp = baro = z_us = None
+        else:
+            rd = f._RD[:, i].tolist()
+            temp, baro = rd[kn.R_TEMP], rd[kn.R_BARO]
+            z_us = rd[kn.R_ZUS] if rd[kn.R_USV] != 0.0 else None
+        lc = L[:, i].tolist()
+        if lc[kn.L_Q] != 0.0:
+            st = self.jitter.setpoint_in_force.status
+        else:
+            sp = self._sp_obj
+            st = sp.status if sp else _SP_NONE
+        return self._telemetry(
+            now, f.S[0:6, i].tolist(), es, float(X[kn.X_PSI, i]), es[IB],
+            _VARIANTS[int(X[kn.X_VAR, i])], int(X[kn.X_SPIKES, i]), temp, baro, z_us,
+            MODE_OF[int(lc[kn.L_MODE])], FS_OF[int(lc[kn.L_FS])], lc[kn.L_ZR], st,
+            float(f.u_prev[0, i]), f.n_sat[i], lc[kn.L_PHI], lc[kn.L_TH])
 
     def _deliver(self, now: float, data: bytes) -> bool:
         ok = super()._deliver(now, data)

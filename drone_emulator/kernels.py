@@ -18,7 +18,10 @@ import math
 from typing import Any
 
 import numpy as np
-from numba import njit
+from llvmlite import ir  # type: ignore[import-untyped]
+from numba import njit, types
+from numba.extending import intrinsic
+from numba.np.random import _constants as _zc
 
 # -- plant parameters P ---------------------------------------------------------------------
 (P_M, P_G, P_IX, P_IY, P_IZ, P_L, P_KTAU, P_TMIN, P_TMAX, P_KS, P_TAU, P_DT, P_DRAG,
@@ -37,12 +40,14 @@ def warm_up() -> None:
     fresh checkout is ~10 s): one tick of an airborne default drone and of a fleet of 3."""
     from drone_emulator.config import EmulatorConfig
     from drone_emulator.drone import Drone
-    from drone_emulator.fleet import Fleet
+    from drone_emulator.fleet import Fleet, FleetMocap
 
     cfgs = [EmulatorConfig.from_dict({"drone": {"id": f"w{i}"}, "plant": {"z0": 1.0}})
             for i in range(3)]
     Drone(cfgs[0], np.random.default_rng(0)).tick(0.005)
-    Fleet(cfgs, [np.random.default_rng(i) for i in range(3)], batch=True).tick(0.005)
+    f = Fleet(cfgs, [np.random.default_rng(i) for i in range(3)], batch=True)
+    f.tick(0.005)
+    FleetMocap(cfgs, [np.random.default_rng(i) for i in range(3)]).sample(0.005, f.S)
 
 
 def plant_params(p: Any, thrust_scale: float, dt: float, drag_z: float,
@@ -912,3 +917,152 @@ def member_logic(now: float, L: np.ndarray, E: np.ndarray, REF: np.ndarray, STEP
             REF[0, i], REF[1, i], REF[2, i] = zr, phi, th
             STEP[i] = 1.0
     return npy
+
+
+# -- the members' generators, drawn from compiled code ------------------------------------------
+def _bitgen_u64_typer(typingctx: Any, fn: Any, state: Any) -> Any:
+    """``fn(state)`` for a bit generator's ``next_uint64`` function pointer."""
+    sig = types.uint64(types.uintp, types.uintp)
+
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        ll_uintp = context.get_value_type(types.uintp)
+        fnty = ir.FunctionType(context.get_value_type(types.uint64), (ll_uintp,))
+        return builder.call(builder.inttoptr(args[0], fnty.as_pointer()), (args[1],))
+
+    return sig, codegen
+
+
+def _bitgen_double_typer(typingctx: Any, fn: Any, state: Any) -> Any:
+    """``fn(state)`` for a bit generator's ``next_double`` function pointer."""
+    sig = types.double(types.uintp, types.uintp)
+
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        ll_uintp = context.get_value_type(types.uintp)
+        fnty = ir.FunctionType(context.get_value_type(types.double), (ll_uintp,))
+        return builder.call(builder.inttoptr(args[0], fnty.as_pointer()), (args[1],))
+
+    return sig, codegen
+
+
+_bitgen_u64: Any = intrinsic(_bitgen_u64_typer)
+_bitgen_double: Any = intrinsic(_bitgen_double_typer)
+_WI, _KI, _FI = _zc.wi_double, _zc.ki_double, _zc.fi_double
+_ZR, _ZIR = _zc.ziggurat_nor_r, _zc.ziggurat_nor_inv_r
+
+
+def bitgen_table(rngs: list[np.random.Generator]) -> np.ndarray:
+    """(N, 3) uint64: each generator's ``next_uint64`` and ``next_double`` function pointers
+    and its state address (``BitGenerator.ctypes``), for :func:`draw_normals` and
+    :func:`draw_uniforms`. The generators must outlive the table (the caller keeps them)."""
+    import ctypes
+
+    G = np.zeros((len(rngs), 3), dtype=np.uint64)
+    for i, r in enumerate(rngs):
+        ct = r.bit_generator.ctypes
+        G[i, 0] = ctypes.cast(ct.next_uint64, ctypes.c_void_p).value or 0
+        G[i, 1] = ctypes.cast(ct.next_double, ctypes.c_void_p).value or 0
+        G[i, 2] = ct.state.value or 0
+    return G
+
+
+@njit(cache=True, inline="always")
+def _normal(f64: Any, fd: Any, st: Any) -> Any:
+    # numpy's random_standard_normal (distributions.c, the ziggurat), as numba's port of it
+    while True:
+        r = _bitgen_u64(f64, st)
+        idx = r & 0xff
+        r >>= 8
+        sign = r & 0x1
+        rabs = (r >> 1) & 0x000fffffffffffff
+        x = rabs * _WI[idx]
+        if sign & 0x1:
+            x = -x
+        if rabs < _KI[idx]:
+            return x
+        if idx == 0:
+            while True:
+                xx = -_ZIR * np.log1p(-_bitgen_double(fd, st))
+                yy = -np.log1p(-_bitgen_double(fd, st))
+                if yy + yy > xx * xx:
+                    if (rabs >> 8) & 0x1:
+                        return -(_ZR + xx)
+                    return _ZR + xx
+        elif ((_FI[idx - 1] - _FI[idx]) * _bitgen_double(fd, st) + _FI[idx]
+              < np.exp(-0.5 * x * x)):
+            return x
+
+
+@njit(cache=True)
+def draw_normals(G: np.ndarray, out: np.ndarray, rows: np.ndarray) -> None:
+    """``rngs[i].standard_normal(out=out[i])`` for every i with ``rows[i] != 0`` (the same
+    numbers: numpy's ziggurat on the generator's own bit stream). out (N, m) float64."""
+    for i in range(out.shape[0]):
+        if rows[i] == 0.0:
+            continue
+        f64, fd, st = G[i, 0], G[i, 1], G[i, 2]
+        for j in range(out.shape[1]):
+            out[i, j] = _normal(f64, fd, st)
+
+
+@njit(cache=True)
+def draw_uniforms(G: np.ndarray, out: np.ndarray, rows: np.ndarray) -> None:
+    """``rngs[i].random(out=out[i])`` for every i with ``rows[i] != 0`` (``next_double``)."""
+    for i in range(out.shape[0]):
+        if rows[i] == 0.0:
+            continue
+        fd, st = G[i, 1], G[i, 2]
+        for j in range(out.shape[1]):
+            out[i, j] = _bitgen_double(fd, st)
+
+
+@njit(cache=True)
+def sensor_draws(G: np.ndarray, N12: np.ndarray, UU: np.ndarray, FR: np.ndarray,
+                 FU: np.ndarray, BN: np.ndarray, us_new: bool, fl_new: bool,
+                 ba_new: bool) -> None:
+    """Every member's sensor draws of one tick in the lone sensor's order (12 normals,
+    [3 uniforms], [2 normals, 3 uniforms], [1 normal]) from its own generator (G:
+    :func:`bitgen_table`): ``Fleet._sample``'s ``standard_normal(out=...)`` and
+    ``random(out=...)`` calls, the same numbers."""
+    for i in range(N12.shape[0]):
+        f64, fd, st = G[i, 0], G[i, 1], G[i, 2]
+        for j in range(12):
+            N12[i, j] = _normal(f64, fd, st)
+        if us_new:
+            for j in range(3):
+                UU[i, j] = _bitgen_double(fd, st)
+        if fl_new:
+            for j in range(2):
+                FR[i, j] = _normal(f64, fd, st)
+            for j in range(3):
+                FU[i, j] = _bitgen_double(fd, st)
+        if ba_new:
+            BN[i] = _normal(f64, fd, st)
+
+
+@njit(cache=True)
+def mocap_draws(G: np.ndarray, U: np.ndarray, NZ: np.ndarray, DU: np.ndarray, KEEP: np.ndarray,
+                tc: float, dp: float, dm: float, lp: float) -> int:
+    """One capture instant of ``FleetMocap``: each member's 3 uniforms, its dropout and loss
+    decisions (a dropout's end in DU, ``tc - dm log(1 - u1)``), then its 6 normals if its
+    frame is kept (KEEP 1; 2: a dropout started), from its own generator in the lone
+    emulator's order. Returns the number kept."""
+    nk = 0
+    for i in range(U.shape[0]):
+        fd, st = G[i, 1], G[i, 2]
+        for j in range(3):
+            U[i, j] = _bitgen_double(fd, st)
+        KEEP[i] = 0.0
+        if tc < DU[i]:
+            continue
+        if U[i, 0] < dp:
+            DU[i] = tc - dm * math.log(1.0 - U[i, 1])
+            KEEP[i] = 2.0
+            continue
+        if U[i, 2] < lp:
+            continue
+        KEEP[i] = 1.0
+        nk += 1
+        f64 = G[i, 0]
+        for j in range(6):
+            NZ[i, j] = _normal(f64, fd, st)
+    return nk

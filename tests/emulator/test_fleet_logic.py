@@ -8,7 +8,7 @@ with the HOLD flag for a while, replays refused; a link cut long enough for the 
 commands back, then a longer cut (the landing tier, touchdown); operator take-off without
 commands, the LAND flag, an ESTOP flag on the ground. With the velocity hold on and off.
 Every tick: the true state, the estimate and every piece of discrete state the members keep
-in the fleet's arrays equal the lone drone's; at the end their telemetry is the same.
+in the fleet's arrays equal the lone drone's, and so does their telemetry.
 """
 
 from __future__ import annotations
@@ -79,6 +79,8 @@ def test_batched_member_logic_is_the_lone_drones(hold: bool) -> None:
         b = getattr(members[i], fn)(*args)
         assert a == b, (i, fn, a, b)
 
+    for a, b in zip(lone, members, strict=True):  # before the first tick: no readings yet
+        assert a.telemetry(0.0) == b.telemetry(0.0)
     for k in range(1, n_ticks + 1):
         t = k * TICK
         if k == 100:  # member 2: operator take-off, then flies without commands until 6 s
@@ -144,6 +146,8 @@ def test_batched_member_logic_is_the_lone_drones(hold: bool) -> None:
             assert a.estimate == b.estimate, (i, t)
             sa, sb = _state(a), _state(b)
             assert sa == sb, (i, t, [(x, y) for x, y in zip(sa, sb, strict=True) if x != y])
+            if k % 40 == 0:
+                assert a.telemetry(t) == b.telemetry(t), (i, t)
             modes_seen[i].add(a.mode)
             fs_seen[i].add(a.failsafe)
     for i in range(N):
@@ -159,3 +163,41 @@ def test_batched_member_logic_is_the_lone_drones(hold: bool) -> None:
     assert lone[1].rejected > 0
     # the common tick is the compiled pass: events only in Python
     assert 0 < py_ticks < 0.01 * N * n_ticks, py_ticks
+
+
+def test_jitter_buffer_quiet_until_and_steady() -> None:
+    """What the fleet relies on to skip a member's jitter buffer: before ``quiet_until()``,
+    ``current(now)`` changes nothing and returns ``steady(now)``; on a lossy, reordered,
+    jittery stream (held, recovered, late packets, a station restart)."""
+    from protocol.jitter_buffer import JitterBuffer
+
+    jb = JitterBuffer(0.12, grace=0.0)
+    rng = np.random.default_rng(9)
+    pending: list[tuple[float, Command]] = []
+    seq, base = 0, 0.0
+    quiet = 0
+    for k in range(1, 6001):
+        now = k * TICK
+        if k % 6 == 0:
+            seq += 1
+            if k == 3000:  # the station restarts: a new time base
+                seq, base = 1, -now + 5.0
+            c = Command(seq, now + base, 0.01 * (seq % 7), -0.01 * (seq % 5), 1.0,
+                        history=((0.0, 0.0),) if seq % 2 else ())
+            if rng.random() > 0.1:
+                pending.append((now + 0.005 + 0.03 * rng.random() ** 3, c))
+        pending.sort(key=lambda p: p[0])
+        due = [p for p in pending if p[0] <= now]
+        pending = [p for p in pending if p[0] > now]
+        for t_arr, cmd in due:
+            jb.push(t_arr, cmd)
+        q = jb.quiet_until()
+        before = (jb.stats.as_dict(), jb._next, dict(jb._pending), jb.setpoint_in_force, jb.in_force)
+        sp = jb.current(now)
+        if now < q:
+            quiet += 1
+            assert sp == jb.steady(now)
+            assert before == (jb.stats.as_dict(), jb._next, dict(jb._pending),
+                              jb.setpoint_in_force, jb.in_force)
+    st = jb.stats
+    assert quiet > 2000 and st.held > 0 and st.recovered > 0 and jb.resyncs == 1, (quiet, st)

@@ -325,3 +325,37 @@ def test_sensors_are_the_python_ones_bit_for_bit() -> None:
                      "fl_valid", "ba_val", "us_next", "fl_next", "ba_next"):
             assert getattr(new, name) == getattr(ref, name), (k, name)
     assert new.rng.random() == ref.rng.random()  # the same draws
+
+
+def test_compiled_draws_are_the_generators_own() -> None:
+    """kernels.draw_normals / draw_uniforms / sensor_draws read each generator's own bit
+    stream (its BitGenerator's C functions): the numbers numpy's Generator gives, in the same
+    order, and the generator continues from there (1.2 M normals: the ziggurat's rejection
+    and tail branches taken)."""
+    n = 40
+    mine = [np.random.default_rng(100 + i) for i in range(n)]
+    ref = [np.random.default_rng(100 + i) for i in range(n)]
+    G = kn.bitgen_table(mine)
+    out = np.zeros((n, 30_000))
+    kn.draw_normals(G, out, np.ones(n))
+    assert np.array_equal(out, np.array([r.standard_normal(30_000) for r in ref]))
+    rows = (np.arange(n) % 3 == 0).astype(float)
+    u = np.zeros((n, 7))
+    kn.draw_uniforms(G, u, rows)
+    for i, r in enumerate(ref):
+        if rows[i]:
+            assert np.array_equal(u[i], r.random(7))
+    n12, uu, fr, fu, bn = np.zeros((n, 12)), np.zeros((n, 3)), np.zeros((n, 2)), np.zeros((n, 3)), np.zeros(n)
+    for us, fl, ba in ((True, False, True), (False, True, False), (True, True, True)):
+        kn.sensor_draws(G, n12, uu, fr, fu, bn, us, fl, ba)
+        for i, r in enumerate(ref):
+            assert np.array_equal(n12[i], r.standard_normal(12))
+            if us:
+                assert np.array_equal(uu[i], r.random(3))
+            if fl:
+                assert np.array_equal(fr[i], r.standard_normal(2))
+                assert np.array_equal(fu[i], r.random(3))
+            if ba:
+                assert bn[i] == r.standard_normal()
+    for a, b in zip(mine, ref, strict=True):  # the generators went on from the same state
+        assert a.standard_normal() == b.standard_normal() and a.random() == b.random()
