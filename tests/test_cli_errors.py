@@ -2,16 +2,21 @@
 ``drone-emulator`` is one line on stderr naming it, with exit code 2 (docs/groundstation.md,
 "What a user can get wrong").
 
-Each case runs the real command line in a subprocess (``python -m groundstation.cli ...``,
-``python -m experiments ...``, ``python -m drone_emulator ...``), all of them at once on a
-small thread pool; none needs a
-running daemon (the one case that gets past parsing connects to a free port and ends with
-rc 3 "no ground station running" after ~2 s). Also: ``--version``, and the help of every
-subcommand (a description, examples, help for every option).
+Each case runs the real command line in a process of its own, as ``python -m groundstation.cli
+...``, ``python -m experiments ...`` or ``python -m drone_emulator ...`` would: forked two at a
+time by tests/cli_fork_server.py, which has imported the third-party packages once (numpy,
+scipy, control, zenoh: about 3 s a case otherwise) and nothing of the project; each child
+writes to its own file descriptors, runs the module as ``__main__`` and ends as ``python -m``
+ends (exit code, traceback, shutdown). A few cases also run in a fresh interpreter, which must
+give the same exit code, stdout and stderr (test_forked_runs_match_fresh_interpreters). None
+needs a running daemon (the cases that get past parsing connect to a free port and end with
+rc 3 "no ground station running" after ~1 s). Also: ``--version`` (fresh interpreters), and the
+help of every subcommand (a description, examples, help for every option).
 """
 
 from __future__ import annotations
 
+import json
 import os
 import socket
 import subprocess
@@ -185,9 +190,16 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
+MODULES = {"gs": "groundstation.cli", "lab": "experiments", "emu": "drone_emulator"}
+#: the cases also run in a fresh interpreter: one per command, past parsing (zenoh), the
+#: lab's heaviest imports, a value refused after parsing
+FRESH = ("gs-fleet-no-station", "gs-run-config-missing", "lab-paper-t-end-0", "lab-soak-set-bogus",
+         "emu-check-config-not-toml")
+
+
 @pytest.fixture(scope="module")
-def results(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[subprocess.CompletedProcess[str], dict[str, str]]]:
-    """Every case run once, two at a time (about 2 s each for the lab's imports)."""
+def setting(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, str], dict[str, str]]:
+    """The working directory, the placeholders' values and the environment of every case."""
     tmp = tmp_path_factory.mktemp("cli_errors")
     (tmp / "file.txt").write_text("not a directory\n")
     subs = {"dir": str(tmp), "missing": str(tmp / "missing.toml"), "file": str(tmp / "file.txt"),
@@ -195,15 +207,50 @@ def results(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[subproc
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
                MAMBO_KEY_DIR=str(tmp / "keys"), COLUMNS="100")
     env.pop("MAMBO_DRONE_KEY", None)
+    return tmp, subs, env
 
-    def run(case: tuple[str, str, list[str], int, str]) -> tuple[str, Any]:
-        cid, cli, argv, _, _ = case
-        cmd = COMMANDS[cli] + [a.format(**subs) for a in argv]
-        r = subprocess.run(cmd, cwd=tmp, env=env, capture_output=True, text=True, timeout=120)
-        return cid, (r, subs)
+
+@pytest.fixture(scope="module")
+def results(setting: tuple[Path, dict[str, str], dict[str, str]]
+            ) -> dict[str, tuple[subprocess.CompletedProcess[str], dict[str, str]]]:
+    """Every case run once, each in a process of its own forked by tests/cli_fork_server.py
+    (two at a time), whose own output must be empty."""
+    tmp, subs, env = setting
+    jobs = []
+    for cid, cli, argv, _, _ in CASES:
+        jobs.append({"module": MODULES[cli], "argv": [a.format(**subs) for a in argv],
+                     "out": str(tmp / f"{cid}.out"), "err": str(tmp / f"{cid}.err")})
+    (tmp / "jobs.json").write_text(json.dumps(jobs))
+    server = subprocess.run([sys.executable, str(ROOT / "tests" / "cli_fork_server.py"), str(tmp / "jobs.json"),
+                             str(tmp / "codes.json")], cwd=tmp, env=env, capture_output=True, text=True, timeout=900)
+    assert server.returncode == 0 and server.stdout == server.stderr == "", server
+    codes = json.loads((tmp / "codes.json").read_text())
+    slowest = sorted(zip((c["seconds"] for c in codes), (c[0] for c in CASES), strict=True), reverse=True)
+    print("the slowest cases (s):", slowest[:5])
+    out = {}
+    for (cid, cli, _, _, _), job, code in zip(CASES, jobs, codes, strict=True):
+        r = subprocess.CompletedProcess(COMMANDS[cli] + job["argv"], code["rc"],
+                                        Path(job["out"]).read_text(), Path(job["err"]).read_text())
+        out[cid] = (r, subs)
+    return out
+
+
+def test_forked_runs_match_fresh_interpreters(results: dict[str, Any],
+                                              setting: tuple[Path, dict[str, str], dict[str, str]]) -> None:
+    """The forked run of a case is the run of ``python -m``: same exit code, stdout, stderr."""
+    tmp, subs, env = setting
+    cases = {c[0]: c for c in CASES}
+
+    def fresh(cid: str) -> subprocess.CompletedProcess[str]:
+        _, cli, argv, _, _ = cases[cid]
+        return subprocess.run(COMMANDS[cli] + [a.format(**subs) for a in argv], cwd=tmp, env=env,
+                              capture_output=True, text=True, timeout=120)
 
     with ThreadPoolExecutor(max_workers=2) as pool:
-        return dict(pool.map(run, CASES))
+        runs = dict(zip(FRESH, pool.map(fresh, FRESH), strict=True))
+    for cid, r in runs.items():
+        forked = results[cid][0]
+        assert (r.returncode, r.stdout, r.stderr) == (forked.returncode, forked.stdout, forked.stderr), cid
 
 
 @pytest.mark.parametrize("cid,cli,argv,rc,needle", CASES, ids=[c[0] for c in CASES])
