@@ -10,6 +10,12 @@ and as medians: the whole run's CPU, the station's part and its split, in us per
 30 ms station tick, and the load average before and after.
 
 Not a test: figures depend on the machine and its load.
+
+Measured (2026-12-15 16:17-16:20 UTC, 2 shared cores, load 3.6-4.4), N = 100, 12 simulated
+s, three pairs alternating the tree before this session's station work (f3e7912^) and
+ba44699 (each with its own emulator side: only the station's entry points are timed): the station
+68.9 / 68.2 / 67.9 -> 57.9 / 53.4 / 53.7 us CPU per drone per tick (core tick 55 -> 42-46,
+mocap ingest 12 -> 10, telemetry ingest 1.3 -> 1.1): ~1.25x, not the 3x of issue 14.5.
 """
 
 from __future__ import annotations
