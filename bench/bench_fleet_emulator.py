@@ -14,8 +14,8 @@ process CPU per drone per tick, and the load average. The wrappers add ~1 us per
 same on both sides of a comparison).
 
 ``--against DIR``: the same in a subprocess on the source tree DIR (e.g. an older revision
-unpacked with ``git archive REV | tar -x -C DIR``), alternating run by run with this tree,
-so that both see the same load; then the ratio (this / DIR) of each part's medians.
+unpacked with ``git archive REV | tar -x -C DIR``), alternating run by run with this tree
+(the order swapped every repeat), so that both see the same load; then the ratio (this / DIR) of each part's medians.
 
 Not a test: figures depend on the machine and its load.
 """
@@ -119,8 +119,9 @@ def main() -> None:
     trees = [here] + ([a.against.resolve()] if a.against else [])
     runs: list[list[dict[str, float]]] = [[] for _ in trees]
     l0 = _load()
-    for _ in range(a.repeats):
-        for j, root in enumerate(trees):
+    for r in range(a.repeats):  # alternating, the order swapped every repeat (ABBA...)
+        order = list(enumerate(trees))
+        for j, root in (order if r % 2 == 0 else order[::-1]):
             runs[j].append(_spawn(root, a.n, a.t_stop))
     l1 = _load()
     keys = [*PARTS, "emulator side", "process"]

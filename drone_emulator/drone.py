@@ -51,6 +51,7 @@ _HOLD_TIERS = (Failsafe.LEVEL, Failsafe.LAND)
 _HOLD_BIT = int(CommandFlags.HOLD)
 _ESTOP_BIT, _LAND_BIT, _TAKEOFF_BIT = (int(CommandFlags.ESTOP), int(CommandFlags.LAND),
                                        int(CommandFlags.TAKEOFF))
+_MODE_BITS = _ESTOP_BIT | _LAND_BIT | _TAKEOFF_BIT
 _int_and = int.__and__
 """``flags & HOLD`` as a plain int (IntFlag's ``&`` is a Python-level call, ~1 us)."""
 TRIM_TAU = 1.0
@@ -252,6 +253,8 @@ class Drone:
         """Mode flags of a command taking effect (docs/protocol.md): ESTOP, LAND, TAKEOFF
         (arms and takes off to z_r if given); HOLD is applied per tick (velocity hold on the
         drone's own estimate, as in the watchdog tiers; level attitude without ``failsafe_hold``)."""
+        if not _int_and(flags, _MODE_BITS):  # ARM, HOLD, SCENARIO only (the stream's usual)
+            return
         z = self.estimator.s[0]
         try:
             if _int_and(flags, _ESTOP_BIT):

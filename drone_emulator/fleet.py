@@ -407,7 +407,7 @@ class Fleet:
             for data in d.link.poll(now):
                 d._deliver(now, data)
         jb = d.jitter
-        sp = jb.current(dt)
+        sp = jb.current_due(dt)  # (not quiet: current's shortcut would not apply)
         d._sp_obj = sp  # d.setpoint (not quiet: L_Q is 0)
         st = sp.status
         if st in _APPLIED and sp.seq != d._last_seq:

@@ -23,7 +23,7 @@ import numpy as np
 import numpy.typing as npt
 
 from drone_emulator import kernels as kn
-from drone_emulator.drone import Drone
+from drone_emulator.drone import Drone, _int_and
 from drone_emulator.estimator import IB
 from drone_emulator.inner_loop import VelocityHold
 from drone_emulator.modes import Failsafe, FlightModes
@@ -241,7 +241,7 @@ def set_rows(L: Arr, i: int, r0: int, sp: Setpoint) -> None:
     L[r0 + 2, i] = 0.0 if z is None else z
     L[r0 + 3, i] = 0.0 if z is None else 1.0
     L[r0 + 4, i] = SP_CODE[sp.status]
-    L[r0 + 5, i] = 1.0 if int(sp.flags) & _HOLD_BIT else 0.0
+    L[r0 + 5, i] = 1.0 if _int_and(sp.flags, _HOLD_BIT) else 0.0
 
 
 _DRONE_ROWS = {"t": kn.L_T, "phi_r": kn.L_PHI, "theta_r": kn.L_TH}

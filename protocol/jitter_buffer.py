@@ -68,6 +68,8 @@ class Setpoint:
     """now - t_apply (s): how long this setpoint has been in force."""
 
 
+_DONE_MAX = 512
+"""Sequence numbers remembered as taken (duplicates of older ones are late anyway)."""
 _new = object.__new__
 _SP_SET = tuple(getattr(Setpoint, f).__set__ for f in (
     "phi_r", "theta_r", "z_r", "seq", "status", "t_apply", "flags", "age"))
@@ -259,19 +261,16 @@ class JitterStats:
 
     def as_dict(self) -> dict[str, float]:
         d: dict[str, float] = {
-            k: getattr(self, k)
-            for k in (
-                "received",
-                "applied",
-                "recovered",
-                "late",
-                "lost",
-                "held",
-                "duplicates",
-                "rejected",
-                "jitter",
-                "tick_error_max",
-            )
+            "received": self.received,
+            "applied": self.applied,
+            "recovered": self.recovered,
+            "late": self.late,
+            "lost": self.lost,
+            "held": self.held,
+            "duplicates": self.duplicates,
+            "rejected": self.rejected,
+            "jitter": self.jitter,
+            "tick_error_max": self.tick_error_max,
         }
         n = sum(self.delay_hist.values())
         if n:
@@ -344,7 +343,7 @@ class JitterBuffer:
         delay in ms on the buffer's clock estimate) of the command in force, None before
         the first one: what lets an outsider check the constant delay."""
         self._ref: tuple[int, float] | None = None  # (seq, t_send) of the last command taken
-        self._done: deque[int] = deque(maxlen=512)
+        self._done: deque[int] = deque(maxlen=_DONE_MAX)
         self._done_set: set[int] = set()
         self._last_arrival: tuple[float, float] | None = None
 
@@ -363,14 +362,20 @@ class JitterBuffer:
         self._sp = sp
         self._next = seq + 1
         self._ref = (seq, t_send)
-        self._mark_done(seq)
+        done = self._done  # _mark_done(seq), inlined
+        if len(done) == _DONE_MAX:
+            self._done_set.discard(done[0])
+        done.append(seq)
+        self._done_set.add(seq)
+        st = self.stats
         err = now - sp.t_apply
-        if err > self.stats.tick_error_max:
-            self.stats.tick_error_max = err
+        if err > st.tick_error_max:
+            st.tick_error_max = err
         delay_ms = (now - (t_send + self.clock.offset(t_send) - self.d_min)) * 1000.0
         self.in_force = (seq, t_send, now, delay_ms)
-        b = int(math.floor(delay_ms))
-        self.stats.delay_hist[b] = self.stats.delay_hist.get(b, 0) + 1
+        b = math.floor(delay_ms)
+        h = st.delay_hist
+        h[b] = h.get(b, 0) + 1
 
     def reset(self) -> None:
         """Forget the stream (e.g. the ground station restarted); keeps statistics."""
@@ -489,12 +494,19 @@ class JitterBuffer:
         st = self.stats
         pend = self._pending
         holding = False
+        clk = self.clock
+        fast = type(clk) is ClockEstimator  # t_apply inlined (the same operations)
         while self._next is not None:
             k = self._next
             p = pend.get(k)
             if p is not None:
                 cmd = p[0]
-                ta = self.t_apply(cmd.t_send)
+                ts = cmd.t_send
+                c = clk.c
+                if fast and c is not None:
+                    ta = ts + (c + clk.skew * ts) + self.tau - self.d_min
+                else:
+                    ta = self.t_apply(ts)
                 if ta - self.lead > now:
                     break
                 del pend[k]
@@ -562,6 +574,10 @@ class JitterBuffer:
         return _setpoint(
             sp.phi_r, sp.theta_r, sp.z_r, sp.seq, sp.status, sp.t_apply, sp.flags, now - sp.t_apply
         )
+
+    current_due = _current
+    """``current_due(now)``: :meth:`current` without its shortcut for a quiet tick (the same
+    result and effects): for a caller that asks only from :meth:`quiet_until` on."""
 
     def _slot_passed(self, now: float) -> bool:
         if self._ref is None or self._next is None:

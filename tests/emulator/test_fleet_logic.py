@@ -6,7 +6,8 @@ same bytes at the same instants, each member its own story: the TAKEOFF flag on 
 and altitude commands; a lossy, reordered, duplicated stream (held and recovered setpoints)
 with the HOLD flag for a while, replays refused; a link cut long enough for the watchdog's level tier, then
 commands back, then a longer cut (the landing tier, touchdown); operator take-off without
-commands, the LAND flag, an ESTOP flag on the ground. With the velocity hold on and off.
+commands, the LAND flag, an ESTOP flag on the ground. With the velocity hold on and off, and
+through each drone's own emulated link (``link.profile``).
 Every tick: the true state, the estimate and every piece of discrete state the members keep
 in the fleet's arrays equal the lone drone's, and so does their telemetry.
 """
@@ -30,8 +31,9 @@ OFFSETS = [0.0, 3.25, -1.5, 100.0]
 DRIFTS = [0.0, 50e-6, -80e-6, 20e-6]
 
 
-def _cfg(i: int, hold: bool) -> EmulatorConfig:
+def _cfg(i: int, hold: bool, link: str) -> EmulatorConfig:
     return EmulatorConfig.from_dict({
+        "link": {"profile": link},
         "drone": {"id": f"g{i}", "key": f"{i + 7:02x}" * 32},
         "plant": {"x0": 1.0 * i - 1.5, "y0": -0.5 * i},
         "wind": {"mean": [0.1, -0.05, 0.0], "gust_sigma": [0.1, 0.1, 0.03]},
@@ -55,9 +57,9 @@ def _command(i: int, seq: int, t: float, s: tuple[float, ...], z: float | None,
     return Command(seq, t, round(ph, 4), round(th, 4), z, flags, history=((ph, th), (ph, th)))
 
 
-@pytest.mark.parametrize("hold", [True, False])
-def test_batched_member_logic_is_the_lone_drones(hold: bool) -> None:
-    cfgs = [_cfg(i, hold) for i in range(N)]
+@pytest.mark.parametrize(("hold", "link"), [(True, ""), (False, ""), (True, "bluetooth")])
+def test_batched_member_logic_is_the_lone_drones(hold: bool, link: str) -> None:
+    cfgs = [_cfg(i, hold, link) for i in range(N)]
     seeds = [31, 32, 33, 34]
     lone = [Drone(c, np.random.default_rng(s), clock_offset=o, clock_drift=dr)
             for c, s, o, dr in zip(cfgs, seeds, OFFSETS, DRIFTS, strict=True)]
