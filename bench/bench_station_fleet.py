@@ -22,6 +22,17 @@ in five gaps of 34-91 ms at wall-clock two-minute marks (13:35:00, 13:37:00, 13:
 too (765 overruns, max 100 ms): the host, not the station (its full collections: 153, the
 longest 9.1 ms). The issue's 0 missed ticks over 10 minutes is not met on this shared host.
 
+The station's per-drone cost (issue 14.5; 2026-12-15 16:01-16:32 UTC, ``--sizes 100 --hover 20
+--realtime both``, four pairs alternating the tree before that work, f3e7912^, and the tree
+after it, load 3.5-12): station main thread 0.66 / 0.67 / 0.62 / 0.67 -> 0.57 / 0.52 / 0.61 /
+0.57 cores (median ~200 -> ~171 us CPU per drone per 30 ms tick, -14 %), 0 missed ticks in
+all eight. Most of it is ``station.telemetry_every = 3`` in the fleet config (10 Hz station
+telemetry per drone, spread over the ticks) and the mirror's cheaper state packing; not the
+3x of the issue. Where the main thread's time goes now (cProfile, 15 s hover): ingest 48 %
+(fleet mocap bodies 29 %: split, MAC, decode, gate, ~10 us per body, 3.45 bodies per drone per
+tick; drone telemetry 16 %), the nodes' ticks 43 % (DroneStation.step 18 %, health 9 %), the
+mirror 13 %.
+
 For each N: ``groundstation fleet-config --drones N`` writes the station config (derived
 keys), then ``drone-emulator run --fleet N --fleet-key-file F`` and ``groundstation run
 --config <it>`` run as two processes on one loopback zenoh endpoint. Every drone is taken off
