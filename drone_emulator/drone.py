@@ -287,7 +287,7 @@ class Drone:
             if _int_and(cmd.flags, _ESTOP_BIT) and self.modes.mode != _CRASHED:
                 # acted upon at arrival, not at playout (docs/protocol.md)
                 self.modes.estop(now)
-            self.jitter.push(self.drone_time(now), cmd)
+            self.jitter.push(self.clock_offset + (1.0 + self.clock_drift) * now, cmd)
         except (ProtocolError, SafetyError):
             self.rejected += 1
             return False

@@ -46,6 +46,7 @@ FS_OF = {v: k for k, v in FS_CODE.items()}
 SP_CODE = {SetpointStatus.NONE: 0, SetpointStatus.FRESH: 1, SetpointStatus.RECOVERED: 2,
            SetpointStatus.HELD: 3}
 _HOLD_BIT = int(CommandFlags.HOLD)
+_ESTOP_BIT = int(CommandFlags.ESTOP)
 _SP_NONE = SetpointStatus.NONE
 _VARIANTS = ("full", "takeoff", "ground")
 """The estimator's variants by code (``kernels.X_VAR``)."""
@@ -216,10 +217,22 @@ class Member(Drone):
             float(f.u_prev[0, i]), f.n_sat[i], lc[kn.L_PHI], lc[kn.L_TH])
 
     def _deliver(self, now: float, data: bytes) -> bool:
-        ok = super()._deliver(now, data)
-        if self.link is None:  # a push changes when the buffer next acts, never its setpoint
-            self._L[kn.L_JT, self._i] = self.jitter.quiet_until()
-        return ok
+        """:meth:`Drone._deliver`, then when the buffer next acts (a push changes that, never
+        its setpoint in force)."""
+        try:
+            cmd = self.codec.decode(data)
+            if _int_and(cmd.flags, _ESTOP_BIT) and self.modes.mode != DroneMode.CRASHED:
+                self.modes.estop(now)  # acted upon at arrival, not at playout (docs/protocol.md)
+            jb = self.jitter
+            try:
+                jb.push(self.clock_offset + (1.0 + self.clock_drift) * now, cmd)
+            finally:
+                if self.link is None:
+                    self._L[kn.L_JT, self._i] = jb.quiet_until()
+        except Exception:  # noqa: BLE001 - network input must never kill the drone
+            self.rejected += 1
+            return False
+        return True
 
 
 def refresh_jitter(d: Member) -> None:
