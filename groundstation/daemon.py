@@ -667,28 +667,28 @@ class Daemon:
 
     def _ingest_fleet_mocap(self, t_rx: float, payload: bytes, key: str = "") -> None:
         """One fleet mocap frame: every body to its drone's node as that drone's mocap
-        (:meth:`StationNode.on_mocap_payload`: its own key, freshness and replay window, so a
+        (:meth:`StationNode.on_fleet_mocap`: its own key, freshness and replay window, so a
         forged, stale or malformed body is a counted rejection for that drone alone). A frame
         that is not one is counted (``fleet_mocap_malformed``); bodies of drones not served
         here, or whose mocap is not ``zenoh``, are counted (``fleet_mocap_foreign``). A body
         accepted tells the transport that drone is a member of that fleet (its commands may go
         in the fleet's batch: ``ZenohStationTransport.note_fleet_member``)."""
-        from protocol.auth import open_fleet_mocap
+        from protocol.auth import parse_fleet_mocap
 
         try:
-            bodies = open_fleet_mocap(payload)
+            frame = parse_fleet_mocap(payload)
         except ProtocolError:
             self.fleet_mocap["malformed"] += 1
             return
         self.fleet_mocap["frames"] += 1
         nodes = self._fleet_nodes
         note = self._note_member if key else None
-        for did, body in bodies:
+        for k, did in enumerate(frame.ids):
             node = nodes.get(did)
             if node is None:
                 self.fleet_mocap["foreign"] += 1
                 continue
-            if node.on_mocap_payload(t_rx, body) and note is not None:
+            if node.on_fleet_mocap(t_rx, frame, k) and note is not None:
                 note(did, key, t_rx)
 
     def tick(self, now: float, late: float) -> list[TickOutput]:

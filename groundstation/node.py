@@ -48,7 +48,7 @@ from groundstation.station import (
     telemetry_of,
 )
 from mambo.errors import AuthError, ConfigError, MamboError, ProtocolError, SafetyError
-from protocol.auth import CommandCodec, OperatorCodec, SealCodec, request_refusal
+from protocol.auth import CommandCodec, FleetFrame, OperatorCodec, SealCodec, request_refusal
 from protocol.messages import (
     DroneTelemetry,
     FrozenDict,
@@ -302,6 +302,17 @@ class StationNode:
             self._bad(t_rx, "mocap", str(exc))
             return False
         return self.on_mocap(t_rx, frame)
+
+    def on_fleet_mocap(self, t_rx: float, frame: FleetFrame, k: int) -> bool:
+        """Body ``k`` of a fleet mocap frame (:func:`protocol.auth.parse_fleet_mocap`), this
+        drone's: as :meth:`on_mocap_payload` of that body (its own key, freshness and replay
+        window: a forged, stale or malformed body is a counted rejection for this drone alone)."""
+        try:
+            mf = self.mocap_codec.decode_fleet_member(frame, k)
+        except ProtocolError as exc:
+            self._bad(t_rx, "mocap", str(exc))
+            return False
+        return self.on_mocap(t_rx, mf)
 
     def on_mocap(self, t_rx: float, frame: MocapFrame) -> bool:
         """A decoded mocap frame received at ``t_rx`` (zenoh, NatNet or the lab)."""

@@ -35,6 +35,7 @@ import math
 import secrets
 import struct
 from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
 from typing import Any, Generic, Literal, TypeVar, cast
 
 import msgpack
@@ -140,6 +141,13 @@ class MacOf:
     def __call__(self, body: bytes) -> bytes:
         h = self._h0.copy()
         h.update(body)
+        return h.digest()
+
+    def parts(self, a: bytes, b: bytes) -> bytes:
+        """The tag of ``a + b`` (without joining them)."""
+        h = self._h0.copy()
+        h.update(a)
+        h.update(b)
         return h.digest()
 
     def __repr__(self) -> str:
@@ -800,21 +808,39 @@ class SealCodec(Generic[_S]):
     def _decode_fleet_body(self, data: bytes, check_replay: bool) -> MocapFrame:
         """One body of a fleet mocap frame (``0xC1 || header || pose || tag``): length,
         freshness and replay as a sealed frame (the same window: the counter is the frame's
-        send time), the MAC in ``mambo-fmocap-v1``, then the ranges of ``MocapFrame``."""
+        send time), the MAC in ``mambo-fmocap-v1``, then the ranges of ``MocapFrame``
+        (:meth:`_fleet_member`)."""
+        if len(data) != FLEET_BODY_LEN:
+            self.stats.malformed += 1
+            raise ProtocolError(f"fleet mocap body of {len(data)} bytes has a bad length")
+        ctr, seq, t = FLEET_HEADER.unpack_from(data, 1)
+        return self._fleet_member(ctr, seq, t, data[:_FB_HDR_END], data, _FB_HDR_END, data[-MAC_LEN:],
+                                  check_replay)
+
+    def decode_fleet_member(self, frame: FleetFrame, k: int, *, check_replay: bool = True) -> MocapFrame:
+        """Body ``k`` of a parsed fleet mocap frame (:func:`parse_fleet_mocap`), for this
+        codec's drone: the same checks and result as :meth:`decode` of that body
+        (``frame.body(k)``), without building it (one per drone per frame in the daemon)."""
+        off = FLEET_POSE.size * k
+        return self._fleet_member(frame.ctr, frame.seq, frame.t, frame.lead, frame.poses, off,
+                                  frame.tags[MAC_LEN * k: MAC_LEN * (k + 1)], check_replay)
+
+    def _fleet_member(self, ctr: int, seq: int, t: float, lead: bytes, poses: bytes, off: int, tag: bytes,
+                      check_replay: bool) -> MocapFrame:
+        """A fleet mocap body given as its header (``ctr, seq, t``; ``lead`` = ``0xC1 ||
+        header``), its pose at ``off`` in ``poses`` and its tag: freshness, replay window, MAC
+        over ``lead || pose``, ranges."""
         try:
-            if len(data) != FLEET_BODY_LEN:
-                raise ProtocolError(f"fleet mocap body of {len(data)} bytes has a bad length")
-            ctr, seq, t = FLEET_HEADER.unpack_from(data, 1)
             if check_replay and ctr < self.min_counter:
                 self.stats.replayed += 1
                 raise AuthError(f"stale fleet mocap body: sealed before this receiver started (counter {ctr})")
             if check_replay and not self.replay.check(ctr):
                 self.stats.replayed += 1
                 raise AuthError(f"stale or replayed fleet mocap body (counter {ctr})")
-            if not hmac.compare_digest(data[-MAC_LEN:], self._fleet_mac(data[:-MAC_LEN])):
+            if not hmac.compare_digest(tag, self._fleet_mac.parts(lead, poses[off: off + FLEET_POSE.size])):
                 self.stats.bad_mac += 1
                 raise AuthError("bad MAC on a fleet mocap body (forged, or for another drone)")
-            x, y, z, qw, qx, qy, qz, v = FLEET_POSE.unpack_from(data, _FB_HDR_END)
+            x, y, z, qw, qx, qy, qz, v = FLEET_POSE.unpack_from(poses, off)
             if v > 1:
                 raise ProtocolError(f"fleet mocap body: valid must be 0 or 1, got {v}")
             if v:
@@ -1002,12 +1028,32 @@ def _bin_header(n: int) -> bytes:
     return b"\xc6" + n.to_bytes(4, "big")
 
 
-def open_fleet_mocap(data: bytes) -> list[tuple[str, bytes]]:
-    """Split a fleet mocap frame into its bodies, **unverified**: ``(drone id, body)`` per
-    body, ``body`` the self-contained 86 bytes ``0xC1 || header || pose || tag`` that the
-    drone's own ``SealCodec(MocapFrame, id, key).decode`` verifies (MAC, freshness, ranges),
-    so each body is accepted or refused for its drone alone. Raises ProtocolError for a frame
-    that is not one (layout, lengths, more than FLEET_BODIES_MAX bodies)."""
+@dataclass(frozen=True, slots=True)
+class FleetFrame:
+    """A fleet mocap frame split but **unverified** (:func:`parse_fleet_mocap`): its header
+    (counter, capture seq, time), ``lead`` = ``0xC1 || header`` and, per body ``k``, the
+    drone ``ids[k]``, its pose at ``k * FLEET_POSE.size`` in ``poses`` and its tag at ``k *
+    MAC_LEN`` in ``tags``. Each body is verified by its drone's codec
+    (:meth:`SealCodec.decode_fleet_member`)."""
+
+    ctr: int
+    seq: int
+    t: float
+    lead: bytes
+    ids: list[str]
+    poses: bytes
+    tags: bytes
+
+    def body(self, k: int) -> bytes:
+        """Body ``k`` as a self-contained 86-byte body (``0xC1 || header || pose || tag``)."""
+        ps = FLEET_POSE.size
+        return self.lead + self.poses[ps * k: ps * (k + 1)] + self.tags[MAC_LEN * k: MAC_LEN * (k + 1)]
+
+
+def parse_fleet_mocap(data: bytes) -> FleetFrame:
+    """Split a fleet mocap frame, **unverified** (see :func:`open_fleet_mocap`). Raises
+    ProtocolError for a frame that is not one (layout, lengths, more than FLEET_BODIES_MAX
+    bodies, a bad body id)."""
     try:
         if not isinstance(data, bytes | bytearray | memoryview):
             raise ProtocolError(f"expected bytes, got {type(data).__name__}")
@@ -1023,22 +1069,29 @@ def open_fleet_mocap(data: bytes) -> list[tuple[str, bytes]]:
         if type(ids) is not list or len(ids) > FLEET_BODIES_MAX:
             raise ProtocolError("fleet mocap: bad body list")
         n = len(ids)
-        ps = FLEET_POSE.size
-        if type(poses) is not bytes or len(poses) != ps * n:
+        if type(poses) is not bytes or len(poses) != FLEET_POSE.size * n:
             raise ProtocolError("fleet mocap: poses do not match the ids")
         if type(tags) is not bytes or len(tags) != MAC_LEN * n:
             raise ProtocolError("fleet mocap: tags do not match the ids")
-        lead = bytes((FLEET_BODY_MARK,)) + hdr
-        out: list[tuple[str, bytes]] = []
-        for k, did in enumerate(ids):
+        for did in ids:
             if type(did) is not str or not 0 < len(did) <= 32:
                 raise ProtocolError("fleet mocap: bad body id")
-            out.append((did, lead + poses[ps * k: ps * (k + 1)] + tags[MAC_LEN * k: MAC_LEN * (k + 1)]))
-        return out
+        ctr, seq, t = FLEET_HEADER.unpack(hdr)
+        return FleetFrame(ctr, seq, t, bytes((FLEET_BODY_MARK,)) + hdr, ids, poses, tags)
     except ProtocolError:
         raise
     except Exception as e:  # noqa: BLE001 - remote input: nothing but ProtocolError escapes
         raise unexpected("open fleet mocap", e) from None
+
+
+def open_fleet_mocap(data: bytes) -> list[tuple[str, bytes]]:
+    """Split a fleet mocap frame into its bodies, **unverified**: ``(drone id, body)`` per
+    body, ``body`` the self-contained 86 bytes ``0xC1 || header || pose || tag`` that the
+    drone's own ``SealCodec(MocapFrame, id, key).decode`` verifies (MAC, freshness, ranges),
+    so each body is accepted or refused for its drone alone. Raises ProtocolError for a frame
+    that is not one (layout, lengths, more than FLEET_BODIES_MAX bodies)."""
+    f = parse_fleet_mocap(data)
+    return [(did, f.body(k)) for k, did in enumerate(f.ids)]
 
 
 # ============================================================================================

@@ -29,6 +29,7 @@ from protocol.auth import (
     SealCodec,
     fleet_counter,
     open_fleet_mocap,
+    parse_fleet_mocap,
     seal_counter0,
 )
 from protocol.keys import member_key
@@ -43,6 +44,46 @@ POSE = [0.1, -0.2, 1.0, *(q / _N for q in Q)]
 
 def _keys(ids: list[str]) -> list[bytes]:
     return [member_key(KEY, i) for i in ids]
+
+
+def _outcome(fn, *args):  # type: ignore[no-untyped-def]
+    try:
+        return ("ok", fn(*args))
+    except AuthError as exc:
+        return ("auth", str(exc))
+    except ProtocolError as exc:
+        return ("malformed", str(exc))
+
+
+def test_a_member_decoded_from_the_parsed_frame_is_its_body_decoded() -> None:
+    """SealCodec.decode_fleet_member (the daemon's path: the frame parsed once, no body
+    built) gives what decode of the body gives, with the same counters: good bodies, a
+    replayed and an older frame, a forged tag, a tampered pose, a wrong key, an untracked
+    body, a body beyond the position range."""
+    ids = ["d-000", "d-001", "d-002"]
+    keys = _keys(ids)
+    s = FleetMocapSealer(ids, keys, counter0=1_700_000_000_000_000)
+    good = [s.encode(k, 0.01 * k, [(0, POSE), (1, POSE), (2, [1.0, 2.0, 0.5, 1.0, 0.0, 0.0, 0.0])])
+            for k in range(4)]
+    forged = bytearray(good[3])
+    forged[-1] ^= 1  # the last body's tag
+    tampered = bytearray(good[2])
+    tampered[len(tampered) - 3 * 16 - 10] ^= 1  # in the last body's pose
+    untracked = s.encode(9, 0.09, [(0, POSE), (1, POSE)], valid=False)
+    frames = [good[0], good[1], good[1], good[0], bytes(forged), bytes(tampered), good[3], untracked]
+    for member_keys in (keys, [keys[0], keys[2], keys[1]]):  # right keys, then two swapped
+        by_body = [SealCodec(MocapFrame, d, k) for d, k in zip(ids, member_keys, strict=True)]
+        by_frame = [SealCodec(MocapFrame, d, k) for d, k in zip(ids, member_keys, strict=True)]
+        by_body[0].min_counter = by_frame[0].min_counter = 1_700_000_000_000_001  # the first is stale
+        for data in frames:
+            f = parse_fleet_mocap(data)
+            assert [d for d, _ in open_fleet_mocap(data)] == f.ids
+            for k, (did, body) in enumerate(open_fleet_mocap(data)):
+                assert body == f.body(k)
+                i = ids.index(did)
+                assert _outcome(by_frame[i].decode_fleet_member, f, k) == _outcome(by_body[i].decode, body)
+                assert by_frame[i].stats == by_body[i].stats
+    assert by_body[0].stats.accepted > 0 and by_body[1].stats.bad_mac > 0
 
 
 def test_bodies_decode_as_each_drones_mocap() -> None:
