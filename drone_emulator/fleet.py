@@ -42,9 +42,13 @@ rest synced into the member's own objects on first read of an attribute).
 Cost (``bench/bench_fleet.py``: hovering, commands streaming; 2-core machine at load 7-9,
 medians of 5 repeats, before the compiled member logic): 0.035 / 0.091 / 0.48 / 0.98 /
 2.3 ms wall (thread CPU 0.034 / 0.091 / 0.47 / 0.85 / 1.65 ms) per fleet tick for N = 1 /
-10 / 50 / 100 / 200; the members' own discrete logic was then ~3.8 us per member in Python,
-the largest part. With it compiled (``--against`` the former fleet.py, alternating, load
-5.6): CPU 0.340 against 0.697 ms at N = 100 (ratio 0.47), 0.060 against 0.089 ms at N = 10.
+10 / 50 / 100 / 200; the members' own discrete logic was then ~3.8 us per member in Python
+and the draws from N generators ~1 us per member. With the member logic and the draws
+compiled (``--against b6438db``, the former fleet.py timed alternately in the same run,
+load 6.3): CPU 0.044 / 0.204 / 0.401 ms against 0.089 / 0.676 / 1.559 ms for N = 10 /
+100 / 200 (ratios 0.50 / 0.30 / 0.26); at N = 100 the plant kernel is now the largest part.
+In the fleet in virtual time (``bench/bench_fleet_emulator.py``, N = 100, load 6-7) the
+fleet tick costs 29 us CPU per drone per 30 ms station tick against 66 before.
 
 Pure step object: explicit state, ``now`` passed in, generators passed in, no I/O, no clock.
 """
