@@ -407,19 +407,20 @@ class Fleet:
     def _jitter_stage(self, i: int, d: Member, now: float, dt: float) -> None:
         """``Drone.tick`` from the link stage to the flags of a command taking effect, for a
         member whose buffer may change at drone time ``dt``."""
-        if d.link is not None:
-            for data in d.link.poll(now):
+        link = d.link
+        if link is not None:
+            for data in link.poll(now):
                 d._deliver(now, data)
         jb = d.jitter
         sp = jb.current_due(dt)  # (not quiet: current's shortcut would not apply)
         d._sp_obj = sp  # d.setpoint (not quiet: L_Q is 0)
         st = sp.status
+        L = self._L
         if st in _APPLIED and sp.seq != d._last_seq:
             d._last_seq = sp.seq
-            d._last_valid = now
+            L[kn.L_LV, i] = now  # d._last_valid
             if sp.flags:
                 d._flags(now, sp.flags, sp.z_r)
-        L = self._L
         isp = jb.setpoint_in_force
         if isp is not self._isp[i]:  # a command taken: the rows of the setpoint in force
             set_rows(L, i, kn.L_IPHI, isp)
@@ -427,7 +428,7 @@ class Fleet:
         if st is _SP_HELD:  # this tick's setpoint is not the one in force
             set_rows(L, i, kn.L_RPHI, sp)
             L[kn.L_RUSE, i] = 1.0
-        L[kn.L_JT, i] = jb.quiet_until() if d.link is None else -math.inf
+        L[kn.L_JT, i] = jb.quiet_until() if link is None else -math.inf
 
     def _member_tick(self, i: int, d: Member, now: float) -> None:
         """:meth:`drone_emulator.drone.Drone.tick` of batched member ``i`` after the batched
@@ -941,8 +942,16 @@ class FleetMocap:
         self.prev_t = now
         np.copyto(self.prev, S[0:6])
         lat = self.cfg.latency
-        due: dict[int, tuple[int, int, float, list[float]]] = {}
         q = self.queue
+        if not q or q[0][0] + lat > now + 1e-12:
+            return []
+        if len(q) == 1 or q[1][0] + lat > now + 1e-12:  # one instant due (the usual): in order
+            tc, seq, kept, poses = q.popleft()
+            dl = self.delivered
+            for i in kept:
+                dl[i] += 1
+            return [(i, seq, tc, pose) for i, pose in zip(kept, poses, strict=True)]
+        due: dict[int, tuple[int, int, float, list[float]]] = {}
         while q and q[0][0] + lat <= now + 1e-12:
             tc, seq, kept, poses = q.popleft()
             for i, pose in zip(kept, poses, strict=True):
