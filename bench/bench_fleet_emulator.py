@@ -18,6 +18,13 @@ unpacked with ``git archive REV | tar -x -C DIR``), alternating run by run with 
 (the order swapped every repeat), so that both see the same load; then the ratio (this / DIR) of each part's medians.
 
 Not a test: figures depend on the machine and its load.
+
+Measured (16:46-16:52 UTC, 2 shared cores, load 3.9-5.9, 4 repeats alternating) at d2d56f5
+against b6438db (before the compiled member logic and draws; the rest of the tree as it was
+then, so "process" also holds the station's changes of the same hours), us CPU per drone per
+30 ms tick: fleet tick 20.8 vs 53.3 (0.39), mocap sampling 4.3 vs 8.5 (0.50), telemetry 6.0
+vs 7.0 (0.86), command reception 9.3 vs 9.2 (1.01), uplink link model 4.6 vs 4.9 (0.95);
+the emulator side 45.0 vs 82.8 (0.54); the whole process 107.7 vs 160.6 (0.67).
 """
 
 from __future__ import annotations
