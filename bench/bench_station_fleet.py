@@ -26,7 +26,8 @@ The station's per-drone cost (issue 14.5; 2026-12-15 16:01-16:32 UTC, ``--sizes 
 --realtime both``, four pairs alternating the tree before that work, f3e7912^, and the tree
 after it, load 3.5-12): station main thread 0.66 / 0.67 / 0.62 / 0.67 -> 0.57 / 0.52 / 0.61 /
 0.57 cores (median ~200 -> ~171 us CPU per drone per 30 ms tick, -14 %), 0 missed ticks in
-all eight. Most of it is ``station.telemetry_every = 3`` in the fleet config (10 Hz station
+all eight; with the fleet frame parsed once (b4564b5; 16:46-16:49 UTC, load 3.7-6.4, two
+pairs): 0.57 / 0.62 -> 0.48 / 0.51 cores (~180 -> ~150 us per drone per tick, -17 %). Most of it is ``station.telemetry_every = 3`` in the fleet config (10 Hz station
 telemetry per drone, spread over the ticks) and the mirror's cheaper state packing; not the
 3x of the issue. Where the main thread's time goes now (cProfile, 15 s hover): ingest 48 %
 (fleet mocap bodies 29 %: split, MAC, decode, gate, ~10 us per body, 3.45 bodies per drone per
