@@ -11,6 +11,11 @@ one compiled pass (:func:`drone_emulator.kernels.member_logic`) and the objects'
 (operator requests, received commands, the rare per-member ticks of an event) read and
 write the same values. Everything else is the member's own object as a lone drone has it.
 
+The fleet asks a member's jitter buffer only from the instant it may act on
+(``JitterBuffer.quiet_until``, refreshed after every ``receive_command`` and every tick that
+asked it): bytes pushed into ``member.jitter`` directly, bypassing ``receive_command``, are
+seen only once that instant comes (call ``refresh_jitter(member)`` after such a push).
+
 Pure: no I/O, no clock.
 """
 
