@@ -329,7 +329,6 @@ def test_replays_across_restarts_and_fencing(zrig: Rig) -> None:
     ops = OperatorCodec("1", key)
     # (a seq a minute ahead: still new to the restarted station's window when replayed there)
     captured_land = ops.encode(OperatorRequest(seq + 100, 0.0, "land", {}, epoch0, t_st + 55.0))
-    expired = ops.encode(OperatorRequest(seq + 1, 0.0, "land", {}, epoch0, t_st - 1.0))
     n = _attack(rig, "record", seconds=3.0, path=rec)
     _report("recorded", **n)
     assert n["cmd"] > 50 and n["mocap"] > 200 and n["tel"] > 20
@@ -349,7 +348,11 @@ def test_replays_across_restarts_and_fencing(zrig: Rig) -> None:
     assert rig.drone_mode() == "flight" and rig.station_mode() == "flight" and dev < 0.1
     assert int(rig.status()["drone_epoch"]) == epoch0  # the drone follows this station
 
-    # 2. an expired request and a request made for this station replayed at the drone
+    # 2. an expired request and a request made for this station replayed at the drone. The
+    # expired one (expiry before the capture's station clock) gets its seq now: 40 s below the
+    # CLI's, it must still be inside the station's 64-seq window when it arrives (taken at the
+    # capture, the steps above left it outside on a loaded host: refused as "auth", a replay)
+    expired = ops.encode(OperatorRequest(int(time.time()) - 40, 0.0, "land", {}, epoch0, t_st - 1.0))
     out = _attack(rig, "replay", requests=[("mambo/1/ctl", expired.hex()),
                                            ("mambo/1/ctl/drone", captured_land.hex())])
     _report("expired / cross-target", codes=json.dumps(out["codes"]))
