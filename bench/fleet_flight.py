@@ -38,6 +38,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
 import os
 import secrets
 import subprocess
@@ -190,7 +191,8 @@ def main() -> int:
         code, st = gs("status", "--drone", "all", "--per-drone", "--json", "--timeout", "30")
         data = [d.get("data", {}) for d in st.get("drones", [])] if isinstance(st, dict) else []
         loop = {k: data[0].get(k) for k in ("ticks", "overruns", "gaps", "late_p50_ms", "late_p99_ms",
-                                            "late_p999_ms", "late_max_ms")} if data else {}
+                                            "late_p999_ms", "late_max_ms", "work_p50_ms", "work_p99_ms",
+                                            "work_max_ms", "gc_full", "gc_full_max_ms")} if data else {}
         errs = sorted(((float(d.get("track_err_max_m") or 0.0), str(d.get("drone"))) for d in data), reverse=True)
         summary.update(loop=loop, worst_formation_error=errs[:5], drones_reporting=len(data),
                        in_flight=sum(1 for d in data if d.get("mode") == "flight"), load_end=os.getloadavg()[0])
@@ -241,7 +243,9 @@ def main() -> int:
              if summary.get("worst_formation_error") else "-")
           + f" | {summary['load_start']:.1f} -> {summary.get('load_end', float('nan')):.1f} |")
     st = summary["stalls"]
-    print(f"\nstation tick gaps (wake-ups > 2 periods late): {st['tick_gaps']}, of which during a host stall "
+    print(f"\nstation tick work (wall, ms) p50 / p99 / max: {lp.get('work_p50_ms')} / {lp.get('work_p99_ms')} / "
+          f"{lp.get('work_max_ms')}; full gc collections {lp.get('gc_full')}, longest {lp.get('gc_full_max_ms')} ms")
+    print(f"station tick gaps (wake-ups > 2 periods late): {st['tick_gaps']}, of which during a host stall "
           f"seen by the witness: {st['during_host_stall']}; host stalls > 10 ms: {st['host_stalls']} "
           f"(> 30 ms: {st['host_stalls_30ms']}, longest {st['longest_ms']} ms, witness fifo: {st['witness_fifo']})")
     em = summary.get("emulator_exit") or {}
@@ -326,7 +330,8 @@ def attribute_gaps(log: list[str], stalls: Path, slack: float = 0.06) -> dict[st
 
 def lateness_figure(log: list[str], stalls: Path, tours: list[float], path: Path) -> str:
     """The station's lateness over the run from its status lines (every 10 s: p99 and max of
-    the last 10 s), tour starts (dotted) and the witness's host stalls > 30 ms (red ticks)."""
+    the last 10 s; the longest tick's own work in them), tour starts (dotted) and the
+    witness's host stalls > 30 ms (red ticks)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -339,14 +344,19 @@ def lateness_figure(log: list[str], stalls: Path, tours: list[float], path: Path
             with contextlib.suppress(ValueError, IndexError):
                 p99 = float(ln.split("late_p99_recent_ms=")[1].split()[0])
                 mx = float(ln.split("late_max_recent_ms=")[1].split()[0])
+                wk = (float(ln.split("work_max_recent_ms=")[1].split()[0])
+                      if "work_max_recent_ms=" in ln else math.nan)
                 if t is not None:
-                    rows.append((t, p99, mx))
+                    rows.append((t, p99, mx, wk))
     if len(rows) < 2:
         raise ValueError("fewer than 2 status lines in the station's log")
     t0 = rows[0][0]
     fig, ax = plt.subplots(figsize=(10, 3.8))
     ax.plot([(r[0] - t0) / 60 for r in rows], [r[2] for r in rows], color="C1", lw=1, label="max of the last 10 s")
     ax.plot([(r[0] - t0) / 60 for r in rows], [r[1] for r in rows], color="C0", lw=1.4, label="p99 of the last 10 s")
+    if any(r[3] == r[3] for r in rows):
+        ax.plot([(r[0] - t0) / 60 for r in rows], [r[3] for r in rows], color="C2", lw=1,
+                label="longest tick's own work in the last 10 s")
     ax.axhline(2.0, color="0.4", ls="--", lw=0.8, label="goal p99 2 ms")
     for i, ts in enumerate(tours):
         ax.axvline((ts - t0) / 60, color="0.6", ls=":", lw=1, label="tour start" if i == 0 else None)

@@ -210,6 +210,7 @@ def fly_daemon(
     stats = {
         "rc": rc,
         "pacer": daemon.pacer.stats(),
+        "work": daemon.work_stats(),
         "station_mode": str(node.station.mode),
         "sent": node.station.sent,
         "bad_mocap": node.bad_mocap,

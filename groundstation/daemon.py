@@ -312,6 +312,11 @@ class Daemon:
                                                                               None)
         self._tick_cost = 0.0
         """A decaying maximum of the ticks' wall cost (s): what a settle leaves room for."""
+        self.work = LatenessStats()
+        """Wall time of each tick's own work (s: from the wake-up, after any settle, to the
+        tick's end; preemption included): ``work_*_ms`` in ``status``. Lateness says when a
+        tick started late; this says whether the ticks themselves fill the period."""
+        self._work_max_recent = 0.0
         self._superseded = 0
         self.gc_full: dict[str, float] = {"gc_full": 0, "gc_full_max_ms": 0.0}
         """Full collections of the interpreter since start and the longest (ms)."""
@@ -560,10 +565,22 @@ class Daemon:
             self.tick(now, late)
             cost = self.clock.now() - now  # the tick's own cost: what the settle leaves room for
             self._tick_cost = max(cost, self._tick_cost * self.TICK_COST_DECAY)
+            self.work.add(cost)
+            if cost > self._work_max_recent:
+                self._work_max_recent = cost
             if now >= next_status:
                 next_status = now + status_every
-                log_event(logging.INFO, "status", **self.pacer.stats(),
+                log_event(logging.INFO, "status", **self.pacer.stats(), **self.work_stats(),
+                          work_max_recent_ms=round(1e3 * self._work_max_recent, 3),
                           **{f"d{did}_mode": str(n.station.mode) for did, n in self.nodes.items()})
+                self._work_max_recent = 0.0
+
+    def work_stats(self) -> dict[str, float]:
+        """The ticks' own wall time p50 / p99 / max (ms) over the run (:attr:`work`)."""
+        w = self.work
+        return {"work_p50_ms": round(1e3 * w.quantile(0.50), 3),
+                "work_p99_ms": round(1e3 * w.quantile(0.99), 3),
+                "work_max_ms": round(1e3 * w.max, 3)}
 
     SETTLE_ROUNDS = 5
     SETTLE_STEP = 0.002
@@ -798,6 +815,7 @@ class Daemon:
         if req.op == Op.STATUS:
             extra = dict(self.pacer.stats())
             extra["late_below_ms"] = late_below(self.pacer.late)
+            extra.update(self.work_stats())
             extra["uptime_s"] = round(now - self.started, 1)
             extra["recording"] = self.recorder is not None
             err = getattr(self.recorder, "error", None)

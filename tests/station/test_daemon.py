@@ -70,6 +70,11 @@ def test_status_json(daemon):
     assert d["ok"] and d["data"]["mode"] == "idle" and d["data"]["mocap"] == "none"
     for k in ("late_p50_ms", "late_p99_ms", "late_max_ms", "overruns", "ticks"):
         assert k in d["data"]
+    # the ticks' own wall time (work), beside when they started (lateness): idle, a tick's
+    # work is well under its 30 ms period, and the quantiles are ordered
+    w = d["data"]
+    assert 0.0 < w["work_p50_ms"] <= w["work_p99_ms"] <= w["work_max_ms"], w
+    assert w["work_p50_ms"] < 30.0, w
     assert d["data"]["fsp"] is True and d["data"]["n_tau"] == 4  # default drone config
     r2 = gs("status", "--drone", "2", "--connect", daemon["ep"], "--json", env=daemon["env"])
     assert json.loads(r2.stdout)["data"]["fsp"] is False

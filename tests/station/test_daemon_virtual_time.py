@@ -37,6 +37,7 @@ def test_ten_minutes_of_flights_through_the_real_daemon():
     # the pacer ran every deadline of the virtual clock exactly on time
     assert s["pacer"]["ticks"] >= 20_000 and s["pacer"]["overruns"] == 0
     assert s["pacer"]["late_max_ms"] == 0.0
+    assert s["work"]["work_max_ms"] == 0.0  # a tick takes no virtual time
     # nothing was malformed, nothing failed; every command the link delivered was applied
     assert (s["bad_mocap"], s["bad_telemetry"], s["bad_requests"], s["errors"], s["drone_rejected"]) == (0,) * 5
     jb, link = s["jitter_buffer"], s["link"]
