@@ -70,26 +70,6 @@ class Setpoint:
 
 _DONE_MAX = 512
 """Sequence numbers remembered as taken (duplicates of older ones are late anyway)."""
-_new = object.__new__
-_SP_SET = tuple(getattr(Setpoint, f).__set__ for f in (
-    "phi_r", "theta_r", "z_r", "seq", "status", "t_apply", "flags", "age"))
-
-
-def _setpoint(phi_r: float, theta_r: float, z_r: float | None, seq: int, status: SetpointStatus,
-              t_apply: float, flags: CommandFlags, age: float) -> Setpoint:
-    """``Setpoint(...)`` without the frozen dataclass's per-field ``object.__setattr__``
-    (the same object, ~2x cheaper: ``current`` makes one every inner tick)."""
-    sp = _new(Setpoint)
-    s0, s1, s2, s3, s4, s5, s6, s7 = _SP_SET
-    s0(sp, phi_r)
-    s1(sp, theta_r)
-    s2(sp, z_r)
-    s3(sp, seq)
-    s4(sp, status)
-    s5(sp, t_apply)
-    s6(sp, flags)
-    s7(sp, age)
-    return sp
 
 
 class ClockEstimator:
@@ -454,9 +434,9 @@ class JitterBuffer:
                 if ts + (clk.c + clk.skew * ts) + self.tau - self.d_min - self.lead > now:
                     sp = self._sp
                     if sp.status == _NONE:
-                        return _setpoint(sp.phi_r, sp.theta_r, sp.z_r, sp.seq, _NONE, sp.t_apply,
+                        return Setpoint(sp.phi_r, sp.theta_r, sp.z_r, sp.seq, _NONE, sp.t_apply,
                                          sp.flags, 0.0)
-                    return _setpoint(sp.phi_r, sp.theta_r, sp.z_r, sp.seq, sp.status, sp.t_apply,
+                    return Setpoint(sp.phi_r, sp.theta_r, sp.z_r, sp.seq, sp.status, sp.t_apply,
                                      sp.flags, now - sp.t_apply)
         return self._current(now)
 
@@ -481,8 +461,8 @@ class JitterBuffer:
         the setpoint in force, aged (no state change)."""
         sp = self._sp
         if sp.status == _NONE:
-            return _setpoint(sp.phi_r, sp.theta_r, sp.z_r, sp.seq, _NONE, sp.t_apply, sp.flags, 0.0)
-        return _setpoint(sp.phi_r, sp.theta_r, sp.z_r, sp.seq, sp.status, sp.t_apply, sp.flags,
+            return Setpoint(sp.phi_r, sp.theta_r, sp.z_r, sp.seq, _NONE, sp.t_apply, sp.flags, 0.0)
+        return Setpoint(sp.phi_r, sp.theta_r, sp.z_r, sp.seq, sp.status, sp.t_apply, sp.flags,
                          now - sp.t_apply)
 
     @property
@@ -515,7 +495,7 @@ class JitterBuffer:
                     now,
                     k,
                     cmd.t_send,
-                    _setpoint(cmd.phi_r, cmd.theta_r, cmd.z_r, k, _FRESH, ta, cmd.flags, 0.0),
+                    Setpoint(cmd.phi_r, cmd.theta_r, cmd.z_r, k, _FRESH, ta, cmd.flags, 0.0),
                 )
                 continue
             later = sorted(j for j in pend if j > k) if pend else []
@@ -549,7 +529,7 @@ class JitterBuffer:
                 phi, theta = rec.history[rec.seq - k - 1]
                 st.recovered += 1
                 self._take(
-                    now, k, s_k, _setpoint(phi, theta, rec.z_r, k, _RECOVERED, ta, rec.flags, 0.0)
+                    now, k, s_k, Setpoint(phi, theta, rec.z_r, k, _RECOVERED, ta, rec.flags, 0.0)
                 )
                 continue
             if ta > now:  # k itself may still arrive in time: declared missing only at ta
@@ -562,16 +542,16 @@ class JitterBuffer:
             break
         sp = self._sp
         if sp.status == _NONE:
-            return _setpoint(sp.phi_r, sp.theta_r, sp.z_r, sp.seq, _NONE, sp.t_apply, sp.flags, 0.0)
+            return Setpoint(sp.phi_r, sp.theta_r, sp.z_r, sp.seq, _NONE, sp.t_apply, sp.flags, 0.0)
         if holding or (
             self._next is not None and self._next not in pend and self._slot_passed(now)
         ):
             st.held += 1
             phi, theta = (sp.phi_r, sp.theta_r) if self.on_missing == "hold" else (0.0, 0.0)
-            return _setpoint(
+            return Setpoint(
                 phi, theta, sp.z_r, sp.seq, _HELD, sp.t_apply, sp.flags, now - sp.t_apply
             )
-        return _setpoint(
+        return Setpoint(
             sp.phi_r, sp.theta_r, sp.z_r, sp.seq, sp.status, sp.t_apply, sp.flags, now - sp.t_apply
         )
 
