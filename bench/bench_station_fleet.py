@@ -160,7 +160,8 @@ def run_one(n: int, hover: float, *, profile: Path | None = None, say: Any = pri
                    capture_output=True, text=True, timeout=120)
     station = ([] if mirror else ["mirror = false"]) + ([] if batch else ["batch_commands = false"])
     if station:  # no state samples for a standby (station.mirror); every command on its own key
-        out.write_text(out.read_text() + "\n[station]\n" + "\n".join(station) + "\n")
+        # into the generated [station] section (a second [station] table is not TOML)
+        out.write_text(out.read_text().replace("[station]\n", "[station]\n" + "\n".join(station) + "\n", 1))
     cfg = StationConfig.from_toml(out)
     ids = list(cfg.drones)
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"

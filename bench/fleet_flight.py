@@ -107,7 +107,7 @@ def main() -> int:
                     "--spacing", str(a.spacing), "--reach", f"{reach:.1f}", "--fleet-key-file", str(kf),
                     "--out", str(cfg), "--force"], check=True, env=env, cwd=out, capture_output=True, timeout=120)
     if a.no_mirror:
-        cfg.write_text(cfg.read_text() + "\n[station]\nmirror = false\n")
+        cfg.write_text(cfg.read_text().replace("[station]\n", "[station]\nmirror = false\n", 1))
     runtime = '[runtime]\ntelemetry_form = "compact"\nfleet_mocap = "frame"\n' if a.compact else ""
     # the room: the emulator's flight volume (widened by its home grid) as large as the station's
     # (each drone's home +- reach): with the emulator's default +-4 m, a 9.5 m circle "crashed"
@@ -299,7 +299,7 @@ def _stalls(path: Path) -> tuple[list[tuple[float, float]], bool | None]:
     for line in path.read_text().splitlines():
         with contextlib.suppress(ValueError):
             d = json.loads(line)
-            if d.get("done"):
+            if d.get("start") or d.get("done"):
                 fifo = bool(d.get("fifo"))
             elif "gap_ms" in d:
                 gaps.append((float(d["t"]), 1e-3 * float(d["gap_ms"])))
@@ -365,8 +365,8 @@ def lateness_figure(log: list[str], stalls: Path, tours: list[float], path: Path
         ax.plot(big, [0.5] * len(big), "|", color="C3", ms=14, mew=2, label="host stall > 30 ms (witness)")
     ax.set_yscale("log")
     ax.set_xlabel("minutes since the station's first status line")
-    ax.set_ylabel("tick lateness (ms)")
-    ax.legend(loc="upper left", fontsize=8, ncol=2)
+    ax.set_ylabel("tick lateness, tick work (ms)")
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), fontsize=8, ncol=3)
     ax.grid(alpha=0.3, which="both")
     fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)

@@ -8,8 +8,9 @@ run it: the hypervisor took the vCPUs away (then the host's steal counter in ``/
 usually advances; it counts in 10 ms ticks, so shorter steals may not show) or the kernel
 itself was busy. One JSON object per gap: ``t`` (Unix time at the end of the gap, s),
 ``gap_ms``, ``steal_ms`` (the steal counter's advance over the gap and up to 1 s before it). A last line
-``{"done": true, "gaps": n, "fifo": bool, "why": ...}`` says whether the priority was granted:
-without it the witness is no better than any other process and says so.
+``{"done": true, "gaps": n, ...}`` ends a run that was not stopped by a signal; the first line
+``{"start": true, "fifo": bool, "why": ...}`` says whether the priority was granted: without
+it the witness is no better than any other process and says so.
 
 Not a test: what it sees depends on the host.
 """
@@ -46,6 +47,9 @@ def main() -> int:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(a.priority))
     except (OSError, AttributeError) as e:
         why = f"SCHED_FIFO {a.priority} refused: {e}"
+    # said at once (the witness is usually ended by a signal, before its last line)
+    out.write(json.dumps({"start": True, "fifo": not why, "why": why}) + "\n")
+    out.flush()
     limit = a.gap * 1e-3
     t_end = time.monotonic() + a.duration
     last = time.monotonic()

@@ -55,6 +55,34 @@ def test_generated_config_matches_the_emulator_fleet(tmp_path: Path) -> None:
     assert list(StationConfig.from_dict(tomllib.loads(plain)).drones) == ["sw-000", "sw-001", "sw-002"]
 
 
+def test_fleet_station_telemetry_at_10_hz_spread_over_the_ticks() -> None:
+    """A generated fleet config sends each drone's station telemetry every 3rd tick (10 Hz;
+    at N = 100 that is 1 111 samples/s instead of 3 333), and the core shifts the nodes'
+    phases so that each tick encodes a third of them, every drone every 3rd tick."""
+    from groundstation.commands.fleet_config import FLEET_TELEMETRY_EVERY, fleet_toml
+    from groundstation.config import StationConfig
+    from groundstation.health import HealthConfig
+    from groundstation.node import StationCore, StationNode
+    from mambo import paper
+    from mambo.design.outer_lqr import design_outer
+
+    cfg = StationConfig.from_dict(tomllib.loads(fleet_toml(6, "sw")))
+    assert FLEET_TELEMETRY_EVERY == 3 and cfg.telemetry_every == 3
+    design = design_outer()
+    nodes = [StationNode(d, bytes(range(32)), design, HealthConfig(), period=paper.T_s_o,
+                         telemetry_every=cfg.telemetry_every) for d in cfg.drones.values()]
+    core = StationCore(nodes, HealthConfig())
+    sent: dict[str, list[int]] = {n.id: [] for n in nodes}
+    for k in range(9):
+        outs, _ = core.tick(k * paper.T_s_o, 0.0)
+        due = [o.drone for o in outs if o.telemetry_payload is not None]
+        assert len(due) == 2, (k, due)  # a third of the 6 each tick
+        for d in due:
+            sent[d].append(k)
+    for d, ks in sent.items():
+        assert len(ks) == 3 and ks[1] - ks[0] == ks[2] - ks[1] == 3, (d, ks)
+
+
 def test_a_fleet_of_3_flies_from_the_generated_config(tmp_path: Path) -> None:
     from groundstation.commands.operator import request, wait_airborne
     from groundstation.config import StationConfig
