@@ -920,32 +920,26 @@ def member_logic(now: float, L: np.ndarray, E: np.ndarray, REF: np.ndarray, STEP
 
 
 # -- the members' generators, drawn from compiled code ------------------------------------------
-def _bitgen_u64_typer(typingctx: Any, fn: Any, state: Any) -> Any:
-    """``fn(state)`` for a bit generator's ``next_uint64`` function pointer."""
-    sig = types.uint64(types.uintp, types.uintp)
+def _bitgen_typer(ret: Any, name: str) -> Any:
+    """The typer of an intrinsic ``fn(state) -> ret`` for one of a bit generator's function
+    pointers (``next_uint64``: ``types.uint64``, ``next_double``: ``types.double``)."""
 
-    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
-        ll_uintp = context.get_value_type(types.uintp)
-        fnty = ir.FunctionType(context.get_value_type(types.uint64), (ll_uintp,))
-        return builder.call(builder.inttoptr(args[0], fnty.as_pointer()), (args[1],))
+    def typer(typingctx: Any, fn: Any, state: Any) -> Any:
+        sig = ret(types.uintp, types.uintp)
 
-    return sig, codegen
+        def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+            ll_uintp = context.get_value_type(types.uintp)
+            fnty = ir.FunctionType(context.get_value_type(ret), (ll_uintp,))
+            return builder.call(builder.inttoptr(args[0], fnty.as_pointer()), (args[1],))
 
+        return sig, codegen
 
-def _bitgen_double_typer(typingctx: Any, fn: Any, state: Any) -> Any:
-    """``fn(state)`` for a bit generator's ``next_double`` function pointer."""
-    sig = types.double(types.uintp, types.uintp)
-
-    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
-        ll_uintp = context.get_value_type(types.uintp)
-        fnty = ir.FunctionType(context.get_value_type(types.double), (ll_uintp,))
-        return builder.call(builder.inttoptr(args[0], fnty.as_pointer()), (args[1],))
-
-    return sig, codegen
+    typer.__name__ = typer.__qualname__ = name
+    return typer
 
 
-_bitgen_u64: Any = intrinsic(_bitgen_u64_typer)
-_bitgen_double: Any = intrinsic(_bitgen_double_typer)
+_bitgen_u64: Any = intrinsic(_bitgen_typer(types.uint64, "_bitgen_u64"))
+_bitgen_double: Any = intrinsic(_bitgen_typer(types.double, "_bitgen_double"))
 _WI, _KI, _FI = _zc.wi_double, _zc.ki_double, _zc.fi_double
 _ZR, _ZIR = _zc.ziggurat_nor_r, _zc.ziggurat_nor_inv_r
 
