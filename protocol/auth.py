@@ -118,12 +118,8 @@ def _drone_id_bytes(drone_id: str) -> bytes:
 
 def mac(key: bytes, domain: bytes, drone_id: bytes, body: bytes) -> bytes:
     """The MAC_LEN-byte keyed BLAKE2b tag (personalisation ``domain``) over
-    ``len(drone_id) || drone_id || body``."""
-    h = hashlib.blake2b(key=key, digest_size=MAC_LEN, person=domain)
-    h.update(len(drone_id).to_bytes(1, "big"))
-    h.update(drone_id)
-    h.update(body)
-    return h.digest()
+    ``len(drone_id) || drone_id || body`` (:class:`MacOf`, the one construction)."""
+    return MacOf(key, domain, drone_id)(body)
 
 
 class MacOf:
