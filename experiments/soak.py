@@ -371,6 +371,11 @@ class Rig:
         return max((math.dist((x, y, z), (float(d["x"]), float(d["y"]), float(d["z"]))) for d in w),
                    default=math.nan)
 
+    def failsafes(self, t0: float, t1: float = math.inf) -> set[str]:
+        """The drone's watchdog tiers (``failsafe``: "" none, "level", "land", ...) in its
+        telemetry received between t0 and t1."""
+        return {str(d.get("failsafe") or "") for d in self.drone_window(t0, t1)}
+
     def attitude_error(self, t0: float, t1: float = math.inf) -> float:
         """Worst |true - estimated| roll or pitch (deg) in drone telemetry since t0."""
         w = self.drone_window(t0, t1)
@@ -433,7 +438,12 @@ class Rig:
         telemetry sample with the new epoch, mapped to this process's clock by the smallest
         receive delay seen over the samples before ``t0`` (the telemetry comes at 50 Hz: up
         to 20 ms late). ``takeover_rx_s`` is the same instant as received here: under load
-        this process (stock priority) receives it up to ~0.4 s late (seen at load 12)."""
+        this process (stock priority) receives it up to ~0.4 s late (seen at load 12).
+
+        ``command_age_s`` is what the drone's watchdog counts, on the drone's clock: the worst
+        age of the command in force (telemetry ``t`` - ``cmd_t_apply``) over the drone samples
+        of the ``settle`` window (nan without them); with the telemetry at 50 Hz it misses the
+        true worst age by up to one sample period (the tier itself is in :meth:`failsafes`)."""
         before = [(t, ln) for t, src, ln in self.samples if src == "drone" and t < t0]
         e0 = int(before[-1][1].get("epoch") or 0) if before else 0
         self.wait(lambda: int(self.latest.get("drone", {}).get("epoch") or 0) > e0, 5.0, 0.02)
@@ -446,7 +456,10 @@ class Rig:
         if new is not None and offsets and new[1].get("t") is not None:
             t_drone = float(new[1]["t"]) + min(offsets)
         e1 = int(self.latest.get("drone", {}).get("epoch") or 0)
+        ages = [float(d["t"]) - float(d["cmd_t_apply"]) for d in self.drone_window(t0, t0 + settle)
+                if d.get("t") is not None and d.get("cmd_t_apply") is not None]
         return {"takeover_s": t_drone - t0, "takeover_rx_s": t_rx - t0,
+                "command_age_s": max(ages, default=math.nan),
                 "deviation_m": self.deviation(x, y, z, t0, t0 + settle),
                 "recovered_s": self.recovered(x, y, z, t0, band, t0 + settle), "epoch_before": float(e0),
                 "epoch_after": float(e1)}

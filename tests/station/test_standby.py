@@ -351,12 +351,24 @@ def test_the_old_station_is_fenced_by_the_drone_and_steps_down(design):
 
 # -- real processes ---------------------------------------------------------------------------
 
+from drone_emulator.config import EmulatorConfig  # noqa: E402
 from experiments.soak import Rig  # noqa: E402
 
 
 def _report(name: str, **kv: object) -> None:
     print(f"\nSTANDBY {name}: " + ", ".join(f"{k}={v:.3f}" if isinstance(v, float) else f"{k}={v}"
                                            for k, v in kv.items()))
+
+
+def _assert_before_the_watchdog(rig: Rig, fig: dict[str, float], t0: float, settle: float) -> None:
+    """The takeover came before the drone's watchdog would act, as the drone itself saw it: the
+    command in force never got older than the first tier's ``t_level`` (0.5 s: level and hold;
+    ``t_level + t_land`` lands), measured on the drone's clock, and no telemetry sample of the
+    window shows a tier. The wall-clock ``takeover_s`` (goal < 0.3 s, docs/faults.md) is only
+    printed here; bench/takeover_series.py measures it."""
+    t_level = EmulatorConfig().modes.t_level
+    assert fig["command_age_s"] < t_level, fig  # nan (no drone sample with a command) fails too
+    assert rig.failsafes(t0, t0 + settle) == {""}, rig.failsafes(t0, t0 + settle)
 
 
 def _stall_takeover(rig: Rig, logs: dict[str, str]) -> tuple[float, float, float, dict[str, float]]:
@@ -379,7 +391,7 @@ def _stall_takeover(rig: Rig, logs: dict[str, str]) -> tuple[float, float, float
     _report(f"SIGSTOP of the active station ({old})", **fig)
     assert rig.active_station() == new, "no takeover logged"
     assert fig["epoch_after"] > fig["epoch_before"] > 0, fig
-    assert fig["takeover_s"] < 0.45, fig  # the goal is < 0.3 s; a loaded machine adds latency
+    _assert_before_the_watchdog(rig, fig, t0, 2.5)
     # the goal is < 3 cm: 0.7-3.3 cm over 24 takeovers, 1.1-1.6 cm under a CPU hog on both
     # cores (docs/faults.md); before the predictor continued over the missed ticks and the
     # seq jump fit the drone's jitter buffer: 1.0-6.0 cm
@@ -431,7 +443,8 @@ def test_standby_kill_and_restart_mid_flight(tmp_path):
         fig2 = rig.takeover(x, y, z, t1, settle=2.5)
         _report(f"kill -9 of the active station ({killed})", **fig2)
         assert fig2["epoch_after"] > fig["epoch_after"], fig2
-        assert fig2["takeover_s"] < 0.45 and fig2["deviation_m"] < 0.05, fig2
+        _assert_before_the_watchdog(rig, fig2, t1, 2.5)
+        assert fig2["deviation_m"] < 0.05, fig2
         assert rig.active_station() != killed
         assert rig.drone_mode() == "flight" and rig.station_mode() == "flight"
         # restarted mid-flight, the killed station rejoins as a standby: it follows, never flies
