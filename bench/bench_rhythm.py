@@ -16,11 +16,19 @@ locked, gc frozen; ``threads = "inherit"``: the zenoh threads too, or ``"main"``
 thread only), and one case without ``gc.freeze``. The hog: one ``sh -c 'while :; do :; done'``
 per CPU, started before the first case and killed after the last (``--no-hog``: none).
 
+The host's floor: while each case runs, ``cyclictest`` (rt-tests, the standard Linux wake-up
+latency tool; ``apt install rt-tests``) runs beside it, one thread pinned to each CPU at
+``SCHED_FIFO`` 90 (above the case, so nothing of ours delays it), memory locked, waking every
+30 ms like the station, the system left as it is (``--default-system``: no
+``/dev/cpu_dma_latency`` change that would help the case too). What it sees late is the host's
+(hypervisor, kernel, interrupts), not Python's nor ours: a case cannot be expected to beat it.
+Without cyclictest the floor columns say so (``--no-floor``: not run).
+
 Prints a markdown table (lateness p50/p99/p99.9/max, the wake-ups more than 2 ms late and
 how many of them saw the host's steal counter advance (``/proc/stat``: the hypervisor ran
 something else), overruns, the receive latency of the zenoh samples p50/p99/max, the
-longest gc pause, the host's steal time during the case) and with ``--json`` one JSON object
-per case. A benchmark, not a test: the figures depend on the machine and its other load.
+longest gc pause, the host's steal time during the case, the floor's p99/p99.9/max and wake-ups
+over 2 ms, per CPU) and with ``--json`` one JSON object per case. A benchmark, not a test: the figures depend on the machine and its other load.
 
     python bench/bench_rhythm.py                       # all cases, 90 s each, hog on
     python bench/bench_rhythm.py --duration 20 --cases pacer,pacer-rt --json
@@ -35,9 +43,11 @@ import gc
 import json
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -75,7 +85,7 @@ def _q(xs: list[float], p: float) -> float:
 # -- the child: one case ---------------------------------------------------------------------
 
 
-async def _child(case: dict[str, object], duration: float, feed_ep: str) -> dict[str, object]:
+async def _child(case: dict[str, object], duration: float, feed_ep: str, floor: bool = True) -> dict[str, object]:
     from groundstation.config import DroneConfig, HealthConfig, StationConfig
     from groundstation.node import StationNode
     from groundstation.pacing import Pacer
@@ -142,6 +152,8 @@ async def _child(case: dict[str, object], duration: float, feed_ep: str) -> dict
     pacer = Pacer(period, WallClock(cfg.spin, cfg.spin_yield))
     k = 0
     await asyncio.sleep(0.5)  # the subscription settles
+    fjson = Path(tempfile.mkstemp(prefix="rhythm-floor-", suffix=".json")[1])
+    floor_proc = _floor_start(duration, fjson) if floor else None  # over the measured span
     t0 = time.monotonic()
     while True:
         if case["sleeper"] == "pacer":
@@ -181,6 +193,8 @@ async def _child(case: dict[str, object], duration: float, feed_ep: str) -> dict
     gc.callbacks.remove(gc_cb)
     sub.undeclare()
     session.close()
+    fres = _floor_finish(floor_proc, fjson) if floor else {"floor": "not run (--no-floor)"}
+    fjson.unlink(missing_ok=True)
     late.sort()
     rx.sort()
     return {
@@ -192,6 +206,7 @@ async def _child(case: dict[str, object], duration: float, feed_ep: str) -> dict
         "rx_n": len(rx), "rx_p50_ms": 1e3 * _q(rx, 0.5), "rx_p99_ms": 1e3 * _q(rx, 0.99),
         "rx_max_ms": 1e3 * (rx[-1] if rx else math.nan),
         "gc_collections": gc_n[0], "gc_pause_max_ms": 1e3 * gc_pause[1], "realtime": rt_line,
+        **fres,
     }
 
 
@@ -218,6 +233,65 @@ def _feeder(listen: str) -> None:
             pub.put(time.monotonic().hex().ljust(24).encode() + pad)
 
 
+# -- the host's floor: cyclictest beside the case ----------------------------------------------
+
+FLOOR_PRIORITY = 90
+"""SCHED_FIFO priority of the floor's threads: above every case (50) and the feeder (40)."""
+
+
+def _floor_start(duration: float, out: Path) -> subprocess.Popen[bytes] | None:
+    """cyclictest for ``duration`` s, one thread per CPU, 30 ms like the station; None when
+    it is not installed."""
+    exe = shutil.which("cyclictest")
+    if exe is None:
+        return None
+    n = os.cpu_count() or 1
+    cmd = [exe, "--default-system", "-m", "-q", "-p", str(FLOOR_PRIORITY), "-i", "30000",
+           "-t", str(n), "-a", f"0-{n - 1}", "-h", "100000", "-D", str(max(1, math.ceil(duration))),
+           f"--json={out}"]
+    return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+
+
+def floor_stats(doc: dict[str, object]) -> dict[str, object]:
+    """Wake-up lateness of cyclictest's JSON result (``--json``, histograms in us): all threads
+    together (p50/p99/p99.9/max ms, wake-ups over 2 ms) and per CPU (p99.9 ms, over 2 ms).
+    A wake-up beyond the histogram (100 ms) counts at the thread's max."""
+    threads = doc.get("thread")
+    if not isinstance(threads, dict) or not threads:
+        raise ValueError("cyclictest JSON without threads")
+    lat: list[float] = []
+    per_cpu: dict[str, dict[str, float]] = {}
+    for t in threads.values():
+        hist = {int(k): int(v) for k, v in t["histogram"].items()}
+        mine = [us / 1e3 for us, c in sorted(hist.items()) for _ in range(c)]
+        mine += [t["max"] / 1e3] * max(0, int(t["cycles"]) - len(mine))  # overflows
+        mine.sort()
+        per_cpu[str(t["cpu"])] = {"ticks": len(mine), "p999_ms": _q(mine, 0.999),
+                                  "max_ms": t["max"] / 1e3, "over_2ms": sum(v > 2.0 for v in mine)}
+        lat += mine
+    lat.sort()
+    return {"floor_ticks": len(lat), "floor_p50_ms": _q(lat, 0.5), "floor_p99_ms": _q(lat, 0.99),
+            "floor_p999_ms": _q(lat, 0.999), "floor_max_ms": lat[-1] if lat else math.nan,
+            "floor_over_2ms": sum(v > 2.0 for v in lat), "floor_per_cpu": per_cpu}
+
+
+def _floor_finish(proc: subprocess.Popen[bytes] | None, out: Path) -> dict[str, object]:
+    if proc is None:
+        return {"floor": "none: cyclictest not installed (apt install rt-tests)"}
+    try:
+        _, err = proc.communicate(timeout=30)
+    except subprocess.TimeoutExpired:
+        _stop([proc])
+        return {"floor": "none: cyclictest did not end"}
+    try:
+        res = floor_stats(json.loads(out.read_text()))
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        why = (err or b"").decode(errors="replace").strip().splitlines()[-1:] or [str(e)]
+        return {"floor": f"none: cyclictest rc {proc.returncode}: {why[0][:200]}"}
+    res["floor"] = f"cyclictest SCHED_FIFO {FLOOR_PRIORITY}, 30 ms, one thread per CPU"
+    return res
+
+
 # -- the parent --------------------------------------------------------------------------------
 
 
@@ -238,6 +312,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cases", default=",".join(CASES), help=f"comma-separated, of {', '.join(CASES)}")
     p.add_argument("--no-hog", action="store_true", help="no CPU hog")
     p.add_argument("--json", action="store_true", help="one JSON object per case")
+    p.add_argument("--no-floor", action="store_true", help="no cyclictest beside the cases")
     p.add_argument("--child", help=argparse.SUPPRESS)
     p.add_argument("--feeder", help=argparse.SUPPRESS)
     p.add_argument("--feed", help=argparse.SUPPRESS)
@@ -246,7 +321,7 @@ def main(argv: list[str] | None = None) -> int:
         _feeder(a.feeder)
         return 0
     if a.child:
-        print(json.dumps(asyncio.run(_child(CASES[a.child], a.duration, a.feed))), flush=True)
+        print(json.dumps(asyncio.run(_child(CASES[a.child], a.duration, a.feed, not a.no_floor))), flush=True)
         return 0
     names = [c for c in a.cases.split(",") if c]
     bad = [c for c in names if c not in CASES]
@@ -264,7 +339,8 @@ def main(argv: list[str] | None = None) -> int:
         for name in names:
             load0 = os.getloadavg()[0]
             steal0 = steal_ticks()
-            r = subprocess.run([*me, "--child", name, "--duration", str(a.duration), "--feed", ep],
+            r = subprocess.run([*me, "--child", name, "--duration", str(a.duration), "--feed", ep,
+                                *(["--no-floor"] if a.no_floor else [])],
                                capture_output=True, text=True, timeout=a.duration + 120)
             if r.returncode != 0:
                 print(f"case {name} failed (rc {r.returncode}): {r.stderr.strip()[-400:]}", file=sys.stderr)
@@ -282,17 +358,29 @@ def main(argv: list[str] | None = None) -> int:
         print(f"hog: {'one busy loop per CPU' if not a.no_hog else 'none'}, {os.cpu_count()} CPUs, "
               f"{a.duration:g} s per case\n")
         print("| case | ticks | late p50 / p99 / p99.9 / max (ms) | > 2 ms late (steal / none) | overruns "
+              "| host floor p99 / p99.9 / max (ms), > 2 ms of ticks [per CPU] "
               "| zenoh rx p50 / p99 / max (ms) | gc max pause (ms) | host steal (ms) | load1 |")
-        print("|---|---|---|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|---|---|---|")
         for r in rows:
             print(f"| {r['case']} | {r['ticks']} | {r['late_p50_ms']:.3f} / {r['late_p99_ms']:.3f} / "
                   f"{r['late_p999_ms']:.3f} / {r['late_max_ms']:.3f} | {r['late_over_2ms']} "
                   f"({r['late_over_2ms_with_steal']} / {r['late_over_2ms_without_steal']}) | {r['overruns']} | "
+                  f"{_floor_cell(r)} | "
                   f"{r['rx_p50_ms']:.3f} / {r['rx_p99_ms']:.3f} / {r['rx_max_ms']:.3f} | "
                   f"{r['gc_pause_max_ms']:.2f} | {r['steal_ms']} | {r['load1']} |")
         for r in rows:
-            print(f"\n{r['case']}: {r['realtime']}")
+            print(f"\n{r['case']}: {r['realtime']}; floor: {r['floor']}")
     return 0
+
+
+def _floor_cell(r: dict[str, object]) -> str:
+    if "floor_ticks" not in r:
+        return "-"
+    per = r["floor_per_cpu"]
+    assert isinstance(per, dict)
+    cpus = ", ".join(f"cpu{c}: {v['p999_ms']:.2f} / {v['over_2ms']}" for c, v in sorted(per.items()))
+    return (f"{r['floor_p99_ms']:.3f} / {r['floor_p999_ms']:.3f} / {r['floor_max_ms']:.2f}, "
+            f"{r['floor_over_2ms']} of {r['floor_ticks']} [{cpus}]")
 
 
 if __name__ == "__main__":
