@@ -145,6 +145,10 @@ async def _child(case: dict[str, object], duration: float, feed_ep: str, floor: 
     late: list[float] = []
     worst = [0.0, 0.0]  # the latest wake-up (s) and when (s after the first deadline)
     late_steal = [0, 0]  # wake-ups > 2 ms late: with the host's steal counter advancing meanwhile, without
+    late_cpu: dict[str, int] = {}  # wake-ups > 2 ms late by the CPU the loop woke on (the floor's are per CPU)
+    import ctypes
+
+    getcpu = ctypes.CDLL(None, use_errno=True).sched_getcpu
     st_prev = steal_ticks()
     overruns = 0
     seq = 0
@@ -174,6 +178,8 @@ async def _child(case: dict[str, object], duration: float, feed_ep: str, floor: 
         st = steal_ticks()
         if late[-1] > 2e-3:
             late_steal[0 if st > st_prev else 1] += 1
+            c = str(getcpu())
+            late_cpu[c] = late_cpu.get(c, 0) + 1
         st_prev = st
         if now - t0 >= duration:
             break
@@ -203,6 +209,7 @@ async def _child(case: dict[str, object], duration: float, feed_ep: str, floor: 
         "late_p999_ms": 1e3 * _q(late, 0.999), "late_max_ms": 1e3 * (late[-1] if late else math.nan),
         "late_max_at_s": worst[1], "late_over_2ms": sum(1 for v in late if v > 2e-3),
         "late_over_2ms_with_steal": late_steal[0], "late_over_2ms_without_steal": late_steal[1],
+        "late_over_2ms_per_cpu": late_cpu,
         "rx_n": len(rx), "rx_p50_ms": 1e3 * _q(rx, 0.5), "rx_p99_ms": 1e3 * _q(rx, 0.99),
         "rx_max_ms": 1e3 * (rx[-1] if rx else math.nan),
         "gc_collections": gc_n[0], "gc_pause_max_ms": 1e3 * gc_pause[1], "realtime": rt_line,
@@ -357,20 +364,26 @@ def main(argv: list[str] | None = None) -> int:
     if not a.json:
         print(f"hog: {'one busy loop per CPU' if not a.no_hog else 'none'}, {os.cpu_count()} CPUs, "
               f"{a.duration:g} s per case\n")
-        print("| case | ticks | late p50 / p99 / p99.9 / max (ms) | > 2 ms late (steal / none) | overruns "
+        print("| case | ticks | late p50 / p99 / p99.9 / max (ms) | > 2 ms late (steal / none) [CPU woken on] | overruns "
               "| host floor p99 / p99.9 / max (ms), > 2 ms of ticks [per CPU] "
               "| zenoh rx p50 / p99 / max (ms) | gc max pause (ms) | host steal (ms) | load1 |")
         print("|---|---|---|---|---|---|---|---|---|---|")
         for r in rows:
             print(f"| {r['case']} | {r['ticks']} | {r['late_p50_ms']:.3f} / {r['late_p99_ms']:.3f} / "
                   f"{r['late_p999_ms']:.3f} / {r['late_max_ms']:.3f} | {r['late_over_2ms']} "
-                  f"({r['late_over_2ms_with_steal']} / {r['late_over_2ms_without_steal']}) | {r['overruns']} | "
+                  f"({r['late_over_2ms_with_steal']} / {r['late_over_2ms_without_steal']}) "
+                  f"[{_per_cpu(r['late_over_2ms_per_cpu'])}] | {r['overruns']} | "
                   f"{_floor_cell(r)} | "
                   f"{r['rx_p50_ms']:.3f} / {r['rx_p99_ms']:.3f} / {r['rx_max_ms']:.3f} | "
                   f"{r['gc_pause_max_ms']:.2f} | {r['steal_ms']} | {r['load1']} |")
         for r in rows:
             print(f"\n{r['case']}: {r['realtime']}; floor: {r['floor']}")
     return 0
+
+
+def _per_cpu(d: object) -> str:
+    """``{"0": 3, "1": 1}`` -> ``cpu0 3, cpu1 1`` (the wake-ups over 2 ms by CPU)."""
+    return ", ".join(f"cpu{c} {n}" for c, n in sorted(d.items())) if isinstance(d, dict) and d else "-"
 
 
 def _floor_cell(r: dict[str, object]) -> str:
