@@ -64,6 +64,29 @@ class Rig:
         return subprocess.run([PY, "-m", "groundstation.cli", *args, "--connect", self.ep], env=self.env,
                               cwd=ROOT, capture_output=True, text=True, timeout=timeout)
 
+    def op(self, *args: str) -> subprocess.CompletedProcess:
+        """An operator command (``status``, ``takeoff``, ``goto`` ...) as a user runs it, with the
+        CLI's own default ``--timeout`` (5 s for the reply): run again when it found no
+        station at all (rc 3, "no ground station running"), at most twice. That message comes
+        from the CLI's first-contact probe (``groundstation.commands.operator.PROBE``, 1.5 s
+        from its own session's start, not extended by ``--timeout``) before anything was sent:
+        at load 11 the new CLI process did not see the daemon's liveliness token in time once,
+        the daemon running and answering the next one. Anything else is returned as it is: a
+        request sent and not answered within the timeout (rc 3 "no reply") fails the test, and
+        three misses in a row (a daemon that stopped answering) too."""
+        for _ in range(3):
+            self.check_alive()
+            r = self.cli(*args)
+            if not (r.returncode == 3 and "no ground station running" in r.stderr):
+                return r
+        return r
+
+    def status(self) -> dict:
+        """The daemon's ``status --json`` data (see :meth:`op`)."""
+        r = self.op("status", "--json")
+        assert r.returncode == 0, f"status: rc {r.returncode}: {r.stderr}\n--- gs.log ---\n{self.log()}"
+        return json.loads(r.stdout)["data"]
+
     def sample(self, n: int = 60) -> tuple[dict, dict, list[dict]]:
         """Newest drone and station lines from ``telemetry --json --count n``."""
         r = self.cli("telemetry", "--drone", "1", "--json", "--count", str(n), "--timeout", "10")
@@ -131,7 +154,7 @@ def test_fly_takeoff_hover_goto_scenario_land(rig, tmp_path):
             break
         assert time.monotonic() < t_end, f"no mocap: {r.stdout} {r.stderr}\n{rig.log()}"
         time.sleep(0.5)
-    r = rig.cli("takeoff")
+    r = rig.op("takeoff")
     assert r.returncode == 0, r.stderr
     assert "taking off" in r.stdout
     # hover at ~1 m
@@ -139,14 +162,13 @@ def test_fly_takeoff_hover_goto_scenario_land(rig, tmp_path):
                         40, "hover at 1 m")
     assert abs(d["x"]) < 0.3 and abs(d["y"]) < 0.3
     # the commands travel as UDP datagrams (the drone said hello on the station's port)
-    r = rig.cli("status", "--json")
-    st = json.loads(r.stdout)["data"]
+    st = rig.status()
     assert st["command_path"].startswith("udp 127.0.0.1:"), st
     assert st["drone_bad_mac"] == 0 and st["drone_accepted"] > 50 and st["redundancy"] >= 1
     # go-to: refused outside the volume, accepted inside, followed
-    r = rig.cli("goto", "--x", "3", "--y", "0")
+    r = rig.op("goto", "--x", "3", "--y", "0")
     assert r.returncode == 1 and "outside the flight volume" in r.stderr
-    r = rig.cli("goto", "--x", "-0.5", "--y", "0.3")
+    r = rig.op("goto", "--x", "-0.5", "--y", "0.3")
     assert r.returncode == 0, r.stderr
     d, s = rig.wait_for(lambda d, s: abs(d["x"] + 0.5) < 0.08 and abs(d["y"] - 0.3) < 0.08, 40, "go-to (-0.5, 0.3)")
     assert s["x_ref"] == -0.5 and s["y_ref"] == 0.3
@@ -154,17 +176,16 @@ def test_fly_takeoff_hover_goto_scenario_land(rig, tmp_path):
     # a short step scenario from a file (the paper's runs 45 s: same code path)
     sc = tmp_path / "steps.csv"
     sc.write_text("t,x,y\n0,0.0,0.0\n4,0.2,-0.3\n")
-    r = rig.cli("scenario", str(sc))
+    r = rig.op("scenario", str(sc))
     assert r.returncode == 0, r.stderr
     d, s = rig.wait_for(lambda d, s: s["x_ref"] == 0.2 and abs(d["x"] - 0.2) < 0.08 and abs(d["y"] + 0.3) < 0.08,
                         45, "scenario second step")
-    r = rig.cli("status", "--json")
-    st = json.loads(r.stdout)["data"]
+    st = rig.status()
     # overruns are counted, not judged: a loaded host (a CPU hog on both cores) makes a few
     # (6 seen); the figures live in bench/. A sanity bound: under 5 % of the ticks.
     assert st["overruns"] <= 0.05 * st["ticks"] and st["fsp"] is True
     # land
-    r = rig.cli("land")
+    r = rig.op("land")
     assert r.returncode == 0 and "landing" in r.stdout
     d, s = rig.wait_for(lambda d, s: d["mode"] in ("landed", "idle") and d["z"] < 0.1 and s["mode"] == "idle",
                         40, "landed")
@@ -202,7 +223,7 @@ def test_natnet_path_flies_and_sigterm_lands(tmp_path):
             assert time.monotonic() < t_end, rig.log()
             time.sleep(0.5)
         d, s = rig.wait_for(lambda d, s: d["mode"] == "flight" and abs(d["z"] - 1.0) < 0.1, 40, "hover via NatNet")
-        r = rig.cli("goto", "--x", "0.3", "--y", "-0.2")
+        r = rig.op("goto", "--x", "0.3", "--y", "-0.2")
         assert r.returncode == 0, r.stderr
         d, s = rig.wait_for(lambda d, s: abs(d["x"] - 0.3) < 0.08 and abs(d["y"] + 0.2) < 0.08, 40, "go-to via NatNet")
         assert abs(s["x"] - d["x"]) < 0.05  # the station's mocap position is the drone's
