@@ -30,7 +30,7 @@ from drone_emulator.config import EmulatorConfig
 from drone_emulator.drone import Drone
 from drone_emulator.fleet import Fleet, FleetMocap
 from experiments.variants import ATTITUDE_WEIGHT_SCALE, designs, get_variant
-from experiments.vtime import VirtualClock, link_sender
+from experiments.vtime import FleetUplink, VirtualClock
 from groundstation.config import DroneConfig, HealthConfig
 from groundstation.events import Event, SeparationAlarm
 from groundstation.formation import FleetPlan, FleetScenario, Limits, check_plan, grid, plan
@@ -249,7 +249,7 @@ class FleetSim:
         # member i's frames are MocapEmulator(cfgs[i], rng_i)'s, tests/emulator/test_fleet.py)
         self.mocap = FleetMocap(cfgs, [r.spawn(1)[0] for r in r_drones])
         self.nodes: list[StationNode] = []
-        self._sends = []
+        links: list[LinkModel] = []
         for i, (did, d) in enumerate(zip(ids, self.drones, strict=True)):
             extra: dict[str, object] = {}
             if variant.uio:
@@ -260,9 +260,14 @@ class FleetSim:
                                **extra)
             self.nodes.append(StationNode(scfg, d.key, outer, HealthConfig(), period=paper.T_s_o,
                                           fsp=fsp, redundancy=0, telemetry_every=0))
-            self._sends.append(link_sender(clock, LinkModel(lc, r_links[i]), d.receive_command))
+            links.append(LinkModel(lc, r_links[i]))
+        self.uplink = FleetUplink(links, [d.receive_command for d in self.drones])  # type: ignore[arg-type]
+        """Every drone's uplink, delivered at the inner ticks (experiments.vtime.FleetUplink:
+        the calls of one clock event per delivery, experiments.vtime.link_sender)."""
+        self._sends = [self.uplink.sender(i) for i in range(n)]
         self._send_of = dict(zip(ids, self._sends, strict=True))
         """Drone id -> its uplink sender (a command of the core's output to its drone)."""
+        self._index = {did: i for i, did in enumerate(ids)}
         self.core = StationCore(self.nodes, HealthConfig(), min_separation=case.min_separation,
                                 plan_margin=case.plan_margin)
         self.events: list[Event] = []
@@ -295,8 +300,10 @@ class FleetSim:
 
     def run_until(self, t: float) -> None:
         self.clock.run_until(t)
+        self.uplink.deliver(t + 1e-12)  # what the clock's delivery events up to t would do
 
     def _drone_tick(self, t: float) -> None:
+        self.uplink.deliver(t)  # the packets due by now, before the tick (priority 5 < 10)
         fl = self.fleet
         fl.tick(t)
         nodes = self.nodes
@@ -317,10 +324,10 @@ class FleetSim:
             fn(t)
         outs, events = self.core.tick(t)
         self.events.extend(events)
-        send_of = self._send_of
+        index, send = self._index, self.uplink.send
         for o in outs:
             if o.command is not None:
-                send_of[o.drone](t, o.command)
+                send(index[o.drone], t, o.command)
         for cb in self.on_tick:
             cb(t)
 

@@ -178,3 +178,78 @@ def link_sender(clock: VirtualClock, link: LinkScheduler, receive: Callable[[flo
 
     return send
 
+
+
+class FleetUplink:
+    """The uplinks of a fleet's members, delivered at the fleet's own instants instead of
+    one clock event per delivery (:func:`link_sender` per member costs a heap event, a
+    closure and a set per command: ~100 events per station tick at N = 100).
+
+    ``send(i, t, data)`` into member ``i``'s link; ``deliver(t)`` hands every packet due by
+    ``t`` to its member's ``receive(t_due, data)``, each at its own delivery time and in its
+    link's order, as :func:`link_sender`'s events would. Called first thing at every inner
+    tick (and at the end of a run), it gives each member the same calls with the same
+    arguments in the same order against that member's ticks: the event at a due time runs
+    before an inner tick at that instant (priority 5 < 10) and after every earlier one, a
+    link's ``send`` does not depend on what was polled (``LinkModel``: its queue limit
+    counts the packets in flight by their delivery times), and the members share no state,
+    so the order between members is free. ``tests/test_vtime.py`` checks it against
+    :func:`link_sender`."""
+
+    __slots__ = ("_links", "_receive", "_due", "_heap")
+
+    def __init__(self, links: list[LinkScheduler],
+                 receive: list[Callable[[float, bytes], object]]) -> None:
+        if len(links) != len(receive):
+            raise ValueError(f"{len(links)} links but {len(receive)} receivers")
+        self._links = links
+        self._receive = receive
+        self._due = [math.inf] * len(links)
+        """Per member: the delivery time its entry in the heap stands for (inf: none)."""
+        self._heap: list[tuple[float, int]] = []
+        """(due, member): one live entry per member with a packet in its link (stale ones,
+        whose due is no longer the member's, are skipped)."""
+
+    def send(self, i: int, t: float, data: bytes) -> None:
+        """``data`` into member ``i``'s link at time ``t`` (s)."""
+        link = self._links[i]
+        link.send(t, data)
+        due = link.next_due()
+        if due is not None and due < self._due[i]:
+            self._due[i] = due
+            heapq.heappush(self._heap, (due, i))
+
+    def sender(self, i: int) -> Callable[[float, bytes], None]:
+        """``send(t, data)`` of member ``i`` (what :func:`link_sender` returns)."""
+        def send(t: float, data: bytes) -> None:
+            self.send(i, t, data)
+        return send
+
+    def next_due(self) -> float:
+        """The earliest delivery time (s) of any member's link (inf when all are empty)."""
+        heap, due = self._heap, self._due
+        while heap and heap[0][0] != due[heap[0][1]]:
+            heapq.heappop(heap)
+        return heap[0][0] if heap else math.inf
+
+    def deliver(self, t: float) -> None:
+        """Every packet due by ``t`` (s) to its member, at its delivery time."""
+        heap = self._heap
+        if not heap or heap[0][0] > t:
+            return
+        due, links, receive = self._due, self._links, self._receive
+        pop, push = heapq.heappop, heapq.heappush
+        while heap and heap[0][0] <= t:
+            d, i = pop(heap)
+            if d != due[i]:
+                continue  # stale: a packet due earlier was sent after it (delivered then)
+            link = links[i]
+            rcv = receive[i]
+            for data in link.poll(d):
+                rcv(d, data)
+            nd = link.next_due()
+            if nd is None:
+                due[i] = math.inf
+            else:
+                due[i] = nd
+                push(heap, (nd, i))
