@@ -68,6 +68,28 @@ class Setpoint:
     """now - t_apply (s): how long this setpoint has been in force."""
 
 
+_new = object.__new__
+_SP_SET = tuple(getattr(Setpoint, f).__set__ for f in (
+    "phi_r", "theta_r", "z_r", "seq", "status", "t_apply", "flags", "age"))
+
+
+def _setpoint(phi_r: float, theta_r: float, z_r: float | None, seq: int, status: SetpointStatus,
+              t_apply: float, flags: CommandFlags, age: float) -> Setpoint:
+    """``Setpoint(phi_r, ..., age)`` without the frozen dataclass's per-field
+    ``object.__setattr__`` (the same object, half the cost: several per command per drone)."""
+    sp = _new(Setpoint)
+    s0, s1, s2, s3, s4, s5, s6, s7 = _SP_SET
+    s0(sp, phi_r)
+    s1(sp, theta_r)
+    s2(sp, z_r)
+    s3(sp, seq)
+    s4(sp, status)
+    s5(sp, t_apply)
+    s6(sp, flags)
+    s7(sp, age)
+    return sp
+
+
 _DONE_MAX = 512
 """Sequence numbers remembered as taken (duplicates of older ones are late anyway)."""
 
@@ -434,9 +456,9 @@ class JitterBuffer:
                 if ts + (clk.c + clk.skew * ts) + self.tau - self.d_min - self.lead > now:
                     sp = self._sp
                     if sp.status == _NONE:
-                        return Setpoint(sp.phi_r, sp.theta_r, sp.z_r, sp.seq, _NONE, sp.t_apply,
+                        return _setpoint(sp.phi_r, sp.theta_r, sp.z_r, sp.seq, _NONE, sp.t_apply,
                                          sp.flags, 0.0)
-                    return Setpoint(sp.phi_r, sp.theta_r, sp.z_r, sp.seq, sp.status, sp.t_apply,
+                    return _setpoint(sp.phi_r, sp.theta_r, sp.z_r, sp.seq, sp.status, sp.t_apply,
                                      sp.flags, now - sp.t_apply)
         return self._current(now)
 
@@ -461,8 +483,8 @@ class JitterBuffer:
         the setpoint in force, aged (no state change)."""
         sp = self._sp
         if sp.status == _NONE:
-            return Setpoint(sp.phi_r, sp.theta_r, sp.z_r, sp.seq, _NONE, sp.t_apply, sp.flags, 0.0)
-        return Setpoint(sp.phi_r, sp.theta_r, sp.z_r, sp.seq, sp.status, sp.t_apply, sp.flags,
+            return _setpoint(sp.phi_r, sp.theta_r, sp.z_r, sp.seq, _NONE, sp.t_apply, sp.flags, 0.0)
+        return _setpoint(sp.phi_r, sp.theta_r, sp.z_r, sp.seq, sp.status, sp.t_apply, sp.flags,
                          now - sp.t_apply)
 
     @property
@@ -471,6 +493,34 @@ class JitterBuffer:
         return self._sp
 
     def _current(self, now: float) -> Setpoint:
+        k = self._next
+        if k is not None:
+            pend = self._pending
+            p = pend.get(k)
+            clk = self.clock
+            c = clk.c
+            if p is not None and c is not None and type(clk) is ClockEstimator:
+                # the stream's usual tick: command k due, k + 1 here and not yet due; what the
+                # walk below does then (take k, stop at k + 1, return it aged), inlined
+                q = pend.get(k + 1)
+                if q is not None:
+                    cmd = p[0]
+                    ts = cmd.t_send
+                    sk, tau, dm, lead = clk.skew, self.tau, self.d_min, self.lead
+                    ta = ts + (c + sk * ts) + tau - dm
+                    if ta - lead <= now:
+                        ts1 = q[0].t_send
+                        if ts1 + (c + sk * ts1) + tau - dm - lead > now:
+                            del pend[k]
+                            st = self.stats
+                            st.applied += 1
+                            flags = cmd.flags
+                            phi, theta, z = cmd.phi_r, cmd.theta_r, cmd.z_r
+                            self._take(now, k, ts, _setpoint(phi, theta, z, k, _FRESH, ta, flags, 0.0))
+                            return _setpoint(phi, theta, z, k, _FRESH, ta, flags, now - ta)
+        return self._walk(now)
+
+    def _walk(self, now: float) -> Setpoint:
         st = self.stats
         pend = self._pending
         holding = False
@@ -495,7 +545,7 @@ class JitterBuffer:
                     now,
                     k,
                     cmd.t_send,
-                    Setpoint(cmd.phi_r, cmd.theta_r, cmd.z_r, k, _FRESH, ta, cmd.flags, 0.0),
+                    _setpoint(cmd.phi_r, cmd.theta_r, cmd.z_r, k, _FRESH, ta, cmd.flags, 0.0),
                 )
                 continue
             later = sorted(j for j in pend if j > k) if pend else []
@@ -529,7 +579,7 @@ class JitterBuffer:
                 phi, theta = rec.history[rec.seq - k - 1]
                 st.recovered += 1
                 self._take(
-                    now, k, s_k, Setpoint(phi, theta, rec.z_r, k, _RECOVERED, ta, rec.flags, 0.0)
+                    now, k, s_k, _setpoint(phi, theta, rec.z_r, k, _RECOVERED, ta, rec.flags, 0.0)
                 )
                 continue
             if ta > now:  # k itself may still arrive in time: declared missing only at ta
@@ -542,16 +592,16 @@ class JitterBuffer:
             break
         sp = self._sp
         if sp.status == _NONE:
-            return Setpoint(sp.phi_r, sp.theta_r, sp.z_r, sp.seq, _NONE, sp.t_apply, sp.flags, 0.0)
+            return _setpoint(sp.phi_r, sp.theta_r, sp.z_r, sp.seq, _NONE, sp.t_apply, sp.flags, 0.0)
         if holding or (
             self._next is not None and self._next not in pend and self._slot_passed(now)
         ):
             st.held += 1
             phi, theta = (sp.phi_r, sp.theta_r) if self.on_missing == "hold" else (0.0, 0.0)
-            return Setpoint(
+            return _setpoint(
                 phi, theta, sp.z_r, sp.seq, _HELD, sp.t_apply, sp.flags, now - sp.t_apply
             )
-        return Setpoint(
+        return _setpoint(
             sp.phi_r, sp.theta_r, sp.z_r, sp.seq, sp.status, sp.t_apply, sp.flags, now - sp.t_apply
         )
 
