@@ -18,6 +18,7 @@ emulator only.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from collections.abc import Sequence
@@ -36,10 +37,11 @@ from mambo.design.kalman import KalmanDesign, design_kalman
 from mambo.errors import MamboError, ProtocolError, SafetyError
 from mambo.vehicle.params import VehicleParams
 from protocol.auth import CommandCodec
-from protocol.jitter_buffer import JitterBuffer, Setpoint
+from protocol.jitter_buffer import JitterBuffer, JitterStats, Setpoint
 from protocol.link import LinkConfig, LinkModel
 from protocol.messages import ArgValue, DroneTelemetry, FrozenDict, OperatorReply, Scalar
 from protocol.vocab import CommandFlags, DroneMode, Op, SetpointStatus
+from protocol.wire import CodecStats
 
 TICK = paper.T_s_i
 _ON_GROUND = (DroneMode.IDLE, DroneMode.LANDED, DroneMode.CRASHED)
@@ -384,10 +386,14 @@ class Drone:
                    phi_r: float, theta_r: float) -> DroneTelemetry:
         """The telemetry message of the values :meth:`telemetry` reads (a fleet member reads
         them from the fleet's arrays: drone_emulator.fleet_members)."""
-        jb, cd = _JB_KEY, _CODEC_KEY
-        link = {jb[k]: float(v) for k, v in self.jitter.stats.as_dict().items()}
-        for k, v in self.codec.stats.as_dict().items():
-            link[cd[k]] = v
+        jst, cst = self.jitter.stats, self.codec.stats
+        if type(jst) is JitterStats and type(cst) is CodecStats:
+            link = _link_stats(jst, cst)
+        else:
+            jb, cd = _JB_KEY, _CODEC_KEY
+            link = {jb[k]: float(v) for k, v in jst.as_dict().items()}
+            for k, v in cst.as_dict().items():
+                link[cd[k]] = v
         link["rejected"] = self.rejected
         if self.link is not None:
             link.update({f"link_{k}": v for k, v in self.link.stats.as_dict().items()})
@@ -415,7 +421,7 @@ class Drone:
             extra["cmd_delay_ms"] = round(f[3], 3)
         codec = self.codec
         # read-only mappings made here (the message keeps a FrozenDict as it is: no second copy)
-        return DroneTelemetry(
+        return _drone_telemetry(
             self.clock_offset + (1.0 + self.clock_drift) * now, mode, s[0], s[1], s[2], s[3],
             s[4], s[5], es[0], es[1], es[2], psi, phi_r, theta_r, z_r,
             FrozenDict(link), FrozenDict(extra), codec.boot, codec.epoch,
@@ -438,3 +444,51 @@ class _Keys(dict[str, str]):
 
 _JB_KEY = _Keys("jb_")
 _CODEC_KEY = _Keys("codec_")
+
+
+def _link_stats(js: JitterStats, cs: CodecStats) -> dict[str, float]:
+    """The telemetry's ``link`` entries of the jitter buffer's and the codec's counters: what
+    ``{"jb_" + k: float(v) for k, v in js.as_dict().items()}`` then ``"codec_" + k: v`` for
+    ``cs.as_dict()`` make (the same keys, order and values; tests/emulator/test_telemetry_fast.py),
+    without the two intermediate dicts (~1.5 us a message, a third of the drones per station
+    tick)."""
+    link: dict[str, float] = {
+        "jb_received": float(js.received), "jb_applied": float(js.applied),
+        "jb_recovered": float(js.recovered), "jb_late": float(js.late), "jb_lost": float(js.lost),
+        "jb_held": float(js.held), "jb_duplicates": float(js.duplicates),
+        "jb_rejected": float(js.rejected), "jb_jitter": float(js.jitter),
+        "jb_tick_error_max": float(js.tick_error_max),
+    }
+    h = js.delay_hist
+    n = sum(h.values())
+    if n:
+        link["jb_delay_ms_mean"] = float(sum((k + 0.5) * v for k, v in h.items()) / n)
+        link["jb_delay_ms_min"] = float(min(h))
+        link["jb_delay_ms_max"] = float(max(h) + 1)
+    link["codec_accepted"] = cs.accepted
+    link["codec_malformed"] = cs.malformed
+    link["codec_bad_mac"] = cs.bad_mac
+    link["codec_replayed"] = cs.replayed
+    if cs.fenced:
+        link["codec_fenced"] = cs.fenced
+    return link
+
+
+_new = object.__new__
+_DT_FIELDS = ("t", "mode", "x", "y", "z", "phi", "theta", "psi", "z_est", "phi_est", "theta_est",
+              "psi_est", "phi_r", "theta_r", "z_r", "link", "extra", "boot", "epoch")
+_DT_SET = tuple(getattr(DroneTelemetry, f).__set__ for f in _DT_FIELDS)
+
+
+def _drone_telemetry(*values: object) -> DroneTelemetry:
+    """``DroneTelemetry(*values)`` with ``link`` and ``extra`` already FrozenDicts (which its
+    ``__post_init__`` keeps as they are), without the frozen dataclass's per-field
+    ``object.__setattr__``: the same object (tests/emulator/test_telemetry_fast.py)."""
+    m = _new(DroneTelemetry)
+    for put, v in zip(_DT_SET, values, strict=True):
+        put(m, v)
+    return m
+
+
+if tuple(f.name for f in dataclasses.fields(DroneTelemetry)) != _DT_FIELDS:  # pragma: no cover
+    _drone_telemetry = DroneTelemetry  # type: ignore[assignment]  # a changed message: its own init
