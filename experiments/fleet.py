@@ -392,13 +392,7 @@ def run_fleet(case: FleetCase, t_stop: float | None = None) -> FleetResult:
         states = sim.fleet.true_states()  # (n, 12), one conversion for positions and attitudes
         p = states[:, :3]
         if n > 1:
-            air = p[:, 2] > 0.2
-            if air.sum() > 1:
-                q = p[air]
-                dq = q[:, None] - q[None]
-                d2 = (dq * dq).sum(axis=2)  # squared distances (sqrt of the min: the same float)
-                np.fill_diagonal(d2, math.inf)
-                min_dist[0] = min(min_dist[0], math.sqrt(float(d2.min())))
+            min_dist[0] = min(min_dist[0], _closest_airborne(p))
         if phase["now"] == "tour":
             tr.t.append(t - t_tour)
             tr.pos.append(p)
@@ -422,6 +416,26 @@ def run_fleet(case: FleetCase, t_stop: float | None = None) -> FleetResult:
         [float(e) for e in np.sqrt((err**2).mean(axis=0))] if len(err) else [0.0] * n,
         min_dist[0], t_end, wall, [str(d.mode) for d in sim.drones],
         sum(isinstance(e, SeparationAlarm) for e in sim.events), cpu)
+
+
+def _closest_airborne(p: np.ndarray) -> float:
+    """The smallest distance (m) between two of the drones above 0.2 m (true positions
+    ``p``, (n, 3)); inf with fewer than two. The squared distances are (dx^2 + dy^2) + dz^2
+    as the sum over an (n, n, 3) array of differences adds them, made on three (n, n) arrays
+    (the same floats, ~6x less work at N = 100: tests/emulator/test_fleet_uplink.py)."""
+    air = p[:, 2] > 0.2
+    q = p if air.all() else p[air]
+    if len(q) < 2:
+        return math.inf
+    x, y, z = q[:, 0], q[:, 1], q[:, 2]
+    dx = x[:, None] - x[None]
+    dy = y[:, None] - y[None]
+    dz = z[:, None] - z[None]
+    d2 = dx * dx
+    d2 += dy * dy
+    d2 += dz * dz
+    np.fill_diagonal(d2, math.inf)
+    return math.sqrt(float(d2.min()))  # sqrt of the min: the same float as the min of sqrts
 
 
 def _scenario_of(fp: FleetPlan, i: int) -> Scenario:

@@ -2,7 +2,8 @@
 :class:`experiments.fleet.FleetSim` uses) makes every member the calls of one clock event
 per delivery (:func:`experiments.vtime.link_sender`): the same ``receive(t, data)``, in the
 same order, between the same inner ticks, bit for bit; and the fleet in virtual time built
-on it equals the one built on per-member senders."""
+on it equals the one built on per-member senders. The run's closest approach
+(``experiments.fleet._closest_airborne``) equals the former (n, n, 3) formula."""
 
 from __future__ import annotations
 
@@ -105,3 +106,26 @@ def test_fleet_sim_on_the_batched_uplink_equals_per_member_senders(monkeypatch: 
                 [repr(d.telemetry(sim.clock.now)) for d in sim.drones]]
 
     assert states(True) == states(False)
+
+
+def test_closest_airborne_equals_the_distance_array() -> None:
+    import math
+
+    from experiments.fleet import _closest_airborne
+
+    def reference(p: np.ndarray) -> float:  # the former formula of run_fleet's record
+        air = p[:, 2] > 0.2
+        if air.sum() <= 1:
+            return math.inf
+        q = p[air]
+        dq = q[:, None] - q[None]
+        d2 = (dq * dq).sum(axis=2)
+        np.fill_diagonal(d2, math.inf)
+        return math.sqrt(float(d2.min()))
+
+    for seed in range(300):
+        rng = np.random.default_rng(seed)
+        n = int(rng.integers(1, 120))
+        p = rng.normal(size=(n, 3)) * 10.0 ** rng.uniform(-4, 1)
+        p[:, 2] = np.where(rng.random(n) < 0.2, 0.0, np.abs(p[:, 2]) + 0.21)
+        assert _closest_airborne(p) == reference(p), seed
