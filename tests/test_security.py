@@ -27,8 +27,22 @@ ATTACKER = textwrap.dedent('''
     conf.insert_json5("connect/endpoints", json.dumps(eps))
     conf.insert_json5("scouting/multicast/enabled", "false")
     s = zenoh.open(conf)
-    time.sleep(1.0)
     out = {}
+
+    def ready():  # the session talks to the rig's peers: their liveliness tokens answer
+        t_end = time.monotonic() + 10.0
+        while time.monotonic() < t_end:
+            if any(r.ok is not None for r in s.liveliness().get("mambo/1/alive/*", timeout=1.0)):
+                return
+            time.sleep(0.02)
+
+    def route(decl):  # a publisher / querier once zenoh routes it to a subscriber / queryable
+        t_end = time.monotonic() + 10.0  # (not routed by then: the test's counts say so)
+        while not decl.matching_status.matching and time.monotonic() < t_end:
+            time.sleep(0.005)
+        return decl
+
+    ready()
 
     def paced(pub, make, n, rate):
         t0 = time.monotonic()
@@ -42,7 +56,7 @@ ATTACKER = textwrap.dedent('''
         from protocol.messages import MocapFrame
         from protocol.wire import encode_message
         x, y, z = arg["pos"]
-        pub = s.declare_publisher("mambo/1/mocap")
+        pub = route(s.declare_publisher("mambo/1/mocap"))
         frame = lambda i: MocapFrame(10**6 + i, time.monotonic(), x + 0.3, y, z, 1.0, 0.0, 0.0, 0.0)
         other = SealCodec(MocapFrame, "1", os.urandom(32), counter0=2**63)
         drone2 = SealCodec(MocapFrame, "2", bytes.fromhex(arg["key2"]), counter0=2**63)
@@ -53,7 +67,7 @@ ATTACKER = textwrap.dedent('''
         from protocol.auth import SealCodec
         from protocol.messages import DroneTelemetry
         from protocol.wire import encode_message
-        pub = s.declare_publisher("mambo/1/telemetry/drone")
+        pub = route(s.declare_publisher("mambo/1/telemetry/drone"))
         tel = lambda i, m: DroneTelemetry(1e6 + i, m, *([0.0] * 13))
         other = SealCodec(DroneTelemetry, "1", os.urandom(32), counter0=2**63)
         out["plain"] = paced(pub, lambda i: encode_message(tel(i, "crashed")), 150, 100)
@@ -61,8 +75,10 @@ ATTACKER = textwrap.dedent('''
     elif mode == "replay":  # captured requests, replayed where they were not meant to go
         res, codes = [], []
         for key, hexp in arg["requests"]:
+            q = route(s.declare_querier(key, timeout=3.0))
             reps = [msgpack.unpackb(r.ok.payload.to_bytes())
-                    for r in s.get(key, payload=bytes.fromhex(hexp), timeout=3.0) if r.ok is not None]
+                    for r in q.get(payload=bytes.fromhex(hexp)) if r.ok is not None]
+            q.undeclare()
             res.append([r[2] for r in reps])
             codes.append([r[4].get("code") for r in reps])
         out["replies"], out["codes"] = res, codes
@@ -78,19 +94,19 @@ ATTACKER = textwrap.dedent('''
         out = {k: len(v) for k, v in got.items()}
     elif mode == "put":  # replay recorded samples on a key, paced
         rec = json.load(open(arg["path"]))[arg["what"]]
-        pub = s.declare_publisher(arg["key"])
+        pub = route(s.declare_publisher(arg["key"]))
         out["sent"] = paced(pub, lambda i: bytes.fromhex(rec[i]), len(rec), arg["rate"])
     elif mode == "station":  # a station that holds the key, with its own epoch (old or new)
         from protocol.auth import CommandCodec
         from protocol.messages import Command
         c = CommandCodec("1", bytes.fromhex(arg["key"]), boot=arg["boot"])
-        pub = s.declare_publisher("mambo/1/cmd")
+        pub = route(s.declare_publisher("mambo/1/cmd"))
         seq0, t0 = arg["seq0"], time.monotonic()
         out["sent"] = paced(pub, lambda i: c.encode(Command(
             seq0 + i, time.monotonic() - t0, 0.0, 0.0, arg["z"], arg["flags"], epoch=arg["epoch"])),
             arg["n"], 33.0)
     elif mode == "flood":  # random bytes, or random bytes behind a valid header (the MAC path)
-        pub = s.declare_publisher("mambo/1/mocap")
+        pub = route(s.declare_publisher("mambo/1/mocap"))
         head = bytes.fromhex(arg.get("prefix", ""))
         junk = [head + os.urandom(arg.get("size", 40) - len(head)) for _ in range(1000)]
         n, t0 = 0, time.monotonic()
@@ -101,10 +117,11 @@ ATTACKER = textwrap.dedent('''
         out["garbage"] = n
         out["garbage_rate"] = n / (time.monotonic() - t0)
     elif mode == "oversize":  # paced, so that they arrive (the publisher drops on congestion)
-        pub = s.declare_publisher("mambo/1/mocap")
+        pub = route(s.declare_publisher("mambo/1/mocap"))
         big = os.urandom(65536)
         out["oversize"] = paced(pub, lambda i: big, arg["big"], 500)
     elif mode == "queries":
+        route(s.declare_querier("mambo/1/ctl")).undeclare()
         q, t0 = 0, time.monotonic()
         while time.monotonic() - t0 < 2.0:
             s.get("mambo/1/ctl", payload=os.urandom(40), handler=lambda r: None)
@@ -112,8 +129,7 @@ ATTACKER = textwrap.dedent('''
             time.sleep(max(0.0, t0 + q / 2000 - time.monotonic()))
         out["queries"] = q
         out["query_rate"] = q / (time.monotonic() - t0)
-    time.sleep(1.0)
-    s.close()
+    s.close()  # sends what is queued first (3000 paced puts then close: all 3000 arrived)
     print(json.dumps(out))
 ''')
 
@@ -447,7 +463,9 @@ async def test_header_gate_refuses_garbage_before_the_mac() -> None:
         sub = AsyncSubscriber(a, "mambo/1/mocap", loop=asyncio.get_running_loop(), max_bytes=512,
                               accept=accept, counter=seal_counter, prefix=head)
         pub = b.declare_publisher("mambo/1/mocap")
-        await asyncio.sleep(0.5)
+        t_end = time.monotonic() + 10.0
+        while not pub.matching_status.matching and time.monotonic() < t_end:  # routed to the subscriber
+            await asyncio.sleep(0.005)
         good = [seal.encode(MocapFrame(i, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0)) for i in range(10)]
         assert all(g.startswith(head) for g in good)
         for i in range(100):
@@ -483,7 +501,9 @@ def test_zenoh_source_info_is_the_publishers_claim() -> None:
         sub = rx.declare_subscriber("mambo/1/mocap", lambda s: got.append((bytes(s.payload), s.source_info)))
         pub_h = honest.declare_publisher("mambo/1/mocap")
         pub_m = mallory.declare_publisher("mambo/1/mocap")
-        time.sleep(0.5)
+        t_end = time.monotonic() + 10.0
+        while not (pub_h.matching_status.matching and pub_m.matching_status.matching) and time.monotonic() < t_end:
+            time.sleep(0.005)
         pub_h.put(b"x")
         pub_m.put(b"y", source_info=zenoh.SourceInfo(pub_h.id, 1))
         t_end = time.monotonic() + 5.0
