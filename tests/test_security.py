@@ -155,6 +155,20 @@ def _log_lines(rig: Rig) -> int:
     return sum(1 for _ in open(rig.out / "groundstation.log", errors="replace"))
 
 
+def _settled(rig: Rig, done, timeout: float = 15.0) -> dict:
+    """The station's status once ``done(status)`` holds (the counters of an attack that just
+    ended have caught up; polled every 0.1 s while collecting telemetry), or the last one after
+    ``timeout`` s: the exact asserts on it then fail and say what was counted."""
+    end = time.monotonic() + timeout
+    while True:
+        rig.pump(0.0)  # what arrived meanwhile (deviation, modes)
+        st = rig.status()
+        if (st and done(st)) or time.monotonic() >= end:
+            rig.pump(0.0)
+            return st
+        rig.pump(0.1)
+
+
 def _report(name: str, **kv: object) -> None:
     print(f"\nSECURITY {name}: " + ", ".join(f"{k}={v:.3f}" if isinstance(v, float) else f"{k}={v}"
                                             for k, v in kv.items()))
@@ -199,9 +213,8 @@ def test_attacks_while_hovering(rig: Rig) -> None:
     # 2. forged drone telemetry (crashed / landed)
     st0 = rig.status()
     out = _attack(rig, "forged_telemetry")
-    rig.pump(1.0)
-    st1 = rig.status()
     sent = sum(out.values())
+    st1 = _settled(rig, lambda st: st["bad_telemetry"] - st0["bad_telemetry"] >= sent)
     refused = st1["bad_telemetry"] - st0["bad_telemetry"]
     _report("forged drone telemetry", sent=sent, refused=refused, accepted=sent - refused)
     assert refused == sent
@@ -346,6 +359,7 @@ def test_replays_across_restarts_and_fencing(zrig: Rig) -> None:
     # (a seq a minute ahead: still new to the restarted station's window when replayed there)
     captured_land = ops.encode(OperatorRequest(seq + 100, 0.0, "land", {}, epoch0, t_st + 55.0))
     n = _attack(rig, "record", seconds=3.0, path=rec)
+    t_recorded = time.monotonic()
     _report("recorded", **n)
     assert n["cmd"] > 50 and n["mocap"] > 200 and n["tel"] > 20
 
@@ -354,7 +368,8 @@ def test_replays_across_restarts_and_fencing(zrig: Rig) -> None:
     l0, t0 = _link(rig), time.monotonic()
     out = _attack(rig, "station", key=rig.key, boot=boot0, epoch=epoch0 - 3600, seq0=seq, z=0.3,
                   flags=int(CommandFlags.ARM | CommandFlags.LAND), n=100)
-    rig.pump(1.0)
+    # the drone's counters reach the station in its telemetry (50 Hz) and status
+    _settled(rig, lambda st: int(st.get("drone_fenced") or 0) - l0["drone_fenced"] >= out["sent"])
     l1 = _link(rig)
     dev = rig.deviation(*pos, t0)
     fenced = l1["drone_fenced"] - l0["drone_fenced"]
@@ -392,7 +407,8 @@ def test_replays_across_restarts_and_fencing(zrig: Rig) -> None:
     assert rig.wait(lambda: rig.drone_mode() in ("landing", "landed", "idle"), 10.0)
 
     # 4. replay to a RESTARTED station: recorded mocap and telemetry, the captured request
-    time.sleep(SEAL_GAP)  # the recording is older than the station's freshness bound
+    # the recording is older than the station's freshness bound (steps 1-3 took most of it)
+    time.sleep(max(0.0, t_recorded + SEAL_GAP - time.monotonic()))
     rig.kill("gs")
     rig.restart("gs")
     assert rig.wait(lambda: bool(rig.status()), 30.0), "restarted station not up"
@@ -401,8 +417,9 @@ def test_replays_across_restarts_and_fencing(zrig: Rig) -> None:
     m = _attack(rig, "put", path=rec, what="mocap", key="mambo/1/mocap", rate=240)
     t = _attack(rig, "put", path=rec, what="tel", key="mambo/1/telemetry/drone", rate=100)
     out = _attack(rig, "replay", requests=[("mambo/1/ctl", captured_land.hex())])
-    rig.pump(0.5)
-    st1 = rig.status()
+    st1 = _settled(rig, lambda st: st["bad_mocap"] + st["mocap_stale"] - st0["bad_mocap"] - st0["mocap_stale"]
+                   >= m["sent"] and st["bad_telemetry"] + st["telemetry_stale"] - st0["bad_telemetry"]
+                   - st0["telemetry_stale"] >= t["sent"])
     # refused in the zenoh callback (counter not above the live stream's: no queue slot) or by
     # the node (below the start floor or the high-water mark)
     moc_ref = {k: st1[k] - st0[k] for k in ("bad_mocap", "mocap_stale")}
@@ -421,7 +438,9 @@ def test_replays_across_restarts_and_fencing(zrig: Rig) -> None:
     rig.pump(1.0)
     l0 = _link(rig)
     c = _attack(rig, "put", path=rec, what="cmd", key="mambo/1/cmd", rate=33)
-    rig.pump(1.0)
+    _settled(rig, lambda st: int(st.get("drone_bad_mac") or 0) + int(st.get("drone_accepted") or 0)
+             - l0["drone_bad_mac"] - l0["drone_accepted"] >= c["sent"])
+    rig.pump(0.2)  # the mode after the last command
     l1 = _link(rig)
     _report("replay to a restarted emulator", sent=c["sent"],
             bad_mac=l1["drone_bad_mac"] - l0["drone_bad_mac"], accepted=l1["drone_accepted"] - l0["drone_accepted"],
