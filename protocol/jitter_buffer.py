@@ -427,11 +427,17 @@ class JitterBuffer:
             dd = (now - la[0]) - (s - la[1])
             st.jitter += (abs(dd) - st.jitter) / 16.0
         self._last_arrival = (now, s)
-        self.clock.observe(s, now)
+        clk = self.clock
+        clk.observe(s, now)
         if self._next is not None and seq < self._next:
             st.late += 1
             return
-        if now > self.t_apply(s) + self.grace:
+        c = clk.c
+        if type(clk) is ClockEstimator and c is not None:  # t_apply inlined (the same operations)
+            ta = s + (c + clk.skew * s) + self.tau - self.d_min
+        else:
+            ta = self.t_apply(s)
+        if now > ta + self.grace:
             st.late += 1
             return
         if len(self._pending) >= self.max_pending:
