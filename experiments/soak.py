@@ -340,12 +340,13 @@ class Rig:
         until the drone reports flight and its altitude is within 5 cm; the reply data."""
         end = time.monotonic() + timeout
         while True:
-            self.pump(0.3)
+            self.pump(0.0)
             code, rep = self.ask("takeoff")
             if code == 0:
                 break
             if time.monotonic() > end:
                 raise RuntimeError(f"take-off refused: {getattr(rep, 'message', rep)}")
+            self.pump(0.3)
         data = dict(rep.data)
 
         def up() -> bool:
@@ -650,7 +651,7 @@ def soak(out: Path, duration: float, *, link: dict[str, Any] | None = None, seed
             hover.start(t_sc, z_ref)
             errs: list[float] = []
             while time.monotonic() < t_sc + paper.SCENARIO_END and not violations:
-                rig.pump(2.0)
+                rig.pump(min(2.0, max(0.0, t_sc + paper.SCENARIO_END - time.monotonic())))
                 check()
                 s = rig.latest.get("station", {})
                 if s.get("x_ref") is not None and s.get("x") is not None and time.monotonic() > t_sc + 3:
