@@ -59,7 +59,7 @@ class Health:
 
     __slots__ = (
         "cfg", "tau_ms", "active", "_last_log", "_counts", "loss_rate", "latency_ms", "_mocap_first",
-        "drone_tau_ms", "_link_of", "_link_vals",
+        "drone_tau_ms", "_link_of", "_link_vals", "_link_w", "_link_tau", "_link_key",
     )
 
     def __init__(self, cfg: HealthConfig, tau_ms: float = 0.0) -> None:
@@ -78,6 +78,11 @@ class Health:
         cannot change: the station keeps the drone's between two telemetry messages)."""
         self._link_vals: tuple[float | None, float | None, float | None, float | None, float] = (
             None, None, None, None, 0.0)
+        self._link_w: dict[str, str] = {}
+        """The latency and tau warnings of ``_link_of`` (as :meth:`check` made them)."""
+        self._link_tau: float | None = None
+        self._link_key: tuple[float, HealthConfig] | None = None
+        """(tau_ms, cfg) when ``_link_w`` was made (either changed: made again)."""
 
     def check(
         self,
@@ -102,20 +107,29 @@ class Health:
                     f"mocap rate {mocap_rate:.0f} Hz outside [{c.mocap_rate_min:g}, {c.mocap_rate_max:g}] Hz"
                 )
         if link:
-            if link is self._link_of:
+            if link is self._link_of and self._link_key == (self.tau_ms, c):
+                # the same read-only link as at the previous check: its numbers and what they
+                # say about latency and tau (a function of them, tau_ms and cfg) as then
                 lat, tau_s, tau_ms, lost, ok = self._link_vals
+                self.latency_ms = lat
+                self.drone_tau_ms = self._link_tau
+                if self._link_w:
+                    w.update(self._link_w)
             else:
                 lat = _link_num(link, "delay_ms_mean")
                 tau_s = _link_num(link, "tau")
                 tau_ms = _link_num(link, "tau_ms")
                 lost = _link_num(link, "lost")
                 ok = (_link_num(link, "applied") or 0.0) + (_link_num(link, "recovered") or 0.0)
+                self.latency_ms = lat
+                lw: dict[str, str] = {}
+                if lat is not None and lat > self.tau_ms + c.latency_max_ms:
+                    lw["latency"] = f"command delay {lat:.0f} ms > tau {self.tau_ms:.0f} ms + {c.latency_max_ms:g} ms"
+                self._check_tau(tau_s, tau_ms, lat, lw)
+                w.update(lw)
                 if type(link) is FrozenDict:
                     self._link_of, self._link_vals = link, (lat, tau_s, tau_ms, lost, ok)
-            self.latency_ms = lat
-            if lat is not None and lat > self.tau_ms + c.latency_max_ms:
-                w["latency"] = f"command delay {lat:.0f} ms > tau {self.tau_ms:.0f} ms + {c.latency_max_ms:g} ms"
-            self._check_tau(tau_s, tau_ms, lat, w)
+                    self._link_w, self._link_tau, self._link_key = lw, self.drone_tau_ms, (self.tau_ms, c)
             if lost is not None:
                 q = self._counts
                 q.append((now, lost, ok))

@@ -43,6 +43,7 @@ from typing import NamedTuple, Protocol
 from protocol.messages import MOCAP_POS_MAX
 
 _isfinite = math.isfinite
+_tuple_new = tuple.__new__
 
 BRIDGE_AFTER = 0.025
 """Default age (s) of the newest good frame beyond which the outer loop's position is
@@ -104,7 +105,7 @@ class MocapFilter:
         "fresh_max", "stale_hold", "stale_land", "gate_speed", "gate_margin", "relock_frames",
         "rate_window", "last", "accepted", "rejected", "rejected_jump", "rejected_invalid",
         "rejected_old", "rejected_future", "relocks", "time_tolerance", "_cand", "_arrivals",
-        "bridge_after", "_recent",
+        "bridge_after", "_recent", "_vel_of", "_vel",
     )
 
     def __init__(
@@ -144,6 +145,9 @@ class MocapFilter:
         """Age (s) of the newest good frame beyond which :meth:`bridged` extrapolates it."""
         self._recent: deque[Good] = deque()
         """Good frames of the last VELOCITY_BASE + a little (for :meth:`velocity`)."""
+        self._vel_of: Good | None = None
+        self._vel = (0.0, 0.0)
+        """:meth:`velocity` as computed when ``last`` was ``_vel_of`` (the guard asks every tick)."""
 
     @classmethod
     def from_config(cls, d: GateConfig) -> MocapFilter:
@@ -187,7 +191,7 @@ class MocapFilter:
                 self.rejected += 1
                 self.rejected_invalid += 1
                 return False
-            g = Good(now, t_frame, x, y, z)
+            g = _tuple_new(Good, (now, t_frame, x, y, z))  # Good(...) without its __new__ frame
             last = self.last
             if last is not None and not self._cand:
                 # the common case, a frame following the last good one: _check inline
@@ -200,7 +204,20 @@ class MocapFilter:
                         if dt > lim:
                             dt = lim
                         if math.hypot(x - last.x, y - last.y, z - last.z) <= self.gate_speed * dt + self.gate_margin:
-                            return self._accept(g)
+                            # _accept(g) inline (t_frame > last.t_frame: no time-base reset)
+                            self.last = g
+                            rec = self._recent
+                            rec.append(g)
+                            base = t_frame - VELOCITY_BASE
+                            while len(rec) > 2 and rec[1].t_frame <= base:
+                                rec.popleft()
+                            self.accepted += 1
+                            arr = self._arrivals
+                            arr.append(now)
+                            old = now - self.rate_window
+                            while arr and arr[0] < old:
+                                arr.popleft()
+                            return True
         else:
             try:
                 ok = all(
@@ -269,12 +286,15 @@ class MocapFilter:
         rec, last = self._recent, self.last
         if last is None or len(rec) < 2 or rec[0].t_frame > last.t_frame - VELOCITY_BASE:
             return 0.0, 0.0
+        if last is self._vel_of:  # nothing accepted since the last call (every accept is a new Good)
+            return self._vel
         a = rec[0]
         dt = last.t_frame - a.t_frame
         vx, vy = (last.x - a.x) / dt, (last.y - a.y) / dt
         sp = math.hypot(vx, vy)
         if sp > self.gate_speed:
             vx, vy = vx * self.gate_speed / sp, vy * self.gate_speed / sp
+        self._vel_of, self._vel = last, (vx, vy)
         return vx, vy
 
     def bridged(self, now: float) -> tuple[float, float]:

@@ -40,6 +40,7 @@ from groundstation.health import Health
 from groundstation.mocap_filter import MocapTier
 from groundstation.references import Scenario
 from groundstation.station import (
+    FLYING,
     DroneStation,
     FspChoice,
     TelValues,
@@ -140,6 +141,27 @@ class TickOutput:
     def telemetry(self) -> StationTelemetry:
         """The station telemetry of this tick (:func:`groundstation.station.telemetry_of`)."""
         return telemetry_of(self.tel_values)
+
+
+_TICK_OUTPUT_SETS = tuple(getattr(TickOutput, k).__set__ for k in
+                          ("drone", "command", "tel_values", "telemetry_payload", "records", "events"))
+_object_new = object.__new__
+
+
+def _tick_output(drone: str, command: bytes | None, tel_values: TelValues, payload: bytes | None,
+                 records: tuple[Record, ...], events: tuple[Event, ...]) -> TickOutput:
+    """``TickOutput(drone, command, tel_values, payload, records, events)`` at half the cost
+    (~0.45 us instead of ~0.85: the slots set through their descriptors, not the frozen
+    dataclass's ``__init__``); the same object (one per drone per tick)."""
+    o = _object_new(TickOutput)
+    s0, s1, s2, s3, s4, s5 = _TICK_OUTPUT_SETS
+    s0(o, drone)
+    s1(o, command)
+    s2(o, tel_values)
+    s3(o, payload)
+    s4(o, records)
+    s5(o, events)
+    return o
 
 
 def mocap_record(drone: str, t_rx: float, f: MocapFrame) -> Record:
@@ -451,12 +473,18 @@ class StationNode:
         if self.record and tel is not None:
             self._records.append(Record(f"/mambo/{self.id}/station", now, station_line(self.id, tel)))
         events = self._events
-        events.extend(st.take_events())
+        sev = st.events  # st.take_events(), inline
+        if sev:
+            events.extend(sev)
+            st.events = []
         self._health(now, events)
-        records = tuple(self._records)
-        self._records.clear()
+        if self._records:
+            records = tuple(self._records)
+            self._records.clear()
+        else:
+            records = ()
         self._events = []
-        return TickOutput(self.id, data, vals, payload, records, tuple(events))
+        return _tick_output(self.id, data, vals, payload, records, tuple(events))
 
     def fail(self, now: float, where: str, exc: BaseException) -> TickOutput | None:
         """An exception escaped :meth:`tick`: counted, reported, the drone lands."""
@@ -533,7 +561,7 @@ class StationNode:
             now,
             mocap_rate=st.filter.rate(now),
             mocap_seen=st.filter.last is not None,
-            flying=st.flying(),
+            flying=st.mode in FLYING,  # st.flying()
             link=st.drone_link,
             drone_age=now - st.drone_t_rx,
         )
@@ -834,22 +862,29 @@ class StationCore:
         mv_step: list[bool] = []
         mv_g: list[tuple[float, float, float, float]] = []
         grids = self._grids
-        fresh = MocapTier.FRESH
-        for i, did in enumerate(ids):
-            st = self.nodes[did].station
-            g = st.filter.last
+        for i, node in enumerate(self.nodes.values()):  # (ids is list(self.nodes))
+            st = node.station
+            flt = st.filter
+            g = flt.last
             if g is None:
-                grids.pop(did, None)
+                if grids:
+                    grids.pop(ids[i], None)
                 continue
-            pos[i] = (g.x, g.y, g.z)
-            if not (st.flying() and st.filter.tier(now) == fresh):
-                grids.pop(did, None)
+            pos[i] = g[2:]  # (g.x, g.y, g.z)
+            # st.flying() and flt.tier(now) == FRESH (a frame, so fresh is its age <= fresh_max)
+            if not (st.mode in FLYING and now - g.t_arrival <= flt.fresh_max):
+                if grids:
+                    grids.pop(ids[i], None)
                 continue
+            did = ids[i]
             ok[i] = True
-            vx, vy = st.filter.velocity()
-            sc, el = st.refs.scenario, st.refs.elapsed(now)
-            if len(sc.points) < 2 or el >= sc.duration:  # a point held: r constant
-                grids.pop(did, None)
+            vx, vy = flt.velocity()
+            refs = st.refs
+            sc, el = refs._scenario, now - refs._t0  # refs.scenario, refs.elapsed(now)
+            pts = sc.points
+            if len(pts) < 2 or el >= pts[-1][0]:  # a point held: r constant (sc.duration)
+                if grids:
+                    grids.pop(did, None)
                 rx, ry, _ = sc.at(el)
                 dev[i] = (g.x - rx, g.y - ry, vx, vy)
                 continue

@@ -43,6 +43,10 @@ if TYPE_CHECKING:
     from mambo.design.uio import UIOChannel, UIODesign
 
 
+_isfinite = math.isfinite
+_tuple_new = tuple.__new__
+_NOT_FROZEN = (False, False)
+
 UIO_MODEL_VELOCITY = True
 """With the observer as predictor: the controller's velocity is the observer's predicted
 velocity (not the backward difference of the predicted position)."""
@@ -305,9 +309,10 @@ class OuterLoop:
         :meth:`sent` once it really went out (e.g. after a successful encode). If it never
         does, the predictor assumes the drone kept the previous command (what the drone's
         jitter buffer does on a missing command)."""
-        if self._fx is not None and self._fy is not None:
-            px = self._fx.predict(x_meas)
-            py = self._fy.predict(y_meas)
+        fx, fy = self._fx, self._fy
+        if fx is not None and fy is not None:
+            px = fx._ch.step(x_meas, fx._u)  # _Predictor.predict, inline
+            py = fy._ch.step(y_meas, fy._u)
         else:
             px, py = x_meas, y_meas
         ox, oy = self._ox, self._oy
@@ -345,15 +350,18 @@ class OuterLoop:
             if self._anchor is None:
                 self._anchor = (x_ref, y_ref)
             ax0, ay0 = self._anchor
-            s = (px - x_ref + (1.0 - d) * ax0, py - y_ref + (1.0 - d) * ay0, vx, vy,
-                 self._eix, self._eiy)
+            s0, s1 = px - x_ref + (1.0 - d) * ax0, py - y_ref + (1.0 - d) * ay0
             self._last_ref = (x_ref, y_ref)
         else:
             if self._anchor is not None:
                 self._release_anchor()
-            s = (px - d * x_ref, py - d * y_ref, vx, vy, self._eix, self._eiy)
-        phi = -(k0[0] * s[0] + k0[1] * s[1] + k0[2] * s[2] + k0[3] * s[3] + k0[4] * s[4] + k0[5] * s[5])
-        theta = -(k1[0] * s[0] + k1[1] * s[1] + k1[2] * s[2] + k1[3] * s[3] + k1[4] * s[4] + k1[5] * s[5])
+            s0, s1 = px - d * x_ref, py - d * y_ref
+        # u = -K s, s = (s0, s1, vx, vy, e_ix, e_iy), summed left to right
+        e0, e1 = self._eix, self._eiy
+        g0, g1, g2, g3, g4, g5 = k0
+        phi = -(g0 * s0 + g1 * s1 + g2 * vx + g3 * vy + g4 * e0 + g5 * e1)
+        g0, g1, g2, g3, g4, g5 = k1
+        theta = -(g0 * s0 + g1 * s1 + g2 * vx + g3 * vy + g4 * e0 + g5 * e1)
         if ff is not None:
             phi -= ff[3] / paper.g
             theta += ff[2] / paper.g
@@ -367,10 +375,19 @@ class OuterLoop:
             phi_s = theta_s = 0.0
         sat_phi, sat_theta = phi_s != phi, theta_s != theta
         self.saturated = (sat_phi, sat_theta)
-        self._integrate(x_ref - px, y_ref - py, phi, theta, sat_phi, sat_theta)
+        if sat_phi or sat_theta:
+            self._integrate(x_ref - px, y_ref - py, phi, theta, sat_phi, sat_theta)
+        else:  # _integrate inline: nothing saturated, nothing frozen
+            dix = self.Ts * (x_ref - px)
+            diy = self.Ts * (y_ref - py)
+            if _isfinite(dix):
+                self._eix += dix
+            if _isfinite(diy):
+                self._eiy += diy
+            self.frozen = _NOT_FROZEN
         if commit:
             self.sent(phi_s, theta_s)
-        out = OuterOutput(phi_s, theta_s, px, py)
+        out = _tuple_new(OuterOutput, (phi_s, theta_s, px, py))  # OuterOutput(...), no __new__ frame
         self.last = out
         return out
 
@@ -409,9 +426,10 @@ class OuterLoop:
             cx, cy = self._comp
             theta_r -= cx
             phi_r -= cy
-        if self._fx is not None and self._fy is not None:
-            self._fx.sent(theta_r)
-            self._fy.sent(phi_r)
+        fx, fy = self._fx, self._fy
+        if fx is not None and fy is not None:
+            fx._u = theta_r  # _Predictor.sent, inline
+            fy._u = phi_r
 
     def override(
         self, x_meas: float, y_meas: float, phi_r: float, theta_r: float, *, commit: bool = True

@@ -95,7 +95,7 @@ class Scenario:
     def at(self, t: float) -> tuple[float, float, float]:
         """(x_r, y_r, z_r) at t seconds from the start (before the first point: the first)."""
         pts = self.points
-        if t <= pts[0][0]:
+        if t <= pts[0][0] or len(pts) == 1:  # (one point, a go-to target: held whatever t)
             return pts[0][1], pts[0][2], pts[0][3]
         i = bisect.bisect_right(self._ts, t) - 1
         p = pts[i]

@@ -57,7 +57,7 @@ from groundstation.references import References, Scenario
 from mambo import paper
 from mambo.errors import ConfigError, ProtocolError, SafetyError
 from protocol.auth import CommandCodec, session_clock
-from protocol.messages import Command, DroneTelemetry, FrozenDict, MocapFrame, StationTelemetry
+from protocol.messages import DroneTelemetry, FrozenDict, MocapFrame, StationTelemetry, command_of
 from protocol.vocab import CommandFlags, DroneMode, StationMode
 
 _NO_FLAGS = CommandFlags(0)
@@ -67,6 +67,26 @@ _LAND_S = _LAND | CommandFlags.SCENARIO
 _TAKEOFF_S = _TAKEOFF | CommandFlags.SCENARIO
 _ARM_S = CommandFlags.ARM | CommandFlags.SCENARIO
 """The command flags of a tick, made once (an IntFlag operation costs ~1 us)."""
+_DM_CRASHED = DroneMode.CRASHED
+_DM_IDLE = DroneMode.IDLE
+_DM_LANDING = DroneMode.LANDING
+_MT_FRESH = MocapTier.FRESH
+_MT_HOLD = MocapTier.HOLD
+_MT_LAND = MocapTier.LAND
+_MT_LEVEL = MocapTier.LEVEL
+_MT_NONE = MocapTier.NONE
+_SM_ESTOP = StationMode.ESTOP
+_SM_FLIGHT = StationMode.FLIGHT
+_SM_LANDING = StationMode.LANDING
+_SM_TAKEOFF = StationMode.TAKEOFF
+_TO_FL = (StationMode.TAKEOFF, StationMode.FLIGHT)
+_MT_LEVEL_LAND = (MocapTier.LEVEL, MocapTier.LAND)
+_DM_IDLE_LANDED = (DroneMode.IDLE, DroneMode.LANDED)
+_ARM = CommandFlags.ARM
+_ESTOP = CommandFlags.ESTOP
+_WITH_HOLD = {f: f | CommandFlags.HOLD for f in (_NO_FLAGS, _LAND, _TAKEOFF, _LAND_S, _TAKEOFF_S, _ARM_S, _ARM)}
+"""Enum members and flag sets the tick uses, bound once (``StationMode.FLIGHT`` is an
+attribute lookup on the enum class, ~0.1 us; ``flags | HOLD`` an IntFlag operation, ~1 us)."""
 
 
 class StationInput(StrEnum):
@@ -313,6 +333,11 @@ class DroneStation:
         self._link0_tuple: tuple[tuple[str, float], ...] = ()
         """The drone's link counters when the take-off started (what it did with our commands since)."""
         self._low_since: float | None = None
+        self._rej_link: object = None
+        self._rej_link0: object = None
+        self._rej_result = False
+        """:meth:`_rejecting` of the read-only ``drone_link`` ``_rej_link`` against ``_link0``
+        ``_rej_link0`` (a take-off asks every tick; the drone's telemetry changes it less often)."""
         self._last_frame: object = None
         self.encode_errors = 0
         self.mocap_errors = 0
@@ -367,6 +392,15 @@ class DroneStation:
         """Ingest one mocap frame received at ``now``; True when accepted by the gate."""
         self._last_frame = frame
         det = self.detector
+        if det is None and type(frame) is MocapFrame:  # the common case: what follows, inline
+            try:
+                if not frame.valid:
+                    self.filter.rejected += 1
+                    self.filter.rejected_invalid += 1
+                    return False
+                return self.filter.push(now, frame.t, frame.x, frame.y, frame.z)
+            except Exception as exc:  # noqa: BLE001 - bad remote input is counted, never fatal
+                return self._mocap_failed(now, exc)
         if det is not None:
             try:
                 self._attack_events(now, det.frame(now, int(frame.seq), frame.x, frame.y, frame.z))
@@ -386,12 +420,20 @@ class DroneStation:
             self.filter.rejected_invalid += 1
             return False
         except Exception as exc:  # noqa: BLE001 - bad remote input is counted, never fatal
+            return self._mocap_failed(now, exc)
+
+    def _mocap_failed(self, now: float, exc: Exception) -> bool:
+        """A frame whose ingest raised: counted (rejected, invalid), the first one reported."""
+        if isinstance(exc, (AttributeError, TypeError)):
             self.filter.rejected += 1
             self.filter.rejected_invalid += 1
-            self.mocap_errors += 1
-            if self.mocap_errors == 1:
-                self.events.append(MocapIngestFailed(now, self.drone_id, f"{type(exc).__name__}: {exc}"[:200]))
             return False
+        self.filter.rejected += 1
+        self.filter.rejected_invalid += 1
+        self.mocap_errors += 1
+        if self.mocap_errors == 1:
+            self.events.append(MocapIngestFailed(now, self.drone_id, f"{type(exc).__name__}: {exc}"[:200]))
+        return False
 
     def on_drone_telemetry(self, now: float, tel: object) -> bool:
         """Ingest drone telemetry (a DroneTelemetry); False (counted) if unusable."""
@@ -697,7 +739,7 @@ class DroneStation:
         tier = f.tier(now)
         if tier != self.tier:
             self.events.append(MocapTierChanged(now, self.drone_id, self.tier, tier))
-            if tier in (MocapTier.LEVEL, MocapTier.LAND) and self.mode in FLYING:
+            if tier in _MT_LEVEL_LAND and self.mode in FLYING:
                 # past the bridge: the drone moves on its own (HOLD) while the position we
                 # control on is frozen; fresh frames restart the predictor as after a stall
                 self._resync = True
@@ -709,34 +751,37 @@ class DroneStation:
             xyz = (lf.x, lf.y, lf.z) if isinstance(lf, MocapFrame) else None
             seq = int(lf.seq) if isinstance(lf, MocapFrame) else None
             q = (lf.qw, lf.qx, lf.qy, lf.qz) if isinstance(lf, MocapFrame) else None
-            self._attack_events(now, det.step(now, xyz, self.mode == StationMode.FLIGHT, seq, q))
+            self._attack_events(now, det.step(now, xyz, self.mode == _SM_FLIGHT, seq, q))
         # a smooth reference (a trajectory) is previewed by the delay the predictor looks ahead,
         # with its velocity and acceleration as feed-forward; step and linear ones are not
-        smooth = self.refs.scenario.smooth
+        refs = self.refs
+        sc = refs._scenario
+        smooth = sc.kind == "minjerk"  # sc.smooth
         t_ref = now + self.config.n_tau * self.period if smooth else now
-        xr, yr, zr = self.refs.at(t_ref)
-        ff = self.refs.derivatives(t_ref) if smooth else None
+        xr, yr, zr = sc.at(t_ref - refs._t0)  # refs.at(t_ref)
+        ff = sc.derivatives(t_ref - refs._t0) if smooth else None
         g = f.last
-        if smooth or self.refs.playing != "hold":  # a step/linear reference is at now already
+        playing = sc.name  # refs.playing
+        if smooth or playing != "hold":  # a step/linear reference is at now already
             self._track(now, g, tier, None if smooth else (xr, yr, zr))
         data: bytes | None = None
-        F = CommandFlags
         flags = _NO_FLAGS
-        if self.mode in FLYING and g is not None:
-            scen = self.refs.playing not in ("hold", "")
-            if self.mode == StationMode.LANDING:
+        mode = self.mode
+        if mode in FLYING and g is not None:
+            scen = playing not in ("hold", "")
+            if mode == _SM_LANDING:
                 flags = _LAND_S if scen else _LAND
-            elif self.mode == StationMode.TAKEOFF:
+            elif mode == _SM_TAKEOFF:
                 flags = _TAKEOFF_S if scen else _TAKEOFF
             else:
-                flags = _ARM_S if scen else F.ARM
+                flags = _ARM_S if scen else _ARM
             # the predictor records the command only once it is really encoded (a failed
             # encode sends nothing: the drone keeps its previous command, so does the FSP)
             wm = (0.0, 0.0)
             if self.attack_hold:  # an attack with on_attack = "hold": level, land on its own estimate
                 out = self.loop.override(g.x, g.y, 0.0, 0.0, commit=False)
-                flags |= F.HOLD
-            elif tier == MocapTier.FRESH or (tier == MocapTier.HOLD and not self._resync):
+                flags = _WITH_HOLD[flags]
+            elif tier == _MT_FRESH or (tier == _MT_HOLD and not self._resync):
                 if self._resync:  # the first fresh frame after a gap of ours or of mocap's
                     self._resync = False
                     self.loop.resync(g.x, g.y)
@@ -749,24 +794,25 @@ class DroneStation:
                                        theta_r=max(-tm, min(tm, out.theta_r + wm[1])))
             else:  # level hover on stale mocap
                 out = self.loop.override(g.x, g.y, 0.0, 0.0, commit=False)
-                flags |= F.HOLD
+                flags = _WITH_HOLD[flags]
             data = self._encode(now, out.phi_r, out.theta_r, zr, flags)
             if data is not None:
                 self.loop.sent(out.phi_r, out.theta_r)
                 if det is not None:
                     det.sent(out.phi_r, out.theta_r, wm)
             self.out = out
-        elif self.mode == StationMode.ESTOP:
-            flags = F.ESTOP
+        elif self.mode == _SM_ESTOP:
+            flags = _ESTOP
             data = self._encode(now, 0.0, 0.0, None, flags)
             self.out = OuterOutput(0.0, 0.0, NAN, NAN)
         else:
             self.out = OuterOutput(NAN, NAN, NAN, NAN)
         self.flags = flags
         lp = self.loop
+        # (g.t_arrival: f.age(now) with a frame; lp._eix, lp._eiy: lp.integrators; lp._fx: lp.has_fsp)
         self.tel_values = (now, g, xr, yr, zr, self.out, self.seq, late, self.mode, tier,
-                           f.age(now) if g else None, f.rate(now), f.rejected, flags, data is not None,
-                           lp.integrators, lp.saturated, lp.has_fsp, self.drone_mode)
+                           now - g.t_arrival if g else None, f.rate(now), f.rejected, flags, data is not None,
+                           (lp._eix, lp._eiy), lp.saturated, lp._fx is not None, self.drone_mode)
         return data
 
     def _track(self, now: float, g: Good | None, tier: MocapTier,
@@ -777,7 +823,7 @@ class DroneStation:
         if sc is not self.track_of:
             self.track_of = sc
             self.track_err_max, self._track_sum2, self._track_n = 0.0, 0.0, 0
-        if g is None or tier != MocapTier.FRESH or self.mode != StationMode.FLIGHT:
+        if g is None or tier != _MT_FRESH or self.mode != _SM_FLIGHT:
             return
         xr, yr, zr = self.refs.at(now) if ref is None else ref
         e = math.sqrt((g.x - xr) ** 2 + (g.y - yr) ** 2 + (g.z - zr) ** 2)
@@ -818,8 +864,8 @@ class DroneStation:
             return None
         seq = (self.seq + 1) & 0xFFFFFFFF
         try:
-            data = self.codec.encode(Command(seq, session_clock(now, self.t0), phi, theta, zr, flags,
-                                             epoch=self._epoch))
+            t = now - self.t0  # session_clock(now, t0), inline
+            data = self.codec.encode(command_of(seq, t if t > 0.0 else 0.0, phi, theta, zr, flags, self._epoch))
         except ProtocolError as exc:  # never fatal: counted and reported
             self.encode_errors += 1
             self.events.append(CommandEncodeFailed(now, self.drone_id, str(exc)))
@@ -836,9 +882,10 @@ class DroneStation:
         I = StationInput
         if m not in FLYING:
             self._resync = False
-        if m in (StationMode.TAKEOFF, StationMode.FLIGHT):
-            grace = self.in_gap_grace(now)  # our own stall made the inputs look stale
-            if tier == MocapTier.NONE or (tier == MocapTier.LAND and not grace):
+        if m in _TO_FL:
+            # our own stall made the inputs look stale (in_gap_grace(now), inline)
+            grace = now - self._gap_at <= self.filter.stale_land
+            if tier == _MT_NONE or (tier == _MT_LAND and not grace):
                 self._fire(now, I.MOCAP_LOST, "mocap lost")
                 return
             silent = now - self.drone_t_rx
@@ -846,31 +893,31 @@ class DroneStation:
                 self._fire(now, I.DRONE_SILENT, f"no drone telemetry for {silent:.1f} s: landing it "
                            "(commands say LAND; its own watchdog lands it if they do not reach it)")
                 return
-            if dm == DroneMode.CRASHED:
+            if dm == _DM_CRASHED:
                 self._fire(now, I.DRONE_DOWN, f"drone crashed ({self.crash_reason})")
                 return
-        if m == StationMode.TAKEOFF:
+        if m == _SM_TAKEOFF:
             # (take-off needs the drone heard once: its telemetry says when it is airborne)
-            up = g is not None and g.z >= 0.9 * self.refs.at(now)[2] and tier == MocapTier.FRESH
+            up = g is not None and g.z >= 0.9 * self.refs.at(now)[2] and tier == _MT_FRESH
             if up and dm in DRONE_FLYING_MODES:
                 self._fire(now, I.AIRBORNE, "airborne")
             elif age > self.reject_window and self._rejecting():
                 self._fire(now, I.TAKEOFF_FAILED, "take-off failed: " + self.takeoff_failure())
             elif age > self.takeoff_timeout:
                 self._fire(now, I.TAKEOFF_FAILED, "take-off failed: " + self.takeoff_failure())
-        elif m == StationMode.FLIGHT:
-            if dm == DroneMode.LANDING:
+        elif m == _SM_FLIGHT:
+            if dm == _DM_LANDING:
                 fs = self.drone_extra.get("failsafe")
                 self._fire(now, I.DRONE_LANDING, f"the drone is landing on its own{f' (failsafe {fs})' if fs else ''}")
-            elif dm in (DroneMode.IDLE, DroneMode.LANDED):
+            elif dm in _DM_IDLE_LANDED:
                 self._fire(now, I.DRONE_DOWN, f"the drone reports {dm}: it landed on its own")
-        elif m == StationMode.LANDING:
+        elif m == _SM_LANDING:
             if age > 0.5 and dm in DRONE_GROUND_MODES:
                 self._fire(now, I.DRONE_DOWN, f"drone {dm}")
                 return
             # touchdown seen by mocap: 1 s on the ground (a drone whose own land detector is
             # slower finishes its landing without us: its watchdog never cancels a landing)
-            if g is not None and g.z < 0.05 and tier == MocapTier.FRESH:
+            if g is not None and g.z < 0.05 and tier == _MT_FRESH:
                 if self._low_since is None:
                     self._low_since = now
                 elif now - self._low_since > 1.0:
@@ -884,14 +931,20 @@ class DroneStation:
                     self._fire(now, I.LAND_TIMEOUT, f"drone lost: no telemetry for {silent:.0f} s")
                 else:
                     self._fire(now, I.LAND_TIMEOUT, "landing timeout")
-        elif m == StationMode.ESTOP and age > self.estop_repeat:
+        elif m == _SM_ESTOP and age > self.estop_repeat:
             self._fire(now, I.ESTOP_DONE, "after estop")
 
     def _rejecting(self) -> bool:
         """The drone refused our take-off commands and accepted none of them."""
+        link = self.drone_link
+        if link is self._rej_link and self._link0 is self._rej_link0:  # as at the previous tick
+            return self._rej_result
         c = self._link_counters()  # once per tick, not once per counter
         refused = sum(self._since_takeoff(k, c) for k in self.REJECT_COUNTERS)
-        return refused >= 5 and self._since_takeoff("codec_accepted", c) == 0
+        r = refused >= 5 and self._since_takeoff("codec_accepted", c) == 0
+        if type(link) is FrozenDict:  # read-only: the same answer as long as it and _link0 stay
+            self._rej_link, self._rej_link0, self._rej_result = link, self._link0, r
+        return r
 
     # -- mirrored state (a standby station, groundstation.standby) ---------------------------
 

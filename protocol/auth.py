@@ -301,7 +301,7 @@ def _q_flags(v: object) -> int:
     if type(v) is int:
         x = v
     elif type(v) is CommandFlags:
-        x = v.value
+        x = int(v)  # its value (``v.value`` is an enum property: ~0.5 us, int(v) ~0.1)
     else:
         raise ProtocolError(f"flags: expected int, got {type(v).__name__}")
     if not 0 <= x <= _FLAGS_MAX:
@@ -363,6 +363,10 @@ class CommandCodec:
         self.replay = ReplayWindow(replay_window)
         self.stats = CodecStats()
         self._mac0 = self._mac_state()
+        self._pack = msgpack.Packer(use_bin_type=True).pack
+        """``msgpack.packb(o, use_bin_type=True)`` is ``Packer(use_bin_type=True).pack(o)``:
+        the encoder's own packer, kept (a third of packb's time; one codec per drone, its
+        encodes never concurrent: the history they keep is not either)."""
 
     def __repr__(self) -> str:
         return f"CommandCodec(drone_id={self.drone_id!r}, history={self.history})"
@@ -430,40 +434,39 @@ class CommandCodec:
         as ``body(cmd with that history) + tag`` (tests/protocol/test_command_fast.py), built
         without a second Command, from the quantized past, the MAC state kept (~3x faster:
         one encode per drone per tick)."""
-        seq = cmd.seq
+        return self.encode_fields(cmd.seq, cmd.t_send, cmd.phi_r, cmd.theta_r, cmd.z_r, cmd.flags,
+                                  cmd.epoch, cmd.history)
+
+    def encode_fields(self, seq: int, t: float, phi: float, theta: float, z: float | None,
+                      flags: int, epoch: int = 0, hist: tuple[object, ...] = ()) -> bytes:
+        """:meth:`encode` of ``Command(seq, t, phi, theta, z, flags, hist, epoch)`` without
+        making the Command (a frozen dataclass costs ~1.5 us to build): the same bytes, the
+        same errors, the same history kept (the station's tick encodes one per drone)."""
         if type(seq) is not int or not 0 <= seq <= SEQ_MAX:
             _int(seq, "seq", 0, SEQ_MAX)
-        t = cmd.t_send
         if type(t) is not float or not 0.0 <= t < math.inf:
             t = _float(t, "t_send")
             if t < 0:
                 raise ProtocolError("t_send: negative")
         tq = round(t / TIME_LSB)
-        arr: list[int | float | None] = [VERSION, seq, tq if tq <= TIME_INT_MAX else t]
-        phi, theta = cmd.phi_r, cmd.theta_r
         if type(phi) is float and type(theta) is float and -ANGLE_MAX <= phi <= ANGLE_MAX \
                 and -ANGLE_MAX <= theta <= ANGLE_MAX:
             qphi, qtheta = round(phi / ANGLE_LSB), round(theta / ANGLE_LSB)
         else:
             qphi, qtheta = _q_angle(phi, "phi_r"), _q_angle(theta, "theta_r")
-        arr.append(qphi)
-        arr.append(qtheta)
-        z = cmd.z_r
-        if z is None:
-            arr.append(None)
-        else:
+        qz: int | None = None
+        if z is not None:
             if type(z) is not float or not Z_MIN <= z <= Z_MAX:
                 z = _float(z, "z_r")
                 if not Z_MIN <= z <= Z_MAX:
                     raise ProtocolError(f"z_r: {z} out of [{Z_MIN}, {Z_MAX}]")
-            arr.append(round(z / ALT_LSB))
-        arr.append(_q_flags(cmd.flags))
-        epoch = cmd.epoch
+            qz = round(z / ALT_LSB)
+        arr: list[int | float | None] = [VERSION, seq, tq if tq <= TIME_INT_MAX else t, qphi, qtheta, qz,
+                                         _q_flags(flags)]
         if type(epoch) is not int or not 0 <= epoch <= EPOCH_MAX:
             _int(epoch, "epoch", 0, EPOCH_MAX)
         if epoch:  # epoch 0 (the lab) is sent as nothing: an odd array length
             arr.append(epoch)
-        hist: tuple[object, ...] = cmd.history
         if hist:
             _q_history(arr, hist)
         elif self.history:
@@ -474,7 +477,7 @@ class CommandCodec:
                     break
                 arr.append(q[0])
                 arr.append(q[1])
-        body: bytes = msgpack.packb(arr, use_bin_type=True)
+        body: bytes = self._pack(arr)  # msgpack.packb(arr, use_bin_type=True)
         if self.history:
             self._past.append((seq, qphi, qtheta))
             del self._past[: -self.history]

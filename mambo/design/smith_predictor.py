@@ -24,9 +24,10 @@ Runtime: :class:`FSPChannel` (pure-Python floats, direct-form-II-transposed) imp
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from fractions import Fraction
+from typing import Any
 
 import numpy as np
 
@@ -389,10 +390,42 @@ def nominal_from_inner(inner: object, axis: str = "x", Ts: float = paper.T_s_o) 
 # --------------------------------------------------------------------------------------
 # runtime
 # --------------------------------------------------------------------------------------
-class _DF2T:
-    """Direct-form-II-transposed IIR filter on plain floats (same convention as scipy lfilter)."""
+_Factory = Callable[[tuple[float, ...], tuple[float, ...]], Callable[["_DF2T", float], float]]
+_UNROLLED: dict[int, _Factory] = {}
 
-    __slots__ = ("b", "a", "zs")
+
+def _unrolled(n: int) -> _Factory:
+    """A factory of :meth:`_DF2T.step` for a filter of ``n`` states written out (no loop, the
+    coefficients in closure cells; ~0.6x the loop's time at n = 7): the same expressions in
+    the same order, so the same floats bit for bit. Made once per order."""
+    known = _UNROLLED.get(n)
+    if known is not None:
+        return known
+    bs = ", ".join(f"b{i}" for i in range(n + 1))
+    as_ = ", ".join(f"a{i}" for i in range(n + 1))
+    lines = ["def factory(b, a):", f"    ({bs},) = b", f"    ({as_},) = a", "    def step(self, x):"]
+    if n == 0:
+        lines.append("        return b0 * x + 0.0")
+    else:
+        lines += ["        zs = self.zs", "        y = b0 * x + zs[0]"]
+        terms = [f"b{i + 1} * x - a{i + 1} * y + zs[{i + 1}]" for i in range(n - 1)]
+        terms.append(f"b{n} * x - a{n} * y")
+        lines += [f"        self.zs = [{', '.join(terms)}]", "        return y"]
+    lines.append("    return step")
+    ns: dict[str, Any] = {}
+    exec("\n".join(lines), ns)  # noqa: S102 - generated from the order only, no outside text
+    made: _Factory = ns["factory"]
+    _UNROLLED[n] = made
+    return made
+
+
+class _DF2T:
+    """Direct-form-II-transposed IIR filter on plain floats (same convention as scipy lfilter).
+
+    ``zs`` is replaced by a new list at each :meth:`step` (never shared: read it, or assign
+    a list of the same length)."""
+
+    __slots__ = ("b", "a", "zs", "_step")
 
     def __init__(self, b: Sequence[float], a: Sequence[float]) -> None:
         n = max(len(a), len(b))
@@ -403,6 +436,7 @@ class _DF2T:
         self.b = bb
         self.a = aa
         self.zs = [0.0] * (n - 1)
+        self._step = _unrolled(n - 1)(tuple(bb), tuple(aa))
 
     def set_steady(self, x_in: float, y_out: float) -> None:
         """Set the state to the equilibrium for constant input x_in and output y_out."""
@@ -414,16 +448,9 @@ class _DF2T:
             self.zs[i] = acc
 
     def step(self, x: float) -> float:
-        zs = self.zs
-        b = self.b
-        a = self.a
-        n = len(zs)
-        y = b[0] * x + (zs[0] if n else 0.0)
-        for i in range(n - 1):
-            zs[i] = b[i + 1] * x - a[i + 1] * y + zs[i + 1]
-        if n:
-            zs[n - 1] = b[n] * x - a[n] * y
-        return y
+        """y[k] from x[k]: ``y = b0 x + z0``, ``z_i = b_(i+1) x - a_(i+1) y + z_(i+1)``,
+        ``z_(n-1) = b_n x - a_n y`` (:func:`_unrolled`)."""
+        return self._step(self, x)
 
 
 class FSPChannel:
@@ -476,4 +503,5 @@ class FSPChannel:
         """One outer tick: return x_p[k] from x[k] and the command issued at tick k-1."""
         if self.bypass:
             return x_meas
-        return self._fr.step(x_meas) + self._s.step(u_prev)
+        fr, s = self._fr, self._s
+        return fr._step(fr, x_meas) + s._step(s, u_prev)

@@ -1,0 +1,118 @@
+"""The station tick's fast paths against the plain code they replace, bit for bit.
+
+- :class:`mambo.design.smith_predictor._DF2T`'s unrolled step against the loop it was;
+- :meth:`protocol.auth.CommandCodec.encode_fields` against ``encode(Command(...))``;
+- :func:`groundstation.node._tick_output` against ``TickOutput(...)``, :func:`protocol.messages.command_of` against ``Command(...)``;
+- :class:`groundstation.health.Health`'s cached link warnings against a fresh monitor.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+
+import pytest
+
+from groundstation.config import HealthConfig
+from groundstation.health import Health
+from groundstation.node import TickOutput, _tick_output
+from mambo.design.smith_predictor import _DF2T
+from mambo.errors import ProtocolError
+from protocol.auth import CommandCodec, generate_key
+from protocol.messages import Command, FrozenDict
+from protocol.vocab import CommandFlags
+
+
+def _loop_step(zs: list[float], b: list[float], a: list[float], x: float) -> float:
+    """The DF2T step as a loop (the code the unrolled one replaces)."""
+    n = len(zs)
+    y = b[0] * x + (zs[0] if n else 0.0)
+    for i in range(n - 1):
+        zs[i] = b[i + 1] * x - a[i + 1] * y + zs[i + 1]
+    if n:
+        zs[n - 1] = b[n] * x - a[n] * y
+    return y
+
+
+@pytest.mark.parametrize("order", range(9))
+def test_unrolled_df2t_is_the_loop(order: int) -> None:
+    rng = random.Random(order)
+    b = [rng.gauss(0.0, 1.0) for _ in range(order + 1)]
+    a = [1.0] + [rng.gauss(0.0, 0.2) for _ in range(order)]
+    f = _DF2T(b, a)
+    f.set_steady(0.3, 0.3)
+    zs = list(f.zs)
+    for k in range(400):
+        x = -0.0 if k % 11 == 0 else rng.gauss(0.0, 1.0)
+        y1, y2 = f.step(x), _loop_step(zs, f.b, f.a, x)
+        assert repr(y1) == repr(y2)
+        assert [repr(v) for v in f.zs] == [repr(v) for v in zs]
+    f.zs = [0.5] * order  # restore assigns a list: the next step continues from it
+    zs = [0.5] * order
+    assert repr(f.step(0.25)) == repr(_loop_step(zs, f.b, f.a, 0.25))
+
+
+@pytest.mark.parametrize("history", [0, 2])
+def test_encode_fields_is_encode(history: int) -> None:
+    key = generate_key()
+    a, b = CommandCodec("d1", key, history), CommandCodec("d1", key, history)
+    rng = random.Random(history)
+    flags = [CommandFlags(0), CommandFlags.ARM, CommandFlags.ARM | CommandFlags.LAND | CommandFlags.SCENARIO,
+             CommandFlags.ESTOP, 3]
+    for seq in range(1, 60):
+        t = 0.03 * seq if seq % 13 else 5e5  # beyond the compact time form too
+        phi, theta = rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5)
+        z = None if seq % 7 == 0 else rng.uniform(0.0, 2.0)
+        fl = flags[seq % len(flags)]
+        ep = 0 if seq % 3 else 1_700_000_000
+        assert a.encode(Command(seq, t, phi, theta, z, fl, epoch=ep)) == b.encode_fields(seq, t, phi, theta, z, fl, ep)  # type: ignore[arg-type]
+    explicit = ((0.1, -0.1), (0.0, 0.2))
+    assert a.encode(Command(99, 3.0, 0.1, 0.2, 1.0, CommandFlags.ARM, explicit)) == \
+        b.encode_fields(99, 3.0, 0.1, 0.2, 1.0, CommandFlags.ARM, 0, explicit)
+    for bad in ((1, -1.0, 0.0, 0.0, None, 0, 0), (1, 1.0, 0.9, 0.0, None, 0, 0), (1, 1.0, 0.0, 0.0, 99.0, 0, 0),
+                (1, 1.0, 0.0, 0.0, None, 1 << 12, 0), (-1, 1.0, 0.0, 0.0, None, 0, 0),
+                (1, math.nan, 0.0, 0.0, None, 0, 0)):
+        with pytest.raises(ProtocolError) as e1:
+            a.encode(Command(bad[0], bad[1], bad[2], bad[3], bad[4], bad[5], epoch=bad[6]))  # type: ignore[arg-type]
+        with pytest.raises(ProtocolError) as e2:
+            b.encode_fields(*bad)
+        assert str(e1.value) == str(e2.value)
+
+
+def test_tick_output_helper() -> None:
+    args = ("d1", b"\x01", (1.0, None), None, (), ())
+    o = _tick_output(*args)
+    assert type(o) is TickOutput and o == TickOutput(*args)
+    with pytest.raises(AttributeError):
+        o.drone = "x"  # type: ignore[misc]
+
+
+def test_health_link_cache_is_a_fresh_check() -> None:
+    """The cached latency / tau warnings of a link seen before: what a monitor that never
+    saw it says, every tick, also when the link changes back and forth."""
+    cfg = HealthConfig()
+    cached, links = Health(cfg, 120.0), [
+        FrozenDict({"jb_delay_ms_mean": 400.0, "jb_lost": 3, "jb_applied": 100, "jb_recovered": 1}),
+        FrozenDict({"jb_delay_ms_mean": 121.0, "tau": 0.09, "jb_lost": 5, "jb_applied": 130}),
+        FrozenDict({"jb_delay_ms_mean": 121.0, "jb_lost": 5, "jb_applied": 160}),
+    ]
+    for k in range(90):
+        now = 0.03 * k
+        link = links[(k // 7) % 3]
+        fresh = Health(cfg, 120.0)
+        fresh._counts, fresh.loss_rate = cached._counts.copy(), cached.loss_rate
+        w1 = cached.check(now, mocap_rate=100.0, mocap_seen=True, flying=True, link=link, drone_age=0.1)
+        w2 = fresh.check(now, mocap_rate=100.0, mocap_seen=True, flying=True, link=link, drone_age=0.1)
+        assert list(w1.items()) == list(w2.items())
+        assert (cached.latency_ms, cached.drone_tau_ms, cached.loss_rate) == \
+            (fresh.latency_ms, fresh.drone_tau_ms, fresh.loss_rate)
+
+
+def test_command_of_is_the_command() -> None:
+    from protocol.messages import command_of
+
+    for seq, t, phi, theta, z, fl, ep in ((1, 0.5, 0.1, -0.2, 1.0, CommandFlags.ARM, 0),
+                                          (7, 0.0, 0.0, 0.0, None, CommandFlags.ESTOP, 42)):
+        c = command_of(seq, t, phi, theta, z, fl, ep)
+        ref = Command(seq, t, phi, theta, z, fl, epoch=ep)
+        assert type(c) is Command and c == ref and repr(c) == repr(ref) and hash(c) == hash(ref)
