@@ -63,7 +63,7 @@ def one_run(n: int, t_stop: float) -> dict[str, float]:
     from experiments.fleet import FleetCase, run_fleet
     from protocol.link import LinkModel
 
-    run_fleet(FleetCase(n=2, dwell=40.0), t_stop=1.0)  # kernels loaded
+    run_fleet(FleetCase(n=3, dwell=40.0), t_stop=1.0)  # kernels loaded (n >= 3: the batched ones too)
     acc = dict.fromkeys(PARTS, 0.0)
     _wrap(Fleet, "tick", acc, "fleet_tick")
     _wrap(FleetMocap, "sample", acc, "mocap_sample")

@@ -67,7 +67,7 @@ def main() -> None:
     a = ap.parse_args()
     if a.profile:
         case = FleetCase(n=a.profile, dwell=a.dwell, min_separation=a.min_separation)
-        run_fleet(FleetCase(n=2, dwell=a.dwell), t_stop=1.0)  # kernels loaded
+        run_fleet(FleetCase(n=3, dwell=a.dwell), t_stop=1.0)  # kernels loaded (n >= 3: the batched ones too)
         pr = cProfile.Profile()
         pr.enable()
         res = run_fleet(case, t_stop=a.t_stop)
@@ -78,7 +78,7 @@ def main() -> None:
         st.sort_stats("tottime").print_stats(a.top)
         st.sort_stats("cumulative").print_stats(a.top)
         return
-    run_fleet(FleetCase(n=2, dwell=a.dwell), t_stop=1.0)
+    run_fleet(FleetCase(n=3, dwell=a.dwell), t_stop=1.0)  # the batched kernels loaded (n >= 3)
     for n in (int(s) for s in a.sizes.split(",")):
         speeds, cpus = [], []
         l0 = _load()

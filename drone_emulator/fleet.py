@@ -112,6 +112,9 @@ _TAKEOFF_FROM = frozenset(float(MODE_CODE[m]) for m, e in TRANSITIONS if e == Mo
 _DRONE_FLAGS = Drone._flags
 _TAKEOFF_ON_COMMAND = FlightModes.takeoff_on_command
 _ALLOWS = FlightModes.allows
+_nnz = np.count_nonzero
+"""``a.any()`` is ``_nnz(a) != 0`` and ``a.all()`` ``_nnz(a) == a.size`` (NaN counts as true
+in both) without ndarray.any/all's Python-level wrapper (~1.5 us each, 7 per tick)."""
 BATCH_MIN = 3
 """Fleets from this size on batch their numerics by default (bench/bench_fleet.py, load
 ~4.5: one batched tick 33 / 40 / 47 us for N = 1 / 2 / 3 against N lone ticks of 18 us)."""
@@ -384,14 +387,14 @@ class Fleet:
         DT += self._OFF  # each member's drone clock: offset + (1 + drift) now
         Q = DT < L[kn.L_JT]
         custom = L[kn.L_CUSTOM] != 0.0
-        if custom.any():
+        if _nnz(custom):
             Q &= ~custom
         L[kn.L_Q] = Q
         L[kn.L_SKIP] = 0.0
         L[kn.L_RUSE] = 0.0
         STEP = self._STEP
         STEP[:] = 0.0
-        if not Q.all():
+        if _nnz(Q) != self.n:
             js = self._jitter_stage
             cust = custom.tolist()
             dts = DT.tolist()
@@ -504,14 +507,14 @@ class Fleet:
             return
         B = self._B
         crashed = B[kn.B_CRASHED] != 0.0
-        if crashed.all():
+        if _nnz(crashed) == self.n:
             return
         if self._gust_on:
             a = math.exp(-dt_total / self._gust_tc)
             b = math.sqrt(max(0.0, 1.0 - a * a))
             sgb = self._gust_sigma * b
             G = self.gust
-            if not crashed.any():
+            if not _nnz(crashed):
                 kn.draw_normals(self._pG, self._gdraw, self._ones)  # each rng.standard_normal(3)
                 np.multiply(G, a, G)
                 G += sgb[:, None] * self._gdraw.T
@@ -520,7 +523,7 @@ class Fleet:
                 NN = np.array([self._prng[i].standard_normal(3) for i in ia.tolist()]).T
                 G[:, ia] = a * G[:, ia] + sgb[:, None] * NN
         CMD = self._CMD
-        if mon.all():
+        if _nnz(mon) == self.n:
             np.copyto(CMD, self.thrust_cmd)
         else:
             np.multiply(self.thrust_cmd, mon, CMD)
@@ -607,7 +610,7 @@ class Fleet:
         """:meth:`drone_emulator.inner_loop.InnerLoop.step` for the drones whose Drone.tick
         called it this tick (motors on): the same compiled kernel."""
         STEP = self._STEP
-        if not STEP.any():
+        if not _nnz(STEP):
             self.thrust_cmd = np.zeros((4, self.n))
             self.u_prev = np.zeros((4, self.n))
             return
@@ -615,7 +618,7 @@ class Fleet:
         if kn.inner_step(self.E, self._X, self._REF, self.K_i, self._IP, STEP, T, U, self._SAT):
             for i in np.flatnonzero(self._SAT * STEP).tolist():
                 self.n_sat[i] += 1
-        if STEP.all():  # the members' thrust_cmd and u_prev read these (fleet_members)
+        if _nnz(STEP) == self.n:  # the members' thrust_cmd and u_prev read these (fleet_members)
             self.thrust_cmd = T.copy()
             self.u_prev = U.copy()
             return
