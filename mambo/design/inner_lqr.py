@@ -2,13 +2,16 @@
 
 Continuous vs discrete (our decision)
 -------------------------------------
-The implemented gain ``K`` is the **discrete** LQR (:func:`control.dlqr`) of the ZOH
+The implemented gain ``K`` is the **discrete** LQR (as :func:`control.dlqr`) of the ZOH
 discretization of (6) at the loop's own sample time T_s^i = 5 ms, with the paper's Q_i, R_i
 unchanged. The inner controller runs sampled on the drone, so the discrete design guarantees
 stability of the sampled closed loop (eigenvalues of A_d - B_d K inside the unit circle);
 with Q, R unchanged the discrete gain tends to the continuous one as Ts -> 0. The continuous
-LQR gain (:func:`control.lqr`) is reported as ``K_continuous`` for comparison. Poles are
-reported both as z-plane values and as continuous equivalents ``log(z)/Ts`` (rad/s).
+LQR gain (as :func:`control.lqr`) is reported as ``K_continuous`` for comparison. Poles are
+reported both as z-plane values and as continuous equivalents ``log(z)/Ts`` (rad/s). The
+gains come from :mod:`mambo.design._riccati` (scipy.linalg, bit for bit control's): python-control
+is imported only by the analysis functions returning its systems (:func:`attitude_loop`,
+:func:`attitude_tf`), not by every process that designs a loop.
 
 Control law (7): ``u_i = -K_i (x_i - [z_r, phi_r, theta_r, psi_r, 0, 0, 0, 0])``.
 """
@@ -17,16 +20,20 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import control
 import numpy as np
 from numpy.typing import NDArray
 
 from mambo import paper
+from mambo.design import _riccati
 from mambo.design import _validate as v
 from mambo.errors import ConfigError, DesignError
 from mambo.vehicle.linear import INNER_STATES, hover_model, inner_model, zoh
 from mambo.vehicle.params import NOMINAL, VehicleParams
+
+if TYPE_CHECKING:
+    import control
 
 
 @dataclass(frozen=True, eq=False)
@@ -114,9 +121,8 @@ def design_inner(
     A, B = inner_model(params)
     Ad, Bd = zoh(A, B, Ts)
     v.stabilizable(Ad, Bd, discrete=True, what="inner loop (6)")
-    K, _, E = control.dlqr(Ad, Bd, Qm, Rm)
-    Kc, _, Ec = control.lqr(A, B, Qm, Rm)
-    K = np.asarray(K, dtype=float)
+    K = _riccati.dlqr(Ad, Bd, Qm, Rm)
+    Kc = _riccati.lqr(A, B, Qm, Rm)
     pz = np.linalg.eigvals(Ad - Bd @ K)
     return InnerDesign(
         K=K,
@@ -177,6 +183,8 @@ def attitude_loop(design: InnerDesign, Ts: float | None = None) -> control.State
         8 states, inputs (phi_r, theta_r), outputs (phi, theta), ``dt`` = the sample time.
         Use :func:`control.ss2tf` on a channel (``sys[i, j]``) for a transfer function.
     """
+    import control
+
     _check_design(design)
     Acl = design.A_d - design.B_d @ design.K
     E = np.zeros((8, 2))
@@ -205,6 +213,8 @@ def attitude_tf(design: InnerDesign, Ts: float | None = None) -> dict[str, contr
     DesignError
         If K_i couples the channels (non-diagonal weights): use :func:`attitude_loop`.
     """
+    import control
+
     _check_design(design)
     if decoupling_residual(design.K) > 1e-9:
         raise DesignError("attitude_tf: K_i couples the channels; use attitude_loop()")

@@ -2,7 +2,8 @@
 
 Continuous vs discrete (our decision)
 -------------------------------------
-The implemented gain ``K`` (2x6) is the **discrete** LQR (:func:`control.dlqr`) at
+The implemented gain ``K`` (2x6) is the **discrete** LQR (as :func:`control.dlqr`; computed by
+:mod:`mambo.design._riccati`, scipy.linalg, bit for bit control's) at
 T_s^o = 30 ms of the discretized augmented system (9), with Q_eo, R_eo unchanged:
 
 * plant states ``[x, y, xdot, ydot]``: exact ZOH of (8) (phi_r, theta_r held over a period);
@@ -17,7 +18,7 @@ T_s^o = 30 ms of the discretized augmented system (9), with Q_eo, R_eo unchanged
 
 The outer loop runs on the ground station at 30 ms, where the continuous approximation is
 poorest, and the discrete design keeps A_d - B_d K stable by construction. ``K_continuous``
-(:func:`control.lqr` on (9)) is reported for comparison.
+(as :func:`control.lqr` on (9)) is reported for comparison.
 
 Control law (10) = Remark 2::
 
@@ -31,11 +32,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import control
 import numpy as np
 from numpy.typing import NDArray
 
 from mambo import paper
+from mambo.design import _riccati
 from mambo.design import _validate as v
 from mambo.errors import ConfigError
 from mambo.vehicle.linear import outer_augmented, outer_model, zoh
@@ -179,11 +180,9 @@ def design_outer(
     Ts = v.sample_time(Ts, "Ts")
     Ad, Bd, Brd = discrete_augmented(Ts, params)
     v.stabilizable(Ad, Bd, discrete=True, what="outer loop (9)")
-    K, _, _ = control.dlqr(Ad, Bd, Qm, Rm)
-    K = np.asarray(K, dtype=float)
+    K = _riccati.dlqr(Ad, Bd, Qm, Rm)
     A, B, _ = outer_augmented(params)
-    Kc, _, _ = control.lqr(A, B, Qm, Rm)
-    Kc = np.asarray(Kc, dtype=float)
+    Kc = _riccati.lqr(A, B, Qm, Rm)
     pz = np.linalg.eigvals(Ad - Bd @ K)
     # decoupling: row 0 (phi_r) must not use x-axis states (0, 2, 4); row 1 (theta_r) not y (1, 3, 5)
     cross = np.concatenate([K[0, [0, 2, 4]], K[1, [1, 3, 5]]])
