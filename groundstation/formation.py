@@ -585,16 +585,29 @@ class SeparationMonitor:
         ok = np.ones(n, dtype=bool) if valid is None else np.asarray(valid, dtype=bool)
         far = self.min_separation + self.hysteresis
         lo, hi = p.min(axis=1), p.max(axis=1)
-        gap2 = np.zeros((n, n))
-        for ax in range(p.shape[2]):  # squared distance of the bounding boxes, axis by axis
+        # squared distance of the bounding boxes, axis by axis, gap2 = (g_0^2 + g_1^2) + g_2^2:
+        # the first axis for every pair, the others only for the pairs whose first-axis gap is
+        # below `far` (a pair at g_0 >= far has g_0^2 >= far^2, rounding being monotone, and
+        # gap2 >= g_0^2: never near; most pairs of a fleet), the same floats for the rest
+        def axis_gap(ax: int, i: Any = slice(None), j: Any = slice(None)) -> Any:
             lo_a, hi_a = lo[:, ax], hi[:, ax]
-            gap = np.maximum(lo_a[None, :] - hi_a[:, None], lo_a[:, None] - hi_a[None, :])
+            if isinstance(i, slice):
+                gap = np.maximum(lo_a[None, :] - hi_a[:, None], lo_a[:, None] - hi_a[None, :])
+            else:
+                gap = np.maximum(lo_a[j] - hi_a[i], lo_a[i] - hi_a[j])
             np.maximum(gap, 0.0, out=gap)
-            gap2 += gap * gap
-        near = gap2 < far * far
-        near &= ok[:, None]
-        near &= ok[None, :]
-        iu, ju = np.nonzero(np.triu(near, k=1))
+            return gap
+
+        g0 = axis_gap(0)
+        ci, cj = np.nonzero(g0 < far)  # row-major: the order of np.nonzero(np.triu(near, k=1))
+        keep = (ci < cj) & ok[ci] & ok[cj]
+        ci, cj = ci[keep], cj[keep]
+        gap2 = g0[ci, cj] * g0[ci, cj]
+        for ax in range(1, p.shape[2]):
+            g = axis_gap(ax, ci, cj)
+            gap2 += g * g
+        m = gap2 < far * far
+        iu, ju = ci[m], cj[m]  # the valid pairs i < j whose boxes are nearer than far
         d = np.full(len(iu), np.inf)
         if len(iu):
             rel = p[iu] - p[ju]  # (m, k, 3)

@@ -18,6 +18,7 @@ events of the tick. Bad remote input is counted and reported as throttled
 
 from __future__ import annotations
 
+import itertools
 import math
 import traceback
 from collections import deque
@@ -477,7 +478,7 @@ class StationNode:
         if sev:
             events.extend(sev)
             st.events = []
-        self._health(now, events)
+        self._health(now, events, vals[11])
         if self._records:
             records = tuple(self._records)
             self._records.clear()
@@ -555,11 +556,13 @@ class StationNode:
         hint = f" ({int(d_mac)} bad MAC: key mismatch?)" if d_mac > 0 else ""
         return f"the drone refused {int(d_total)} of our commands in {span:.1f} s{hint}"
 
-    def _health(self, now: float, out: list[Event]) -> None:
+    def _health(self, now: float, out: list[Event], rate: float | None = None) -> None:
+        """The health checks of this tick; ``rate``: the mocap rate at ``now`` when the tick
+        has it (its telemetry values), else read here (the same number)."""
         st = self.station
         w = self.health.check(
             now,
-            mocap_rate=st.filter.rate(now),
+            mocap_rate=st.filter.rate(now) if rate is None else rate,
             mocap_seen=st.filter.last is not None,
             flying=st.mode in FLYING,  # st.flying()
             link=st.drone_link,
@@ -903,12 +906,15 @@ class StationCore:
             mv_f.append(u - k0)
             mv_step.append(sc.kind == "step")
             mv_g.append((g.x, g.y, vx, vy))
-        paths = np.repeat(np.array(pos, dtype=float)[:, None, :], k, axis=1)
-        devs = np.array(dev, dtype=float)
+        # (np.array of the flattened tuples, np.concatenate of the (k + 1, 3) windows: the
+        # same arrays as np.array(pos), np.stack(mv_w), at a third of their cost)
+        chain = itertools.chain.from_iterable
+        paths = np.repeat(np.fromiter(chain(pos), dtype=float, count=3 * n).reshape(n, 1, 3), k, axis=1)
+        devs = np.fromiter(chain(dev), dtype=float, count=4 * n).reshape(n, 4)
         if mv_i:
             # r(now + h) for h in hs, every playing drone at once (elementwise: the same
             # floats as one drone at a time)
-            w = np.stack(mv_w)
+            w = np.concatenate(mv_w).reshape(len(mv_w), k + 1, 3)
             f = np.array(mv_f)[:, None, None]
             r = w[:, :-1] * (1.0 - f) + w[:, 1:] * f
             dr = r - r[:, :1]

@@ -736,7 +736,13 @@ class DroneStation:
         if frame is not None and frame is not self._last_frame:
             self.on_mocap(now, frame)
         f = self.filter
-        tier = f.tier(now)
+        fl = f.last  # f.tier(now), inline
+        if fl is None:
+            tier = _MT_NONE
+        else:
+            a = now - fl.t_arrival
+            tier = (_MT_FRESH if a <= f.fresh_max else _MT_HOLD if a <= f.stale_hold
+                    else _MT_LEVEL if a <= f.stale_land else _MT_LAND)
         if tier != self.tier:
             self.events.append(MocapTierChanged(now, self.drone_id, self.tier, tier))
             if tier in _MT_LEVEL_LAND and self.mode in FLYING:
@@ -785,7 +791,9 @@ class DroneStation:
                 if self._resync:  # the first fresh frame after a gap of ours or of mocap's
                     self._resync = False
                     self.loop.resync(g.x, g.y)
-                bx, by = f.bridged(now)  # carried over a marker dropout, not frozen
+                # carried over a marker dropout, not frozen (f.bridged(now); inline when young)
+                extra = min(now - g.t_arrival, f.stale_hold) - f.bridge_after
+                bx, by = (g.x, g.y) if extra <= 0.0 else f.bridged(now)
                 out = self.loop.step(bx, by, xr, yr, commit=False, ff=ff)
                 if det is not None and det.wm > 0.0:
                     wm = det.watermark()

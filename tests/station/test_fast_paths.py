@@ -3,13 +3,15 @@
 - :class:`mambo.design.smith_predictor._DF2T`'s unrolled step against the loop it was;
 - :meth:`protocol.auth.CommandCodec.encode_fields` against ``encode(Command(...))``;
 - :func:`groundstation.node._tick_output` against ``TickOutput(...)``, :func:`protocol.messages.command_of` against ``Command(...)``;
-- :class:`groundstation.health.Health`'s cached link warnings against a fresh monitor.
+- :class:`groundstation.health.Health`'s cached link warnings against a fresh monitor;
+- :meth:`groundstation.formation.SeparationMonitor.step_paths`'s prefilter against every box compared.
 """
 
 from __future__ import annotations
 
 import math
 import random
+from typing import Any
 
 import pytest
 
@@ -116,3 +118,58 @@ def test_command_of_is_the_command() -> None:
         c = command_of(seq, t, phi, theta, z, fl, ep)
         ref = Command(seq, t, phi, theta, z, fl, epoch=ep)
         assert type(c) is Command and c == ref and repr(c) == repr(ref) and hash(c) == hash(ref)
+
+
+def _old_step_paths(mon: Any, p: Any, ok: Any) -> set[int]:
+    """SeparationMonitor.step_paths before its first-axis prefilter (the reference)."""
+    import numpy as np
+
+    from groundstation.formation import _closest_on_affine
+
+    n = p.shape[0]
+    far = mon.min_separation + mon.hysteresis
+    lo, hi = p.min(axis=1), p.max(axis=1)
+    gap2 = np.zeros((n, n))
+    for ax in range(p.shape[2]):
+        lo_a, hi_a = lo[:, ax], hi[:, ax]
+        gap = np.maximum(lo_a[None, :] - hi_a[:, None], lo_a[:, None] - hi_a[None, :])
+        np.maximum(gap, 0.0, out=gap)
+        gap2 += gap * gap
+    near = gap2 < far * far
+    near &= ok[:, None]
+    near &= ok[None, :]
+    iu, ju = np.nonzero(np.triu(near, k=1))
+    d = np.full(len(iu), np.inf)
+    if len(iu):
+        rel = p[iu] - p[ju]
+        seg, _ = _closest_on_affine(rel[:, :-1], rel[:, 1:])
+        d = seg.min(axis=1)
+    dist = {(int(a), int(b)): float(x) for a, b, x in zip(iu, ju, d, strict=True)}
+    flagged = {pair for pair, x in dist.items() if x < mon.min_separation}
+    for pair in mon._flagged:
+        if ok[pair[0]] and ok[pair[1]] and dist.get(pair, math.inf) <= far:
+            flagged.add(pair)
+    mon._flagged = flagged
+    return {k for pair in flagged for k in pair}
+
+
+def test_separation_prefilter_is_the_full_box_test() -> None:
+    """The guard's first-axis prefilter: the same flagged pairs as every box compared, on
+    drones in a tight grid moving about (pairs flagged, held, released), NaN rows included."""
+    import numpy as np
+
+    from groundstation.formation import SeparationMonitor
+
+    rng = np.random.default_rng(5)
+    n, k = 40, 11
+    base = np.column_stack([np.repeat(np.arange(8), 5) * 0.45, np.tile(np.arange(5), 8) * 0.45, np.ones(n)])
+    new, old = SeparationMonitor(0.3), SeparationMonitor(0.3)
+    for step in range(60):
+        p0 = base + rng.normal(0.0, 0.12, (n, 3))
+        paths = p0[:, None, :] + np.cumsum(rng.normal(0.0, 0.02, (n, k, 3)), axis=1)
+        if step % 9 == 4:
+            paths[rng.integers(n)] = np.nan
+        ok = rng.random(n) > 0.05
+        assert new.step_paths(paths, ok) == _old_step_paths(old, paths, ok)
+        assert new.pairs == old.pairs
+    assert old.pairs  # the case flags pairs at all
