@@ -306,9 +306,25 @@ class FleetSim:
         self.uplink.deliver(t)  # the packets due by now, before the tick (priority 5 < 10)
         fl = self.fleet
         fl.tick(t)
-        nodes = self.nodes
-        for i, seq, tc, pose in self.mocap.sample(t, fl.S if fl.batched else fl.true_states().T):
-            nodes[i].on_mocap(t, _mocap_frame(seq, tc, pose))
+        frames = self.mocap.sample(t, fl.S if fl.batched else fl.true_states().T)
+        if frames:  # each _mocap_frame(seq, tc, pose), inlined (~4 frames per drone per station tick)
+            nodes = self.nodes
+            new, cls = _new, MocapFrame
+            s0, s1, s2, s3, s4, s5, s6, s7, s8, s9 = _MF_SET
+            for i, seq, tc, pose in frames:
+                f = new(cls)
+                x, y, z, qw, qx, qy, qz = pose
+                s0(f, seq)
+                s1(f, tc)
+                s2(f, x)
+                s3(f, y)
+                s4(f, z)
+                s5(f, qw)
+                s6(f, qx)
+                s7(f, qy)
+                s8(f, qz)
+                s9(f, True)
+                nodes[i].on_mocap(t, f)
         self._downlink(t, self._k)
         self._k += 1
 
