@@ -127,6 +127,25 @@ class Scenario:
         dx, dy = q[1] - p[1], q[2] - p[2]
         return ds * dx, ds * dy, dds * dx, dds * dy
 
+    def at_derivatives(self, t: float) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
+        """``(at(t), derivatives(t))`` with one bisection (the tick of a smooth reference asks
+        both at the same t): the same floats, the same expressions."""
+        pts = self.points
+        if self.kind != "minjerk" or t <= pts[0][0] or len(pts) == 1:
+            return self.at(t), self.derivatives(t)
+        i = bisect.bisect_right(self._ts, t) - 1
+        if i + 1 >= len(pts):  # at or after the last point (or a NaN t): as they are
+            return self.at(t), self.derivatives(t)
+        p, q = pts[i], pts[i + 1]
+        T = q[0] - p[0]
+        u = (t - p[0]) / T  # at's a = (t - p[0]) / (q[0] - p[0]), derivatives' u
+        a = u * u * u * (10.0 + u * (-15.0 + 6.0 * u))
+        ds = 30.0 * u * u * (1.0 - u) ** 2 / T
+        dds = 60.0 * u * (1.0 - u) * (1.0 - 2.0 * u) / (T * T)
+        dx, dy = q[1] - p[1], q[2] - p[2]
+        return ((p[1] + a * (q[1] - p[1]), p[2] + a * (q[2] - p[2]), p[3] + a * (q[3] - p[3])),
+                (ds * dx, ds * dy, dds * dx, dds * dy))
+
     def check_volume(self, volume: Volume) -> None:
         """Raise ConfigError naming the first point outside ``volume`` (a config.Volume)."""
         for i, (_t, x, y, z) in enumerate(self.points):

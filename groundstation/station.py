@@ -764,8 +764,11 @@ class DroneStation:
         sc = refs._scenario
         smooth = sc.kind == "minjerk"  # sc.smooth
         t_ref = now + self.config.n_tau * self.period if smooth else now
-        xr, yr, zr = sc.at(t_ref - refs._t0)  # refs.at(t_ref)
-        ff = sc.derivatives(t_ref - refs._t0) if smooth else None
+        ff: tuple[float, float, float, float] | None = None
+        if smooth:  # (refs.at(t_ref), refs.derivatives(t_ref))
+            (xr, yr, zr), ff = sc.at_derivatives(t_ref - refs._t0)
+        else:
+            xr, yr, zr = sc.at(t_ref - refs._t0)  # refs.at(t_ref)
         g = f.last
         playing = sc.name  # refs.playing
         if smooth or playing != "hold":  # a step/linear reference is at now already

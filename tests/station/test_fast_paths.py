@@ -4,7 +4,8 @@
 - :meth:`protocol.auth.CommandCodec.encode_fields` against ``encode(Command(...))``;
 - :func:`groundstation.node._tick_output` against ``TickOutput(...)``, :func:`protocol.messages.command_of` against ``Command(...)``;
 - :class:`groundstation.health.Health`'s cached link warnings against a fresh monitor;
-- :meth:`groundstation.formation.SeparationMonitor.step_paths`'s prefilter against every box compared.
+- :meth:`groundstation.formation.SeparationMonitor.step_paths`'s prefilter against every box compared;
+- :meth:`groundstation.references.Scenario.at_derivatives` against ``at`` and ``derivatives``.
 """
 
 from __future__ import annotations
@@ -173,3 +174,12 @@ def test_separation_prefilter_is_the_full_box_test() -> None:
         assert new.step_paths(paths, ok) == _old_step_paths(old, paths, ok)
         assert new.pairs == old.pairs
     assert old.pairs  # the case flags pairs at all
+
+
+def test_at_derivatives_is_at_and_derivatives() -> None:
+    from groundstation.references import Scenario
+
+    sc = Scenario(((0.0, 0.0, 0.0, 1.0), (2.0, 1.0, -0.5, 1.2), (3.5, 1.0, 0.7, 0.9)), "minjerk")
+    for sc_ in (sc, Scenario(sc.points, "linear"), Scenario(sc.points, "step"), Scenario.hold(1.0, 2.0, 1.0)):
+        for t in [-1.0, 0.0, 1e-9, 0.3, 1.0, 2.0, 2.0 + 1e-12, 2.7, 3.5, 3.6, 10.0] + [0.013 * i for i in range(300)]:
+            assert repr(sc_.at_derivatives(t)) == repr((sc_.at(t), sc_.derivatives(t)))
