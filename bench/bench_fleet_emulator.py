@@ -25,6 +25,14 @@ then, so "process" also holds the station's changes of the same hours), us CPU p
 30 ms tick: fleet tick 20.8 vs 53.3 (0.39), mocap sampling 4.3 vs 8.5 (0.50), telemetry 6.0
 vs 7.0 (0.86), command reception 9.3 vs 9.2 (1.01), uplink link model 4.6 vs 4.9 (0.95);
 the emulator side 45.0 vs 82.8 (0.54); the whole process 107.7 vs 160.6 (0.67).
+
+Measured (19:25 UTC, load 1.0-1.8, 4 repeats) at aeabf4c against the same tree with the
+emulator side's files as at 148cca7 (bench_fleet_virtual.py's docstring lists the changes):
+fleet tick 19.3 vs 21.9 (0.88), mocap sampling 4.2 vs 4.5 (0.94), telemetry 4.6 vs 6.0
+(0.77), command reception 9.1 vs 9.3 (0.98), uplink link model 4.4 vs 4.5 (0.98); the
+emulator side 41.5 vs 46.2 (0.90); the process 89.0 vs 97.7 (0.91). Not in these parts: the
+clock events of the uplink deliveries (gone: experiments.vtime.FleetUplink) and run_fleet's
+closest approach (~4.1 -> ~0.7 us).
 """
 
 from __future__ import annotations

@@ -33,6 +33,21 @@ ticks 26 % (DroneStation.tick: outer loop, Smith predictor, command encode, tele
 health), the separation guard 6.5 %, command reception on the drones 6 % (decode, jitter
 buffer), mocap ingest 6 % and sampling 5 %, drone telemetry 5 %, the uplink model 2 %:
 ~180 us of Python per drone per 30 ms tick against the ~30 us that 10x real time needs.
+
+Measured (19:22-19:27 UTC, load 1.4-1.7): the emulator side's changes of 717bc08..aeabf4c
+(the uplinks delivered at the inner ticks, experiments.vtime.FleetUplink; the jitter buffer's
+usual take inlined; cheaper telemetry; run_fleet's closest approach on (n, n) arrays; the link
+model's plain send; the TAKEOFF-flag shortcut; count_nonzero masks; inline mocap frames)
+against the same tree with drone_emulator/, jitter_buffer.py, link.py, wire.py, vtime.py and
+experiments/fleet.py as at 148cca7, alternating run by run, 5 pairs, N = 100, 20 simulated s,
+process CPU per drone per 30 ms tick: 93.3 -> 84.2 us (medians; per-pair ratio 0.90,
+0.84-0.95), 3.15x -> 3.57x real time (wall, medians). ``bench/bench_fleet_emulator.py
+--against`` (12 s, 4 repeats, load 1.0-1.8): the emulator side 46.2 -> 41.5 us (fleet tick
+21.9 -> 19.3, telemetry 6.0 -> 4.6, mocap 4.5 -> 4.2, command reception 9.3 -> 9.1, uplink
+link model 4.5 -> 4.4; ~1 us per wrapped call included), the process 97.7 -> 89.0. Of the
+fleet tick's 19-20 us the compiled kernels are ~11 (plant 7.6), the jitter-buffer stage ~5,
+the numpy glue between the kernels ~4; of command reception the codec's decode ~5
+(protocol/auth.py).
 """
 
 from __future__ import annotations

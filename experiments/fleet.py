@@ -6,7 +6,8 @@ Per drone, exactly the objects of :mod:`experiments.closed_loop`: a
 for the whole fleet, as the daemon does), a :class:`drone_emulator.drone.Drone` (a member of
 the batched :class:`drone_emulator.fleet.Fleet`, same trajectory to 1e-9), a
 :class:`drone_emulator.mocap.MocapEmulator` (batched as :class:`drone_emulator.fleet.FleetMocap`,
-the same frames) and an uplink :class:`protocol.link.LinkModel`, each seeded from its own
+the same frames) and an uplink :class:`protocol.link.LinkModel` (its deliveries made at the
+inner ticks, :class:`experiments.vtime.FleetUplink`, not one clock event each), each seeded from its own
 child of one ``SeedSequence``; drone telemetry reaches the nodes at the fleet process's rate
 (10 Hz per member, staggered over the inner ticks: :attr:`FleetCase.telemetry_rate`). The drones start on the ground on a
 grid, take off together, hover, then fly the tour's plan (each drone's minimum-jerk
