@@ -18,7 +18,6 @@ emulator only.
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import math
 from collections.abc import Sequence
@@ -35,6 +34,7 @@ from mambo import paper
 from mambo.design.inner_lqr import InnerDesign, design_inner
 from mambo.design.kalman import KalmanDesign, design_kalman
 from mambo.errors import MamboError, ProtocolError, SafetyError
+from mambo.frozen import maker
 from mambo.vehicle.params import VehicleParams
 from protocol.auth import CommandCodec
 from protocol.jitter_buffer import JitterBuffer, JitterStats, Setpoint
@@ -474,43 +474,7 @@ def _link_stats(js: JitterStats, cs: CodecStats) -> dict[str, float]:
     return link
 
 
-_new = object.__new__
-_DT_FIELDS = ("t", "mode", "x", "y", "z", "phi", "theta", "psi", "z_est", "phi_est", "theta_est",
-              "psi_est", "phi_r", "theta_r", "z_r", "link", "extra", "boot", "epoch")
-_DT_SET = tuple(getattr(DroneTelemetry, f).__set__ for f in _DT_FIELDS)
-
-
-def _drone_telemetry(t: float, mode: str, x: float, y: float, z: float, phi: float, theta: float,
-                     psi: float, z_est: float, phi_est: float, theta_est: float, psi_est: float,
-                     phi_r: float, theta_r: float, z_r: float, link: FrozenDict[float],
-                     extra: FrozenDict[Scalar], boot: int, epoch: int) -> DroneTelemetry:
-    """``DroneTelemetry(...)`` with ``link`` and ``extra`` already FrozenDicts (which its
-    ``__post_init__`` keeps as they are), without the frozen dataclass's per-field
-    ``object.__setattr__``: the same object (tests/emulator/test_telemetry_fast.py)."""
-    m = _new(DroneTelemetry)
-    (s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17,
-     s18) = _DT_SET
-    s0(m, t)
-    s1(m, mode)
-    s2(m, x)
-    s3(m, y)
-    s4(m, z)
-    s5(m, phi)
-    s6(m, theta)
-    s7(m, psi)
-    s8(m, z_est)
-    s9(m, phi_est)
-    s10(m, theta_est)
-    s11(m, psi_est)
-    s12(m, phi_r)
-    s13(m, theta_r)
-    s14(m, z_r)
-    s15(m, link)
-    s16(m, extra)
-    s17(m, boot)
-    s18(m, epoch)
-    return m
-
-
-if tuple(f.name for f in dataclasses.fields(DroneTelemetry)) != _DT_FIELDS:  # pragma: no cover
-    _drone_telemetry = DroneTelemetry  # a changed message: its own init
+_drone_telemetry = maker(DroneTelemetry, post_init_done=True)
+"""``DroneTelemetry(...)`` with ``link`` and ``extra`` already FrozenDicts (which its
+``__post_init__`` keeps as they are), without the frozen dataclass's per-field
+``object.__setattr__`` (:func:`mambo.frozen.maker`: the same object)."""

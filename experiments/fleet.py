@@ -38,6 +38,7 @@ from groundstation.formation import FleetPlan, FleetScenario, Limits, check_plan
 from groundstation.node import StationCore, StationNode
 from groundstation.references import Scenario
 from mambo import paper
+from mambo.frozen import maker
 from protocol.link import LinkConfig, LinkModel
 from protocol.messages import MocapFrame, OperatorReply, OperatorRequest
 
@@ -141,28 +142,14 @@ class FleetResult:
         }
 
 
-_new = object.__new__
-_MF_SET = tuple(getattr(MocapFrame, f).__set__ for f in (
-    "seq", "t", "x", "y", "z", "qw", "qx", "qy", "qz", "valid"))
+_make_frame = maker(MocapFrame)
+"""``MocapFrame(...)`` without the frozen dataclass's per-field ``object.__setattr__``
+(:func:`mambo.frozen.maker`: the same object; ~12 000 frames per simulated s at N = 100)."""
 
 
 def _mocap_frame(seq: int, t: float, pose: list[float]) -> MocapFrame:
-    """``MocapFrame(seq, t, *pose, True)`` without the frozen dataclass's per-field
-    ``object.__setattr__`` (the same object; ~12 000 frames per simulated s at N = 100)."""
-    f = _new(MocapFrame)
-    s0, s1, s2, s3, s4, s5, s6, s7, s8, s9 = _MF_SET
-    x, y, z, qw, qx, qy, qz = pose
-    s0(f, seq)
-    s1(f, t)
-    s2(f, x)
-    s3(f, y)
-    s4(f, z)
-    s5(f, qw)
-    s6(f, qx)
-    s7(f, qy)
-    s8(f, qz)
-    s9(f, True)
-    return f
+    """``MocapFrame(seq, t, *pose, True)``, made by :data:`_make_frame`."""
+    return _make_frame(seq, t, *pose, True)
 
 
 def _drone_ids(n: int) -> list[str]:
@@ -308,24 +295,10 @@ class FleetSim:
         fl = self.fleet
         fl.tick(t)
         frames = self.mocap.sample(t, fl.S if fl.batched else fl.true_states().T)
-        if frames:  # each _mocap_frame(seq, tc, pose), inlined (~4 frames per drone per station tick)
-            nodes = self.nodes
-            new, cls = _new, MocapFrame
-            s0, s1, s2, s3, s4, s5, s6, s7, s8, s9 = _MF_SET
+        if frames:
+            nodes, make = self.nodes, _make_frame
             for i, seq, tc, pose in frames:
-                f = new(cls)
-                x, y, z, qw, qx, qy, qz = pose
-                s0(f, seq)
-                s1(f, tc)
-                s2(f, x)
-                s3(f, y)
-                s4(f, z)
-                s5(f, qw)
-                s6(f, qx)
-                s7(f, qy)
-                s8(f, qz)
-                s9(f, True)
-                nodes[i].on_mocap(t, f)
+                nodes[i].on_mocap(t, make(seq, tc, *pose, True))
         self._downlink(t, self._k)
         self._k += 1
 

@@ -33,6 +33,7 @@ from collections import deque
 from dataclasses import dataclass, field
 
 from mambo.errors import ConfigError
+from mambo.frozen import maker
 from mambo.paper import T_s_i, T_s_o
 
 from .auth import MAX_HISTORY
@@ -68,26 +69,10 @@ class Setpoint:
     """now - t_apply (s): how long this setpoint has been in force."""
 
 
-_new = object.__new__
-_SP_SET = tuple(getattr(Setpoint, f).__set__ for f in (
-    "phi_r", "theta_r", "z_r", "seq", "status", "t_apply", "flags", "age"))
-
-
-def _setpoint(phi_r: float, theta_r: float, z_r: float | None, seq: int, status: SetpointStatus,
-              t_apply: float, flags: CommandFlags, age: float) -> Setpoint:
-    """``Setpoint(phi_r, ..., age)`` without the frozen dataclass's per-field
-    ``object.__setattr__`` (the same object, half the cost: several per command per drone)."""
-    sp = _new(Setpoint)
-    s0, s1, s2, s3, s4, s5, s6, s7 = _SP_SET
-    s0(sp, phi_r)
-    s1(sp, theta_r)
-    s2(sp, z_r)
-    s3(sp, seq)
-    s4(sp, status)
-    s5(sp, t_apply)
-    s6(sp, flags)
-    s7(sp, age)
-    return sp
+_setpoint = maker(Setpoint)
+"""``Setpoint(phi_r, ..., age)`` without the frozen dataclass's per-field
+``object.__setattr__`` (:func:`mambo.frozen.maker`: the same object, half the cost; several
+per command per drone)."""
 
 
 _DONE_MAX = 512
