@@ -26,6 +26,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from drone_emulator.config import EmulatorConfig
 from drone_emulator.drone import Drone
@@ -410,22 +411,35 @@ def run_fleet(case: FleetCase, t_stop: float | None = None) -> FleetResult:
 
 def _closest_airborne(p: np.ndarray) -> float:
     """The smallest distance (m) between two of the drones above 0.2 m (true positions
-    ``p``, (n, 3)); inf with fewer than two. The squared distances are (dx^2 + dy^2) + dz^2
-    as the sum over an (n, n, 3) array of differences adds them, made on three (n, n) arrays
-    (the same floats, ~6x less work at N = 100: tests/emulator/test_fleet_uplink.py)."""
+    ``p``, (n, 3)); inf with fewer than two, NaN when a position is. Each pair's squared
+    distance is (dx^2 + dy^2) + dz^2, the same float as the sum over an (n, n, 3) array of
+    differences (tests/emulator/test_fleet_uplink.py), compiled over the pairs i < j (~30x
+    less than the (n, n, 3) array at N = 100)."""
     air = p[:, 2] > 0.2
     q = p if air.all() else p[air]
     if len(q) < 2:
         return math.inf
-    x, y, z = q[:, 0], q[:, 1], q[:, 2]
-    dx = x[:, None] - x[None]
-    dy = y[:, None] - y[None]
-    dz = z[:, None] - z[None]
-    d2 = dx * dx
-    d2 += dy * dy
-    d2 += dz * dz
-    np.fill_diagonal(d2, math.inf)
-    return math.sqrt(float(d2.min()))  # sqrt of the min: the same float as the min of sqrts
+    return math.sqrt(_min_sq_distance(np.ascontiguousarray(q, dtype=np.float64)))
+
+
+@njit(cache=True)
+def _min_sq_distance(q: np.ndarray) -> float:
+    """The smallest (dx^2 + dy^2) + dz^2 over the pairs of rows of ``q`` (n >= 2, 3); NaN
+    as soon as one is NaN (what the min of a NumPy array with a NaN is)."""
+    best = math.inf
+    n = q.shape[0]
+    for i in range(n - 1):
+        xi, yi, zi = q[i, 0], q[i, 1], q[i, 2]
+        for j in range(i + 1, n):
+            dx = xi - q[j, 0]
+            dy = yi - q[j, 1]
+            dz = zi - q[j, 2]
+            d2 = dx * dx + dy * dy + dz * dz
+            if d2 != d2:
+                return d2
+            if d2 < best:
+                best = d2
+    return best
 
 
 def _scenario_of(fp: FleetPlan, i: int) -> Scenario:

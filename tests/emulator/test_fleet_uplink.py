@@ -128,7 +128,16 @@ def test_closest_airborne_equals_the_distance_array() -> None:
         n = int(rng.integers(1, 120))
         p = rng.normal(size=(n, 3)) * 10.0 ** rng.uniform(-4, 1)
         p[:, 2] = np.where(rng.random(n) < 0.2, 0.0, np.abs(p[:, 2]) + 0.21)
+        if seed % 7 == 0:
+            p[:, 0] = np.round(p[:, 0], 1)  # ties and repeated coordinates
         assert _closest_airborne(p) == reference(p), seed
+        if seed % 50 == 0 and n > 3:
+            p[int(rng.integers(0, n)), 0] = math.nan  # a NaN: NaN in both
+            r = reference(p)
+            got = _closest_airborne(p)
+            assert math.isnan(got) if math.isnan(r) else got == r, seed
+        a, b = _closest_airborne(np.asfortranarray(p)), _closest_airborne(p)  # any layout
+        assert a == b or (math.isnan(a) and math.isnan(b)), seed
 
 
 def test_the_flags_shortcut_equals_drone_flags(monkeypatch: pytest.MonkeyPatch) -> None:
