@@ -32,7 +32,7 @@ fleet tick 19.3 vs 21.9 (0.88), mocap sampling 4.2 vs 4.5 (0.94), telemetry 4.6 
 (0.77), command reception 9.1 vs 9.3 (0.98), uplink link model 4.4 vs 4.5 (0.98); the
 emulator side 41.5 vs 46.2 (0.90); the process 89.0 vs 97.7 (0.91). Not in these parts: the
 clock events of the uplink deliveries (gone: experiments.vtime.FleetUplink) and run_fleet's
-closest approach (in the run: 2.9 -> 0.45 us, compiled over the pairs since aa203ec).
+closest approach (in the run: 2.9 -> 0.45 us since it is compiled over the pairs, a425f7e).
 """
 
 from __future__ import annotations
