@@ -14,6 +14,16 @@ load average. ``--digest``: a BLAKE2b of every command byte the core produced an
 tick's telemetry values (repr), to compare two trees bit for bit.
 
 Not a test: figures depend on the machine and its load.
+
+Measured (2026-12-15 19:28-19:30 UTC, 2 shared cores, load 1.3-2.0), three alternating pairs
+of the tree before this session's station work (148cca7 for groundstation/, protocol/auth.py,
+protocol/messages.py, mambo/design/smith_predictor.py; everything else the same) and a7ef2f8,
+``--repeats 1``: station side 48.6 / 49.9 / 58.7 -> 36.2 / 41.4 / 44.7 us per drone per tick
+(core.tick 39.7 / 40.8 / 47.9 -> 28.6 / 32.2 / 35.4, mocap ingest 8.8 / 8.5 / 9.7 -> 7.5 /
+7.6 / 8.2), per-pair ratio 0.74-0.83; ``--digest`` identical on both trees. What is left
+(py-spy, share of the station side): DroneStation.step 41 % (outer loop + Smith predictor
+14 %, command encode 12 %), the mocap ingest 18 %, the separation guard 18 % (its per-drone
+gather 13 %, the pair test 4 %), the health checks 16 %.
 """
 
 from __future__ import annotations
