@@ -96,10 +96,15 @@ Check = Callable[[object], object]
 # ============================================================================================
 
 
+_BYTES_LIKE = (bytes, bytearray, memoryview)
+"""What :func:`unpack` takes (a tuple made once: ``bytes | bytearray | memoryview`` in the
+call builds the union every time, ~0.3 us a message)."""
+
+
 def unpack(data: object, limit: int) -> object:
     """msgpack-decode at most ``limit`` bytes with every msgpack length limit set; raises
     only ProtocolError."""
-    if not isinstance(data, bytes | bytearray | memoryview):
+    if type(data) is not bytes and not isinstance(data, _BYTES_LIKE):
         raise ProtocolError(f"expected bytes, got {type(data).__name__}")
     if len(data) > limit:
         raise ProtocolError(f"message of {len(data)} bytes exceeds {limit}")
