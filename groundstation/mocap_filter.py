@@ -105,7 +105,7 @@ class MocapFilter:
         "fresh_max", "stale_hold", "stale_land", "gate_speed", "gate_margin", "relock_frames",
         "rate_window", "last", "accepted", "rejected", "rejected_jump", "rejected_invalid",
         "rejected_old", "rejected_future", "relocks", "time_tolerance", "_cand", "_arrivals",
-        "bridge_after", "_recent", "_vel_of", "_vel",
+        "bridge_after", "_recent",
     )
 
     def __init__(
@@ -145,9 +145,6 @@ class MocapFilter:
         """Age (s) of the newest good frame beyond which :meth:`bridged` extrapolates it."""
         self._recent: deque[Good] = deque()
         """Good frames of the last VELOCITY_BASE + a little (for :meth:`velocity`)."""
-        self._vel_of: Good | None = None
-        self._vel = (0.0, 0.0)
-        """:meth:`velocity` as computed when ``last`` was ``_vel_of`` (the guard asks every tick)."""
 
     @classmethod
     def from_config(cls, d: GateConfig) -> MocapFilter:
@@ -286,15 +283,12 @@ class MocapFilter:
         rec, last = self._recent, self.last
         if last is None or len(rec) < 2 or rec[0].t_frame > last.t_frame - VELOCITY_BASE:
             return 0.0, 0.0
-        if last is self._vel_of:  # nothing accepted since the last call (every accept is a new Good)
-            return self._vel
         a = rec[0]
         dt = last.t_frame - a.t_frame
         vx, vy = (last.x - a.x) / dt, (last.y - a.y) / dt
         sp = math.hypot(vx, vy)
         if sp > self.gate_speed:
             vx, vy = vx * self.gate_speed / sp, vy * self.gate_speed / sp
-        self._vel_of, self._vel = last, (vx, vy)
         return vx, vy
 
     def bridged(self, now: float) -> tuple[float, float]:

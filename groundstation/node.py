@@ -970,10 +970,11 @@ class StationCore:
         w = self.loop_health.check(now, late_ms=1e3 * late)
         due, _ = self.loop_health.due(now, w)
         loop_events: list[Event] = [HealthWarning(now, "station", k, msg) for k, msg in due.items()]
-        ticked = {o.drone for o in outs}
-        for did, n in self.nodes.items():  # the events of a tick that raised
-            if did not in ticked:
-                loop_events.extend(n.take_events())
+        if len(outs) < len(self.nodes):  # the events of a tick that raised
+            ticked = {o.drone for o in outs}
+            for did, n in self.nodes.items():
+                if did not in ticked:
+                    loop_events.extend(n.take_events())
         return outs, sep_events + loop_events
 
 
