@@ -162,3 +162,20 @@ def test_non_stabilizable_pair_is_design_error():
     Ad, Bd, _ = outer_lqr.discrete_augmented(paper.T_s_o)
     with pytest.raises(DesignError, match="not stabilizable"):
         stabilizable(Ad, Bd[:, :1], discrete=True, what="outer")
+
+
+def test_gains_are_python_controls_bit_for_bit(inner, outer):
+    """The designs' gains (mambo.design._riccati on scipy.linalg, so that the shells do not
+    import python-control at start-up) are python-control's dlqr / lqr to the last bit."""
+    import control
+
+    from mambo.vehicle.linear import inner_model, outer_augmented, zoh
+
+    A, B = inner_model()[:2]
+    Ad, Bd = zoh(A, B, paper.T_s_i)
+    K_ref = control.dlqr(Ad, Bd, inner.Q, inner.R)[0]
+    assert np.array_equal(inner.K, K_ref)
+    assert np.array_equal(inner.K_continuous, control.lqr(A, B, inner.Q, inner.R)[0])
+    assert np.array_equal(outer.K, control.dlqr(outer.A_d, outer.B_d, outer.Q, outer.R)[0])
+    Ao, Bo = outer_augmented()[:2]
+    assert np.array_equal(outer.K_continuous, control.lqr(Ao, Bo, outer.Q, outer.R)[0])

@@ -83,3 +83,32 @@ def test_params_type_checked():
     with pytest.raises(ConfigError) as ei:
         linear.hover_model(params={"m": 1})
     assert ei.value.key == "params"
+
+
+@pytest.mark.parametrize("model", ["hover_model", "inner_model", "outer_model", "outer_augmented"])
+@pytest.mark.parametrize("Ts", [paper.T_s_i, paper.T_s_o, 0.12])
+def test_zoh_is_python_controls_c2d_bit_for_bit(model, Ts):
+    """zoh (scipy.linalg.expm of the augmented matrix, so that the shells do not import
+    python-control at start-up) gives python-control's c2d(..., "zoh") to the last bit."""
+    import control
+
+    A, B = getattr(linear, model)()[:2]
+    n, m = B.shape
+    ref = control.c2d(control.ss(A, B, np.zeros((1, n)), np.zeros((1, m))), Ts, method="zoh")
+    Ad, Bd = linear.zoh(A, B, Ts)
+    assert np.array_equal(Ad, ref.A) and np.array_equal(Bd, ref.B)
+
+
+def test_the_shells_do_not_import_python_control():
+    """The station's and the emulator's processes start without python-control (1.2-1.6 s of
+    CPU per start); the designs they run give control's gains (tests/test_design_lqr.py)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, groundstation.cli, groundstation.daemon, drone_emulator.cli, "
+            "drone_emulator.runtime, drone_emulator.fleet_runtime; "
+            "from mambo.design import inner_lqr, outer_lqr; inner_lqr.design_inner(); outer_lqr.design_outer(); "
+            "print(sorted(m for m in sys.modules if m == 'control' or m.startswith('scipy.signal')))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.strip() == "[]", r.stdout

@@ -17,8 +17,8 @@ zoh            zero-order-hold discretization (Sec. IV eq. (5), Sec. V-C eq. (11
 
 from __future__ import annotations
 
-import control
 import numpy as np
+import scipy.linalg
 from numpy.typing import NDArray
 
 from mambo.design import _validate as v
@@ -143,8 +143,11 @@ def outer_augmented(
 def zoh(A: object, B: object, Ts: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Zero-order-hold discretization ``(A, B) -> (A_d, B_d)`` at sample time ``Ts``.
 
-    Uses :func:`control.c2d` (method ``'zoh'``, i.e. the matrix exponential of the augmented
-    matrix [[A, B], [0, 0]] Ts), as for (5) and (11).
+    The matrix exponential of the augmented matrix ``[[A, B], [0, 0]] Ts``
+    (:func:`scipy.linalg.expm`), as for (5) and (11): what :func:`control.c2d` with method
+    ``'zoh'`` computes (through :func:`scipy.signal.cont2discrete`), bit for bit
+    (``tests/test_linear.py``), without importing python-control and scipy.signal at every
+    station and emulator start (1.2-1.6 s of CPU against 0.3 s for scipy.linalg).
 
     Parameters
     ----------
@@ -164,6 +167,6 @@ def zoh(A: object, B: object, Ts: float) -> tuple[NDArray[np.float64], NDArray[n
     if B.ndim != 2 or B.shape[0] != A.shape[0]:
         raise ConfigError("B", f"must have {A.shape[0]} rows, got shape {B.shape}")
     n, m = B.shape
-    sysc = control.ss(A, B, np.zeros((1, n)), np.zeros((1, m)))
-    sysd = control.c2d(sysc, Ts, method="zoh")
-    return np.asarray(sysd.A, dtype=float), np.asarray(sysd.B, dtype=float)
+    em = np.block([[A, B], [np.zeros((m, n)), np.zeros((m, m))]]) * Ts
+    ms = scipy.linalg.expm(em)
+    return np.asarray(ms[:n, :n], dtype=float), np.asarray(ms[:n, n:], dtype=float)
