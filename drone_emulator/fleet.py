@@ -67,11 +67,8 @@ from drone_emulator import kernels as kn
 from drone_emulator.config import EmulatorConfig
 from drone_emulator.drone import (
     _APPLIED,
-    _ESTOP_BIT,
     _HOLD_BIT,
     _HOLD_TIERS,
-    _LAND_BIT,
-    _MODE_BITS,
     _SP_NONE,
     TICK,
     TRIM_TAU,
@@ -90,9 +87,9 @@ from drone_emulator.estimator import (
     IZ,
     IZD,
 )
-from drone_emulator.fleet_members import MODE_CODE, Member, MemberModes, adopt, set_rows
+from drone_emulator.fleet_members import Member, adopt, set_rows
 from drone_emulator.inner_loop import InnerLoop
-from drone_emulator.modes import LANDED_ZR, TRANSITIONS, FlightModes, ModeEvent
+from drone_emulator.modes import LANDED_ZR
 from drone_emulator.plant import Plant
 from drone_emulator.sensors import Sensors, delay_buffers
 from mambo.errors import ConfigError
@@ -107,11 +104,6 @@ _PER_DRONE_PLANT = ("x0", "y0", "z0", "psi0", "x_range", "y_range")
 _GROUND = (DroneMode.IDLE, DroneMode.LANDED, DroneMode.CRASHED)
 _VARIANTS = ("full", "takeoff", "ground")
 _ZERO4 = (0.0, 0.0, 0.0, 0.0)
-_TAKEOFF_FROM = frozenset(float(MODE_CODE[m]) for m, e in TRANSITIONS if e == ModeEvent.TAKEOFF)
-"""Mode codes from which a command's TAKEOFF flag takes off (``FlightModes.allows``)."""
-_DRONE_FLAGS = Drone._flags
-_TAKEOFF_ON_COMMAND = FlightModes.takeoff_on_command
-_ALLOWS = FlightModes.allows
 _nnz = np.count_nonzero
 """``a.any()`` is ``_nnz(a) != 0`` and ``a.all()`` ``_nnz(a) == a.size`` (NaN counts as true
 in both) without ndarray.any/all's Python-level wrapper (~1.5 us each, 7 per tick)."""
@@ -398,9 +390,6 @@ class Fleet:
             js = self._jitter_stage
             cust = custom.tolist()
             dts = DT.tolist()
-            # the flags' shortcut (_jitter_stage) only with the classes' own methods
-            plain = (Member._flags is _DRONE_FLAGS and MemberModes.allows is _ALLOWS
-                     and MemberModes.takeoff_on_command is _TAKEOFF_ON_COMMAND)
             for i in np.flatnonzero(~Q).tolist():
                 d = drones[i]
                 try:
@@ -408,7 +397,7 @@ class Fleet:
                         L[kn.L_SKIP, i] = 1.0
                         self._member_tick(i, d, now)
                     else:
-                        js(i, d, now, dts[i], plain and "_flags" not in d.__dict__)
+                        js(i, d, now, dts[i])
                 except Exception:  # noqa: BLE001 - one member's bug must not stop the others
                     L[kn.L_SKIP, i] = 1.0
                     self.tick_errors[i] += 1
@@ -420,12 +409,9 @@ class Fleet:
                 except Exception:  # noqa: BLE001
                     self.tick_errors[i] += 1
 
-    def _jitter_stage(self, i: int, d: Member, now: float, dt: float, plain: bool = False) -> None:
+    def _jitter_stage(self, i: int, d: Member, now: float, dt: float) -> None:
         """``Drone.tick`` from the link stage to the flags of a command taking effect, for a
-        member whose buffer may change at drone time ``dt``. ``plain``: the member's
-        ``_flags``, ``modes.allows`` and ``modes.takeoff_on_command`` are the classes' own, so
-        a TAKEOFF flag (without ESTOP or LAND) in a mode it cannot take off from, which
-        ``Drone._flags`` then ignores (the station's stream in flight), is skipped here."""
+        member whose buffer may change at drone time ``dt``."""
         link = d.link
         if link is not None:
             for data in link.poll(now):
@@ -438,10 +424,8 @@ class Fleet:
         if st in _APPLIED and sp.seq != d._last_seq:
             d._last_seq = sp.seq
             L[kn.L_LV, i] = now  # d._last_valid
-            fl = sp.flags
-            if fl and (not plain or (_int_and(fl, _MODE_BITS) and (
-                    _int_and(fl, _ESTOP_BIT | _LAND_BIT) or L[kn.L_MODE, i] in _TAKEOFF_FROM))):
-                d._flags(now, fl, sp.z_r)
+            if sp.flags:
+                d._flags(now, sp.flags, sp.z_r)
         isp = jb.setpoint_in_force
         if isp is not self._isp[i]:  # a command taken: the rows of the setpoint in force
             set_rows(L, i, kn.L_IPHI, isp)

@@ -138,38 +138,3 @@ def test_closest_airborne_equals_the_distance_array() -> None:
             assert math.isnan(got) if math.isnan(r) else got == r, seed
         a, b = _closest_airborne(np.asfortranarray(p)), _closest_airborne(p)  # any layout
         assert a == b or (math.isnan(a) and math.isnan(b)), seed
-
-
-def test_the_flags_shortcut_equals_drone_flags(monkeypatch: pytest.MonkeyPatch) -> None:
-    """``Fleet._jitter_stage`` skips ``Drone._flags`` for a TAKEOFF flag in flight (which it
-    ignores there): a fleet flown with the shortcut off (every command's flags through
-    ``Drone._flags``, as before) ends bit for bit where the one with it does."""
-    from drone_emulator import fleet as fm
-    from experiments import fleet as ef
-
-    def run(shortcut: bool) -> list[object]:
-        sims: list[ef.FleetSim] = []
-        calls = [0]
-        init, flags = ef.FleetSim.__init__, fm.Drone._flags
-
-        def spy(self: ef.FleetSim, *a: object, **k: object) -> None:
-            init(self, *a, **k)  # type: ignore[arg-type]
-            sims.append(self)
-
-        def counted(self: object, *a: object) -> None:
-            calls[0] += 1
-            flags(self, *a)  # type: ignore[arg-type]
-
-        with monkeypatch.context() as m:
-            m.setattr(ef.FleetSim, "__init__", spy)
-            if not shortcut:  # another _flags than the class's own: no shortcut
-                m.setattr(fm.Member, "_flags", counted)
-            r = ef.run_fleet(ef.FleetCase(n=4, dwell=10.0), t_stop=9.0)
-        sim = sims[-1]
-        if not shortcut:
-            assert calls[0] > 4 * 200  # every command in flight went through _flags
-        return [np.array(r.trace.pos).tobytes(), sim.fleet.S.tobytes(), sim.fleet._L.tobytes(),
-                [str(d.mode) for d in sim.drones], [repr(d.modes.events) for d in sim.drones],
-                [repr(d.telemetry(sim.clock.now)) for d in sim.drones]]
-
-    assert run(True) == run(False)
