@@ -249,13 +249,6 @@ class _Draws:
 _SQRT_HALF = math.sqrt(0.5)
 
 
-def _plain(c: LinkConfig) -> bool:
-    """A config :meth:`LinkModel.send` inlines: Bernoulli losses, uniform or normal
-    uncorrelated jitter, no duplicates, corruption or reordering."""
-    return (c.loss_model == "bernoulli" and c.duplicate == 0.0 and c.corrupt == 0.0
-            and c.reorder == 0.0 and c.jitter_corr == 0.0 and c.jitter_dist in ("uniform", "normal"))
-
-
 class LinkModel:
     """One direction of an emulated link, in virtual time (see module docstring)."""
 
@@ -273,8 +266,6 @@ class LinkModel:
         self._z_init = False
         self._reorder_counter = 0
         self.stats = LinkStats()
-        self._fast = config if _plain(config) else None
-        """The config whose :meth:`send` takes the inlined path (checked by identity)."""
 
     # -- per-packet decisions ------------------------------------------------------------
     def _lost(self) -> bool:
@@ -359,57 +350,11 @@ class LinkModel:
         st = self.stats
         st.sent += 1
         st.bytes_sent += len(payload)
-        c = self.config
-        if c is self._fast:
-            self._send_plain(c, now, bytes(payload))
-            return
         dup = self.config.duplicate > 0.0 and self._d.u() < self.config.duplicate
         self._enqueue(now, bytes(payload))
         if dup:
             st.duplicated += 1
             self._enqueue(now, bytes(payload))
-
-    def _send_plain(self, c: LinkConfig, now: float, payload: bytes) -> None:
-        """:meth:`_enqueue` of a config without duplicates, corruption, reordering,
-        Gilbert-Elliott losses, correlated or Pareto jitter (:func:`_plain`; the fleet's
-        Bluetooth link), inlined: the same draws in the same order, the same arithmetic
-        (tests/emulator/test_link_fast.py)."""
-        st, d = self.stats, self._d
-        if c.loss > 0.0:
-            uu = d._u
-            if (uu.pop() if uu else d.u()) < c.loss:
-                st.dropped["loss"] += 1
-                return
-        infl = self._inflight
-        while infl and infl[0] <= now:
-            heapq.heappop(infl)
-        if len(infl) >= c.queue_limit:
-            st.dropped["queue"] += 1
-            return
-        rate = c.rate_bps
-        tx = (len(payload) + c.overhead_bytes) * 8.0 / rate if rate > 0.0 else 0.0
-        if c.jitter == 0.0:
-            t = now + c.delay
-        else:
-            nn = d._n
-            z = nn.pop() if nn else d.n()
-            self._z, self._z_init = z, True
-            if c.jitter_dist == "normal":
-                dl = c.delay + c.jitter * z
-            else:  # uniform
-                u = 0.5 * (1.0 + math.erf(z * _SQRT_HALF))
-                dl = c.delay + c.jitter * (2.0 * u - 1.0)
-            t = now + (dl if dl > 0.0 else 0.0)
-        if rate > 0.0:
-            if self._t_last > t:
-                t = self._t_last
-            t += tx
-            self._t_last = t
-        heapq.heappush(infl, t)
-        if len(infl) > st.queue_peak:
-            st.queue_peak = len(infl)
-        self._order += 1
-        heapq.heappush(self._heap, (t, self._order, payload))
 
     def poll(self, now: float) -> list[bytes]:
         """Payloads whose delivery time is <= now, in delivery order."""
