@@ -50,6 +50,7 @@ from groundstation.station import (
     telemetry_of,
 )
 from mambo.errors import AuthError, ConfigError, MamboError, ProtocolError, SafetyError
+from mambo.frozen import maker
 from protocol.auth import CommandCodec, FleetFrame, OperatorCodec, SealCodec, request_refusal
 from protocol.messages import (
     DroneTelemetry,
@@ -144,25 +145,9 @@ class TickOutput:
         return telemetry_of(self.tel_values)
 
 
-_TICK_OUTPUT_SETS = tuple(getattr(TickOutput, k).__set__ for k in
-                          ("drone", "command", "tel_values", "telemetry_payload", "records", "events"))
-_object_new = object.__new__
-
-
-def _tick_output(drone: str, command: bytes | None, tel_values: TelValues, payload: bytes | None,
-                 records: tuple[Record, ...], events: tuple[Event, ...]) -> TickOutput:
-    """``TickOutput(drone, command, tel_values, payload, records, events)`` at half the cost
-    (~0.45 us instead of ~0.85: the slots set through their descriptors, not the frozen
-    dataclass's ``__init__``); the same object (one per drone per tick)."""
-    o = _object_new(TickOutput)
-    s0, s1, s2, s3, s4, s5 = _TICK_OUTPUT_SETS
-    s0(o, drone)
-    s1(o, command)
-    s2(o, tel_values)
-    s3(o, payload)
-    s4(o, records)
-    s5(o, events)
-    return o
+_tick_output = maker(TickOutput)
+"""``TickOutput(drone, command, tel_values, payload, records, events)`` without the frozen
+``__init__`` (:func:`mambo.frozen.maker`: half its cost, the same object; one per drone per tick)."""
 
 
 def mocap_record(drone: str, t_rx: float, f: MocapFrame) -> Record:

@@ -56,8 +56,9 @@ from groundstation.outer_loop import OuterLoop, OuterOutput
 from groundstation.references import References, Scenario
 from mambo import paper
 from mambo.errors import ConfigError, ProtocolError, SafetyError
+from mambo.frozen import maker
 from protocol.auth import CommandCodec, session_clock
-from protocol.messages import DroneTelemetry, FrozenDict, MocapFrame, StationTelemetry, command_of
+from protocol.messages import Command, DroneTelemetry, FrozenDict, MocapFrame, StationTelemetry
 from protocol.vocab import CommandFlags, DroneMode, StationMode
 
 _NO_FLAGS = CommandFlags(0)
@@ -87,6 +88,9 @@ _ESTOP = CommandFlags.ESTOP
 _WITH_HOLD = {f: f | CommandFlags.HOLD for f in (_NO_FLAGS, _LAND, _TAKEOFF, _LAND_S, _TAKEOFF_S, _ARM_S, _ARM)}
 """Enum members and flag sets the tick uses, bound once (``StationMode.FLIGHT`` is an
 attribute lookup on the enum class, ~0.1 us; ``flags | HOLD`` an IntFlag operation, ~1 us)."""
+_make_command = maker(Command)
+"""``Command(seq, t_send, phi_r, theta_r, z_r, flags, history, epoch)`` without the frozen
+``__init__`` (:func:`mambo.frozen.maker`: half its cost, the same object; one per drone per tick)."""
 
 
 class StationInput(StrEnum):
@@ -876,7 +880,8 @@ class DroneStation:
         seq = (self.seq + 1) & 0xFFFFFFFF
         try:
             t = now - self.t0  # session_clock(now, t0), inline
-            data = self.codec.encode(command_of(seq, t if t > 0.0 else 0.0, phi, theta, zr, flags, self._epoch))
+            data = self.codec.encode(_make_command(seq, t if t > 0.0 else 0.0, phi, theta, zr, flags, (),
+                                                   self._epoch))
         except ProtocolError as exc:  # never fatal: counted and reported
             self.encode_errors += 1
             self.events.append(CommandEncodeFailed(now, self.drone_id, str(exc)))

@@ -132,30 +132,6 @@ class Command:
     highest epoch it has accepted in its current boot and refuses lower ones."""
 
 
-_COMMAND_SETS = tuple(getattr(Command, k).__set__ for k in
-                      ("seq", "t_send", "phi_r", "theta_r", "z_r", "flags", "history", "epoch"))
-_object_new = object.__new__
-
-
-def command_of(seq: int, t_send: float, phi_r: float, theta_r: float, z_r: float | None,
-               flags: CommandFlags, epoch: int = 0) -> Command:
-    """``Command(seq, t_send, phi_r, theta_r, z_r, flags, epoch=epoch)`` (no history) at half
-    the cost (~0.5 us instead of ~1.1: the slots set through their descriptors, not the frozen
-    dataclass's ``__init__``; Command has no ``__post_init__``): the same object, for the
-    station's tick (one command per drone per 30 ms)."""
-    o = _object_new(Command)
-    s0, s1, s2, s3, s4, s5, s6, s7 = _COMMAND_SETS
-    s0(o, seq)
-    s1(o, t_send)
-    s2(o, phi_r)
-    s3(o, theta_r)
-    s4(o, z_r)
-    s5(o, flags)
-    s6(o, ())
-    s7(o, epoch)
-    return o
-
-
 # ============================================================================================
 # envelope messages: [VERSION, type_id, *fields] (protocol.wire)
 # ============================================================================================

@@ -2,7 +2,7 @@
 
 - :class:`mambo.design.smith_predictor._DF2T`'s unrolled step against the loop it was;
 - :meth:`protocol.auth.CommandCodec.encode_fields` against ``encode(Command(...))``;
-- :func:`groundstation.node._tick_output` against ``TickOutput(...)``, :func:`protocol.messages.command_of` against ``Command(...)``;
+- :func:`groundstation.node._tick_output`, :func:`groundstation.station._make_command` against ``TickOutput(...)``, ``Command(...)``;
 - :class:`groundstation.health.Health`'s cached link warnings against a fresh monitor;
 - :meth:`groundstation.formation.SeparationMonitor.step_paths`'s prefilter against every box compared;
 - :meth:`groundstation.references.Scenario.at_derivatives` against ``at`` and ``derivatives``.
@@ -111,12 +111,12 @@ def test_health_link_cache_is_a_fresh_check() -> None:
             (fresh.latency_ms, fresh.drone_tau_ms, fresh.loss_rate)
 
 
-def test_command_of_is_the_command() -> None:
-    from protocol.messages import command_of
+def test_make_command_is_the_command() -> None:
+    from groundstation.station import _make_command
 
     for seq, t, phi, theta, z, fl, ep in ((1, 0.5, 0.1, -0.2, 1.0, CommandFlags.ARM, 0),
                                           (7, 0.0, 0.0, 0.0, None, CommandFlags.ESTOP, 42)):
-        c = command_of(seq, t, phi, theta, z, fl, ep)
+        c = _make_command(seq, t, phi, theta, z, fl, (), ep)
         ref = Command(seq, t, phi, theta, z, fl, epoch=ep)
         assert type(c) is Command and c == ref and repr(c) == repr(ref) and hash(c) == hash(ref)
 
