@@ -69,12 +69,10 @@ _TAKEOFF_S = _TAKEOFF | CommandFlags.SCENARIO
 _ARM_S = CommandFlags.ARM | CommandFlags.SCENARIO
 """The command flags of a tick, made once (an IntFlag operation costs ~1 us)."""
 _DM_CRASHED = DroneMode.CRASHED
-_DM_IDLE = DroneMode.IDLE
 _DM_LANDING = DroneMode.LANDING
 _MT_FRESH = MocapTier.FRESH
 _MT_HOLD = MocapTier.HOLD
 _MT_LAND = MocapTier.LAND
-_MT_LEVEL = MocapTier.LEVEL
 _MT_NONE = MocapTier.NONE
 _SM_ESTOP = StationMode.ESTOP
 _SM_FLIGHT = StationMode.FLIGHT
@@ -396,15 +394,6 @@ class DroneStation:
         """Ingest one mocap frame received at ``now``; True when accepted by the gate."""
         self._last_frame = frame
         det = self.detector
-        if det is None and type(frame) is MocapFrame:  # the common case: what follows, inline
-            try:
-                if not frame.valid:
-                    self.filter.rejected += 1
-                    self.filter.rejected_invalid += 1
-                    return False
-                return self.filter.push(now, frame.t, frame.x, frame.y, frame.z)
-            except Exception as exc:  # noqa: BLE001 - bad remote input is counted, never fatal
-                return self._mocap_failed(now, exc)
         if det is not None:
             try:
                 self._attack_events(now, det.frame(now, int(frame.seq), frame.x, frame.y, frame.z))
@@ -414,30 +403,27 @@ class DroneStation:
                 self.filter.rejected += 1
                 return False
         try:
-            if not getattr(frame, "valid", True):
+            t: object
+            if type(frame) is MocapFrame:  # the usual case: its fields without getattr
+                valid, t = frame.valid, frame.t
+            else:
+                valid, t = getattr(frame, "valid", True), getattr(frame, "t", None)
+            if not valid:
                 self.filter.rejected += 1
                 self.filter.rejected_invalid += 1
                 return False
-            return self.filter.push(now, getattr(frame, "t", None), frame.x, frame.y, frame.z)
+            return self.filter.push(now, t, frame.x, frame.y, frame.z)
         except (AttributeError, TypeError):
             self.filter.rejected += 1
             self.filter.rejected_invalid += 1
             return False
         except Exception as exc:  # noqa: BLE001 - bad remote input is counted, never fatal
-            return self._mocap_failed(now, exc)
-
-    def _mocap_failed(self, now: float, exc: Exception) -> bool:
-        """A frame whose ingest raised: counted (rejected, invalid), the first one reported."""
-        if isinstance(exc, (AttributeError, TypeError)):
             self.filter.rejected += 1
             self.filter.rejected_invalid += 1
+            self.mocap_errors += 1
+            if self.mocap_errors == 1:
+                self.events.append(MocapIngestFailed(now, self.drone_id, f"{type(exc).__name__}: {exc}"[:200]))
             return False
-        self.filter.rejected += 1
-        self.filter.rejected_invalid += 1
-        self.mocap_errors += 1
-        if self.mocap_errors == 1:
-            self.events.append(MocapIngestFailed(now, self.drone_id, f"{type(exc).__name__}: {exc}"[:200]))
-        return False
 
     def on_drone_telemetry(self, now: float, tel: object) -> bool:
         """Ingest drone telemetry (a DroneTelemetry); False (counted) if unusable."""
@@ -740,13 +726,7 @@ class DroneStation:
         if frame is not None and frame is not self._last_frame:
             self.on_mocap(now, frame)
         f = self.filter
-        fl = f.last  # f.tier(now), inline
-        if fl is None:
-            tier = _MT_NONE
-        else:
-            a = now - fl.t_arrival
-            tier = (_MT_FRESH if a <= f.fresh_max else _MT_HOLD if a <= f.stale_hold
-                    else _MT_LEVEL if a <= f.stale_land else _MT_LAND)
+        tier = f.tier(now)
         if tier != self.tier:
             self.events.append(MocapTierChanged(now, self.drone_id, self.tier, tier))
             if tier in _MT_LEVEL_LAND and self.mode in FLYING:
@@ -765,14 +745,14 @@ class DroneStation:
         # a smooth reference (a trajectory) is previewed by the delay the predictor looks ahead,
         # with its velocity and acceleration as feed-forward; step and linear ones are not
         refs = self.refs
-        sc = refs._scenario
-        smooth = sc.kind == "minjerk"  # sc.smooth
+        sc = refs.scenario
+        smooth = sc.smooth
         t_ref = now + self.config.n_tau * self.period if smooth else now
         ff: tuple[float, float, float, float] | None = None
-        if smooth:  # (refs.at(t_ref), refs.derivatives(t_ref))
-            (xr, yr, zr), ff = sc.at_derivatives(t_ref - refs._t0)
+        if smooth:  # (refs.at(t_ref), refs.derivatives(t_ref)) with one bisection
+            (xr, yr, zr), ff = sc.at_derivatives(refs.elapsed(t_ref))
         else:
-            xr, yr, zr = sc.at(t_ref - refs._t0)  # refs.at(t_ref)
+            xr, yr, zr = refs.at(t_ref)
         g = f.last
         playing = sc.name  # refs.playing
         if smooth or playing != "hold":  # a step/linear reference is at now already
@@ -798,9 +778,7 @@ class DroneStation:
                 if self._resync:  # the first fresh frame after a gap of ours or of mocap's
                     self._resync = False
                     self.loop.resync(g.x, g.y)
-                # carried over a marker dropout, not frozen (f.bridged(now); inline when young)
-                extra = min(now - g.t_arrival, f.stale_hold) - f.bridge_after
-                bx, by = (g.x, g.y) if extra <= 0.0 else f.bridged(now)
+                bx, by = f.bridged(now)  # carried over a marker dropout, not frozen
                 out = self.loop.step(bx, by, xr, yr, commit=False, ff=ff)
                 if det is not None and det.wm > 0.0:
                     wm = det.watermark()
@@ -824,10 +802,9 @@ class DroneStation:
             self.out = OuterOutput(NAN, NAN, NAN, NAN)
         self.flags = flags
         lp = self.loop
-        # (g.t_arrival: f.age(now) with a frame; lp._eix, lp._eiy: lp.integrators; lp._fx: lp.has_fsp)
         self.tel_values = (now, g, xr, yr, zr, self.out, self.seq, late, self.mode, tier,
-                           now - g.t_arrival if g else None, f.rate(now), f.rejected, flags, data is not None,
-                           (lp._eix, lp._eiy), lp.saturated, lp._fx is not None, self.drone_mode)
+                           f.age(now) if g else None, f.rate(now), f.rejected, flags, data is not None,
+                           lp.integrators, lp.saturated, lp.has_fsp, self.drone_mode)
         return data
 
     def _track(self, now: float, g: Good | None, tier: MocapTier,
