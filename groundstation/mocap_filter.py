@@ -201,20 +201,7 @@ class MocapFilter:
                         if dt > lim:
                             dt = lim
                         if math.hypot(x - last.x, y - last.y, z - last.z) <= self.gate_speed * dt + self.gate_margin:
-                            # _accept(g) inline (t_frame > last.t_frame: no time-base reset)
-                            self.last = g
-                            rec = self._recent
-                            rec.append(g)
-                            base = t_frame - VELOCITY_BASE
-                            while len(rec) > 2 and rec[1].t_frame <= base:
-                                rec.popleft()
-                            self.accepted += 1
-                            arr = self._arrivals
-                            arr.append(now)
-                            old = now - self.rate_window
-                            while arr and arr[0] < old:
-                                arr.popleft()
-                            return True
+                            return self._accept(g)
         else:
             try:
                 ok = all(
