@@ -75,6 +75,11 @@ _setpoint = maker(Setpoint)
 per command per drone)."""
 
 
+RESYNC_LATE = 1.0
+"""s: a packet arriving this long after its playout instant counts towards a resync
+(:class:`JitterBuffer`, ``resync_after``): no link of the profiles delays a command by a
+second; a ground station restarted with a new time base does."""
+
 _DONE_MAX = 512
 """Sequence numbers remembered as taken (duplicates of older ones are late anyway)."""
 
@@ -281,7 +286,8 @@ class JitterBuffer:
             default (half an inner tick) applies it at the tick nearest to t_apply, so the
             quantisation error is in [-T_s_i/2, T_s_i/2).
         resync_after: after this many consecutive packets whose send time is inconsistent with
-            their seq (rejected), the buffer resets and follows the new stream (ground restart).
+            their seq (rejected), or that arrive more than ``RESYNC_LATE`` after their playout
+            instant (late), the buffer resets and follows the new stream (ground restart).
         clock: a ClockEstimator (default one if None).
     """
 
@@ -318,6 +324,8 @@ class JitterBuffer:
         self.lead = float(lead)
         self.resync_after = resync_after
         self._inconsistent = 0
+        self._far_late = 0
+        """Consecutive packets more than RESYNC_LATE after their playout instant."""
         self.resyncs = 0
         """Number of automatic resets (the ground stream restarted with a new time base)."""
         self.clock = clock if clock is not None else ClockEstimator()
@@ -367,6 +375,7 @@ class JitterBuffer:
     def reset(self) -> None:
         """Forget the stream (e.g. the ground station restarted); keeps statistics."""
         self._inconsistent = 0
+        self._far_late = 0
         self._pending.clear()
         self._next = None
         self._ref = None
@@ -424,7 +433,20 @@ class JitterBuffer:
             ta = self.t_apply(s)
         if now > ta + self.grace:
             st.late += 1
+            if now - ta > RESYNC_LATE:
+                # far later than any link delays a packet: the ground's time base changed
+                # under a seq / send-time relation that still looked continuous (a restarted
+                # station whose idle time before its first command matched the gap between
+                # the two starts within the 1 s tolerance above): the clock fitted on the old
+                # stream would judge every new packet late; persistent: follow the new stream
+                self._far_late += 1
+                if self._far_late >= self.resync_after:
+                    self.reset()
+                    self.resyncs += 1
+            else:
+                self._far_late = 0
             return
+        self._far_late = 0
         if len(self._pending) >= self.max_pending:
             st.rejected += 1
             return

@@ -218,6 +218,34 @@ def test_ground_restart_resyncs_after_consistent_new_stream():
     )
 
 
+def test_ground_restart_whose_seq_and_send_clock_look_continuous_is_followed():
+    """The blind spot of the seq / send-time check (seen in tests/station/test_faults.py): a
+    restarted station whose seq (wall-clock based) and send clock (from its own start) happen
+    to continue the old stream's relation within the check's 1 s tolerance. Its send clock
+    started 6.4 s later, so the clock fitted on the old stream puts every new command 6.4 s in
+    the past: all late, for the clock's whole 60 s window. Far-late packets count towards the
+    same resync: after ``resync_after`` of them the buffer follows the new stream."""
+    from protocol.jitter_buffer import RESYNC_LATE
+
+    jb = JitterBuffer(0.12)
+    ev = _stream(178)  # the old station: 5.3 s of commands, its send clock from 0
+    # the new one starts 6.4 s after the old one (send clock 0 then) and sends its first
+    # command 6.1 s after its own start; its seq continues the old stream's within 1 s
+    dt0, idle = 6.4, 6.1
+    rs, rk = 177 * T_s_o, 177  # the old stream's last command
+    k0 = rk + round((idle - rs) / T_s_o) + 30  # 30 periods (0.9 s) off: still "consistent"
+    t_first = dt0 + idle
+    new = [(t_first + k * T_s_o + 0.01, Command(k0 + k, idle + k * T_s_o, 0.2, 0.0, 1.0))
+           for k in range(100)]
+    assert abs((idle - rs) - (k0 - rk) * T_s_o) <= 1.0  # inside the seq / send-time tolerance
+    log = _feed(jb, ev + new, t_first + 100 * T_s_o + 0.3)
+    assert jb.resyncs == 1 and jb.stats.rejected == 0
+    assert jb.stats.late == jb.resync_after  # the far-late packets before the resync, no more
+    assert RESYNC_LATE < dt0
+    applied = {sp.seq for _, sp in log if sp.status == "fresh"}
+    assert all(k0 + k in applied for k in range(jb.resync_after, 100))
+
+
 @settings(max_examples=150, deadline=None)
 @given(
     events=st.lists(
