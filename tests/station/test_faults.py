@@ -344,15 +344,15 @@ def test_kill_and_restart_either_side_mid_flight(rig):
             break
         code, rep = rig.ask("takeoff", timeout=5.0)
     if code == 0:
-        # accepted: the drone must have reported its touchdown to the station by then. The
-        # rig's own view of the drone is as old as its last pump (the request does not pump),
-        # so it may still say "landing" (seen once in CI): judged on the drone's own mode
-        # stream instead, which must never go from landing straight to a take-off.
-        rig.pump(1.0)
+        # accepted: the station saw the drone landed, or still flying in its watchdog's level
+        # tier (the station's view of the drone is a tick or two older than the rig's, which
+        # may already say "landing": both seen in CI). Either way the drone's own landing must
+        # run to its touchdown: its mode stream never goes from landing back up.
+        assert rig.land()
         modes = [str(ln.get("mode")) for ln in rig.drone_window(t0, time.monotonic())]
         runs = [m for i, m in enumerate(modes) if i == 0 or m != modes[i - 1]]
-        assert "landed" in runs and ("landing", "takeoff") not in set(zip(runs[:-1], runs[1:], strict=True)), runs
-        assert rig.land()
+        ups = {("landing", "takeoff"), ("landing", "flight")}
+        assert "landing" in runs and not ups & set(zip(runs[:-1], runs[1:], strict=True)), runs
     elif rig.drone_mode() == "landing":
         assert "wait until it reports landed" in rep.message, rep
     assert rig.wait(lambda: rig.drone_mode() == "landed", 30.0), rig.drone_mode()
