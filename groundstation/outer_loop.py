@@ -311,8 +311,8 @@ class OuterLoop:
         jitter buffer does on a missing command)."""
         fx, fy = self._fx, self._fy
         if fx is not None and fy is not None:
-            px = fx._ch.step(x_meas, fx._u)  # _Predictor.predict, inline
-            py = fy._ch.step(y_meas, fy._u)
+            px = fx.predict(x_meas)
+            py = fy.predict(y_meas)
         else:
             px, py = x_meas, y_meas
         ox, oy = self._ox, self._oy
@@ -428,8 +428,8 @@ class OuterLoop:
             phi_r -= cy
         fx, fy = self._fx, self._fy
         if fx is not None and fy is not None:
-            fx._u = theta_r  # _Predictor.sent, inline
-            fy._u = phi_r
+            fx.sent(theta_r)
+            fy.sent(phi_r)
 
     def override(
         self, x_meas: float, y_meas: float, phi_r: float, theta_r: float, *, commit: bool = True
